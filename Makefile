@@ -1,0 +1,44 @@
+# dse: the two commands of the README.
+#   make evolve   set up (venv, package, Graphviz) and run the main job on the default world
+#   make test     set up and run the whole test suite
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup evolve test test-fast bench lint clean
+
+setup: $(STAMP) graphviz
+
+$(BIN)/python:
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "dse needs $(PYTHON) (pybullet ships wheels for CPython 3.11 and older)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+graphviz:
+	@command -v dot >/dev/null 2>&1 || { \
+	  echo "installing Debian's graphviz (the dot binary)"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq graphviz >/dev/null; }
+
+evolve: setup
+	$(BIN)/dse test-eval templates/example_genome.json --world arena_empty --seed 1
+
+test: setup
+	$(BIN)/python -m pytest tests -m "not slow or slow" -p no:cacheprovider
+
+test-fast: setup
+	$(BIN)/python -m pytest tests -m "not sim and not slow"
+
+bench: setup
+	$(BIN)/python tools/bench.py
+
+lint: setup
+	$(BIN)/ruff check dse_cli tests tools
+
+clean:
+	rm -rf $(VENV) build *.egg-info

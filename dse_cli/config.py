@@ -1,0 +1,207 @@
+"""Configuration: one frozen dataclass, loaded with precedence CLI flag > config file > built-in default.
+
+Every key is declared once below, with its default, unit and help text; the CLI help, the shipped
+``templates/config.toml`` and the validation are all derived from that one declaration.
+
+User plug-ins read the loaded configuration as the original did::
+
+    from dse_cli.config import config
+    config.time_eval   # -> 60.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import ConfigError, closest
+
+
+def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
+        choices: tuple[str, ...] = (), section: str = "general") -> Any:
+    meta = {"help": help, "unit": unit, "lo": lo, "hi": hi, "choices": choices, "section": section}
+    if isinstance(default, dict):
+        return field(default_factory=lambda: dict(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class Config:
+    # --- where and what
+    world: str = key("arena_empty", "world to evaluate in: a name from worlds/ or --worlds-dir")
+    worlds_dir: str = key("", "an extra folder of world files, searched before the shipped worlds")
+    layout: str = key("isolated", "isolated: each bot in its own copy of the arena; shared: all in one",
+                      choices=("isolated", "shared"))
+    num_worlds: int = key(1, "number of world processes", lo=1, hi=256)
+    num_bots: int = key(1, "number of robots per world", lo=1, hi=64)
+    seed: int = key(-1, "run seed; -1 draws a fresh one (printed and recorded)", lo=-1, hi=2**63 - 1)
+    noise: bool = key(True, "sensor and actuation noise as set by the world file; false turns it off")
+    lidar: str = key("analytic", "lidar ray caster: analytic (fast, exact for boxes/cylinders) or "
+                     "pybullet (rayTestBatch, the reference)", choices=("analytic", "pybullet"))
+    # --- evaluation
+    time_eval: float = key(60.0, "simulated time of one evaluation", "s", lo=0.01, hi=86400.0, section="eval")
+    time_cycle: float = key(0.01, "control cycle of the FSM and behaviours", "s", lo=0.001, hi=1.0,
+                            section="eval")
+    time_timeout: float = key(120.0, "wall-clock deadline of one evaluation", "s", lo=0.1, hi=86400.0,
+                              section="eval")
+    file_template: str = key("", "genome template (behaviour set, guard variables, limits); "
+                             "empty: the shipped templates/fsm_template.json", section="eval")
+    file_targets: str = key("", "eval_targets.json listing evaluation targets; empty: none",
+                            section="eval")
+    # --- fitness
+    fitness: str = key("driver", "fitness function: driver, gate, or the name of a class in the "
+                       "fitness plug-in", section="fitness")
+    file_fitness: str = key("", "fitness plug-in file; empty: ./fitness.py when the fitness is not "
+                            "built in", section="fitness")
+    val_penalty: float = key(0.1, "base penalty, passed to plug-ins (unused by driver and gate, "
+                             "as in the original)", lo=0.0, hi=1e6, section="fitness")
+    dist_collision: float = key(0.2, "a valid lidar return at or below this counts as a collision",
+                                "m", lo=0.0, hi=3.5, section="fitness")
+    val_gate_bonus: float = key(10.0, "gate bonus for a passing right at the start / the last passing",
+                                lo=0.0, hi=1e6, section="fitness")
+    time_gate_bonus: float = key(60.0, "time after which the gate bonus has decreased to zero", "s",
+                                 lo=0.01, hi=86400.0, section="fitness")
+    fitness_params: dict = key({}, "parameters for plug-ins' declare_parameter(name, default)",
+                               section="fitness_params")
+
+    def replace(self, **changes: Any) -> "Config":
+        return validate(dataclasses.replace(self, **changes), "config")
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+DEFAULTS = Config()
+
+
+def _check_type(name: str, value: Any, source: str) -> Any:
+    want = type(getattr(DEFAULTS, name))
+    if want is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+        raise ConfigError(f"{source}: {name}: expected {want.__name__}, got {type(value).__name__} "
+                          f"{value!r}")
+    return value
+
+
+def validate(cfg: Config, source: str) -> Config:
+    """Range and choice checks naming the key; returns cfg unchanged."""
+    for name, f in FIELDS.items():
+        value, m = getattr(cfg, name), f.metadata
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{source}: {name}: must be a finite number, got {value}")
+        if m["lo"] is not None and not (m["lo"] <= value <= m["hi"]):
+            raise ConfigError(f"{source}: {name}: {value} is out of range; allowed {m['lo']:g} "
+                              f"to {m['hi']:g}{' ' + m['unit'] if m['unit'] else ''}")
+        if m["choices"] and value not in m["choices"]:
+            raise ConfigError(f"{source}: {name}: '{value}' is not one of {', '.join(m['choices'])}"
+                              f"{closest(value, m['choices'])}")
+    for pname, pvalue in cfg.fitness_params.items():
+        if not isinstance(pvalue, (bool, int, float, str)):
+            raise ConfigError(f"{source}: fitness_params.{pname}: expected a number, bool or string")
+    return cfg
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict, with one-line errors for a missing or malformed file."""
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def from_mapping(data: Mapping[str, Any], source: str, base: Config = DEFAULTS) -> Config:
+    """Apply a flat mapping of keys (from TOML or CLI flags) over `base`, checking every key."""
+    changes: dict[str, Any] = {}
+    for name, value in data.items():
+        if name not in FIELDS:
+            raise ConfigError(f"{source}: unknown key '{name}'{closest(name, list(FIELDS))}; "
+                              "templates/config.toml lists every key")
+        if name == "fitness_params":
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: fitness_params: expected a table of name = value")
+            value = {**base.fitness_params, **value}
+        else:
+            value = _check_type(name, value, source)
+        changes[name] = value
+    return validate(dataclasses.replace(base, **changes), source)
+
+
+def load(path: Path | None = None, overrides: Mapping[str, Any] | None = None,
+         cwd: Path | None = None) -> Config:
+    """Built-in defaults < config file (`path`, else ./config.toml when present) < `overrides` (flags).
+
+    Flags whose value is None were not given and do not override anything.
+    """
+    cfg = DEFAULTS
+    if path is None and (cwd or Path.cwd()).joinpath("config.toml").is_file():
+        path = (cwd or Path.cwd()) / "config.toml"
+    if path is not None:
+        cfg = from_mapping(read_toml(path), str(path), cfg)
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    cfg = from_mapping(given, "command line", cfg)
+    set_current(cfg)
+    return cfg
+
+
+def to_toml(cfg: Config, comments: bool = True) -> str:
+    """The configuration as TOML, every key with its help and unit (templates/config.toml)."""
+    lines: list[str] = []
+    if comments:
+        lines += ["# dse configuration: every key with its built-in default.",
+                  "# Precedence: command-line flag > this file (./config.toml or --config) > default.", ""]
+    section = None
+    for name, f in FIELDS.items():
+        if name == "fitness_params":
+            continue
+        if comments and f.metadata["section"] != section:
+            section = f.metadata["section"]
+            lines.append(f"# --- {section}")
+        if comments:
+            unit = f" [{f.metadata['unit']}]" if f.metadata["unit"] else ""
+            lines.append(f"# {f.metadata['help']}{unit}")
+        lines.append(f"{name} = {_toml_value(getattr(cfg, name))}")
+    lines += ["", "# parameters for fitness plug-ins: self.declare_parameter(name, default) returns these",
+              "[fitness_params]"] if comments else ["", "[fitness_params]"]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in sorted(cfg.fitness_params.items())]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+class _ConfigProxy:
+    """`config`: the configuration loaded in this process, as user plug-ins import it."""
+
+    _current: Config = DEFAULTS
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(_ConfigProxy._current, name)
+
+    def __repr__(self) -> str:
+        return f"config({_ConfigProxy._current!r})"
+
+
+def set_current(cfg: Config) -> None:
+    _ConfigProxy._current = cfg
+
+
+def current() -> Config:
+    return _ConfigProxy._current
+
+
+config: Any = _ConfigProxy()

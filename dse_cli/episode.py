@@ -1,0 +1,199 @@
+"""One evaluation of a genome on one robot slot of a world, and a runner for many on one world.
+
+Every random number of an evaluation (spawn jitter, wheel slip, lidar noise) comes from its own
+seed, drawn in a fixed order, so the same request gives bit-identical results in any slot,
+process or world.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .behaviours import BehaviourSet
+from .config import Config
+from .controller import TIME_STATE, VARIABLES, Controller, sector_minima
+from .fitness import FitnessFunction, LaserScan, Odometry
+from .records import DONE, FAIL, EvalRequest, EvalResult
+from .sim import robot
+from .sim.world import World
+
+TRACE_HEADER = ["time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What a world needs besides the request to run an evaluation."""
+
+    cfg: Config
+    behaviours: BehaviourSet
+    make_controller: Callable[[dict[str, Any]], Controller]
+    make_fitness: Callable[[], FitnessFunction]
+
+
+class Episode:
+    def __init__(self, world: World, slot: int, request: EvalRequest, setup: Setup, spawn: int = 0,
+                 trace: list[list[Any]] | None = None, history_every_s: float = 0.0,
+                 on_sample: Callable[[float, dict[str, float]], None] | None = None):
+        cfg, spec = setup.cfg, world.spec
+        self.world, self.slot, self.request, self.trace = world, slot, request, trace
+        self.noise = spec.noise if cfg.noise else spec.without_noise().noise
+        self.ctrl = setup.make_controller(request.genome)
+        self.n_cycles = max(1, round(cfg.time_eval / cfg.time_cycle))
+        self.dt_cycle = cfg.time_cycle
+        self.rng = np.random.default_rng(request.seed)
+        x, y, th = spec.spawn[spawn % len(spec.spawn)]
+        jitter = self.rng.normal(0.0, 1.0, 3)
+        x += jitter[0] * self.noise.spawn_xy_m
+        y += jitter[1] * self.noise.spawn_xy_m
+        th += jitter[2] * self.noise.spawn_yaw_rad
+        world.reset_slot(slot, x, y, th)
+        self.slip = (self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2)).tolist()
+                     if self.noise.wheel_slip > 0 else None)
+        self.behaviours = setup.behaviours.behaviours
+        self.obstacle_idx = [b.indices(spec.lidar.num_rays) for b in self.behaviours]
+        self.blocked = [False] * len(self.behaviours)
+        self.cmd = [robot.clamp_command(b.vel_linear, b.vel_angular) for b in self.behaviours]
+        self.vars = [spec.lidar.range_max_m] * 5 + [0.0]
+        self.state, self.k, self.k_enter = self.ctrl.start, 0, 0
+        self.odom = (0.0, 0.0, 0.0)
+        self.odom_msg = Odometry()
+        lid = spec.lidar
+        self.scan_msg = LaserScan(np.zeros(lid.num_rays), 0.0, 2 * math.pi * (1 - 1 / lid.num_rays),
+                                  2 * math.pi / lid.num_rays, lid.range_min_m, lid.range_max_m, 1 / lid.rate_hz)
+        self.ff = ff = setup.make_fitness()
+        ff.world = spec
+        period = ff.params.get("time_cycle", cfg.time_cycle)
+        every = period / cfg.time_cycle
+        if abs(every - round(every)) > 1e-6 or round(every) < 1:
+            from .errors import ConfigError
+
+            raise ConfigError(f"fitness '{ff.name}': params time_cycle {period} s is not a whole multiple "
+                              f"of the control cycle time_cycle {cfg.time_cycle} s")
+        self.fit_every = round(every)
+        ff.pose, ff.time_s, ff.contact = world.pose(slot), 0.0, False
+        ff.reset()
+        ff.running = True
+        self.history: list[tuple[float, dict[str, float]]] = []
+        self.on_sample = on_sample
+        self.history_every = round(history_every_s / cfg.time_cycle) if history_every_s > 0 else 0
+        self.wall0 = time.perf_counter()
+
+    def _scan(self) -> None:
+        w, lid = self.world, self.world.spec.lidar
+        r = w.scan(self.slot, self.noise.lidar_range_m, self.rng)
+        self.vars[:5] = sector_minima(r, lid.range_min_m, lid.range_max_m)
+        self.blocked = [b.sees_obstacle(r, idx) for b, idx in zip(self.behaviours, self.obstacle_idx)]
+        self.scan_msg.ranges = r
+        self.ff.scan_handler(self.scan_msg)
+
+    def cycle(self) -> bool:
+        """One control cycle; True when the episode is over."""
+        k, ff, x = self.k, self.ff, self.vars
+        if k % self.world.scan_every == 0:
+            self._scan()
+        x[TIME_STATE] = (k - self.k_enter) * self.dt_cycle
+        for guard, dst in self.ctrl.transitions[self.state]:
+            if guard(x):
+                self.state, self.k_enter, x[TIME_STATE] = dst, k, 0.0
+                break
+        b = self.ctrl.behaviour_of[self.state]
+        v, w = (0.0, 0.0) if self.blocked[b] else self.cmd[b]
+        if self.slip is not None and (v or w):
+            left, right = robot.wheel_speeds(v, w)
+            sl, sr = self.slip[k]
+            vt, wt = robot.body_speeds(left * (1 + sl), right * (1 + sr))
+        else:
+            vt, wt = v, w
+        executed, contact = self.world.drive(self.slot, vt, wt)
+        if executed:  # odometry integrates the wheel encoders: the wheels' actual speeds, while not stalled
+            self.odom = robot.arc(*self.odom, vt, wt, executed * self.world.dt)
+            v, w = vt, wt
+        else:
+            v = w = 0.0
+        self.k = k = k + 1
+        ff.time_s = k * self.dt_cycle
+        ff.pose = self.world.pose(self.slot)
+        ff.contact = ff.contact or contact
+        self.odom_msg.set(*self.odom, v, w)
+        ff.odom_handler(self.odom_msg)
+        if k % self.fit_every == 0:
+            ff.fitness_updater()
+            ff.contact = False
+        if self.trace is not None:
+            self.trace.append([round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[self.state],
+                               self.ctrl.behaviour_names[self.state], *x, int(contact), float(ff.fitness)])
+        if self.history_every and k % self.history_every == 0:
+            self.history.append((ff.time_s, dict(ff.components())))
+            if self.on_sample is not None:
+                self.on_sample(*self.history[-1])
+        return k >= self.n_cycles
+
+    def result(self) -> EvalResult:
+        self.ff.running = False
+        comps = {k: float(v) for k, v in self.ff.components().items()}
+        return EvalResult(self.request.uid, self.request.index, DONE, float(self.ff.fitness), comps,
+                          self.k * self.dt_cycle, time.perf_counter() - self.wall0,
+                          history=tuple(self.history))
+
+
+def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResult:
+    """An exception in a genome or fitness plug-in is reported as data: a FAIL with its traceback."""
+    return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
+                      f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, time_factor: float = 0.0,
+                 traces: dict[int, list[list[Any]]] | None = None, history_every_s: float = 0.0,
+                 on_sample: Callable[[float, dict[str, float]], None] | None = None) -> list[EvalResult]:
+    """Run requests on the world's slots (isolated: each slot takes the next request as soon as it is
+    free; shared: num_bots at a time, all starting together). Results in request order.
+
+    time_factor > 0 paces the run at that many simulated seconds per wall second; 0 runs flat out."""
+    from .errors import DseError
+
+    queue = list(enumerate(requests))
+    results: dict[int, EvalResult] = {}
+    active: dict[int, tuple[int, Episode]] = {}
+    shared = world.layout == "shared"
+    t_wall0 = time.perf_counter()
+    sim_t = 0.0
+
+    def start(slot: int) -> None:
+        pos, req = queue.pop(0)
+        wall0 = time.perf_counter()
+        try:
+            trace = traces.setdefault(pos, []) if traces is not None else None
+            active[slot] = (pos, Episode(world, slot, req, setup, slot if shared else 0, trace,
+                                         history_every_s, on_sample))
+        except DseError:
+            raise
+        except Exception as exc:
+            results[pos] = failure(req, exc, wall0)
+
+    while queue or active:
+        if not shared or not active:
+            for slot in range(world.num_bots):
+                while slot not in active and queue:
+                    start(slot)
+        for slot, (pos, ep) in list(active.items()):
+            try:
+                done = ep.cycle()
+            except DseError:
+                raise
+            except Exception as exc:
+                results[pos] = failure(ep.request, exc, ep.wall0)
+                del active[slot]
+                continue
+            if done:
+                results[pos] = ep.result()
+                del active[slot]
+        if time_factor > 0:
+            sim_t += setup.cfg.time_cycle
+            time.sleep(max(0.0, sim_t / time_factor - (time.perf_counter() - t_wall0)))
+    return [results[i] for i in range(len(requests))]

@@ -1,0 +1,194 @@
+"""Evaluating genomes and fitness functions outside evolution: what eval-genome and test-fit run."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .behaviours import Behaviour
+from .config import Config
+from .controller import Controller
+from .episode import TRACE_HEADER, Setup, run_on_world
+from .errors import ConfigError, DseError, GenomeError, PluginError, closest
+from .fitness import BUILTINS, FitnessFunction
+from .genome import Genome, genome_from_dict, genome_to_dict, load_genome
+from .plugins import find_class, load_module
+from .records import FAIL, EvalRequest, EvalResult
+from .sim.worldspec import WorldSpec, load_world
+from .storage import atomic_write_text, csv_text
+from .template import Template, load_template
+
+
+def fresh_seed() -> int:
+    return int.from_bytes(os.urandom(4), "little")
+
+
+def derive_seed(run_seed: int, uid: int, index: int) -> int:
+    """The seed of evaluation `index` of individual `uid` in a run with `run_seed`."""
+    import numpy as np
+
+    return int(np.random.SeedSequence([run_seed, uid, index]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFunction], str]:
+    """A zero-argument maker of the configured fitness function, and where it comes from."""
+    name = cfg.fitness or tmpl.fitness
+    path = Path(cfg.file_fitness) if cfg.file_fitness else None
+    if path is None and name in BUILTINS:
+        return BUILTINS[name], f"built-in '{name}'"
+    if path is None:
+        path = Path("fitness.py")
+        if not path.is_file():
+            raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, BUILTINS)} "
+                              f"(built-in: {', '.join(BUILTINS)}) and there is no ./fitness.py plug-in; "
+                              "give --fitness-file PATH")
+    module = load_module(path, "fitness")
+    cls = find_class(module, path, FitnessFunction, name if cfg.fitness else None, "fitness")
+    if not issubclass(cls, FitnessFunction):
+        raise PluginError(f"{path}: class {cls.__name__} does not derive from dse_cli.fitness.FitnessFunction")
+    try:
+        cls()
+    except DseError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{path}: {cls.__name__}() raised {type(exc).__name__}: {exc}") from None
+    return cls, f"{cls.__name__} from {path}"
+
+
+@dataclass
+class Prepared:
+    cfg: Config
+    template: Template
+    world: WorldSpec
+    setup: Setup
+    fitness_source: str
+
+
+def prepare(cfg: Config) -> Prepared:
+    """Load and check everything an evaluation needs, before any world is built."""
+    tmpl = load_template(cfg.file_template or None)
+    world = load_world(cfg.world, cfg.worlds_dir or None)
+    from .sim.worldspec import check_rates
+
+    check_rates(world, cfg.time_cycle)
+    if cfg.layout == "shared" and cfg.num_bots > len(world.spawn):
+        raise ConfigError(f"num_bots: world '{world.name}' has {len(world.spawn)} spawn poses; the shared "
+                          f"layout with num_bots {cfg.num_bots} needs one per bot")
+    make_fitness, source = fitness_factory(cfg, tmpl)
+
+    def make_controller(genome: dict[str, Any]) -> Controller:
+        return Controller(genome_from_dict(genome, tmpl.spec, "genome"), tmpl.behaviours)
+
+    return Prepared(cfg, tmpl, world, Setup(cfg, tmpl.behaviours, make_controller, make_fitness), source)
+
+
+def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
+    """A genome file, or entry `rank` (1 = best) of a hall_of_fame.json."""
+    if path.is_file() and path.suffix == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except (ValueError, OSError):
+            data = None
+        if isinstance(data, dict) and isinstance(data.get("individuals"), list):
+            entries = data["individuals"]
+            if not 1 <= rank <= len(entries):
+                raise GenomeError(f"{path}: --rank {rank} is out of range; the hall of fame holds "
+                                  f"{len(entries)} individuals")
+            return genome_from_dict(entries[rank - 1].get("genome"), tmpl.spec, f"{path}[rank {rank}]")
+    return load_genome(path, tmpl.spec)
+
+
+def _world(prep: Prepared, gui: bool = False):
+    from .sim.world import World
+
+    if gui and not os.environ.get("DISPLAY"):
+        raise ConfigError("--gui needs a display, and DISPLAY is not set (run without --gui, or under "
+                          "X11 / xvfb-run)")
+    return World(prep.world, prep.cfg.num_bots, prep.cfg.layout, prep.cfg.time_cycle, prep.cfg.lidar, gui)
+
+
+@dataclass
+class EvalReport:
+    seeds: list[int]
+    results: list[EvalResult]
+    targets: list[str] = field(default_factory=list)
+
+    @property
+    def fitnesses(self) -> list[float]:
+        return [r.fitness for r in self.results if not math.isnan(r.fitness)]
+
+    def mean_std(self) -> tuple[float, float]:
+        f = self.fitnesses
+        if not f:
+            return math.nan, math.nan
+        return statistics.fmean(f), statistics.pstdev(f) if len(f) > 1 else 0.0
+
+
+def evaluate_genome(prep: Prepared, genome: Genome, seed: int, repeats: int = 1, *,
+                    trace_path: Path | None = None, gui: bool = False, time_factor: float = 0.0,
+                    history_every_s: float = 0.0,
+                    on_sample: Callable[[float, dict[str, float]], None] | None = None) -> EvalReport:
+    """Run a genome `repeats` times (seeds derived from `seed`) and collect the results."""
+    seeds = [derive_seed(seed, 0, i) for i in range(repeats)]
+    requests = [EvalRequest(0, genome_to_dict(genome), s, i) for i, s in enumerate(seeds)]
+    traces: dict[int, list[list[Any]]] | None = {} if trace_path else None
+    world = _world(prep, gui)
+    try:
+        results = run_on_world(world, prep.setup, requests, time_factor=1.0 if gui else time_factor,
+                               traces=traces, history_every_s=history_every_s, on_sample=on_sample)
+    finally:
+        world.close()
+    if trace_path and traces is not None:
+        rows = [[i, *row] for i in sorted(traces) for row in traces[i]]
+        atomic_write_text(trace_path, csv_text(["repeat", *TRACE_HEADER], rows))
+    return EvalReport(seeds, results)
+
+
+def fixed_behaviour_genome(prep: Prepared, behaviour: str) -> Genome:
+    """A one-state genome that runs `behaviour` for the whole evaluation (for test-fit)."""
+    b: Behaviour = prep.template.behaviours.get(behaviour)
+    data = {"format": "dse-fsm", "version": 1, "behaviour_set": prep.template.spec.behaviour_set,
+            "start": "s0", "states": {"s0": {"behaviour": b.name}}, "transitions": []}
+    return genome_from_dict(data, prep.template.spec, f"--behaviour {behaviour}")
+
+
+def load_targets(path: Path) -> list[dict[str, Any]]:
+    """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "real", "world"?}."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    targets = data.get("targets") if isinstance(data, dict) else data
+    if not isinstance(targets, list) or not targets:
+        raise ConfigError(f"{path}: expected a non-empty list of targets (or {{\"targets\": [...]}})")
+    for i, t in enumerate(targets):
+        if not isinstance(t, dict) or t.get("type") not in ("sim", "real") or not isinstance(t.get("name"), str):
+            raise ConfigError(f"{path}: targets[{i}]: expected {{\"name\": str, \"type\": \"sim\" or \"real\"}}")
+        if "world" in t and not isinstance(t["world"], str):
+            raise ConfigError(f"{path}: targets[{i}].world: expected a world name")
+    return targets
+
+
+def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]]) -> EvalReport:
+    """One evaluation per target; a real robot answers FAIL (not supported yet, as in the original)."""
+    import dataclasses
+
+    report = EvalReport([], [], [])
+    for i, t in enumerate(targets):
+        s = derive_seed(seed, 0, i)
+        report.seeds.append(s)
+        report.targets.append(t["name"])
+        if t["type"] == "real":
+            report.results.append(EvalResult(0, i, FAIL, math.nan,
+                                             message="real robots are not supported yet"))
+            continue
+        p = prepare(dataclasses.replace(prep.cfg, world=t.get("world", prep.cfg.world), num_bots=1))
+        report.results.append(evaluate_genome(p, genome, s).results[0])
+    return report

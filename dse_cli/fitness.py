@@ -1,0 +1,225 @@
+"""Fitness functions: the plug-in base class, ROS-shaped sensor messages, and the built-ins.
+
+A fitness written for the original (a ROS node) ports by deleting its rclpy lines: the class
+derives from `FitnessFunction` and keeps its ``reset()``, ``fitness_updater()``,
+``scan_handler(msg)`` and ``odom_handler(msg)``; ``msg.ranges`` and ``msg.pose.pose.position`` /
+``.orientation`` / ``msg.twist.twist`` are there as in ROS. dse calls ``scan_handler`` at the lidar
+rate, ``odom_handler`` every control cycle and ``fitness_updater`` every ``params["time_cycle"]``
+seconds (default: the configured time_cycle). Besides ``self.fitness``, ``self.running`` and
+``self.params``, a plug-in may read these dse extras, set before every call:
+``self.contact`` (physical contact since the last fitness_updater), ``self.time_s`` (simulated
+time since the start), ``self.pose`` (true (x, y, yaw) in the arena frame) and ``self.world``.
+
+Built-ins ("collision": physical contact, or any valid lidar return at or below dist_collision):
+- ``driver``: f = distance − t_collision  (distance driven by odometry in m, t_collision in s)
+- ``gate``:   f = distance − t_collision + gate_bonus; each passing of the world's gate adds
+  val_gate_bonus · max(0, 1 − Δt / time_gate_bonus), Δt the time since the last passing (or the
+  start), so the clock resets on each passing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .config import config
+
+
+class Vector3:
+    __slots__ = ("x", "y", "z")
+
+    def __init__(self) -> None:
+        self.x = self.y = self.z = 0.0
+
+
+class Quaternion:
+    __slots__ = ("x", "y", "z", "w")
+
+    def __init__(self) -> None:
+        self.x = self.y = self.z = 0.0
+        self.w = 1.0
+
+
+class _Pose:
+    __slots__ = ("position", "orientation")
+
+    def __init__(self) -> None:
+        self.position, self.orientation = Vector3(), Quaternion()
+
+
+class _Twist:
+    __slots__ = ("linear", "angular")
+
+    def __init__(self) -> None:
+        self.linear, self.angular = Vector3(), Vector3()
+
+
+class _WithCovariance:
+    __slots__ = ("pose", "twist")
+
+
+class Odometry:
+    """nav_msgs/Odometry: msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist."""
+
+    __slots__ = ("pose", "twist")
+
+    def __init__(self) -> None:
+        self.pose, self.twist = _WithCovariance(), _WithCovariance()
+        self.pose.pose, self.twist.twist = _Pose(), _Twist()
+
+    def set(self, x: float, y: float, yaw: float, v: float, w: float) -> None:
+        pos, q, tw = self.pose.pose.position, self.pose.pose.orientation, self.twist.twist
+        pos.x, pos.y = x, y
+        q.z, q.w = math.sin(yaw / 2), math.cos(yaw / 2)
+        tw.linear.x, tw.angular.z = v, w
+
+
+@dataclass
+class LaserScan:
+    """sensor_msgs/LaserScan. ranges: a numpy array, index 0 ahead, counter-clockwise; a return
+    closer than range_min reads 0.0 and no return within range_max reads inf."""
+
+    ranges: np.ndarray
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    scan_time: float
+    time_increment: float = 0.0
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str
+    value: Any
+
+
+class FitnessFunction:
+    """Base class of every fitness function (built-in or plug-in)."""
+
+    def __init__(self, name: str = "fitness") -> None:
+        self.name = name
+        self.params: dict[str, Any] = {}
+        self.fitness = 0.0
+        self.running = False
+        self.contact = False
+        self.time_s = 0.0
+        self.pose = (0.0, 0.0, 0.0)
+        self.world: Any = None
+
+    def declare_parameter(self, name: str, default: Any) -> Parameter:
+        """The value of [fitness_params] `name` in the configuration, else `default`."""
+        value = config.fitness_params.get(name, default)
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if default is not None and type(value) is not type(default):
+            from .errors import ConfigError
+
+            raise ConfigError(f"fitness_params.{name}: expected {type(default).__name__} like the "
+                              f"default {default!r}, got {value!r}")
+        return Parameter(name, value)
+
+    def reset(self) -> None:
+        self.fitness = 0.0
+
+    def fitness_updater(self) -> None:
+        pass
+
+    def scan_handler(self, msg: LaserScan) -> None:
+        pass
+
+    def odom_handler(self, msg: Odometry) -> None:
+        pass
+
+    def components(self) -> dict[str, float]:
+        """Named parts of the fitness (printed by test-fit); at least the fitness itself."""
+        return {"fitness": float(self.fitness)}
+
+
+class Driver(FitnessFunction):
+    """f = distance − t_collision (the original's fit_fun_driver)."""
+
+    def __init__(self, name: str = "driver") -> None:
+        super().__init__(name)
+        self.params["time_cycle"] = config.time_cycle
+        self.params["dist_collision"] = config.dist_collision
+        self.reset()
+
+    def reset(self) -> None:
+        self.fitness = self.distance = self.t_collision = 0.0
+        self.lidar_collision = False
+        self._last: tuple[float, float] | None = None
+
+    def scan_handler(self, msg: LaserScan) -> None:
+        r = msg.ranges
+        self.lidar_collision = bool(np.any((r > 0.0) & (r <= self.params["dist_collision"])))
+
+    def odom_handler(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        if self._last is not None:
+            self.distance += math.hypot(p.x - self._last[0], p.y - self._last[1])
+        self._last = (p.x, p.y)
+
+    def fitness_updater(self) -> None:
+        if self.running and (self.lidar_collision or self.contact):
+            self.t_collision += self.params["time_cycle"]
+        self.fitness = self.distance - self.t_collision
+
+    def components(self) -> dict[str, float]:
+        return {"fitness": self.fitness, "distance": self.distance, "t_collision": self.t_collision}
+
+
+GATE_HYSTERESIS_M = 0.15  # a passing counts once the robot is this far beyond the gate line
+
+
+class Gate(Driver):
+    """f = distance − t_collision + gate_bonus (the original's fit_fun_gate)."""
+
+    def __init__(self, name: str = "gate") -> None:
+        super().__init__(name)
+        self.params["val_gate_bonus"] = config.val_gate_bonus
+        self.params["time_gate_bonus"] = config.time_gate_bonus
+
+    def reset(self) -> None:
+        super().reset()
+        self.gate_bonus, self.gate_passes, self._t_last = 0.0, 0, 0.0
+        self._side, self._prev, self._through = 0, None, False
+
+    def odom_handler(self, msg: Odometry) -> None:
+        super().odom_handler(msg)
+        if self.world is None or self.world.gate is None:
+            return
+        (ax, ay), (bx, by) = self.world.gate
+        x, y = self.pose[0], self.pose[1]
+        length = math.hypot(bx - ax, by - ay)
+        s = ((bx - ax) * (y - ay) - (by - ay) * (x - ax)) / length  # signed distance to the gate line
+        if self._prev is not None and (s > 0) != (self._prev[0] > 0):  # crossed the line: where?
+            px, py, ps = self._prev
+            f = ps / (ps - s) if ps != s else 0.0
+            cx, cy = px + (x - px) * f, py + (y - py) * f
+            u = ((cx - ax) * (bx - ax) + (cy - ay) * (by - ay)) / (length * length)
+            self._through = 0.0 <= u <= 1.0
+        self._prev = (x, y, s)
+        if abs(s) > GATE_HYSTERESIS_M:
+            side = 1 if s > 0 else -1
+            if self._side and side != self._side and self._through:
+                dt = self.time_s - self._t_last
+                self.gate_bonus += self.params["val_gate_bonus"] * max(
+                    0.0, 1.0 - dt / self.params["time_gate_bonus"])
+                self.gate_passes += 1
+                self._t_last = self.time_s
+            self._side = side
+
+    def fitness_updater(self) -> None:
+        super().fitness_updater()
+        self.fitness += self.gate_bonus
+
+    def components(self) -> dict[str, float]:
+        return {**super().components(), "gate_bonus": self.gate_bonus, "gate_passes": float(self.gate_passes)}
+
+
+BUILTINS: dict[str, type[FitnessFunction]] = {"driver": Driver, "gate": Gate}

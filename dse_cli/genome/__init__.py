@@ -1,0 +1,51 @@
+"""FSM genomes and their guard-expression language."""
+
+from dse_cli.genome.expr import (
+    And,
+    Compare,
+    Expr,
+    GuardError,
+    Not,
+    Or,
+    comparisons,
+    compile_guard,
+    parse,
+    replace_comparison,
+    to_text,
+    variables_of,
+)
+from dse_cli.genome.fsm import (
+    Genome,
+    GenomeSpec,
+    State,
+    Transition,
+    dumps_genome,
+    genome_from_dict,
+    genome_to_dict,
+    load_genome,
+    reachable_states,
+)
+
+__all__ = [
+    "And",
+    "Compare",
+    "Expr",
+    "Genome",
+    "GenomeSpec",
+    "GuardError",
+    "Not",
+    "Or",
+    "State",
+    "Transition",
+    "comparisons",
+    "compile_guard",
+    "dumps_genome",
+    "genome_from_dict",
+    "genome_to_dict",
+    "load_genome",
+    "parse",
+    "reachable_states",
+    "replace_comparison",
+    "to_text",
+    "variables_of",
+]

@@ -1,0 +1,208 @@
+"""One PyBullet DIRECT client holding one world with `num_bots` robot slots.
+
+Layouts:
+- ``isolated``: every slot has the arena to itself. Contact queries pair a robot only with the
+  arena and that slot's own moving bodies, and the lidar sees only those, so a slot's result is the
+  same as a lone robot's, bit for bit, whatever the other slots do (each slot also keeps its own
+  episode clock for the moving bodies).
+- ``shared``: all robots are in one arena and one episode: they see each other and can collide.
+
+All coordinates are the arena frame for every slot, so no slot's arithmetic differs from another's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+from . import quiet_stdout, robot
+from .lidar import AnalyticCaster, Box, Circle, finish, pybullet_cast
+from .worldspec import Shape, WorldSpec
+
+with quiet_stdout():  # pybullet prints its build time on import
+    import pybullet as p
+    from pybullet_utils.bullet_client import BulletClient
+
+QUERY_MARGIN_M = 0.1  # contact queries look this far; beyond it a robot is "clear by at least this"
+CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
+ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
+MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
+
+
+def _quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+@dataclass
+class Slot:
+    """The kinematic state of one robot slot."""
+
+    body: int
+    movers: list[int]  # PyBullet bodies of the moving bodies this slot sees
+    x: float = 0.0
+    y: float = 0.0
+    th: float = 0.0
+    steps: int = 0  # physics steps since the slot's episode started
+    budget: float = 0.0  # lower bound of the distance to the nearest obstacle (m)
+    queries: list[int] = field(default_factory=list)
+
+
+class World:
+    def __init__(self, spec: WorldSpec, num_bots: int = 1, layout: str = "isolated", time_cycle: float = 0.01,
+                 lidar: str = "analytic", gui: bool = False):
+        from .worldspec import check_rates
+
+        self.spec, self.num_bots, self.layout, self.lidar_kind = spec, num_bots, layout, lidar
+        self.n_sub, self.scan_every = check_rates(spec, time_cycle)
+        self.dt = time_cycle / self.n_sub
+        if lidar == "pybullet" and num_bots > MAX_RAY_SLOTS:
+            raise ConfigError(f"num_bots: the pybullet lidar supports at most {MAX_RAY_SLOTS} bots per world")
+        with quiet_stdout():
+            self.client = BulletClient(p.GUI if gui else p.DIRECT)
+        self.gui = gui
+        c = self.client
+        shared = layout == "shared"
+        self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0))
+        c.setCollisionFilterGroupMask(self.walls, -1, 1, -1)
+        shared_movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving] if shared else []
+        self.slots: list[Slot] = []
+        for i in range(num_bots):
+            group = (1 << (1 + i)) if shared else ROBOT_GROUP
+            movers = shared_movers or [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving]
+            for m in movers:
+                c.setCollisionFilterGroupMask(m, -1, 1 if shared else 1 << (1 + i), -1)
+            self.slots.append(Slot(robot.create_body(c, group, -1), movers))
+        for i, s in enumerate(self.slots):
+            others = [o.body for j, o in enumerate(self.slots) if j != i] if shared else []
+            s.queries = [self.walls] + s.movers + others
+        # how fast an obstacle may approach a standing robot: moving bodies, and other robots
+        self.approach = max([m.speed_mps for m in spec.moving] + ([robot.MAX_POINT_SPEED_MPS]
+                                                                 if shared and num_bots > 1 else [0.0]))
+        self.lidar_z = robot.LIDAR_OFFSET_M[2]
+        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
+
+    def _compound(self, shapes: list[Shape] | tuple[Shape, ...], rgba: tuple[float, ...]) -> int:
+        """One static body made of boxes and cylinders, placed so its frame is the arena's."""
+        c = self.client
+        types = [p.GEOM_BOX if s.kind == "box" else p.GEOM_CYLINDER for s in shapes]
+        kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
+                  radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
+        pos = [[s.x, s.y, (s.z0 + s.z1) / 2] for s in shapes]
+        orn = [list(_quat(s.yaw)) for s in shapes]
+        col = c.createCollisionShapeArray(types, collisionFramePositions=pos, collisionFrameOrientations=orn,
+                                          **kw)
+        vis = -1
+        if self.gui:
+            vis = c.createVisualShapeArray(types, visualFramePositions=pos, visualFrameOrientations=orn,
+                                           rgbaColors=[list(rgba)] * len(shapes), **kw)
+        return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
+
+    # --- episode control ---------------------------------------------------------------------
+    def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
+        s = self.slots[i]
+        s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
+        self._place(s, x, y, th)
+
+    def time_of(self, i: int) -> float:
+        return self.slots[i].steps * self.dt
+
+    def pose(self, i: int) -> tuple[float, float, float]:
+        s = self.slots[i]
+        return s.x, s.y, s.th
+
+    def _place(self, s: Slot, x: float, y: float, th: float) -> None:
+        self.client.resetBasePositionAndOrientation(s.body, (x, y, 0.0), _quat(th))
+
+    def _place_movers(self, s: Slot, t: float) -> None:
+        for body, m in zip(s.movers, self.spec.moving):
+            mx, my = m.pose_at(t)
+            self.client.resetBasePositionAndOrientation(body, (mx - m.shape.x, my - m.shape.y, 0.0),
+                                                        (0.0, 0.0, 0.0, 1.0))
+
+    def clearance(self, i: int, x: float, y: float, th: float, t: float) -> float:
+        """Distance from the robot at (x, y, th) to the nearest obstacle at time t, capped at
+        QUERY_MARGIN_M; negative when they overlap."""
+        s = self.slots[i]
+        self._place(s, x, y, th)
+        if s.movers:
+            self._place_movers(s, t)
+        d = QUERY_MARGIN_M
+        for body in s.queries:
+            for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
+                d = min(d, pt[8])
+        return d
+
+    def drive(self, i: int, v: float, w: float) -> tuple[int, bool]:
+        """Drive slot i with body speeds (v m/s, w rad/s) for one control cycle.
+
+        Returns (physics steps executed, contact): a step that would push the robot deeper into an
+        obstacle is not executed, and contact is True when the robot touched anything."""
+        s, dt = self.slots[i], self.dt
+        x, y, th = s.x, s.y, s.th
+        travel = ((abs(v) + abs(w) * robot.BOUND_RADIUS_M) + self.approach) * dt
+        executed, contact = 0, False
+        for _ in range(self.n_sub):
+            s.steps += 1
+            nx, ny, nth = robot.arc(x, y, th, v, w, dt)
+            s.budget -= travel
+            if s.budget <= CONTACT_TOL_M:
+                t = s.steps * self.dt
+                d = self.clearance(i, nx, ny, nth, t)
+                if d <= CONTACT_TOL_M:
+                    contact = True
+                    if d < 0:
+                        before = self.clearance(i, x, y, th, t)
+                        if d < before:  # deeper into the obstacle: the wheels stall
+                            s.budget = before
+                            continue
+                s.budget = d
+            x, y, th = nx, ny, nth
+            executed += 1
+        s.x, s.y, s.th = x, y, th
+        if self.layout == "shared" or self.gui:
+            self._place(s, x, y, th)
+        return executed, contact
+
+    # --- sensing -------------------------------------------------------------------------------
+    def lidar_origin(self, i: int) -> tuple[float, float, float]:
+        s = self.slots[i]
+        ox = robot.LIDAR_OFFSET_M[0]
+        return s.x + ox * math.cos(s.th), s.y + ox * math.sin(s.th), s.th
+
+    def scan_raw(self, i: int, kind: str | None = None) -> np.ndarray:
+        """True distances along every ray (inf: nothing within range_max), before noise."""
+        s = self.slots[i]
+        ox, oy, th = self.lidar_origin(i)
+        t = s.steps * self.dt
+        if (kind or self.lidar_kind) == "pybullet":
+            if s.movers:
+                self._place_movers(s, t)
+            self._place(s, s.x, s.y, s.th)
+            own = (1 << (1 + i)) if self.layout == "shared" else 0
+            mask = 1 | (((1 << 30) - 2) & ~own if self.layout == "shared" else 1 << (1 + i))
+            return pybullet_cast(self.client, ox, oy, self.lidar_z, th, self.spec.lidar, mask)
+        boxes: list[Box] = []
+        circles: list[Circle] = []
+        for m in self.spec.moving:
+            mx, my = m.pose_at(t)
+            sh = m.shape
+            if sh.z0 <= self.lidar_z <= sh.z1:
+                if sh.kind == "box":
+                    boxes.append((mx, my, sh.yaw, sh.hx, sh.hy))
+                else:
+                    circles.append((mx, my, sh.r))
+        if self.layout == "shared":
+            boxes += [robot.footprint_box(o.x, o.y, o.th) for j, o in enumerate(self.slots) if j != i]
+        return self.caster.cast(ox, oy, th, boxes, circles)
+
+    def scan(self, i: int, sigma: float, rng: np.random.Generator | None) -> np.ndarray:
+        return finish(self.scan_raw(i), self.spec.lidar, sigma, rng)
+
+    def close(self) -> None:
+        try:
+            self.client.disconnect()
+        except Exception:  # already gone (e.g. the GUI window was closed)
+            pass

@@ -1,0 +1,298 @@
+"""World files: a small declarative TOML format (walls, boxes, cylinders, moving bodies, spawn poses,
+gate, physics step, lidar and noise), loaded into a frozen `WorldSpec`.
+
+A world is found by name in ``--worlds-dir`` (when given) and then in the shipped ``worlds/``; a
+path to a ``.toml`` file is accepted too. ``base = "other_world"`` takes every table of another
+world and replaces the tables (and top-level keys) the file sets itself. All geometry is in metres
+in the arena frame, whose origin is the arena centre; heights are measured from the floor.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..config import read_toml
+from ..errors import ConfigError, WorldError, closest
+from ..resources import data_dir
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A box (half extents hx, hy) or a cylinder (radius r) standing on z0..z1, at (x, y, yaw)."""
+
+    kind: str  # "box" | "cylinder"
+    x: float
+    y: float
+    yaw: float
+    hx: float
+    hy: float
+    r: float
+    z0: float
+    z1: float
+
+
+@dataclass(frozen=True)
+class Moving:
+    """A body moving along a polyline at `speed_mps`, pausing `wait_s` at each end (ping-pong) or
+    going round (loop). Its shape is given at the path's first point; `pose_at` is its centre."""
+
+    name: str
+    shape: Shape
+    path: tuple[tuple[float, float], ...]
+    speed_mps: float
+    wait_s: float
+    loop: bool
+
+    def __post_init__(self) -> None:
+        pts = self.path + (self.path[0],) if self.loop else self.path
+        object.__setattr__(self, "_pts", pts)
+        object.__setattr__(self, "_seg", [math.dist(a, b) for a, b in zip(pts, pts[1:])])
+
+    def pose_at(self, t: float) -> tuple[float, float]:
+        """Centre (x, y) at time t s after the start of an episode."""
+        pts, seg = self._pts, self._seg  # type: ignore[attr-defined]
+        travel = sum(seg) / self.speed_mps
+        period = travel + self.wait_s if self.loop else 2 * (travel + self.wait_s)
+        u = t % period
+        if self.loop:
+            s = min(u, travel) * self.speed_mps
+        else:
+            s = min(u, travel) if u < travel + self.wait_s else travel - min(u - travel - self.wait_s, travel)
+            s *= self.speed_mps
+        for (ax, ay), (bx, by), d in zip(pts, pts[1:], seg):
+            if s <= d:
+                f = s / d if d > 0 else 0.0
+                return ax + (bx - ax) * f, ay + (by - ay) * f
+            s -= d
+        return pts[-1]
+
+
+@dataclass(frozen=True)
+class Lidar:
+    num_rays: int = 360
+    rate_hz: float = 5.0
+    range_min_m: float = 0.12
+    range_max_m: float = 3.5
+
+
+@dataclass(frozen=True)
+class Noise:
+    lidar_range_m: float = 0.01  # std dev of range noise on every valid return
+    wheel_slip: float = 0.02  # std dev of the relative error of each wheel's actual speed, per cycle
+    spawn_xy_m: float = 0.02  # std dev of the spawn position
+    spawn_yaw_rad: float = 0.02  # std dev of the spawn heading
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    name: str
+    path: Path
+    sha256: str
+    description: str
+    step_s: float
+    size_m: tuple[float, float]
+    static: tuple[Shape, ...]
+    moving: tuple[Moving, ...]
+    spawn: tuple[tuple[float, float, float], ...]
+    gate: tuple[tuple[float, float], tuple[float, float]] | None
+    lidar: Lidar
+    noise: Noise
+
+    def without_noise(self) -> "WorldSpec":
+        import dataclasses
+
+        return dataclasses.replace(self, noise=Noise(0.0, 0.0, 0.0, 0.0))
+
+
+def search_dirs(worlds_dir: str | Path | None = None) -> list[Path]:
+    dirs = [Path(worlds_dir)] if worlds_dir else []
+    return dirs + [data_dir("worlds")]
+
+
+def known_worlds(worlds_dir: str | Path | None = None) -> list[str]:
+    names = {p.stem for d in search_dirs(worlds_dir) if d.is_dir() for p in d.glob("*.toml")}
+    return sorted(names)
+
+
+def find_world(name: str, worlds_dir: str | Path | None = None) -> Path:
+    if name.endswith(".toml") or "/" in name:
+        path = Path(name)
+        if not path.is_file():
+            raise WorldError(f"world file {name} not found")
+        return path
+    for d in search_dirs(worlds_dir):
+        if (d / f"{name}.toml").is_file():
+            return d / f"{name}.toml"
+    known = known_worlds(worlds_dir)
+    raise WorldError(f"world '{name}' not found{closest(name, known)}; known: {', '.join(known)}")
+
+
+def load_world(name: str, worlds_dir: str | Path | None = None) -> WorldSpec:
+    path = find_world(name, worlds_dir)
+    data = _read_with_base(path, worlds_dir, set())
+    try:
+        return _parse(data, path)
+    except (KeyError, TypeError, ValueError) as exc:  # a malformed value the checks below missed
+        raise WorldError(f"{path}: {exc}") from None
+
+
+def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) -> dict[str, Any]:
+    if path.resolve() in seen:
+        raise WorldError(f"{path}: base: worlds extend each other in a cycle")
+    seen.add(path.resolve())
+    try:
+        data = read_toml(path)
+    except ConfigError as exc:
+        raise WorldError(str(exc)) from None
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise WorldError(f"{path}: base: expected the name of another world")
+    merged = _read_with_base(find_world(base, worlds_dir), worlds_dir, seen)
+    merged.pop("description", None)
+    merged.update(data)
+    return merged
+
+
+TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "arena", "boxes",
+            "cylinders", "spawn", "gate", "moving"}
+
+
+class _Table:
+    """Typed access to one TOML table, with errors that name the file and the key path."""
+
+    def __init__(self, data: Any, where: str, path: Path, allowed: set[str]):
+        if not isinstance(data, dict):
+            raise WorldError(f"{path}: {where}: expected a table")
+        for k in data:
+            if k not in allowed:
+                raise WorldError(f"{path}: {where}{'.' if where else ''}{k}: unknown key"
+                                 f"{closest(k, allowed)}; allowed: {', '.join(sorted(allowed))}")
+        self.data, self.where, self.path = data, where, path
+
+    def _name(self, k: str) -> str:
+        return f"{self.where}.{k}" if self.where else k
+
+    def num(self, k: str, default: float | None = None, lo: float = -math.inf, hi: float = math.inf,
+            positive: bool = False) -> float:
+        v = self.data.get(k, default)
+        if v is None:
+            raise WorldError(f"{self.path}: {self._name(k)}: missing")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise WorldError(f"{self.path}: {self._name(k)}: expected a number, got {v!r}")
+        if not lo <= v <= hi or (positive and v <= 0):
+            rng = "> 0" if positive and lo == -math.inf else f"in {lo:g}..{hi:g}"
+            raise WorldError(f"{self.path}: {self._name(k)}: {v} is out of range; expected {rng}")
+        return float(v)
+
+    def vec(self, k: str, n: int, default: list[float] | None = None) -> tuple[float, ...]:
+        v = self.data.get(k, default)
+        if v is None:
+            raise WorldError(f"{self.path}: {self._name(k)}: missing")
+        if not isinstance(v, list) or len(v) != n or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+            raise WorldError(f"{self.path}: {self._name(k)}: expected a list of {n} numbers, got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def list_of_tables(self, k: str) -> list[Any]:
+        v = self.data.get(k, [])
+        if not isinstance(v, list):
+            raise WorldError(f"{self.path}: {self._name(k)}: expected an array of tables ([[{k}]])")
+        return v
+
+
+def _shape(t: _Table, kind: str) -> Shape:
+    x, y = t.vec("center_m", 2)
+    z0 = t.num("z_m", 0.0, lo=-10, hi=10)
+    if kind == "box":
+        sx, sy, sz = t.vec("size_m", 3)
+        if min(sx, sy, sz) <= 0:
+            raise WorldError(f"{t.path}: {t.where}.size_m: every size must be > 0")
+        return Shape("box", x, y, t.num("yaw_rad", 0.0), sx / 2, sy / 2, 0.0, z0, z0 + sz)
+    r, h = t.num("radius_m", positive=True), t.num("height_m", positive=True)
+    return Shape("cylinder", x, y, 0.0, 0.0, 0.0, r, z0, z0 + h)
+
+
+def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
+    top = _Table(data, "", path, TOP_KEYS)
+    if data.get("format") != "dse-world":
+        raise WorldError(f"{path}: format: expected \"dse-world\"")
+    if data.get("version") != 1:
+        raise WorldError(f"{path}: version: world format version {data.get('version')!r} is not "
+                         "supported (this dse reads version 1)")
+    step = top.num("step_s", 0.005, lo=1e-5, hi=0.1)
+    lt = _Table(data.get("lidar", {}), "lidar", path, set(Lidar.__dataclass_fields__))
+    num_rays = lt.num("num_rays", 360, lo=4, hi=16384)
+    if num_rays != int(num_rays):
+        raise WorldError(f"{path}: lidar.num_rays: expected a whole number")
+    lidar = Lidar(int(num_rays), lt.num("rate_hz", 5.0, lo=0.1, hi=1000),
+                  lt.num("range_min_m", 0.12, lo=0, hi=100), lt.num("range_max_m", 3.5, lo=0.1, hi=100))
+    if lidar.range_min_m >= lidar.range_max_m:
+        raise WorldError(f"{path}: lidar.range_min_m must be below lidar.range_max_m")
+    nt = _Table(data.get("noise", {}), "noise", path, set(Noise.__dataclass_fields__))
+    noise = Noise(*(nt.num(k, getattr(Noise(), k), lo=0, hi=10) for k in Noise.__dataclass_fields__))
+    at = _Table(data.get("arena", {}), "arena", path, {"size_m", "wall_thickness_m", "wall_height_m"})
+    sx, sy = at.vec("size_m", 2, [4.0, 3.0])
+    if sx <= 0 or sy <= 0:
+        raise WorldError(f"{path}: arena.size_m: sizes must be > 0")
+    th = at.num("wall_thickness_m", 0.05, positive=True)
+    wh = at.num("wall_height_m", 0.25, positive=True)
+    walls = [Shape("box", 0.0, s * (sy + th) / 2, 0.0, sx / 2 + th, th / 2, 0.0, 0.0, wh) for s in (-1, 1)]
+    walls += [Shape("box", s * (sx + th) / 2, 0.0, 0.0, th / 2, sy / 2 + th, 0.0, 0.0, wh) for s in (-1, 1)]
+    static = list(walls)
+    for kind, key_ in (("box", "boxes"), ("cylinder", "cylinders")):
+        allowed = {"name", "center_m", "size_m", "yaw_rad", "z_m"} if kind == "box" else \
+            {"name", "center_m", "radius_m", "height_m", "z_m"}
+        for i, item in enumerate(top.list_of_tables(key_)):
+            static.append(_shape(_Table(item, f"{key_}[{i}]", path, allowed), kind))
+    moving = []
+    for i, item in enumerate(top.list_of_tables("moving")):
+        mt = _Table(item, f"moving[{i}]", path, {"name", "shape", "size_m", "radius_m", "height_m", "z_m",
+                                                  "path_m", "speed_mps", "wait_s", "mode"})
+        kind = item.get("shape", "box")
+        if kind not in ("box", "cylinder"):
+            raise WorldError(f"{path}: moving[{i}].shape: expected \"box\" or \"cylinder\"")
+        pts = item.get("path_m")
+        if not isinstance(pts, list) or len(pts) < 2:
+            raise WorldError(f"{path}: moving[{i}].path_m: expected a list of at least 2 [x, y] points")
+        mt.data = {**item, "center_m": pts[0]}
+        path_pts = tuple(_Table({"p": p}, f"moving[{i}].path_m", path, {"p"}).vec("p", 2) for p in pts)
+        mode = item.get("mode", "pingpong")
+        if mode not in ("pingpong", "loop"):
+            raise WorldError(f"{path}: moving[{i}].mode: expected \"pingpong\" or \"loop\"")
+        moving.append(Moving(str(item.get("name", f"moving{i}")), _shape(mt, kind), path_pts,
+                             mt.num("speed_mps", positive=True), mt.num("wait_s", 0.0, lo=0, hi=1e6),
+                             mode == "loop"))
+    spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec("pose", 3)
+                  for i, s in enumerate(top.list_of_tables("spawn"))) or ((0.0, 0.0, 0.0),)
+    for i, (x, y, _) in enumerate(spawn):
+        if abs(x) >= sx / 2 or abs(y) >= sy / 2:
+            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx} x {sy} m arena")
+    gate = None
+    if "gate" in data:
+        gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
+        a, b = gt.vec("a_m", 2), gt.vec("b_m", 2)
+        if a == b:
+            raise WorldError(f"{path}: gate: a_m and b_m must differ")
+        gate = ((a[0], a[1]), (b[0], b[1]))
+    raw = path.read_bytes()
+    return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise)
+
+
+def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:
+    """Physics substeps per control cycle and control cycles per lidar scan; both must be whole."""
+    subs = time_cycle / spec.step_s
+    scan = 1.0 / spec.lidar.rate_hz / time_cycle
+    if abs(subs - round(subs)) > 1e-6 or round(subs) < 1:
+        raise ConfigError(f"{source}: time_cycle: {time_cycle} s is not a whole multiple of world "
+                          f"'{spec.name}' step_s {spec.step_s} s; choose a multiple")
+    if abs(scan - round(scan)) > 1e-6 or round(scan) < 1:
+        raise ConfigError(f"{source}: time_cycle: the lidar period {1 / spec.lidar.rate_hz:g} s of world "
+                          f"'{spec.name}' is not a whole multiple of time_cycle {time_cycle} s")
+    return round(subs), round(scan)

@@ -1,0 +1,77 @@
+"""The genome template (the original's fsm_template.json plus its expression template): the
+behaviour set, the guard variables with their bounds, the fitness to use, and the creation limits."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .behaviours import BehaviourSet, load_behaviour_set
+from .controller import VARIABLES
+from .errors import ConfigError, closest
+from .genome import GenomeSpec
+from .resources import template
+
+KEYS = {"format", "version", "behaviour_set", "fitness", "variables", "num_transitions_creation",
+        "max_transitions", "max_transitions_same", "enable_long_bool"}
+
+
+@dataclass(frozen=True)
+class Template:
+    path: Path
+    sha256: str
+    spec: GenomeSpec
+    behaviours: BehaviourSet
+    fitness: str
+    num_transitions_creation: int
+
+
+def load_template(path: str | Path | None = None) -> Template:
+    path = Path(path) if path else template("fsm_template.json")
+    try:
+        raw = path.read_bytes()
+        data = json.loads(raw)
+    except FileNotFoundError:
+        raise ConfigError(f"genome template {path} not found") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a readable JSON genome template: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != "dse-fsm-template" or data.get("version") != 1:
+        raise ConfigError(f"{path}: expected \"format\": \"dse-fsm-template\" and \"version\": 1")
+    for k in data:
+        if k not in KEYS:
+            raise ConfigError(f"{path}: {k}: unknown key{closest(k, KEYS)}")
+
+    def integer(k: str, default: int, lo: int, hi: int) -> int:
+        v = data.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ConfigError(f"{path}: {k}: expected a whole number from {lo} to {hi}, got {v!r}")
+        return v
+
+    bset = load_behaviour_set(str(data.get("behaviour_set", "basic_4")), relative_to=path.parent)
+    variables: dict[str, tuple[float, float]] = {}
+    table: Any = data.get("variables")
+    if not isinstance(table, dict) or not table:
+        raise ConfigError(f"{path}: variables: expected an object of name: [low, high]")
+    for name, bounds in table.items():
+        if name not in VARIABLES:
+            raise ConfigError(f"{path}: variables.{name}: unknown variable{closest(name, VARIABLES)}; "
+                              f"known: {', '.join(VARIABLES)}")
+        if (not isinstance(bounds, list) or len(bounds) != 2
+                or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)
+                or bounds[0] >= bounds[1]):
+            raise ConfigError(f"{path}: variables.{name}: expected [low, high] with low < high")
+        variables[name] = (float(bounds[0]), float(bounds[1]))
+    long_bool = data.get("enable_long_bool", False)
+    if not isinstance(long_bool, bool):
+        raise ConfigError(f"{path}: enable_long_bool: expected true or false")
+    fitness = data.get("fitness", "driver")
+    if not isinstance(fitness, str) or not fitness:
+        raise ConfigError(f"{path}: fitness: expected the name of a fitness function")
+    max_t = integer("max_transitions", 10, 1, 1000)
+    spec = GenomeSpec(bset.names, str(data.get("behaviour_set", "basic_4")), variables, max_t,
+                      integer("max_transitions_same", 10, 1, 1000), long_bool)
+    return Template(path, hashlib.sha256(raw).hexdigest(), spec, bset, fitness,
+                    integer("num_transitions_creation", 4, 0, max_t))
