@@ -69,6 +69,12 @@ def find_behaviour_set(name: str, relative_to: Path | None = None) -> Path:
     return path
 
 
+def _int(path: Path, where: str, value: object, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{path}: {where}: expected a whole number from {lo} to {hi}, got {value!r}")
+    return value
+
+
 def _num(path: Path, where: str, value: object, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or not lo <= value <= hi:
@@ -86,7 +92,7 @@ def load_behaviour_set(name: str, relative_to: Path | None = None) -> BehaviourS
         if k not in allowed_top:
             raise ConfigError(f"{path}: {k}: unknown key{closest(k, allowed_top)}")
     dist = _num(path, "dist_obstacle", data.get("dist_obstacle", 0.25), 0, 3.5)
-    med = _num(path, "num_obstacle_med", data.get("num_obstacle_med", 3), 1, 359)
+    med = _int(path, "num_obstacle_med", data.get("num_obstacle_med", 3), 1, 359)
     table = data.get("behaviours")
     if not isinstance(table, dict) or not table:
         raise ConfigError(f"{path}: behaviours: expected at least one [behaviours.NAME] table")
@@ -102,8 +108,7 @@ def load_behaviour_set(name: str, relative_to: Path | None = None) -> BehaviourS
                                   f"allowed: {', '.join(sorted(keys))}")
         out.append(Behaviour(bname, _num(path, f"{where}.vel_linear", b.get("vel_linear", 0.0), -0.22, 0.22),
                              _num(path, f"{where}.vel_angular", b.get("vel_angular", 0.0), -2.84, 2.84),
-                             int(_num(path, f"{where}.index_obstacle", b.get("index_obstacle", 0), 0, 359)),
+                             _int(path, f"{where}.index_obstacle", b.get("index_obstacle", 0), 0, 359),
                              _num(path, f"{where}.dist_obstacle", b.get("dist_obstacle", dist), 0, 3.5),
-                             int(_num(path, f"{where}.num_obstacle_med", b.get("num_obstacle_med", med),
-                                      1, 359))))
+                             _int(path, f"{where}.num_obstacle_med", b.get("num_obstacle_med", med), 1, 359)))
     return BehaviourSet(path.stem, path, tuple(out))

@@ -155,6 +155,8 @@ def eval_genome(
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
               f"{cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
+    if targets is not None and trace is not None:
+        raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     if targets is not None:
         report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets))
     else:

@@ -53,8 +53,8 @@ class Config:
     file_targets: str = key("", "eval_targets.json listing evaluation targets; empty: none",
                             section="eval")
     # --- fitness
-    fitness: str = key("driver", "fitness function: driver, gate, or the name of a class in the "
-                       "fitness plug-in", section="fitness")
+    fitness: str = key("", "fitness function: driver, gate, or a class of the fitness plug-in; empty: "
+                       "the genome template's (driver in the shipped one)", section="fitness")
     file_fitness: str = key("", "fitness plug-in file; empty: ./fitness.py when the fitness is not "
                             "built in", section="fitness")
     val_penalty: float = key(0.1, "base penalty, passed to plug-ins (unused by driver and gate, "

@@ -99,7 +99,10 @@ def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
             if not 1 <= rank <= len(entries):
                 raise GenomeError(f"{path}: --rank {rank} is out of range; the hall of fame holds "
                                   f"{len(entries)} individuals")
-            return genome_from_dict(entries[rank - 1].get("genome"), tmpl.spec, f"{path}[rank {rank}]")
+            entry = entries[rank - 1]
+            if not isinstance(entry, dict):
+                raise GenomeError(f"{path}: individuals[{rank - 1}]: expected an object with a \"genome\"")
+            return genome_from_dict(entry.get("genome"), tmpl.spec, f"{path}[rank {rank}]")
     return load_genome(path, tmpl.spec)
 
 

@@ -41,7 +41,7 @@ def load_module(path: Path, kind: str) -> ModuleType:
 
 
 def _plugin_line(exc: BaseException, path: Path) -> str:
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if Path(f.filename) == path]
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if Path(f.filename).resolve() == path.resolve()]
     return str(frames[-1].lineno) if frames else "?"
 
 

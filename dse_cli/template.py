@@ -4,6 +4,7 @@ behaviour set, the guard variables with their bounds, the fitness to use, and th
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,7 +51,10 @@ def load_template(path: str | Path | None = None) -> Template:
             raise ConfigError(f"{path}: {k}: expected a whole number from {lo} to {hi}, got {v!r}")
         return v
 
-    bset = load_behaviour_set(str(data.get("behaviour_set", "basic_4")), relative_to=path.parent)
+    try:
+        bset = load_behaviour_set(str(data.get("behaviour_set", "basic_4")), relative_to=path.parent)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: behaviour_set: {exc}") from None
     variables: dict[str, tuple[float, float]] = {}
     table: Any = data.get("variables")
     if not isinstance(table, dict) or not table:
@@ -60,7 +64,8 @@ def load_template(path: str | Path | None = None) -> Template:
             raise ConfigError(f"{path}: variables.{name}: unknown variable{closest(name, VARIABLES)}; "
                               f"known: {', '.join(VARIABLES)}")
         if (not isinstance(bounds, list) or len(bounds) != 2
-                or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)
+                or not all(isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b)
+                           for b in bounds)
                 or bounds[0] >= bounds[1]):
             raise ConfigError(f"{path}: variables.{name}: expected [low, high] with low < high")
         variables[name] = (float(bounds[0]), float(bounds[1]))

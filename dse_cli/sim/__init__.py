@@ -8,35 +8,32 @@ import os
 import sys
 from typing import Iterator
 
-
-@contextlib.contextmanager
-def quiet_stdout() -> Iterator[None]:
-    """Silence what PyBullet's C code prints to file descriptor 1 (build time, argv[0]=)."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # captured stdout (tests): nothing to silence
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, fd)
-        yield
-    finally:
-        _c_flush()
-        os.dup2(saved, fd)
-        os.close(saved)
-        os.close(devnull)
-
-
 try:
-    _LIBC = ctypes.CDLL(None)
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL(None)
 except OSError:  # no C library to flush
     _LIBC = None
 
 
-def _c_flush() -> None:
-    """Flush C's stdio buffers, so what C code printed goes where fd 1 points now."""
-    if _LIBC is not None:
-        _LIBC.fflush(None)
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """Silence what PyBullet's C code prints to file descriptors 1 and 2 (build time, argv[0]=)."""
+    fds = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            fds.append(stream.fileno())
+            stream.flush()
+        except (AttributeError, OSError, ValueError):  # captured (tests): nothing to silence
+            pass
+    saved = [os.dup(fd) for fd in fds]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in fds:
+            os.dup2(devnull, fd)
+        yield
+    finally:
+        if _LIBC is not None:
+            _LIBC.fflush(None)
+        for fd, s in zip(fds, saved):
+            os.dup2(s, fd)
+            os.close(s)
+        os.close(devnull)

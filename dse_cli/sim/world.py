@@ -28,6 +28,9 @@ with quiet_stdout():  # pybullet prints its build time on import
 
 QUERY_MARGIN_M = 0.1  # contact queries look this far; beyond it a robot is "clear by at least this"
 CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
+# a step that ends closer than this and closer than before is not taken: PyBullet's box-box
+# distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
+KEEP_OUT_M = 0.001
 ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
 MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
 
@@ -138,8 +141,9 @@ class World:
     def drive(self, i: int, v: float, w: float) -> tuple[int, bool]:
         """Drive slot i with body speeds (v m/s, w rad/s) for one control cycle.
 
-        Returns (physics steps executed, contact): a step that would push the robot deeper into an
-        obstacle is not executed, and contact is True when the robot touched anything."""
+        Returns (physics steps executed, contact): a step that would bring the robot within
+        KEEP_OUT_M of an obstacle, and closer than it was, is not executed; contact is True when the
+        robot came within CONTACT_TOL_M of anything."""
         s, dt = self.slots[i], self.dt
         x, y, th = s.x, s.y, s.th
         travel = ((abs(v) + abs(w) * robot.BOUND_RADIUS_M) + self.approach) * dt
@@ -153,9 +157,9 @@ class World:
                 d = self.clearance(i, nx, ny, nth, t)
                 if d <= CONTACT_TOL_M:
                     contact = True
-                    if d < 0:
+                    if d < KEEP_OUT_M:
                         before = self.clearance(i, x, y, th, t)
-                        if d < before:  # deeper into the obstacle: the wheels stall
+                        if d < before:  # closer still: the wheels stall
                             s.budget = before
                             continue
                 s.budget = d
@@ -203,6 +207,7 @@ class World:
 
     def close(self) -> None:
         try:
-            self.client.disconnect()
+            with quiet_stdout():
+                self.client.disconnect()
         except Exception:  # already gone (e.g. the GUI window was closed)
             pass

@@ -153,7 +153,11 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) 
         return data
     if not isinstance(base, str):
         raise WorldError(f"{path}: base: expected the name of another world")
-    merged = _read_with_base(find_world(base, worlds_dir), worlds_dir, seen)
+    try:
+        base_path = find_world(base, worlds_dir)
+    except WorldError as exc:
+        raise WorldError(f"{path}: base: {exc}") from None
+    merged = _read_with_base(base_path, worlds_dir, seen)
     merged.pop("description", None)
     merged.update(data)
     return merged
@@ -262,6 +266,8 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
             raise WorldError(f"{path}: moving[{i}].path_m: expected a list of at least 2 [x, y] points")
         mt.data = {**item, "center_m": pts[0]}
         path_pts = tuple(_Table({"p": p}, f"moving[{i}].path_m", path, {"p"}).vec("p", 2) for p in pts)
+        if all(p == path_pts[0] for p in path_pts):
+            raise WorldError(f"{path}: moving[{i}].path_m: the points must not all be the same")
         mode = item.get("mode", "pingpong")
         if mode not in ("pingpong", "loop"):
             raise WorldError(f"{path}: moving[{i}].mode: expected \"pingpong\" or \"loop\"")
