@@ -15,7 +15,7 @@ def data_dir(name: str) -> Path:
     checkout = Path(__file__).resolve().parent.parent
     if (checkout / "pyproject.toml").is_file() and (checkout / name).is_dir():
         return checkout / name
-    return Path(str(importlib.resources.files(f"dse_cli._data.{name}")))
+    return Path(str(importlib.resources.files("dse_cli") / "_data" / name))
 
 
 def template(name: str) -> Path:

@@ -84,6 +84,7 @@ class World:
         # how fast an obstacle may approach a standing robot: moving bodies, and other robots
         self.approach = max([m.speed_mps for m in spec.moving] + ([robot.MAX_POINT_SPEED_MPS]
                                                                  if shared and num_bots > 1 else [0.0]))
+        self.sync_bodies = gui or (shared and num_bots > 1)
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
 
@@ -166,7 +167,7 @@ class World:
             x, y, th = nx, ny, nth
             executed += 1
         s.x, s.y, s.th = x, y, th
-        if self.layout == "shared" or self.gui:
+        if self.sync_bodies:  # other robots query this body, or the GUI shows it
             self._place(s, x, y, th)
         return executed, contact
 

@@ -1,0 +1,92 @@
+#!/usr/bin/env python3
+"""dse benchmarks: ratios and rates measured on this machine in one run.
+
+    python tools/bench.py            # world: real-time factor for num_bots 1, 2, 4, 8, both layouts
+    python tools/bench.py --quick    # fewer repeats
+
+Prints the real-time factor (simulated robot-seconds per wall second) of one world process
+evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
+rayTestBatch lidar for comparison, and the cost of resetting a world between evaluations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from dse_cli import config as cfgmod  # noqa: E402
+from dse_cli.episode import run_on_world  # noqa: E402
+from dse_cli.evaluate import derive_seed, prepare  # noqa: E402
+from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
+from dse_cli.records import EvalRequest  # noqa: E402
+from dse_cli.resources import template  # noqa: E402
+from dse_cli.sim.world import World  # noqa: E402
+
+
+def world_rtf(world_name: str, num_bots: int, layout: str, lidar: str, time_eval: float, rounds: int) -> float:
+    """Median RTF over `rounds` runs of num_bots evaluations (one per slot) on one world."""
+    cfg = cfgmod.load(None, {"world": world_name, "num_bots": num_bots, "layout": layout, "lidar": lidar,
+                             "time_eval": time_eval, "seed": 1}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+    world = World(prep.world, num_bots, layout, cfg.time_cycle, lidar)
+    rates = []
+    try:
+        for r in range(rounds):
+            reqs = [EvalRequest(0, genome, derive_seed(1, r, i), i) for i in range(num_bots)]
+            t0 = time.perf_counter()
+            results = run_on_world(world, prep.setup, reqs)
+            wall = time.perf_counter() - t0
+            assert all(x.status == "DONE" for x in results)
+            rates.append(num_bots * time_eval / wall)
+    finally:
+        world.close()
+    return statistics.median(rates)
+
+
+def reset_cost(rounds: int = 2000) -> float:
+    cfg = cfgmod.load(None, {"seed": 1}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    world = World(prep.world, 1)
+    t0 = time.perf_counter()
+    for _ in range(rounds):
+        world.reset_slot(0, -1.0, 1.0, 0.0)
+        world.drive(0, 0.0, 0.0)  # the first contact query after a reset
+    dt = (time.perf_counter() - t0) / rounds
+    world.close()
+    return dt
+
+
+def bench_world(quick: bool) -> None:
+    rounds = 3 if quick else 5
+    print("# one world process, example genome, 360-ray lidar at 5 Hz, 60 s evaluations")
+    print(f"{'world':<12} {'layout':<9} {'lidar':<9} {'bots':>4} {'RTF (robot-s per wall-s)':>26}")
+    for world_name in ("arena_empty", "arena_gate"):
+        for layout in ("isolated", "shared"):
+            for n in (1, 2, 4, 8):
+                rtf = world_rtf(world_name, n, layout, "analytic", 60.0, rounds)
+                print(f"{world_name:<12} {layout:<9} {'analytic':<9} {n:>4} {rtf:>26.0f}")
+    ref = world_rtf("arena_gate", 1, "isolated", "pybullet", 60.0, rounds)
+    fast = world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds)
+    print(f"{'arena_gate':<12} {'isolated':<9} {'pybullet':<9} {1:>4} {ref:>26.0f}")
+    print(f"analytic lidar speed-up over rayTestBatch (arena_gate, 1 bot): {fast / ref:.1f}x")
+    print(f"world reset between evaluations: {reset_cost() * 1e3:.3f} ms "
+          f"({reset_cost() / (60.0 / fast) * 100:.3f} % of a 60 s evaluation)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", nargs="?", default="world", choices=["world"])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    args = ap.parse_args()
+    if args.what == "world":
+        bench_world(args.quick)
+
+
+if __name__ == "__main__":
+    main()
