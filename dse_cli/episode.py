@@ -19,7 +19,7 @@ from .behaviours import BehaviourSet
 from .config import Config
 from .controller import TIME_STATE, VARIABLES, Controller, sector_minima
 from .fitness import FitnessFunction, LaserScan, Odometry
-from .records import DONE, FAIL, EvalRequest, EvalResult
+from .records import DONE, FAIL, PROG, REST, WAIT, EvalRequest, EvalResult
 from .sim import robot
 from .sim.world import World
 
@@ -150,13 +150,21 @@ def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResul
 
 def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, time_factor: float = 0.0,
                  traces: dict[int, list[list[Any]]] | None = None, history_every_s: float = 0.0,
-                 on_sample: Callable[[float, dict[str, float]], None] | None = None) -> list[EvalResult]:
+                 on_sample: Callable[[float, dict[str, float]], None] | None = None,
+                 on_status: Callable[[int, str], None] | None = None) -> list[EvalResult]:
     """Run requests on the world's slots (isolated: each slot takes the next request as soon as it is
     free; shared: num_bots at a time, all starting together). Results in request order.
 
-    time_factor > 0 paces the run at that many simulated seconds per wall second; 0 runs flat out."""
+    Each slot is an evaluation target whose status moves WAIT -> REST (reset) -> PROG -> DONE or
+    FAIL -> WAIT, reported to `on_status(slot, status)`. An evaluation still running after
+    time_timeout wall seconds is a FAIL. time_factor > 0 paces the run at that many simulated
+    seconds per wall second; 0 runs flat out."""
     from .errors import DseError
 
+    status = on_status or (lambda slot, code: None)
+    for slot in range(world.num_bots):
+        status(slot, WAIT)
+    deadline = setup.cfg.time_timeout
     queue = list(enumerate(requests))
     results: dict[int, EvalResult] = {}
     active: dict[int, tuple[int, Episode]] = {}
@@ -164,9 +172,16 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
     t_wall0 = time.perf_counter()
     sim_t = 0.0
 
+    def finish(slot: int, pos: int, result: EvalResult) -> None:
+        results[pos] = result
+        active.pop(slot, None)
+        status(slot, result.status)
+        status(slot, WAIT)
+
     def start(slot: int) -> None:
         pos, req = queue.pop(0)
         wall0 = time.perf_counter()
+        status(slot, REST)
         try:
             trace = traces.setdefault(pos, []) if traces is not None else None
             active[slot] = (pos, Episode(world, slot, req, setup, slot if shared else 0, trace,
@@ -174,7 +189,9 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
         except DseError:
             raise
         except Exception as exc:
-            results[pos] = failure(req, exc, wall0)
+            finish(slot, pos, failure(req, exc, wall0))
+            return
+        status(slot, PROG)
 
     while queue or active:
         if not shared or not active:
@@ -187,12 +204,14 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
             except DseError:
                 raise
             except Exception as exc:
-                results[pos] = failure(ep.request, exc, ep.wall0)
-                del active[slot]
+                finish(slot, pos, failure(ep.request, exc, ep.wall0))
                 continue
             if done:
-                results[pos] = ep.result()
-                del active[slot]
+                finish(slot, pos, ep.result())
+            elif time.perf_counter() - ep.wall0 > deadline:
+                finish(slot, pos, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
+                                             time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
+                                             message=f"missed the deadline time_timeout = {deadline:g} s"))
         if time_factor > 0:
             sim_t += setup.cfg.time_cycle
             time.sleep(max(0.0, sim_t / time_factor - (time.perf_counter() - t_wall0)))

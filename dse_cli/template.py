@@ -4,8 +4,8 @@ behaviour set, the guard variables with their bounds, the fitness to use, and th
 from __future__ import annotations
 
 import hashlib
-import math
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any

@@ -328,3 +328,36 @@ def test_plugin_exception_is_a_fail_with_traceback(tmp_path):
     assert [x.status for x in r] == ["FAIL", "FAIL"]
     assert math.isnan(r[0].fitness)
     assert "boom at half a second" in r[0].message and "boom.py" in r[0].traceback
+
+
+def test_target_status_codes_and_deadline(tmp_path):
+    (tmp_path / "slow.py").write_text(
+        "import time\nfrom dse_cli.fitness import Driver\n"
+        "class Slow(Driver):\n"
+        "    def fitness_updater(self):\n"
+        "        super().fitness_updater()\n"
+        "        time.sleep(0.002)\n")
+    from dse_cli.episode import run_on_world
+    from dse_cli.genome import genome_to_dict
+    from dse_cli.records import EvalRequest
+
+    prep = prep_for(file_fitness=str(tmp_path / "slow.py"), time_eval=10.0, time_timeout=0.5, num_bots=2)
+    g = genome_to_dict(load_genome(EXAMPLE, prep.template.spec))
+    world = World(prep.world, 2)
+    seen: list[tuple[int, str]] = []
+    try:
+        results = run_on_world(world, prep.setup, [EvalRequest(0, g, 1, 0), EvalRequest(0, g, 2, 1)],
+                               on_status=lambda slot, code: seen.append((slot, code)))
+    finally:
+        world.close()
+    assert [r.status for r in results] == ["FAIL", "FAIL"]
+    assert "time_timeout" in results[0].message and 0 < results[0].time_sim_s < 10.0
+    assert [c for s, c in seen if s == 0] == ["WAIT", "REST", "PROG", "FAIL", "WAIT"]
+    fast = prep_for(time_eval=1.0, num_bots=1)
+    world = World(fast.world, 1)
+    seen.clear()
+    try:
+        run_on_world(world, fast.setup, [EvalRequest(0, g, 1, 0)], on_status=lambda s, c: seen.append((s, c)))
+    finally:
+        world.close()
+    assert [c for _, c in seen] == ["WAIT", "REST", "PROG", "DONE", "WAIT"]
