@@ -354,7 +354,7 @@ def test_user_behaviour_set(tmp_path):
     (BSET + "[behaviours.a]\nvel_linar = 0.1\n", "behaviours.a.vel_linar: unknown key (did you mean 'vel_linear'?)"),
     (BSET + "[behaviours.a]\nvel_linear = 0.3\n", "behaviours.a.vel_linear: expected a number from -0.22 to 0.22"),
     (BSET + '[behaviours.a]\nvel_angular = "left"\n', "behaviours.a.vel_angular: expected a number"),
-    (BSET + "[behaviours.a]\nindex_obstacle = 360\n", 
+    (BSET + "[behaviours.a]\nindex_obstacle = 360\n",
      "behaviours.a.index_obstacle: expected a whole number from 0 to 359"),
     (BSET + "[behaviours.a]\ndist_obstacle = true\n", "behaviours.a.dist_obstacle: expected a number"),
     (BSET + "dist_obstacle = 9.0\n[behaviours.a]\n", "dist_obstacle: expected a number from 0 to 3.5"),
