@@ -44,7 +44,7 @@ def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFu
     if path is None:
         path = Path("fitness.py")
         if not path.is_file():
-            raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, BUILTINS)} "
+            raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
                               f"(built-in: {', '.join(BUILTINS)}) and there is no ./fitness.py plug-in; "
                               "give --fitness-file PATH")
     module = load_module(path, "fitness")

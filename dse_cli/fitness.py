@@ -57,8 +57,18 @@ class _Twist:
         self.linear, self.angular = Vector3(), Vector3()
 
 
-class _WithCovariance:
-    __slots__ = ("pose", "twist")
+class _PoseWithCovariance:
+    __slots__ = ("pose",)
+
+    def __init__(self) -> None:
+        self.pose = _Pose()
+
+
+class _TwistWithCovariance:
+    __slots__ = ("twist",)
+
+    def __init__(self) -> None:
+        self.twist = _Twist()
 
 
 class Odometry:
@@ -67,8 +77,7 @@ class Odometry:
     __slots__ = ("pose", "twist")
 
     def __init__(self) -> None:
-        self.pose, self.twist = _WithCovariance(), _WithCovariance()
-        self.pose.pose, self.twist.twist = _Pose(), _Twist()
+        self.pose, self.twist = _PoseWithCovariance(), _TwistWithCovariance()
 
     def set(self, x: float, y: float, yaw: float, v: float, w: float) -> None:
         pos, q, tw = self.pose.pose.position, self.pose.pose.orientation, self.twist.twist
@@ -187,7 +196,8 @@ class Gate(Driver):
     def reset(self) -> None:
         super().reset()
         self.gate_bonus, self.gate_passes, self._t_last = 0.0, 0, 0.0
-        self._side, self._prev, self._through = 0, None, False
+        self._side, self._through = 0, False
+        self._prev: tuple[float, float, float] | None = None
 
     def odom_handler(self, msg: Odometry) -> None:
         super().odom_handler(msg)

@@ -62,12 +62,12 @@ class AnalyticCaster:
                 tf = np.minimum(np.maximum(t1, t2), np.maximum(t3, t4))
                 t = np.where((tn <= tf) & (tf >= 0), np.maximum(tn, 0.0), np.inf)
                 np.minimum(best, t.min(axis=0), out=best)
-            for cx, cy, r in list(self.circles) + list(circles):
-                px, py = ox - cx, oy - cy
-                b = px * dx + py * dy
-                cc = px * px + py * py - r * r
-                disc = b * b - cc
-                t = -b - np.sqrt(disc)
+            for qx, qy, r in list(self.circles) + list(circles):
+                mx, my = ox - qx, oy - qy
+                proj = mx * dx + my * dy
+                cc = mx * mx + my * my - r * r
+                disc = proj * proj - cc
+                t = -proj - np.sqrt(disc)
                 t = np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf)
                 np.minimum(best, t, out=best)
         best[best > self.range_max] = np.inf

@@ -203,6 +203,14 @@ class _Table:
             raise WorldError(f"{self.path}: {self._name(k)}: expected a list of {n} numbers, got {v!r}")
         return tuple(float(x) for x in v)
 
+    def vec2(self, k: str) -> tuple[float, float]:
+        x, y = self.vec(k, 2)
+        return x, y
+
+    def vec3(self, k: str) -> tuple[float, float, float]:
+        x, y, z = self.vec(k, 3)
+        return x, y, z
+
     def list_of_tables(self, k: str) -> list[Any]:
         v = self.data.get(k, [])
         if not isinstance(v, list):
@@ -265,7 +273,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         if not isinstance(pts, list) or len(pts) < 2:
             raise WorldError(f"{path}: moving[{i}].path_m: expected a list of at least 2 [x, y] points")
         mt.data = {**item, "center_m": pts[0]}
-        path_pts = tuple(_Table({"p": p}, f"moving[{i}].path_m", path, {"p"}).vec("p", 2) for p in pts)
+        path_pts = tuple(_Table({"p": p}, f"moving[{i}].path_m", path, {"p"}).vec2("p") for p in pts)
         if all(p == path_pts[0] for p in path_pts):
             raise WorldError(f"{path}: moving[{i}].path_m: the points must not all be the same")
         mode = item.get("mode", "pingpong")
@@ -274,7 +282,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         moving.append(Moving(str(item.get("name", f"moving{i}")), _shape(mt, kind), path_pts,
                              mt.num("speed_mps", positive=True), mt.num("wait_s", 0.0, lo=0, hi=1e6),
                              mode == "loop"))
-    spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec("pose", 3)
+    spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
                   for i, s in enumerate(top.list_of_tables("spawn"))) or ((0.0, 0.0, 0.0),)
     for i, (x, y, _) in enumerate(spawn):
         if abs(x) >= sx / 2 or abs(y) >= sy / 2:
