@@ -22,11 +22,17 @@ from .errors import ConfigError, closest
 
 
 def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
-        choices: tuple[str, ...] = (), section: str = "general") -> Any:
-    meta = {"help": help, "unit": unit, "lo": lo, "hi": hi, "choices": choices, "section": section}
+        choices: tuple[str, ...] = (), section: str = "general", type: type | None = None) -> Any:
+    """One configuration key. A default of None (with `type`) means "as the genome template says"."""
+    meta = {"help": help, "unit": unit, "lo": lo, "hi": hi, "choices": choices, "section": section,
+            "type": type or builtins_type(default)}
     if isinstance(default, dict):
         return field(default_factory=lambda: dict(default), metadata=meta)
     return field(default=default, metadata=meta)
+
+
+def builtins_type(default: Any) -> type:
+    return type(default)
 
 
 @dataclass(frozen=True)
@@ -65,8 +71,58 @@ class Config:
                                 lo=0.0, hi=1e6, section="fitness")
     time_gate_bonus: float = key(60.0, "time after which the gate bonus has decreased to zero", "s",
                                  lo=0.01, hi=86400.0, section="fitness")
+    # --- evolution (the original's dist_ea and fsm_evolver: same names and defaults)
+    num_generations: int = key(100, "number of generations", lo=0, hi=10**6, section="evolution")
+    num_population: int = key(30, "number of individuals in the population", lo=2, hi=10**5,
+                              section="evolution")
+    num_tournament: int = key(2, "number of selection tournament participants", lo=1, hi=1000,
+                              section="evolution")
+    ratio_offspring: float = key(0.5, "ratio of offspring to population (0.5 = half the population size)",
+                                 lo=0.0, hi=100.0, section="evolution")
+    num_re_eval: int = key(3, "number of re-evaluations of existing individuals per generation", lo=0,
+                           hi=10**5, section="evolution")
+    prob_crossover: float = key(0.25, "probability of crossover for a pair of parents", lo=0.0, hi=1.0,
+                                section="evolution")
+    prob_mutation: float = key(0.25, "probability of mutation for an offspring", lo=0.0, hi=1.0,
+                               section="evolution")
+    ratio_mutation_atomic: float = key(0.5, "ratio of atomic to altering mutations (0.5 = 50/50)", lo=0.0,
+                                       hi=1.0, section="evolution")
+    mode_genome_repair: str = key("random", "how over-limit genomes are repaired: random or levels "
+                                  "(remove transitions of the states furthest from the start first)",
+                                  choices=("random", "levels"), section="evolution")
+    num_transitions_creation: int | None = key(None, "transitions of a new genome; unset: the genome "
+                                               "template's (4)", lo=0, hi=1000, section="evolution", type=int)
+    max_transitions: int | None = key(None, "maximum transitions of a genome; unset: the template's (10)",
+                                      lo=1, hi=1000, section="evolution", type=int)
+    max_transitions_same: int | None = key(None, "maximum transitions between the same two states; unset: "
+                                           "the template's (10)", lo=1, hi=1000, section="evolution", type=int)
+    enable_long_bool: bool | None = key(None, "guards with and/or/not; unset: the template's (false)",
+                                        section="evolution", type=bool)
+    size_hall_of_fame: int = key(10, "individuals kept in hall_of_fame.json", lo=1, hi=10**5,
+                                 section="evolution")
+    max_attempts: int = key(3, "attempts of an evaluation whose world hung or died before it counts as "
+                            "FAIL", lo=1, hi=100, section="evolution")
+    file_evolver: str = key("", "evolver plug-in (a class Evolver with start_genome() and reproduce()); "
+                            "empty: ./evolver.py when present, else the built-in operators",
+                            section="evolution")
+    file_start_genome: str = key("", "the genome config.start_genome returns to an evolver plug-in; "
+                                 "empty: templates/example_genome.json", section="evolution")
     fitness_params: dict = key({}, "parameters for plug-ins' declare_parameter(name, default)",
                                section="fitness_params")
+
+    @property
+    def start_genome(self) -> dict:
+        """The genome dict of file_start_genome (what the original's config.start_genome was)."""
+        import json
+
+        from .resources import template
+
+        path = Path(self.file_start_genome) if self.file_start_genome else template("example_genome.json")
+        try:
+            data: dict = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: {exc}") from None
+        return data
 
     def replace(self, **changes: Any) -> "Config":
         return validate(dataclasses.replace(self, **changes), "config")
@@ -77,7 +133,7 @@ DEFAULTS = Config()
 
 
 def _check_type(name: str, value: Any, source: str) -> Any:
-    want = type(getattr(DEFAULTS, name))
+    want = FIELDS[name].metadata["type"]
     if want is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if not isinstance(value, want) or (want is int and isinstance(value, bool)):
@@ -92,7 +148,7 @@ def validate(cfg: Config, source: str) -> Config:
         value, m = getattr(cfg, name), f.metadata
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{source}: {name}: must be a finite number, got {value}")
-        if m["lo"] is not None and not (m["lo"] <= value <= m["hi"]):
+        if value is not None and m["lo"] is not None and not (m["lo"] <= value <= m["hi"]):
             raise ConfigError(f"{source}: {name}: {value} is out of range; allowed {m['lo']:g} "
                               f"to {m['hi']:g}{' ' + m['unit'] if m['unit'] else ''}")
         if m["choices"] and value not in m["choices"]:
@@ -167,7 +223,11 @@ def to_toml(cfg: Config, comments: bool = True) -> str:
         if comments:
             unit = f" [{f.metadata['unit']}]" if f.metadata["unit"] else ""
             lines.append(f"# {f.metadata['help']}{unit}")
-        lines.append(f"{name} = {_toml_value(getattr(cfg, name))}")
+        value = getattr(cfg, name)
+        if value is None:
+            lines.append(f"# {name} = (unset)")
+        else:
+            lines.append(f"{name} = {_toml_value(value)}")
     lines += ["", "# parameters for fitness plug-ins: self.declare_parameter(name, default) returns these",
               "[fitness_params]"] if comments else ["", "[fitness_params]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in sorted(cfg.fitness_params.items())]

@@ -32,3 +32,33 @@ class EvalResult:
     message: str = ""
     traceback: str = ""
     history: tuple[tuple[float, dict[str, float]], ...] = ()  # (t, components) samples, when asked
+    attempts: int = 1  # how many times it was started (a hung or dead world makes it start again)
+
+
+@dataclass(frozen=True)
+class StatsRow:
+    """One generation of stats.csv. The CSV header is these field names, in this order; the timing
+    columns (TIMING) come last and are the only ones that differ between runs of the same seed."""
+
+    generation: int
+    evaluations: int  # evaluations run this generation (offspring + re-evaluations)
+    re_evaluations: int
+    failures: int  # evaluations that ended FAIL (NaN fitness)
+    retries: int  # evaluations re-run after their world hung or died
+    restarts: int  # world processes restarted
+    timeouts: int  # evaluations that missed time_timeout
+    fitness_min: float  # over the population after survivor selection (failed individuals left out)
+    fitness_max: float
+    fitness_mean: float
+    fitness_std: float
+    fitness_median: float
+    best_uid: int
+    best_age: int
+    best_num_evals: int
+    wall_s: float
+    evals_per_s: float
+
+
+TIMING = ("wall_s", "evals_per_s")
+# what a faulted run may count differently from an unfaulted one with the same seed
+FAULT_COUNTERS = ("retries", "restarts", "timeouts")

@@ -50,7 +50,7 @@ def test_config_is_frozen():
 def test_every_key_declares_help_and_section():
     for f in dataclasses.fields(Config):
         assert f.metadata["help"], f.name
-        assert f.metadata["section"] in ("general", "eval", "fitness", "fitness_params"), f.name
+        assert f.metadata["section"] in ("general", "eval", "fitness", "evolution", "fitness_params"), f.name
 
 
 # --- precedence ----------------------------------------------------------------------------------
@@ -311,7 +311,7 @@ def test_shipped_config_toml_lists_every_key(templates_dir):
     text = (templates_dir / "config.toml").read_text()
     for name in cfgmod.FIELDS:
         if name != "fitness_params":
-            assert f"\n{name} = " in text, name
+            assert f"\n{name} = " in text or f"\n# {name} = (unset)" in text, name
     assert "[fitness_params]" in text
 
 

@@ -9,7 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dse_cli.genome import And, Compare, Genome, GenomeSpec, Not, Or, State, Transition, genome_from_dict
+from dse_cli.genome import (
+    And,
+    Compare,
+    Genome,
+    GenomeSpec,
+    Not,
+    Or,
+    State,
+    Transition,
+    genome_from_dict,
+    reachable_states,
+)
 from dse_cli.genome import genome_to_dict as to_dict
 from dse_cli.genome.operators import (
     MUTATIONS_ALTERING,
@@ -150,7 +161,8 @@ def test_repair_random_keeps_exactly_max() -> None:
 
 def test_repair_drops_dangling_and_extra_states() -> None:
     g = chain_genome()
-    g = Genome(g.behaviour_set, g.start, g.states, g.transitions + (Transition("s0", "nowhere", g.transitions[0].guard),))
+    dangling = Transition("s0", "nowhere", g.transitions[0].guard)
+    g = Genome(g.behaviour_set, g.start, g.states, g.transitions + (dangling,))
     spec = dataclasses.replace(SPEC, max_states=3)
     out = repair(g, spec, random.Random(0), "levels")
     assert [s.name for s in out.states] == ["s0", "s1", "s2"]
@@ -190,8 +202,6 @@ def test_altering_changes_structure() -> None:
 
 
 def test_add_state_is_reachable() -> None:
-    from dse_cli.genome import reachable_states
-
     rng = random.Random(5)
     g = create(SPEC, rng)
     for _ in range(300):
