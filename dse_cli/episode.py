@@ -148,70 +148,97 @@ def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResul
                       f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
-def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, time_factor: float = 0.0,
-                 traces: dict[int, list[list[Any]]] | None = None, history_every_s: float = 0.0,
+class Runner:
+    """The evaluation targets of one world: start a request on a free slot, step all busy slots one
+    control cycle at a time, collect what finished.
+
+    Each slot's status moves WAIT -> REST (reset) -> PROG -> DONE or FAIL -> WAIT, reported to
+    `on_status(slot, status)`. An evaluation still running after time_timeout wall seconds is a FAIL.
+    An exception in a genome or a fitness plug-in is a FAIL with its traceback; a user error
+    (DseError) propagates."""
+
+    def __init__(self, world: World, setup: Setup, *, history_every_s: float = 0.0,
                  on_sample: Callable[[float, dict[str, float]], None] | None = None,
-                 on_status: Callable[[int, str], None] | None = None) -> list[EvalResult]:
-    """Run requests on the world's slots (isolated: each slot takes the next request as soon as it is
-    free; shared: num_bots at a time, all starting together). Results in request order.
+                 on_status: Callable[[int, str], None] | None = None):
+        self.world, self.setup = world, setup
+        self.history_every_s, self.on_sample = history_every_s, on_sample
+        self.status = on_status or (lambda slot, code: None)
+        self.active: dict[int, Episode] = {}
+        self.finished: list[tuple[int, EvalResult]] = []
+        for slot in range(world.num_bots):
+            self.status(slot, WAIT)
 
-    Each slot is an evaluation target whose status moves WAIT -> REST (reset) -> PROG -> DONE or
-    FAIL -> WAIT, reported to `on_status(slot, status)`. An evaluation still running after
-    time_timeout wall seconds is a FAIL. time_factor > 0 paces the run at that many simulated
-    seconds per wall second; 0 runs flat out."""
-    from .errors import DseError
+    def free_slots(self) -> list[int]:
+        return [i for i in range(self.world.num_bots) if i not in self.active]
 
-    status = on_status or (lambda slot, code: None)
-    for slot in range(world.num_bots):
-        status(slot, WAIT)
-    deadline = setup.cfg.time_timeout
-    queue = list(enumerate(requests))
-    results: dict[int, EvalResult] = {}
-    active: dict[int, tuple[int, Episode]] = {}
-    shared = world.layout == "shared"
-    t_wall0 = time.perf_counter()
-    sim_t = 0.0
+    def _finish(self, slot: int, result: EvalResult) -> None:
+        self.active.pop(slot, None)
+        self.world.remove(slot)
+        self.finished.append((slot, result))
+        self.status(slot, result.status)
+        self.status(slot, WAIT)
 
-    def finish(slot: int, pos: int, result: EvalResult) -> None:
-        results[pos] = result
-        active.pop(slot, None)
-        status(slot, result.status)
-        status(slot, WAIT)
+    def start(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None) -> None:
+        from .errors import DseError
 
-    def start(slot: int) -> None:
-        pos, req = queue.pop(0)
         wall0 = time.perf_counter()
-        status(slot, REST)
+        self.status(slot, REST)
+        shared = self.world.layout == "shared"
         try:
-            trace = traces.setdefault(pos, []) if traces is not None else None
-            active[slot] = (pos, Episode(world, slot, req, setup, slot if shared else 0, trace,
-                                         history_every_s, on_sample))
+            self.active[slot] = Episode(self.world, slot, req, self.setup, slot if shared else 0, trace,
+                                        self.history_every_s, self.on_sample)
         except DseError:
             raise
         except Exception as exc:
-            finish(slot, pos, failure(req, exc, wall0))
+            self._finish(slot, failure(req, exc, wall0))
             return
-        status(slot, PROG)
+        self.status(slot, PROG)
 
-    while queue or active:
-        if not shared or not active:
-            for slot in range(world.num_bots):
-                while slot not in active and queue:
-                    start(slot)
-        for slot, (pos, ep) in list(active.items()):
+    def step(self) -> list[tuple[int, EvalResult]]:
+        """One control cycle of every busy slot; returns (slot, result) of those that ended."""
+        from .errors import DseError
+
+        deadline = self.setup.cfg.time_timeout
+        for slot, ep in list(self.active.items()):
             try:
                 done = ep.cycle()
             except DseError:
                 raise
             except Exception as exc:
-                finish(slot, pos, failure(ep.request, exc, ep.wall0))
+                self._finish(slot, failure(ep.request, exc, ep.wall0))
                 continue
             if done:
-                finish(slot, pos, ep.result())
+                self._finish(slot, ep.result())
             elif time.perf_counter() - ep.wall0 > deadline:
-                finish(slot, pos, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
-                                             time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
-                                             message=f"missed the deadline time_timeout = {deadline:g} s"))
+                self._finish(slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
+                                              time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
+                                              message=f"missed the deadline time_timeout = {deadline:g} s"))
+        out, self.finished = self.finished, []
+        return out
+
+
+def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, time_factor: float = 0.0,
+                 traces: dict[int, list[list[Any]]] | None = None, history_every_s: float = 0.0,
+                 on_sample: Callable[[float, dict[str, float]], None] | None = None,
+                 on_status: Callable[[int, str], None] | None = None) -> list[EvalResult]:
+    """Run requests on one world in this process (isolated: each slot takes the next request as soon
+    as it is free; shared: num_bots at a time, all starting together). Results in request order.
+    time_factor > 0 paces the run at that many simulated seconds per wall second; 0 runs flat out."""
+    runner = Runner(world, setup, history_every_s=history_every_s, on_sample=on_sample, on_status=on_status)
+    queue = list(enumerate(requests))
+    results: dict[int, EvalResult] = {}
+    position: dict[int, int] = {}
+    t_wall0, sim_t = time.perf_counter(), 0.0
+    while queue or runner.active:
+        if world.layout != "shared" or not runner.active:
+            for slot in runner.free_slots():
+                if not queue:
+                    break
+                pos, req = queue.pop(0)
+                position[slot] = pos
+                runner.start(slot, req, traces.setdefault(pos, []) if traces is not None else None)
+        for slot, result in runner.step():
+            results[position[slot]] = result
         if time_factor > 0:
             sim_t += setup.cfg.time_cycle
             time.sleep(max(0.0, sim_t / time_factor - (time.perf_counter() - t_wall0)))

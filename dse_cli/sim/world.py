@@ -50,6 +50,7 @@ class Slot:
     th: float = 0.0
     steps: int = 0  # physics steps since the slot's episode started
     budget: float = 0.0  # lower bound of the distance to the nearest obstacle (m)
+    present: bool = False  # in the arena (between reset_slot and remove)
     queries: list[int] = field(default_factory=list)
 
 
@@ -78,9 +79,7 @@ class World:
             for m in movers:
                 c.setCollisionFilterGroupMask(m, -1, 1 if shared else 1 << (1 + i), -1)
             self.slots.append(Slot(robot.create_body(c, group, -1), movers))
-        for i, s in enumerate(self.slots):
-            others = [o.body for j, o in enumerate(self.slots) if j != i] if shared else []
-            s.queries = [self.walls] + s.movers + others
+        self._update_queries()
         # how fast an obstacle may approach a standing robot: moving bodies, and other robots
         self.approach = max([m.speed_mps for m in spec.moving] + ([robot.MAX_POINT_SPEED_MPS]
                                                                  if shared and num_bots > 1 else [0.0]))
@@ -104,11 +103,30 @@ class World:
                                            rgbaColors=[list(rgba)] * len(shapes), **kw)
         return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
 
+    def _update_queries(self) -> None:
+        """What each robot's contact queries pair it with: the arena, its moving bodies, and in a
+        shared world the other robots that are in the arena."""
+        for i, s in enumerate(self.slots):
+            others = [o.body for j, o in enumerate(self.slots) if j != i and o.present] \
+                if self.layout == "shared" else []
+            s.queries = [self.walls] + s.movers + others
+
     # --- episode control ---------------------------------------------------------------------
     def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
         s = self.slots[i]
         s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
         self._place(s, x, y, th)
+        if not s.present:
+            s.present = True
+            self._update_queries()
+
+    def remove(self, i: int) -> None:
+        """Take slot i's robot out of the arena (its episode ended): nobody sees or hits it."""
+        s = self.slots[i]
+        if s.present:
+            s.present = False
+            self.client.resetBasePositionAndOrientation(s.body, (0.0, 0.0, -100.0), (0.0, 0.0, 0.0, 1.0))
+            self._update_queries()
 
     def time_of(self, i: int) -> float:
         return self.slots[i].steps * self.dt
@@ -200,7 +218,7 @@ class World:
                 else:
                     circles.append((mx, my, sh.r))
         if self.layout == "shared":
-            boxes += [robot.footprint_box(o.x, o.y, o.th) for j, o in enumerate(self.slots) if j != i]
+            boxes += [robot.footprint_box(o.x, o.y, o.th) for j, o in enumerate(self.slots) if j != i and o.present]
         return self.caster.cast(ox, oy, th, boxes, circles)
 
     def scan(self, i: int, sigma: float, rng: np.random.Generator | None) -> np.ndarray:

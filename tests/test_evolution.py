@@ -1,0 +1,260 @@
+"""The EA loop against a fake evaluator: determinism, resume, re-evaluation, failures, plug-ins."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import random
+from pathlib import Path
+
+import pytest
+
+from dse_cli import config as cfgmod
+from dse_cli.errors import PluginError
+from dse_cli.evaluate import derive_seed
+from dse_cli.evolution import Evolution, Individual, creation_count, effective_spec, load_evolver, rank_key
+from dse_cli.genome import genome_from_dict, genome_to_dict, operators
+from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
+from dse_cli.template import load_template
+
+
+class FakeEvaluator:
+    """Fitness = number of transitions + a small seed-derived noise; FAIL for the uids in `fail`."""
+
+    def __init__(self, fail: set[int] | None = None) -> None:
+        self.fail = fail or set()
+        self.calls: list[list[EvalRequest]] = []
+        self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
+
+    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+        self.calls.append(list(requests))
+        self.counters["retries"] += 1
+        out = []
+        for r in requests:
+            if r.uid in self.fail:
+                out.append(EvalResult(r.uid, r.index, FAIL, message="injected"))
+            else:
+                out.append(EvalResult(r.uid, r.index, DONE, len(r.genome["transitions"]) + (r.seed % 1000) / 1e4))
+        return out
+
+
+def make_cfg(tmp_path: Path, **over):
+    base = {"seed": 7, "num_population": 10, "num_generations": 5, "num_re_eval": 2, "ratio_offspring": 0.5,
+            "size_hall_of_fame": 5}
+    return cfgmod.load(None, {**base, **over}, cwd=tmp_path)
+
+
+@pytest.fixture(scope="module")
+def tmpl():
+    return load_template()
+
+
+def run(cfg, tmpl, gens: int, evolver=None, evaluator=None) -> Evolution:
+    evo = Evolution(cfg, tmpl, evolver)
+    evaluator = evaluator or FakeEvaluator()
+    for _ in range(gens):
+        evo.step(evaluator)
+    return evo
+
+
+def comparable(rows) -> list[tuple]:
+    return [tuple("nan" if isinstance(v, float) and math.isnan(v) else v
+                  for k, v in dataclasses.asdict(r).items() if k not in TIMING) for r in rows]
+
+
+def test_effective_spec_and_creation_count(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path, max_transitions=5, num_transitions_creation=2)
+    spec = effective_spec(cfg, tmpl)
+    assert spec.max_transitions == 5
+    assert spec.max_transitions_same == tmpl.spec.max_transitions_same
+    assert spec.enable_long_bool == tmpl.spec.enable_long_bool
+    assert creation_count(cfg, tmpl) == 2
+    assert creation_count(make_cfg(tmp_path), tmpl) == tmpl.num_transitions_creation
+
+
+def test_same_seed_same_run_other_seed_other_run(tmp_path, tmpl):
+    a, b = run(make_cfg(tmp_path), tmpl, 5), run(make_cfg(tmp_path), tmpl, 5)
+    assert comparable(a.rows) == comparable(b.rows)
+    assert a.hall_of_fame_json() == b.hall_of_fame_json()
+    c = run(make_cfg(tmp_path, seed=8), tmpl, 5)
+    assert c.hall_of_fame_json() != a.hall_of_fame_json()
+
+
+def test_resume_through_json_continues_exactly(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path)
+    whole = run(cfg, tmpl, 5)
+    first = run(cfg, tmpl, 2)
+    state = json.loads(json.dumps(first.checkpoint()))
+    resumed = Evolution(cfg, tmpl, state=state)
+    assert resumed.generation == 2 and resumed.rng.getstate() == first.rng.getstate()
+    ev = FakeEvaluator()
+    for _ in range(3):
+        resumed.step(ev)
+    assert comparable(resumed.rows) == comparable(whole.rows)
+    assert resumed.hall_of_fame_json() == whole.hall_of_fame_json()
+    assert json.loads(json.dumps(resumed.checkpoint()))["next_uid"] == whole.next_uid
+
+
+def test_population_size_and_requests_per_generation(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path, ratio_offspring=0.3, num_re_eval=4, num_generations=3)
+    ev = FakeEvaluator()
+    evo = Evolution(cfg, tmpl)
+    while not evo.done:
+        row = evo.step(ev)
+        assert len(evo.population) == 10
+        assert row.evaluations == len(ev.calls[-1])
+    assert evo.generation == 4 and len(evo.rows) == 4
+    assert [len(c) for c in ev.calls] == [10, 7, 7, 7]
+    assert [r.re_evaluations for r in evo.rows] == [0, 4, 4, 4]
+    assert [r.retries for r in evo.rows] == [1, 1, 1, 1]  # per-generation differences of the counters
+    uids = [q.uid for c in ev.calls for q in c if q.index == 0]
+    assert uids == list(range(19))  # assigned in creation order
+    for c in ev.calls:
+        for q in c:
+            assert q.seed == derive_seed(7, q.uid, q.index)
+            genome_from_dict(q.genome, evo.spec, "request")  # every genome is valid for the spec
+
+
+def test_re_evaluation_rule(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path, num_population=6, num_re_eval=3, ratio_offspring=0.5)
+    evo = Evolution(cfg, tmpl)
+    rng = random.Random(0)
+    samples = {0: [5.0, 5.0], 1: [3.0], 2: [7.0], 3: [3.0], 4: [], 5: [1.0, 1.0, 1.0]}
+    evo.population = [Individual(uid, genome_to_dict(operators.create(evo.spec, rng, 3)), 0, s,
+                                 failures=1 if uid == 4 else 0) for uid, s in samples.items()]
+    evo.generation, evo.next_uid = 1, 6
+    ev = FakeEvaluator()
+    evo.step(ev)
+    reqs = ev.calls[0]
+    assert [q.index for q in reqs[:3]] == [0, 0, 0] and [q.uid for q in reqs[:3]] == [6, 7, 8]
+    # fewest evaluations (1: uids 1, 2, 3, 4), then best mean (7 > 3 = 3 > NaN), then the older uid
+    assert [(q.uid, q.index) for q in reqs[3:]] == [(2, 1), (1, 1), (3, 1)]
+
+
+def test_rank_key_nan_worst_then_fitness_then_age():
+    inds = [Individual(3, {}, 0, [1.0]), Individual(0, {}, 0), Individual(2, {}, 0, [2.0]),
+            Individual(1, {}, 0, [1.0])]
+    assert [i.uid for i in sorted(inds, key=rank_key)] == [2, 1, 3, 0]
+
+
+def test_failed_evaluations_rank_worst_and_stay_out_of_hall_of_fame(tmp_path, tmpl):
+    ev = FakeEvaluator(fail={0, 1, 2})
+    evo = Evolution(make_cfg(tmp_path, size_hall_of_fame=20), tmpl)
+    row = evo.step(ev)
+    assert row.failures == 3
+    assert sorted(i.uid for i in evo.population[-3:]) == [0, 1, 2]
+    assert all(math.isnan(i.fitness) and i.failures == 1 for i in evo.population[-3:])
+    assert not math.isnan(row.fitness_min) and row.fitness_min == min(i.fitness for i in evo.population[:7])
+    for _ in range(3):
+        evo.step(ev)
+    hof = evo.hall_of_fame_json()["individuals"]
+    assert hof and all(not math.isnan(e["fitness"]) for e in hof)
+    assert not {0, 1, 2} & {e["uid"] for e in hof}
+
+
+def test_all_failed_generation(tmp_path, tmpl):
+    evo = Evolution(make_cfg(tmp_path), tmpl)
+    row = evo.step(FakeEvaluator(fail=set(range(10))))
+    assert row.failures == 10 and math.isnan(row.fitness_max) and math.isnan(row.fitness_std)
+    assert evo.hall_of_fame_json()["individuals"] == []
+    evo.step(FakeEvaluator())  # offspring evaluate fine: the run goes on
+    assert evo.hall_of_fame
+
+
+def test_hall_of_fame_sorted_and_sized(tmp_path, tmpl):
+    evo = run(make_cfg(tmp_path, size_hall_of_fame=5), tmpl, 6)
+    data = evo.hall_of_fame_json()
+    assert data["format"] == "dse-hall-of-fame" and data["version"] == 1
+    hof = data["individuals"]
+    assert len(hof) == 5
+    assert [e["fitness"] for e in hof] == sorted((e["fitness"] for e in hof), reverse=True)
+    assert hof[0]["fitness"] >= evo.population[0].fitness
+    e = hof[0]
+    assert set(e) == {"uid", "birth", "age", "fitness", "std", "num_evals", "samples", "failures", "genome"}
+    assert e["num_evals"] == len(e["samples"]) + e["failures"]
+    assert math.isclose(e["fitness"], sum(e["samples"]) / len(e["samples"]))
+    genome_from_dict(e["genome"], evo.spec, "hall of fame")
+
+
+def test_fitness_improves_on_the_fake_problem(tmp_path, tmpl):
+    evo = run(make_cfg(tmp_path, num_generations=20, prob_mutation=0.8, num_population=12), tmpl, 21)
+    assert evo.rows[-1].fitness_max > evo.rows[0].fitness_max + 1
+    assert evo.done
+
+
+def write_plugin(tmp_path: Path, reproduce: str) -> Path:
+    path = tmp_path / "my_evolver.py"
+    path.write_text(
+        "import copy\nfrom dse_cli.config import config\n\nclass Evolver:\n"
+        "    calls = []\n\n"
+        "    def start_genome(self):\n"
+        "        g = copy.deepcopy(config.start_genome)\n"
+        "        g['meta'] = {'from': 'plugin'}\n"
+        "        return g\n\n" + reproduce)
+    return path
+
+
+@pytest.mark.parametrize("reproduce", [
+    "    def reproduce(self, genomes):\n        Evolver.calls.append(len(genomes))\n        return genomes[0]\n",
+    "    def reproduce(self, *individuals):\n        Evolver.calls.append(len(individuals))\n"
+    "        g = copy.deepcopy(individuals[1])\n"
+    "        g['transitions'] = g['transitions'] * 3\n"  # over max_transitions: repaired
+    "        return g\n",
+])
+def test_evolver_plugin(tmp_path, tmpl, reproduce):
+    cfg = make_cfg(tmp_path, file_evolver=str(write_plugin(tmp_path, reproduce)))
+    evolver = load_evolver(cfg)
+    assert evolver is not None
+    ev = FakeEvaluator()
+    evo = run(cfg, tmpl, 3, evolver, ev)
+    assert all(q.genome["meta"] == {"from": "plugin"} for q in ev.calls[0])
+    assert type(evolver).calls == [2] * 10  # one child per call, from two parents
+    for c in ev.calls:
+        for q in c:
+            assert len(q.genome["transitions"]) <= evo.spec.max_transitions
+
+
+@pytest.mark.parametrize("body, words", [
+    ("    def reproduce(self, genomes):\n        raise ValueError('boom')\n", ["reproduce", "ValueError", "boom"]),
+    ("    def reproduce(self, genomes):\n        return 42\n", ["reproduce", "not a genome"]),
+    ("    def reproduce(self, genomes):\n        return {'format': 'dse-fsm'}\n", ["reproduce", "invalid genome"]),
+])
+def test_broken_reproduce_names_file_and_method(tmp_path, tmpl, body, words):
+    path = write_plugin(tmp_path, body)
+    cfg = make_cfg(tmp_path, file_evolver=str(path))
+    evo = Evolution(cfg, tmpl, load_evolver(cfg))
+    evo.step(FakeEvaluator())
+    with pytest.raises(PluginError) as err:
+        evo.step(FakeEvaluator())
+    assert str(path.name) in str(err.value)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_plugin_without_reproduce_or_failing_init(tmp_path):
+    path = tmp_path / "evolver.py"
+    path.write_text("class Evolver:\n    def start_genome(self):\n        return {}\n")
+    with pytest.raises(PluginError, match=r"evolver\.py.*reproduce"):
+        load_evolver(make_cfg(tmp_path, file_evolver=str(path)))
+    bad = tmp_path / "bad_init.py"
+    bad.write_text("class Evolver:\n    def __init__(self):\n        raise RuntimeError('no')\n")
+    with pytest.raises(PluginError, match=r"bad_init\.py.*RuntimeError"):
+        load_evolver(make_cfg(tmp_path, file_evolver=str(bad)))
+
+
+def test_load_evolver_default_location(in_tmp):
+    assert load_evolver(make_cfg(in_tmp)) is None
+    (in_tmp / "evolver.py").write_text("class Evolver:\n    def start_genome(self):\n        return {}\n\n"
+                                       "    def reproduce(self, genomes):\n        return genomes[0]\n")
+    assert type(load_evolver(make_cfg(in_tmp))).__name__ == "Evolver"
+
+
+def test_shipped_template_evolver_runs(tmp_path, tmpl, templates_dir):
+    cfg = make_cfg(tmp_path, file_evolver=str(templates_dir / "evolver.py"), num_population=4)
+    ev = FakeEvaluator()
+    evo = run(cfg, tmpl, 3, load_evolver(cfg), ev)
+    start = json.loads((templates_dir / "example_genome.json").read_text())
+    assert all(q.genome == start for q in ev.calls[0])
+    assert all(i.genome == start for i in evo.population)
+    assert len(evo.rows) == 3
