@@ -265,11 +265,11 @@ class Evolution:
                 ind.failures += 1
                 failures += 1
         newborn = {i.uid for i in offspring}
+        self._update_hall_of_fame(self.population + offspring)  # before selection: re-evaluated losers too
         self.population = sorted(self.population + offspring, key=rank_key)[:cfg.num_population]
         for ind in self.population:
             if ind.uid not in newborn:
                 ind.age += 1
-        self._update_hall_of_fame(self.population + offspring)
         row = self._row(len(requests), len(re_eval), failures,
                         {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS}, time.perf_counter() - t0)
         self.rows.append(row)

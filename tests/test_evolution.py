@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import random
+import statistics
 from pathlib import Path
 
 import pytest
@@ -258,3 +259,25 @@ def test_shipped_template_evolver_runs(tmp_path, tmpl, templates_dir):
     assert all(q.genome == start for q in ev.calls[0])
     assert all(i.genome == start for i in evo.population)
     assert len(evo.rows) == 3
+
+
+def test_hall_of_fame_entry_follows_a_re_evaluated_individual_that_then_dies():
+    """A re-evaluation that lowers an individual's mean updates its hall-of-fame entry even when
+    survivor selection then removes it from the population."""
+    from dse_cli.records import DONE, EvalResult
+
+    class Falling:
+        counters = {"retries": 0, "restarts": 0, "timeouts": 0}
+
+        def evaluate(self, requests):  # first evaluations score uid, re-evaluations score -100
+            return [EvalResult(r.uid, r.index, DONE, float(r.uid) if r.index == 0 else -100.0) for r in requests]
+
+    cfg = cfgmod.load(None, {"seed": 5, "num_population": 4, "num_re_eval": 1, "num_generations": 2,
+                             "size_hall_of_fame": 3}, cwd=Path("/nonexistent"))
+    evo = Evolution(cfg, load_template())
+    evo.step(Falling())
+    evo.step(Falling())
+    for entry in evo.hall_of_fame_json()["individuals"]:
+        assert entry["fitness"] == statistics.fmean(entry["samples"])
+        assert -100.0 not in entry["samples"] or entry["num_evals"] == 2
+    assert all(e["uid"] != 3 or e["num_evals"] == 2 for e in evo.hall_of_fame_json()["individuals"])

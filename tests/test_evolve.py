@@ -1,0 +1,258 @@
+"""`dse evolve` end to end on real world processes: determinism, fault injection, resume, shutdown."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dse_cli import config as cfgmod
+from dse_cli import run
+from dse_cli.cli import app
+from dse_cli.records import FAULT_COUNTERS, TIMING
+
+pytestmark = pytest.mark.sim
+DSE = str(Path(sys.executable).parent / "dse")
+SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0, "seed": 42}
+
+
+def evolve_in_process(run_dir: Path, **flags) -> Path:
+    cfg = cfgmod.load(None, {**SMALL, **flags}, cwd=Path("/nonexistent"))
+    run.execute(run.plan(cfg, run_dir))
+    return run_dir
+
+
+def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], dict]:
+    """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame."""
+    rows = [{k: v for k, v in r.items() if k not in ignore} for r in csv.DictReader((run_dir / "stats.csv").open())]
+    return rows, json.loads((run_dir / "hall_of_fame.json").read_text())
+
+
+def events(run_dir: Path) -> list[dict]:
+    path = run_dir / "events.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie has exited; it only waits for its parent to read its status
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def world_pids(run_dir: Path) -> list[int]:
+    return [e["pid"] for e in events(run_dir) if e["event"] == "world_start"]
+
+
+def wait_for(pred, timeout=60.0, step=0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def start_cli(run_dir: Path, *extra: str, **flags) -> subprocess.Popen:
+    args = [DSE, "evolve", "--quiet", "--run-dir", str(run_dir)]
+    for k, v in {**SMALL, **flags}.items():
+        args += [f"--{k.replace('_', '-')}", str(v)]
+    return subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def generations_done(run_dir: Path) -> int:
+    path = run_dir / "checkpoint.json"
+    try:
+        return json.loads(path.read_text())["generation"]
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    return evolve_in_process(tmp_path_factory.mktemp("ref") / "run")
+
+
+@pytest.fixture(scope="module")
+def long_reference(tmp_path_factory) -> Path:
+    return evolve_in_process(tmp_path_factory.mktemp("longref") / "run", num_generations=8, time_eval=10.0)
+
+
+def test_run_directory_contents(reference):
+    for name in run.FILES:
+        assert (reference / name).is_file(), name
+    rows = list(csv.DictReader((reference / "stats.csv").open()))
+    assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3]
+    assert int(rows[0]["evaluations"]) == 6 and int(rows[1]["evaluations"]) == 3 + 3
+    assert list(rows[0])[-2:] == list(TIMING)
+    v = json.loads((reference / "versions.json").read_text())
+    assert v["dse"] and v["pybullet"] and v["deap"] and v["numpy"] and len(v["files"]["world"]["sha256"]) == 64
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(reference / "config.toml"), "stored")
+    assert cfg.seed == 42 and cfg.num_population == 6
+    hof = json.loads((reference / "hall_of_fame.json").read_text())
+    assert hof["individuals"] and all(e["samples"] for e in hof["individuals"])
+
+
+@pytest.mark.parametrize("worlds,bots", [(2, 1), (2, 3), (4, 2)])
+def test_same_seed_same_files_whatever_num_worlds_and_num_bots(reference, tmp_path, worlds, bots):
+    other = evolve_in_process(tmp_path / "run", num_worlds=worlds, num_bots=bots)
+    assert results_of(other) == results_of(reference)
+
+
+def test_hall_of_fame_loads_in_test_eval(reference):
+    res = CliRunner().invoke(app, ["test-eval", str(reference / "hall_of_fame.json"), "--rank", "1",
+                                   "--world", "arena_gate", "--time-eval", "3", "--seed", "1"])
+    assert res.exit_code == 0, res.output
+    assert "fitness mean ± std" in res.output
+
+
+def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
+    os.kill(world_pids(d)[0], signal.SIGKILL)
+    assert proc.wait(180) == 0, proc.stderr.read()
+    kinds = [e["event"] for e in events(d)]
+    assert "crash" in kinds and "restart" in kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(long_reference, TIMING + FAULT_COUNTERS)
+
+
+def test_stopped_world_is_killed_at_the_deadline(long_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2, time_timeout=1.0)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
+    os.kill(world_pids(d)[1], signal.SIGSTOP)
+    assert proc.wait(180) == 0, proc.stderr.read()
+    kinds = [e["event"] for e in events(d)]
+    assert "timeout" in kinds and "restart" in kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(long_reference, TIMING + FAULT_COUNTERS)
+    rows = list(csv.DictReader((d / "stats.csv").open()))
+    assert sum(int(r["timeouts"]) for r in rows) >= 1 and sum(int(r["restarts"]) for r in rows) >= 1
+
+
+def test_failing_fitness_plugin_fails_those_evaluations_and_the_run_goes_on(tmp_path):
+    plugin = tmp_path / "picky.py"
+    plugin.write_text("from dse_cli.fitness import Driver\n"
+                      "class Picky(Driver):\n"
+                      "    def reset(self):\n"
+                      "        super().reset()\n"
+                      "        self.checked = False\n"
+                      "    def fitness_updater(self):\n"
+                      "        super().fitness_updater()\n"
+                      "        if not self.checked and self.time_s > 1.0:\n"
+                      "            self.checked = True\n"
+                      "            if self.distance < 0.1:\n"
+                      "                raise ValueError('this robot does not move')\n")
+    d = evolve_in_process(tmp_path / "run", file_fitness=str(plugin), num_generations=2)
+    rows = list(csv.DictReader((d / "stats.csv").open()))
+    assert sum(int(r["failures"]) for r in rows) > 0
+    fails = [e for e in events(d) if e["event"] == "fail"]
+    assert fails and "this robot does not move" in fails[0]["reason"] and "picky.py" in fails[0]["traceback"]
+    hof = json.loads((d / "hall_of_fame.json").read_text())["individuals"]
+    assert all(e["fitness"] == e["fitness"] for e in hof)  # no NaN in the hall of fame
+
+
+def test_coordinator_killed_then_resumed_equals_uninterrupted(long_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
+    assert wait_for(lambda: generations_done(d) >= 3 and len(world_pids(d)) >= 2)
+    pids = world_pids(d)
+    proc.kill()
+    proc.wait(10)
+    assert wait_for(lambda: not any(alive(p) for p in pids), timeout=5.0), "world processes outlived the coordinator"
+    assert 3 <= generations_done(d) <= 8
+    res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert results_of(d) == results_of(long_reference)
+    assert [e["event"] for e in events(d)].count("resume") == 1
+
+
+def test_sigterm_stops_cleanly_and_the_run_resumes(long_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
+    pids = world_pids(d)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 130
+    assert not any(alive(p) for p in pids)
+    json.loads((d / "checkpoint.json").read_text())  # the last checkpoint is whole
+    assert events(d)[-1]["event"] == "stop"
+    res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert results_of(d) == results_of(long_reference)
+
+
+def test_resume_extends_a_finished_run(reference, tmp_path):
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(reference, d)
+    res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
+    assert res.exit_code == 0, res.output
+    rows, _ = results_of(d)
+    assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3, 4, 5]
+    assert rows[:4] == results_of(reference)[0]
+
+
+def test_eight_worlds_on_two_cores_lose_no_evaluation(reference, tmp_path):
+    d = evolve_in_process(tmp_path / "run", num_worlds=8)
+    assert results_of(d) == results_of(reference)
+    kinds = [e["event"] for e in events(d)]
+    assert kinds.count("world_start") == 8 and "fail" not in kinds
+
+
+def test_bad_input_fails_before_any_world_starts(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner()
+    for args, expect in [(["--num-population", "1"], "num_population"),
+                         (["--world", "arena_gat"], "did you mean 'arena_gate'"),
+                         (["--mode-genome-repair", "lvls"], "mode_genome_repair"),
+                         (["--evolver-file", "nope.py"], "nope.py"),
+                         (["--resume", str(tmp_path)], "no checkpoint.json")]:
+        res = r.invoke(app, ["evolve", "--quiet", *args])
+        assert res.exit_code == 2, (args, res.output)
+        assert expect in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "runs").exists()
+
+
+def test_resume_refuses_a_changed_result_affecting_key(reference, tmp_path):
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(reference, d)
+    res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--seed", "7"])
+    assert res.exit_code == 2 and "seed cannot change on resume" in res.output
+
+
+def test_dry_run_builds_one_world_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["evolve", "--dry-run", "--world", "arena_door", "--num-bots", "3"])
+    assert res.exit_code == 0, res.output
+    assert "dry run" in res.output and "arena_door" in res.output
+    assert not (tmp_path / "runs").exists()
+
+
+def test_evolver_plugin_drives_creation_and_variation(tmp_path, monkeypatch):
+    import shutil
+
+    from dse_cli.resources import template
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(template("evolver.py"), tmp_path / "evolver.py")
+    d = evolve_in_process(tmp_path / "run", num_generations=1)
+    hof = json.loads((d / "hall_of_fame.json").read_text())["individuals"]
+    start = json.loads(template("example_genome.json").read_text())
+    assert all(e["genome"]["states"] == start["states"] for e in hof)  # the example only copies its start genome
+    assert "evolver_plugin" in json.loads((d / "versions.json").read_text())["files"]
