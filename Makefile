@@ -25,8 +25,11 @@ graphviz:
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq graphviz >/dev/null; }
 
+# the original's full default run (100 generations, population 30) on the default world; the number
+# of world processes and bots per world changes the speed only, never the results
+NUM_WORLDS ?= $(shell nproc 2>/dev/null || echo 2)
 evolve: setup
-	$(BIN)/dse test-eval templates/example_genome.json --world arena_empty --seed 1
+	$(BIN)/dse evolve --num-worlds $(NUM_WORLDS) --num-bots 4
 
 test: setup
 	$(BIN)/python -m pytest tests -m "not slow or slow" -p no:cacheprovider
@@ -35,7 +38,8 @@ test-fast: setup
 	$(BIN)/python -m pytest tests -m "not sim and not slow"
 
 bench: setup
-	$(BIN)/python tools/bench.py
+	$(BIN)/python tools/bench.py world
+	$(BIN)/python tools/bench.py evolve
 
 lint: setup
 	$(BIN)/ruff check dse_cli tests tools

@@ -3,6 +3,7 @@
 
     python tools/bench.py            # world: real-time factor for num_bots 1, 2, 4, 8, both layouts
     python tools/bench.py --quick    # fewer repeats
+    python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -79,13 +80,73 @@ def bench_world(quick: bool) -> None:
           f"({reset_cost() / (60.0 / fast) * 100:.3f} % of a 60 s evaluation)")
 
 
+FULL_EVALS = 30 + 100 * (15 + 3)  # the original's default run: 1,830 evaluations of 60 s
+
+
+def peak_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def evolve_once(num_worlds: int, num_bots: int, generations: int, world: str) -> dict[str, float]:
+    import resource
+    import tempfile
+
+    from dse_cli import run
+    from dse_cli.coordinator import LocalCoordinator
+
+    cfg = cfgmod.load(None, {"world": world, "num_worlds": num_worlds, "num_bots": num_bots, "seed": 1,
+                             "num_generations": generations}, cwd=Path("/nonexistent"))
+    with tempfile.TemporaryDirectory() as tmp:
+        p = run.plan(cfg, Path(tmp) / "run")
+        evo = p.evolution
+        t0 = time.perf_counter()
+        with LocalCoordinator(cfg) as co:
+            co.evaluate([])  # nothing: the worlds start in the background
+            t_start = time.perf_counter() - t0
+            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+            t1 = time.perf_counter()
+            evals = 0
+            while not evo.done:
+                row = evo.step(co)
+                run.write_outputs(p)
+                evals += row.evaluations
+            wall = time.perf_counter() - t1
+            cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+            rss_worlds = [peak_rss_mb(pid) for pid in co.pids()]
+    coord_cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return {"evals": evals, "wall": wall, "start": t_start, "eps": evals / wall,
+            "rtf_world": evals * cfg.time_eval / wall / num_worlds, "coord_share": coord_cpu / wall,
+            "rss_world": max(rss_worlds), "rss_coord": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def bench_evolve(quick: bool) -> None:
+    gens = 5 if quick else 15
+    print(f"# dse evolve with the default settings in arena_gate (360-ray lidar, 60 s evaluations), "
+          f"{gens} generations, projected to the original's full run ({FULL_EVALS} evaluations)")
+    print(f"{'worlds':>6} {'bots':>4} {'evals/s':>8} {'RTF/world':>9} {'coord CPU':>9} {'full run':>9} "
+          f"{'world RSS':>10} {'coord RSS':>10}")
+    base = None
+    for worlds, bots in ((1, 1), (2, 1), (2, 2), (2, 4)):
+        r = evolve_once(worlds, bots, gens, "arena_gate")
+        base = base or r["eps"]
+        full = r["start"] + FULL_EVALS / r["eps"]
+        print(f"{worlds:>6} {bots:>4} {r['eps']:>8.1f} {r['rtf_world']:>9.0f} {r['coord_share'] * 100:>8.2f}% "
+              f"{full / 60:>7.2f} m {r['rss_world']:>8.0f} MB {r['rss_coord']:>8.0f} MB"
+              f"   ({r['eps'] / base:.2f}x one world)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world"])
+    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()
     if args.what == "world":
         bench_world(args.quick)
+    else:
+        bench_evolve(args.quick)
 
 
 if __name__ == "__main__":
