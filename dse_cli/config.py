@@ -207,6 +207,12 @@ def load(path: Path | None = None, overrides: Mapping[str, Any] | None = None,
     return cfg
 
 
+def config_items(cfg: Config) -> list[tuple[str, Any]]:
+    """(key, value) of every set key, fitness_params as fitness_params.NAME."""
+    items = [(k, getattr(cfg, k)) for k in FIELDS if k != "fitness_params" and getattr(cfg, k) is not None]
+    return items + [(f"fitness_params.{k}", v) for k, v in sorted(cfg.fitness_params.items())]
+
+
 def to_toml(cfg: Config, comments: bool = True) -> str:
     """The configuration as TOML, every key with its help and unit (templates/config.toml)."""
     lines: list[str] = []

@@ -1,0 +1,169 @@
+"""`dse eval-genome` (alias `dse test-eval`) and `dse test-fit`."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.table import Table
+
+from ..errors import DseError
+from .app import (
+    ConfigOpt,
+    FitnessFileOpt,
+    FitnessOpt,
+    LayoutOpt,
+    LidarOpt,
+    NoiseOpt,
+    NumBotsOpt,
+    SeedOpt,
+    TemplateOpt,
+    TimeEvalOpt,
+    TimeLimitOpt,
+    WorldOpt,
+    WorldsDirOpt,
+    _fmt,
+    app,
+    err,
+    out,
+    user_errors,
+)
+
+
+def _load(config: Optional[Path], **flags: Any):
+    from .. import config as cfgmod
+    from ..evaluate import fresh_seed, prepare
+
+    if flags.get("time_eval") is None:
+        flags["time_eval"] = flags.pop("time_limit", None)
+    flags.pop("time_limit", None)
+    for k in ("file_fitness", "file_template"):
+        if flags.get(k) is not None:
+            flags[k] = str(flags[k])
+    cfg = cfgmod.load(config, flags)
+    if cfg.seed < 0:
+        cfg = cfg.replace(seed=fresh_seed())
+        cfgmod.set_current(cfg)
+    return prepare(cfg)
+
+
+def _render_results(prep: Any, report: Any, seed: int) -> None:
+    table = Table(box=None, pad_edge=False)
+    first = report.targets[0] if report.targets else None
+    table.add_column("target" if first is not None else "repeat")
+    table.add_column("seed", justify="right")
+    table.add_column("fitness", justify="right")
+    comp_names = sorted({k for r in report.results for k in r.components if k != "fitness"})
+    for k in comp_names:
+        table.add_column(k, justify="right")
+    table.add_column("RTF", justify="right")
+    for i, (r, s) in enumerate(zip(report.results, report.seeds)):
+        rtf = r.time_sim_s / r.wall_s if r.wall_s > 0 and r.time_sim_s else math.nan
+        label = report.targets[i] if report.targets else str(i + 1)
+        table.add_row(label, str(s), _fmt(r.fitness), *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
+                      "-" if math.isnan(rtf) else f"{rtf:.0f}x")
+    out.print(table)
+    for i, r in enumerate(report.results):
+        if r.status == "FAIL":
+            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
+            if r.traceback:
+                err.print(r.traceback.rstrip(), markup=False)
+    mean, std = report.mean_std()
+    n = len(report.fitnesses)
+    out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
+
+
+@app.command("eval-genome")
+@user_errors
+def eval_genome(
+    genome: Annotated[Path, typer.Argument(help="genome JSON file, or a hall_of_fame.json (see --rank)")]
+    = Path("test_candidate.json"),
+    config: ConfigOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None, seed: SeedOpt = None,
+    time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
+    repeats: Annotated[int, typer.Option(min=1, max=100000, help="evaluations, each with its own seed "
+                                         "derived from --seed; prints each fitness and mean ± std")] = 1,
+    rank: Annotated[int, typer.Option(min=1, help="entry of a hall_of_fame.json (1 = best)")] = 1,
+    trace: Annotated[Optional[Path], typer.Option(help="CSV with one row per control cycle: time, pose, "
+                                                  "state, behaviour, variables, fitness so far")] = None,
+    gui: Annotated[bool, typer.Option(help="show the PyBullet GUI, in real time (needs a display)")] = False,
+    plot: Annotated[Optional[Path], typer.Option(help="also draw the first repeat's behaviour (.png, .svg, "
+                                                 ".pdf): path by state, heading, collisions")] = None,
+    targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
+    = None,
+    num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
+    fitness_file: FitnessFileOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    lidar: LidarOpt = None,
+) -> None:
+    """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
+    from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
+
+    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
+                 time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
+                 file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar)
+    g = load_genome_file(genome, prep.template, rank)
+    cfg = prep.cfg
+    out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
+              f"{cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
+    if targets is not None and trace is not None:
+        raise DseError("--trace cannot be combined with --targets; trace one world at a time")
+    if targets is not None:
+        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets))
+    else:
+        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui)
+    _render_results(prep, report, cfg.seed)
+    if trace is not None:
+        out.print(f"trace written to {trace}")
+    if plot is not None:
+        from ..behaviour_plot import plot_behaviour, record
+
+        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=str(genome))}")
+    if not report.fitnesses:
+        raise typer.Exit(1)
+
+
+app.command("test-eval", help="Evaluate a genome in a world and print its fitness (alias of eval-genome).")(
+    eval_genome)
+
+
+@app.command("test-fit")
+@user_errors
+def test_fit(
+    config: ConfigOpt = None, fitness: FitnessOpt = None, fitness_file: FitnessFileOpt = None,
+    world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
+    behaviour: Annotated[Optional[str], typer.Option(help="run this behaviour of the set all the time "
+                                                     "[default: forward]")] = None,
+    genome: Annotated[Optional[Path], typer.Option(help="run this genome instead of a fixed behaviour")] = None,
+    time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
+    time_factor: Annotated[float, typer.Option(min=0.0, help="simulated seconds per wall second (the "
+                                               "original's RTF); 0 = as fast as possible")] = 0.0,
+    interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
+                                            "seconds")] = 5.0,
+    seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+) -> None:
+    """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
+    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
+
+    if genome is not None and behaviour is not None:
+        raise DseError("give either --behaviour or --genome, not both")
+    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
+                 time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
+                 noise=noise, num_bots=1)
+    g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
+    what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
+    out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · "
+              f"{prep.cfg.time_eval:g} s · seed {prep.cfg.seed}")
+
+    def sample(t: float, comps: dict[str, float]) -> None:
+        parts = "  ".join(f"{k} {v:8.3f}" for k, v in comps.items())
+        out.print(f"t {t:7.2f} s  {parts}")
+
+    report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
+                             on_sample=sample)
+    r = report.results[0]
+    if r.status == "FAIL":
+        err.print(f"the fitness function failed: {r.message}", markup=False)
+        err.print(r.traceback.rstrip(), markup=False)
+        raise typer.Exit(1)
+    out.print("final: " + "  ".join(f"{k} {v:.3f}" for k, v in r.components.items()))

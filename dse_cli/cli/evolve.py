@@ -1,0 +1,128 @@
+"""`dse evolve`: every configuration key is a flag of the same name."""
+
+from __future__ import annotations
+
+import inspect
+import time
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.table import Table
+
+from ..config import DEFAULTS
+from .app import ConfigOpt, _fmt, app, out, user_errors
+
+
+def _evolve(**kw: Any) -> None:
+    """Evolve FSM controllers: num_worlds world processes with num_bots robots each, the original's
+    dist_ea on them; writes runs/<UTC time>[-name]/ (stats.csv, hall_of_fame.json, checkpoint.json,
+    events.jsonl, config.toml, versions.json)."""
+    import signal
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .. import config as cfgmod
+    from .. import run
+
+    config, run_dir, resume, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("resume"), kw.pop("name")
+    dry, quiet, no_report = kw.pop("dry_run"), kw.pop("quiet"), kw.pop("no_report")
+    for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
+        if kw.get(k) is not None:
+            kw[k] = str(kw[k])
+    given = {k: v for k, v in kw.items() if v is not None}
+    if resume is not None:
+        cfg = cfgmod.DEFAULTS
+    else:
+        cfg = cfgmod.load(config, given)
+    p = run.plan(cfg, run_dir, resume, name, given)
+    cfg = p.cfg
+    if dry:
+        out.print(run.dry_run(p))
+        return
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    total = cfg.num_generations + 1
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=out, disable=quiet)
+    if not quiet:
+        out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
+                  f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
+                  f"seed {cfg.seed}")
+    t0 = time.perf_counter()
+    with progress:
+        task = progress.add_task("generation", total=total, completed=p.evolution.generation, info="starting worlds")
+
+        def on_generation(row: Any, evo: Any) -> None:
+            info = (f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)} · {row.evals_per_s:.1f} evals/s"
+                    f" · failures {sum(r.failures for r in evo.rows)}")
+            progress.update(task, completed=evo.generation, info=info)
+
+        evo = run.execute(p, on_generation)
+    best = evo.hall_of_fame[0] if evo.hall_of_fame else None
+    table = Table(box=None, show_header=False, pad_edge=False)
+    table.add_row("run directory", str(p.run_dir))
+    table.add_row("generations", f"{evo.generation} ({len(evo.rows)} this time, {time.perf_counter() - t0:.1f} s)")
+    if best is not None:
+        table.add_row("best individual", f"uid {best.uid}: fitness {best.fitness:.3f} over {best.num_evals} "
+                      f"evaluation(s), age {best.age}")
+    failures = sum(r.failures for r in evo.rows)
+    table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
+                  f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
+    table.add_row("look at the best", f"dse test-eval {p.run_dir}/hall_of_fame.json --rank 1 --world {cfg.world}")
+    table.add_row("plot it", f"dse plot-stats {p.run_dir} · dse plot-fsm {p.run_dir} · "
+                  f"dse plot-behaviour {p.run_dir} --world {cfg.world}")
+    if not no_report and evo.hall_of_fame:
+        from ..report import write_report
+
+        table.add_row("report", str(write_report(p.run_dir)))
+    if not quiet:
+        out.print(table)
+    out.print(str(p.run_dir))
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _evolve_signature() -> inspect.Signature:
+    """Every configuration key is a flag of the same name, next to the run's own options."""
+    from ..config import FIELDS
+
+    kw = inspect.Parameter.KEYWORD_ONLY
+    params = [
+        inspect.Parameter("config", kw, default=None, annotation=ConfigOpt),
+        inspect.Parameter("run_dir", kw, default=None, annotation=Annotated[Optional[Path], typer.Option(
+            help="where to write the run [default: runs/<UTC time>[-NAME]]")]),
+        inspect.Parameter("resume", kw, default=None, annotation=Annotated[Optional[Path], typer.Option(
+            help="continue the stopped or killed run in this run directory (num_generations may be raised)")]),
+        inspect.Parameter("name", kw, default=None, annotation=Annotated[Optional[str], typer.Option(
+            help="a suffix for the run directory's name")]),
+        inspect.Parameter("dry_run", kw, default=False, annotation=Annotated[bool, typer.Option(
+            help="validate everything, build one world and exit")]),
+        inspect.Parameter("quiet", kw, default=False, annotation=Annotated[bool, typer.Option(
+            help="no progress display; print only the run directory")]),
+        inspect.Parameter("no_report", kw, default=False, annotation=Annotated[bool, typer.Option(
+            "--no-report", help="do not write report/index.html at the end")]),
+    ]
+    for name, f in FIELDS.items():
+        if name == "fitness_params":
+            continue
+        m, flag = f.metadata, "--" + name.replace("_", "-")
+        default = getattr(DEFAULTS, name)
+        shown = "the template's" if default is None else default
+        help_ = f"{m['help']}{' [' + m['unit'] + ']' if m['unit'] else ''} [default: {shown}]"
+        decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
+        if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
+            decl += ("--" + name[5:].replace("_", "-") + "-file",)
+        ann = Annotated[Optional[m["type"]], typer.Option(*decl, help=help_, show_default=False)]  # type: ignore
+        params.append(inspect.Parameter(name, kw, default=None, annotation=ann))
+    return inspect.Signature(params)
+
+
+def evolve(**kw: Any) -> None:
+    user_errors(_evolve)(**kw)
+
+
+evolve.__signature__ = _evolve_signature()  # type: ignore[attr-defined]
+evolve.__doc__ = _evolve.__doc__
+app.command("evolve")(evolve)

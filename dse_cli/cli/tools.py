@@ -1,0 +1,159 @@
+"""Seeing and repeating: plot-stats, plot-fsm, plot-behaviour, runrepeat, init, report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from ..errors import DseError
+from .app import ConfigOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, app, out, user_errors
+
+InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files or run directories")]
+OutputOpt = Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format "
+                                                   "follows the extension")]
+RankOpt = Annotated[int, typer.Option(min=1, help="entry of a hall_of_fame.json or run directory (1 = best)")]
+
+
+def _one_input(arg: Optional[Path], opt: Optional[Path], what: str) -> Path:
+    if (arg is None) == (opt is None):
+        raise DseError(f"give the {what} once: as an argument or with --input")
+    return arg or opt  # type: ignore[return-value]
+
+
+@app.command("plot-stats")
+@user_errors
+def plot_stats_cmd(
+    inputs: InputsArg = None,
+    input: Annotated[Optional[list[Path]], typer.Option("--input", "-i", help="as the original's tool: "
+                                                        "a stats.csv (repeatable)")] = None,
+    output: OutputOpt = None,
+    aggregate: Annotated[bool, typer.Option(help="the mean across runs with a 95 % confidence band, "
+                                            "instead of one line per run")] = False,
+) -> None:
+    """Plot best, mean and mean ± std of fitness over generations from stats.csv files."""
+    from ..plots import plot_stats
+
+    paths = list(inputs or []) + list(input or [])
+    if not paths:
+        raise DseError("plot-stats needs at least one stats.csv or run directory")
+    target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
+    out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate)}")
+
+
+@app.command("plot-fsm")
+@user_errors
+def plot_fsm_cmd(
+    genome: Annotated[Optional[Path], typer.Argument(help="genome JSON, hall_of_fame.json or run directory")]
+    = None,
+    input: Annotated[Optional[Path], typer.Option("--input", "-i", help="as the original's tool")] = None,
+    output: OutputOpt = None, rank: RankOpt = 1,
+    template: Annotated[Optional[Path], typer.Option(help="genome template [default: the shipped one]")] = None,
+) -> None:
+    """Draw an FSM genome with Graphviz (PNG, SVG, PDF, or .dot which needs no binary).
+
+    Exit code 3 when the dot binary is missing (the .dot file is written then)."""
+    from ..plots import genome_source, plot_fsm
+    from ..template import load_template
+
+    path = _one_input(genome, input, "genome")
+    g, title = genome_source(path, load_template(template), rank)
+    target = output or (path / "best_fsm.png" if path.is_dir() else path.with_suffix(".png"))
+    out.print(f"wrote {plot_fsm(g, target, title=title)}")
+
+
+def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Optional[str], config: Optional[Path],
+               seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
+               layout: Optional[str]) -> tuple[Any, Any, str]:
+    from .. import config as cfgmod
+    from ..behaviour_plot import record
+    from ..evaluate import fresh_seed, prepare
+    from ..plots import genome_source
+    from ..template import load_template
+
+    flags = {"world": world, "worlds_dir": worlds_dir, "seed": seed, "time_eval": time_eval,
+             "num_bots": num_bots, "layout": layout, "num_worlds": 1}
+    cfg = cfgmod.load(config, flags)
+    if cfg.seed < 0:
+        cfg = cfg.replace(seed=fresh_seed())
+    prep = prepare(cfg)
+    g, title = genome_source(genome, load_template(cfg.file_template or None), rank)
+    return record(prep, g, cfg.seed), prep, title
+
+
+@app.command("plot-behaviour")
+@user_errors
+def plot_behaviour_cmd(
+    genome: Annotated[Path, typer.Argument(help="genome JSON, hall_of_fame.json or run directory")],
+    output: OutputOpt = None, rank: RankOpt = 1, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
+    config: ConfigOpt = None, seed: SeedOpt = None, time_eval: TimeEvalOpt = None,
+    num_bots: Annotated[Optional[int], typer.Option(help="bots of a shared world, one path each")] = None,
+    layout: Annotated[Optional[str], typer.Option(help="isolated or shared")] = None,
+    animate: Annotated[Optional[Path], typer.Option(help="also write an animation of the run (.gif)")] = None,
+) -> None:
+    """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
+    end and collisions."""
+    from ..behaviour_plot import animate_behaviour, plot_behaviour
+
+    rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout)
+    target = output or Path("behaviour.png")
+    out.print(f"wrote {plot_behaviour(rec, target, title=title)}")
+    if animate is not None:
+        out.print(f"wrote {animate_behaviour(rec, animate)}")
+
+
+@app.command("runrepeat")
+@user_errors
+def runrepeat_cmd(
+    file: Annotated[Path, typer.Argument(help="the rr.toml of runs and variations")] = Path("rr.toml"),
+    dir_logs: Annotated[Optional[Path], typer.Option(help="folder for one log per command and run, and "
+                                                     "summary.json [default: <file stem>_logs]")] = None,
+    dry_run: Annotated[bool, typer.Option(help="print the expanded commands, run nothing")] = False,
+    force: Annotated[bool, typer.Option(help="run again what already finished successfully")] = False,
+    parallel: Annotated[int, typer.Option(min=1, help="variations to run at once")] = 1,
+) -> None:
+    """Run commands repeatedly from a rr.toml (the original's runrepeat.py)."""
+    from .. import runrepeat
+
+    spec = runrepeat.load(file)
+    runs = runrepeat.expand(spec)
+    if dry_run:
+        for r in runs:
+            out.print(f"{r.name}:", markup=False)
+            for cmd in r.cmds:
+                out.print("  " + " ".join(cmd), markup=False)
+        return
+    logs = dir_logs or file.parent / f"{file.stem}_logs"
+    summary = runrepeat.run_all(spec, runs, logs, force=force, parallel=parallel,
+                                echo=lambda s: out.print(s, markup=False))
+    failed = [s for s in summary if s.get("status") == "failed"]
+    out.print(f"{len(summary) - len(failed)} of {len(summary)} runs ok · logs and summary.json in {logs}")
+    if failed:
+        raise typer.Exit(1)
+
+
+@app.command("init")
+@user_errors
+def init_cmd(
+    directory: Annotated[Path, typer.Argument(help="folder to set up")] = Path("."),
+    force: Annotated[bool, typer.Option(help="overwrite existing files")] = False,
+) -> None:
+    """Scaffold the original's working directory: config.toml, fsm_template.json, evolver.py,
+    fitness.py, rr.toml and test_candidate.json."""
+    from ..scaffold import init_dir
+
+    for path, action in init_dir(directory, force):
+        out.print(f"{action:<40} {path}", markup=False)
+    out.print("evolver.py replaces the built-in operators while it is in the working directory; delete it "
+              "to evolve with them. fitness.py is used with --fitness MyFitnessFunction.")
+
+
+@app.command("report")
+@user_errors
+def report_cmd(run_dir: Annotated[Path, typer.Argument(help="a run directory written by dse evolve")]) -> None:
+    """One self-contained HTML page for a run: settings, stats plot, the best individual's FSM and
+    behaviour, the hall of fame, failures and restarts."""
+    from ..report import write_report
+
+    out.print(f"wrote {write_report(run_dir)}")

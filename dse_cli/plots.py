@@ -1,0 +1,283 @@
+"""Plots of a run: fitness over generations from stats.csv, and an FSM genome as a Graphviz graph.
+
+matplotlib is imported lazily inside the functions (headless, Agg), so importing this module is cheap.
+Every output is written atomically: rendered in memory, then written through a temporary file.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+import subprocess
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .errors import DseError
+from .genome import Genome, reachable_states
+from .storage import atomic_write_bytes, atomic_write_text
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from .template import Template
+
+STATS_FORMATS = (".png", ".svg", ".pdf")
+FSM_FORMATS = (".png", ".svg", ".pdf", ".dot")
+REQUIRED_COLUMNS = ("generation", "fitness_max", "fitness_mean", "fitness_std")
+INSTALL_HINT = ("install Graphviz (Debian/Ubuntu: sudo apt-get install graphviz; macOS: brew install graphviz; "
+                "others: https://graphviz.org/download/)")
+
+
+class MissingDotError(DseError):
+    """The Graphviz `dot` program is not on the PATH; the .dot source was written instead."""
+
+    exit_code = 3
+
+
+def _format(output: Path, allowed: tuple[str, ...]) -> str:
+    suffix = output.suffix.lower()
+    if suffix not in allowed:
+        raise DseError(f"{output}: unknown output format '{output.suffix or '(none)'}'; "
+                       f"use one of {', '.join(allowed)}")
+    return suffix[1:]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# stats.csv
+
+
+def _stats_path(path: Path) -> Path:
+    if path.is_dir():
+        csv_path = path / "stats.csv"
+        if not csv_path.is_file():
+            raise DseError(f"{path}: no stats.csv in this directory; give a dse run directory or a stats.csv file")
+        return csv_path
+    if not path.exists():
+        raise DseError(f"{path}: no such file; give a dse run directory or its stats.csv")
+    return path
+
+
+def _run_name(path: Path) -> str:
+    if path.is_dir():
+        return path.resolve().name
+    if path.stem == "stats" and path.resolve().parent.name:
+        return path.resolve().parent.name
+    return path.stem
+
+
+def load_stats(path: Path) -> pd.DataFrame:
+    """The rows of a stats.csv (or a run directory's), one per generation, sorted by generation."""
+    import pandas as pd
+
+    csv_path = _stats_path(path)
+    try:
+        df = pd.read_csv(csv_path)
+    except pd.errors.EmptyDataError:
+        raise DseError(f"{csv_path}: empty file, not a dse stats file") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
+        raise DseError(f"{csv_path}: not a readable CSV file: {str(exc).splitlines()[0]}") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        raise DseError(f"{csv_path}: not a dse stats file: missing columns {', '.join(missing)}")
+    if df.empty:
+        raise DseError(f"{csv_path}: no generations yet (only a header); run more generations first")
+    for column in REQUIRED_COLUMNS:
+        df[column] = pd.to_numeric(df[column], errors="coerce")
+    if df["generation"].isna().any():
+        raise DseError(f"{csv_path}: column generation holds a value that is not a number")
+    df["generation"] = df["generation"].astype(int)
+    return df.drop_duplicates("generation", keep="last").sort_values("generation").reset_index(drop=True)
+
+
+def _render_figure(fig: Any, output: Path, fmt: str) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=100)
+    atomic_write_bytes(output, buf.getvalue())
+
+
+def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels: list[str] | None = None) -> Path:
+    """Plot best and mean fitness over generations of one or more runs (stats.csv files or run directories).
+
+    With `aggregate` the runs are summarised: mean across runs of the best and of the mean fitness per
+    generation (the generations all runs have) with a 95 % confidence band."""
+    fmt = _format(output, STATS_FORMATS)
+    inputs = [Path(p) for p in inputs]
+    if not inputs:
+        raise DseError("no stats to plot: give at least one stats.csv or run directory")
+    if labels is not None and len(labels) != len(inputs):
+        raise DseError(f"{len(labels)} label(s) for {len(inputs)} input(s); give one label per input")
+    if aggregate and len(inputs) < 2:
+        raise DseError("aggregate needs at least 2 runs to compute a confidence band; give more inputs "
+                       "or plot without aggregation")
+    frames = [load_stats(p) for p in inputs]
+    names = list(labels) if labels is not None else [_run_name(p) for p in inputs]
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
+
+    fig = Figure(figsize=(8, 5))
+    ax = fig.add_subplot()
+    if aggregate:
+        _draw_aggregate(ax, frames)
+        ax.set_title(f"fitness over generations: mean of {len(frames)} runs (95 % confidence band)")
+    elif len(frames) == 1:
+        df = frames[0]
+        gen = df["generation"]
+        ax.plot(gen, df["fitness_max"], color="C0", label="best")
+        ax.plot(gen, df["fitness_mean"], color="C1", label="mean")
+        ax.fill_between(gen, df["fitness_mean"] - df["fitness_std"], df["fitness_mean"] + df["fitness_std"],
+                        color="C1", alpha=0.25, linewidth=0, label="mean ± std")
+        ax.set_title(f"fitness over generations: {names[0]}")
+    else:
+        for i, (df, name) in enumerate(zip(frames, names)):
+            colour = f"C{i % 10}"
+            ax.plot(df["generation"], df["fitness_max"], color=colour, linestyle="-", label=f"{name} best")
+            ax.plot(df["generation"], df["fitness_mean"], color=colour, linestyle="--", label=f"{name} mean")
+        ax.set_title(f"fitness over generations: {len(frames)} runs (best solid, mean dashed)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("generation")
+    ax.set_ylabel("fitness")
+    ax.grid(True, alpha=0.4)
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    _render_figure(fig, output, fmt)
+    return output
+
+
+def aggregate_stats(frames: list[pd.DataFrame]) -> pd.DataFrame:
+    """Per generation common to all runs: mean, and 95 % half-width, across runs of fitness_max and fitness_mean."""
+    import pandas as pd
+
+    common = set(frames[0]["generation"])
+    for df in frames[1:]:
+        common &= set(df["generation"])
+    if not common:
+        raise DseError("the runs have no generation in common; nothing to aggregate")
+    gens = sorted(common)
+    result = pd.DataFrame({"generation": gens})
+    for column in ("fitness_max", "fitness_mean"):
+        table = pd.concat([df.set_index("generation").loc[gens, column].reset_index(drop=True) for df in frames],
+                          axis=1)
+        n = table.count(axis=1)
+        result[column] = table.mean(axis=1)
+        result[column + "_ci"] = (1.96 * table.std(axis=1, ddof=1) / n.pow(0.5)).fillna(0.0)
+    return result
+
+
+def _draw_aggregate(ax: Any, frames: list[pd.DataFrame]) -> None:
+    agg = aggregate_stats(frames)
+    gen = agg["generation"]
+    for column, colour, label in (("fitness_max", "C0", "best"), ("fitness_mean", "C1", "mean")):
+        mean, half = agg[column], agg[column + "_ci"]
+        ax.plot(gen, mean, color=colour, label=f"{label} (mean of {len(frames)} runs)")
+        ax.fill_between(gen, mean - half, mean + half, color=colour, alpha=0.25, linewidth=0,
+                        label=f"{label} 95 % CI")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# FSM graphs
+
+
+def _quote(text: str) -> str:
+    """A DOT double-quoted string (backslashes and quotes escaped, newlines as \\n)."""
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    return f'"{escaped}"'
+
+
+def fsm_dot(genome: Genome, title: str | None = None) -> str:
+    """The Graphviz DOT source of a genome: one node per state, edges numbered in the order they are checked."""
+    reachable = reachable_states(genome)
+    lines = ["digraph fsm {", "  rankdir=LR;", '  fontname="Helvetica";']
+    if title:
+        lines.append(f"  label={_quote(title)};")
+        lines.append("  labelloc=t;")
+    lines.append('  node [shape=ellipse, fontname="Helvetica"];')
+    lines.append('  edge [fontname="Helvetica", fontsize=10];')
+    lines.append('  __start [shape=point, width=0.12, label=""];')
+    for state in genome.states:
+        label = f"{state.name}\n{state.behaviour}"
+        attrs = [f"label={_quote(label)}"]
+        if state.name == genome.start:
+            attrs.append("peripheries=2, style=bold")
+        elif state.name not in reachable:
+            attrs.append("color=gray, fontcolor=gray, style=dashed")
+        lines.append(f"  {_quote(state.name)} [{', '.join(attrs)}];")
+    lines.append(f"  __start -> {_quote(genome.start)};")
+    order: dict[str, int] = {}
+    for t in genome.transitions:
+        order[t.src] = order.get(t.src, 0) + 1
+        attrs = [f"label={_quote(f'{order[t.src]}: {t.guard_text}')}"]
+        if t.src not in reachable:
+            attrs.append("color=gray, fontcolor=gray, style=dashed")
+        lines.append(f"  {_quote(t.src)} -> {_quote(t.dst)} [{', '.join(attrs)}];")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def plot_fsm(genome: Genome, output: Path, title: str | None = None) -> Path:
+    """Draw a genome to .png, .svg, .pdf (with Graphviz `dot`) or write its .dot source."""
+    fmt = _format(output, FSM_FORMATS)
+    source = fsm_dot(genome, title)
+    if fmt == "dot":
+        atomic_write_text(output, source)
+        return output
+    dot = shutil.which("dot")
+    if dot is None:
+        dot_path = output.with_suffix(".dot")
+        atomic_write_text(dot_path, source)
+        raise MissingDotError(f"{output}: the Graphviz program 'dot' is not on the PATH; wrote the graph source "
+                              f"to {dot_path} instead; {INSTALL_HINT}, or render it elsewhere with "
+                              f"dot -T{fmt} {dot_path} -o {output}")
+    try:
+        res = subprocess.run([dot, f"-T{fmt}"], input=source.encode("utf-8"), capture_output=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise DseError(f"{output}: running {dot} failed: {exc}") from None
+    if res.returncode != 0 or not res.stdout:
+        detail = res.stderr.decode("utf-8", "replace").strip().splitlines()
+        raise DseError(f"{output}: {dot} -T{fmt} failed (exit {res.returncode}): "
+                       f"{detail[0] if detail else 'no output'}")
+    atomic_write_bytes(output, res.stdout)
+    return output
+
+
+def genome_source(path: Path, tmpl: Template, rank: int = 1) -> tuple[Genome, str]:
+    """A genome from a genome JSON file, a hall_of_fame.json (entry `rank`, 1 = best) or a run directory
+    (its hall_of_fame.json), and a title saying where it came from."""
+    from .evaluate import load_genome_file
+
+    path = Path(path)
+    label = path.name
+    if path.is_dir():
+        hof = path / "hall_of_fame.json"
+        if not hof.is_file():
+            raise DseError(f"{path}: no hall_of_fame.json in this directory; give a dse run directory, "
+                           "a hall_of_fame.json or a genome JSON file")
+        label = f"{path.resolve().name}/{hof.name}"
+        path = hof
+    genome = load_genome_file(path, tmpl, rank)
+    entry = _hall_of_fame_entry(path, rank)
+    if entry is None:
+        return genome, label
+    details = []
+    if entry.get("uid") is not None:
+        details.append(f"uid {entry['uid']}")
+    fitness = entry.get("fitness")
+    if isinstance(fitness, (int, float)) and math.isfinite(fitness):
+        details.append(f"fitness {fitness:.4g}")
+    return genome, f"{label} rank {rank}" + (f" ({', '.join(details)})" if details else "")
+
+
+def _hall_of_fame_entry(path: Path, rank: int) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    if isinstance(data, dict) and isinstance(data.get("individuals"), list):
+        entry = data["individuals"][rank - 1]
+        return entry if isinstance(entry, dict) else None
+    return None

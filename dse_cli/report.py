@@ -1,0 +1,95 @@
+"""`dse report RUN_DIR`: one self-contained HTML page for a run (its pictures embedded, and written
+beside it as files): the settings, the stats plot, the best individual's FSM and behaviour, the hall
+of fame, and the failures and restarts from events.jsonl."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+from . import config as cfgmod
+from .errors import DseError
+from .storage import atomic_write_text
+
+
+def _img(path: Path) -> str:
+    mime = "image/svg+xml" if path.suffix == ".svg" else "image/png"
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img src="data:{mime};base64,{data}" alt="{html.escape(path.name)}">'
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _events(run_dir: Path) -> list[dict[str, Any]]:
+    path = run_dir / "events.jsonl"
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
+
+
+def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
+    """Write RUN_DIR/report/index.html and its pictures; returns the HTML path."""
+    from .behaviour_plot import plot_behaviour, record
+    from .evaluate import prepare
+    from .genome import genome_from_dict
+    from .plots import MissingDotError, plot_fsm, plot_stats
+
+    run_dir = Path(run_dir)
+    for name in ("config.toml", "stats.csv", "hall_of_fame.json"):
+        if not (run_dir / name).is_file():
+            raise DseError(f"{run_dir}: no {name}; dse report needs a run directory written by dse evolve")
+    out = run_dir / "report"
+    out.mkdir(exist_ok=True)
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
+    hof = json.loads((run_dir / "hall_of_fame.json").read_text())["individuals"]
+    parts = [f"<h1>dse run {html.escape(run_dir.name)}</h1>"]
+    parts.append("<h2>Fitness over generations</h2>" + _img(plot_stats([run_dir], out / "stats.png")))
+    if hof:
+        best = hof[0]
+        prep = prepare(cfg.replace(num_worlds=1, time_eval=time_eval or cfg.time_eval,
+                                   num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
+        genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank 1]")
+        title = (f"best individual: uid {best['uid']}, fitness {best['fitness']:.3f} over {best['num_evals']} "
+                 "evaluations")
+        parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p>")
+        try:
+            parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
+        except MissingDotError as exc:
+            parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
+        rec = record(prep, genome, cfg.seed)
+        parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']} in {cfg.world}")))
+    parts.append("<h2>Hall of fame</h2>" + _table(
+        ["rank", "uid", "fitness", "std", "evaluations", "birth", "age", "states", "transitions"],
+        [[i + 1, e["uid"], f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"], e["birth"], e["age"],
+          len(e["genome"]["states"]), len(e["genome"]["transitions"])] for i, e in enumerate(hof)]))
+    events = [e for e in _events(run_dir) if e.get("event") in ("crash", "restart", "timeout", "retry", "fail")]
+    parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
+    parts.append(_table(["time", "event", "world", "uid", "detail"],
+                        [[e.get("time", ""), e["event"], e.get("world", ""), e.get("uid", ""),
+                          e.get("reason", e.get("exitcode", ""))] for e in events]) if events else "<p>none</p>")
+    settings = [[k, v] for k, v in sorted(cfgmod.config_items(cfg))]
+    parts.append("<h2>Settings</h2>" + _table(["key", "value"], settings))
+    versions = run_dir / "versions.json"
+    if versions.is_file():
+        parts.append("<h2>Versions</h2><pre>" + html.escape(versions.read_text()) + "</pre>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
+             "text-align:right}th{background:#eee}img{max-width:100%;display:block;margin:1em 0}")
+    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>dse run {html.escape(run_dir.name)}"
+            f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
+    path = out / "index.html"
+    atomic_write_text(path, page)
+    return path

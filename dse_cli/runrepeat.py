@@ -1,0 +1,370 @@
+"""runrepeat: run commands once per variation of their options (the original's tools/runrepeat.py).
+
+templates/rr.toml documents the rr.toml format (every key with its default), the run semantics and the
+logs folder: ``<run name>_cmd<i>.log`` per command and run, and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shlex
+import signal
+import subprocess
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from .config import read_toml
+from .errors import ConfigError, closest
+from .storage import atomic_write_text
+
+TIMES = {"time_poll_procs": 5.0, "time_sleep_runs": 5.0, "time_wait_cmd": 5.0, "time_wait_kill": 3.0}
+DEFAULT_WILDCARDS: dict[str, dict[str, str]] = {
+    "input": {"card": "[INPUT]"},
+    "output": {"card": "[OUTPUT]"},
+    "options": {"card": "[OPTIONS]", "pre": "--", "op": " ", "post": ""},
+}
+WILDCARD_KEYS = ("card", "pre", "op", "post")
+SUMMARY = "summary.json"
+
+
+@dataclass(frozen=True)
+class Wildcard:
+    name: str
+    card: str
+    options: bool  # an options wildcard (declares pre/op/post): its value is a table of option = value
+    pre: str = ""
+    op: str = ""
+    post: str = ""
+
+
+@dataclass(frozen=True)
+class RunBlock:
+    cmds: list[list[str]]
+    variations: list[list[dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class Spec:
+    path: Path
+    time_poll_procs: float
+    time_sleep_runs: float
+    time_wait_cmd: float
+    time_wait_kill: float
+    wildcards: dict[str, Wildcard]
+    runs: list[RunBlock]
+
+
+@dataclass(frozen=True)
+class Run:
+    index: int
+    name: str
+    cmds: list[list[str]]
+
+
+# --- loading and validation
+
+
+def _table(value: Any, where: str, known: tuple[str, ...], hint: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: expected a table; {hint}")
+    for k in value:
+        if k not in known:
+            raise ConfigError(f"{where}: unknown key '{k}'{closest(k, known)}; known: {', '.join(known)}")
+    return value
+
+
+def load(path: Path) -> Spec:
+    """Read and check an rr.toml; every error names the key and the fix."""
+    path = Path(path)
+    data = _table(read_toml(path), f"{path}", ("parameters", "runs"), "see templates/rr.toml")
+    params = _table(data.get("parameters", {}), f"{path}: parameters", (*TIMES, "wildcards"),
+                    "e.g. [parameters] time_wait_cmd = 5.0")
+    times: dict[str, float] = {}
+    for name, default in TIMES.items():
+        value = params.get(name, default)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            raise ConfigError(f"{path}: parameters.{name}: expected a number of seconds, e.g. {name} = {default}")
+        if value < 0 or (name == "time_poll_procs" and value == 0):
+            bound = "> 0" if name == "time_poll_procs" else ">= 0"
+            raise ConfigError(f"{path}: parameters.{name}: {value} must be {bound} seconds, e.g. {name} = {default}")
+        times[name] = float(value)
+    declared = params.get("wildcards", {})
+    if not isinstance(declared, dict):
+        raise ConfigError(f'{path}: parameters.wildcards: expected a table, e.g. input = {{ card = "[INPUT]" }}')
+    wildcards: dict[str, Wildcard] = {}
+    for name in [*DEFAULT_WILDCARDS, *(n for n in declared if n not in DEFAULT_WILDCARDS)]:
+        where = f"{path}: parameters.wildcards.{name}"
+        hint = f'e.g. {name} = {{ card = "[{name.upper()}]" }}'
+        entry = {**DEFAULT_WILDCARDS.get(name, {}), **_table(declared.get(name, {}), where, WILDCARD_KEYS, hint)}
+        for k, v in entry.items():
+            if not isinstance(v, str):
+                raise ConfigError(f"{where}.{k}: expected a string, e.g. {k} = {DEFAULT_WILDCARDS['options'][k]!r}")
+        if not entry.get("card"):
+            raise ConfigError(f'{where}.card: missing or empty; set e.g. card = "[{name.upper()}]"')
+        wildcards[name] = Wildcard(name, entry["card"], any(k in entry for k in ("pre", "op", "post")),
+                                   entry.get("pre", ""), entry.get("op", ""), entry.get("post", ""))
+    runs = data.get("runs")
+    if not isinstance(runs, list) or not runs:
+        raise ConfigError(f"{path}: runs: missing or not an array of tables; add a [[runs]] with cmds = [[...]]")
+    return Spec(path, wildcards=wildcards, runs=[_run_block(path, i, r, wildcards) for i, r in enumerate(runs)],
+                **times)
+
+
+def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> RunBlock:
+    where = f"{path}: runs[{i}]"
+    run = _table(run, where, ("cmds", "variations"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
+    cmds = run.get("cmds")
+    if not isinstance(cmds, list) or not cmds:
+        what = "missing" if cmds is None else "expected a non-empty list of commands"
+        raise ConfigError(f'{where}.cmds: {what}; e.g. cmds = [["dse", "evolve", "[OPTIONS]"]]')
+    for j, cmd in enumerate(cmds):
+        if not isinstance(cmd, list) or not cmd or not all(isinstance(a, str) for a in cmd):
+            raise ConfigError(f'{where}.cmds[{j}]: expected a non-empty list of strings, e.g. ["dse", "evolve"]')
+    variations = run.get("variations", [[]])
+    if not isinstance(variations, list) or not variations:
+        raise ConfigError(f"{where}.variations: expected a non-empty list of variations (lists of tables); "
+                          "leave it out for one run of the commands as written")
+    used = {w.name for w in wildcards.values() if not w.options and any(w.card in a for c in cmds for a in c)}
+    for j, variation in enumerate(variations):
+        vw = f"{where}.variations[{j}]"
+        if not isinstance(variation, list):
+            raise ConfigError(f"{vw}: expected a list of tables, e.g. [ {{ options = {{ world = \"arena_gate\" }} }} ]")
+        for k, entry in enumerate(variation):
+            _table(entry, f"{vw}[{k}]", tuple(wildcards), 'e.g. { options = { world = "arena_gate" } }')
+            for name, value in entry.items():
+                _check_value(f"{vw}[{k}].{name}", wildcards[name], value)
+        missing = sorted(used - {n for e in variation for n in e})
+        if missing:
+            raise ConfigError(f"{vw}: the commands use {wildcards[missing[0]].card} but no {missing[0]} is given; "
+                              f"add {{ {missing[0]} = \"...\" }} to the variation")
+    return RunBlock(cmds, variations)
+
+
+def _check_value(where: str, w: Wildcard, value: Any) -> None:
+    if not w.options and (not isinstance(value, (str, int, float)) or isinstance(value, bool)):
+        raise ConfigError(f'{where}: expected a string or number, e.g. {w.name} = "file.json"')
+    if w.options and not isinstance(value, dict):
+        raise ConfigError(f'{where}: expected a table of option = value, e.g. {w.name} = {{ world = "arena_gate" }}')
+    for opt, v in value.items() if w.options else ():
+        if not isinstance(v, (str, int, float)):
+            raise ConfigError(f"{where}.{opt}: expected a string, number or boolean, e.g. {opt} = 2")
+
+
+# --- expansion (pure)
+
+
+def _text(value: Any) -> str:
+    return ("true" if value else "false") if isinstance(value, bool) else str(value)
+
+
+def _option_args(w: Wildcard, opts: dict[str, Any]) -> list[list[str]]:
+    """Each option's arguments: dse style (op is whitespace) ['--num-worlds', '2'] / ['--no-noise'], else ['k:=v']."""
+    dse = w.op != "" and w.op.isspace()
+    out = []
+    for name, value in opts.items():
+        if dse:
+            name = name.replace("_", "-")
+            if isinstance(value, bool):
+                out.append([f"{w.pre}{'' if value else 'no-'}{name}{w.post}"])
+            else:
+                out.append([f"{w.pre}{name}", f"{_text(value)}{w.post}"])
+        else:
+            out.append([f"{w.pre}{name}{w.op}{_text(value)}{w.post}"])
+    return out
+
+
+def _substitute(cmd: list[str], wildcards: dict[str, Wildcard], values: dict[str, Any]) -> list[str]:
+    by_card = {w.card: w for w in wildcards.values()}
+    pattern = re.compile("|".join(re.escape(c) for c in sorted(by_card, key=len, reverse=True)))
+
+    def text(w: Wildcard) -> str:
+        if w.options:
+            return " ".join(w.op.join(parts) for parts in _option_args(w, values.get(w.name, {})))
+        return _text(values.get(w.name, w.card))
+
+    out: list[str] = []
+    for arg in cmd:
+        w = by_card.get(arg)
+        if w is not None and w.options:
+            out.extend(a for parts in _option_args(w, values.get(w.name, {})) for a in parts)
+        else:
+            out.append(pattern.sub(lambda m: text(by_card[m.group(0)]), arg))
+    return out
+
+
+def _slug(values: dict[str, Any], wildcards: dict[str, Wildcard]) -> str:
+    items = []
+    for name, value in values.items():
+        pairs = value.items() if wildcards[name].options else [(name, value)]
+        items += [re.sub(r"[^A-Za-z0-9._-]+", "-", f"{k}-{_text(v)}") for k, v in pairs]
+    slug = ""
+    for item in items:  # whole items, up to 40 characters
+        if len(slug) + len(item) + 1 > 41:
+            break
+        slug += "_" + item
+    return slug[1:]
+
+
+def expand(spec: Spec) -> list[Run]:
+    """Every variation of every [[runs]] block as one Run, its cards replaced; runs are numbered run000, ..."""
+    out: list[Run] = []
+    for block in spec.runs:
+        for variation in block.variations:
+            values: dict[str, Any] = {}
+            for entry in variation:
+                for name, value in entry.items():
+                    values[name] = {**values.get(name, {}), **value} if spec.wildcards[name].options else value
+            slug = _slug(values, spec.wildcards)
+            name = f"run{len(out):03d}" + (f"_{slug}" if slug else "")
+            out.append(Run(len(out), name, [_substitute(c, spec.wildcards, values) for c in block.cmds]))
+    return out
+
+
+# --- running
+
+
+def _killpg(proc: subprocess.Popen, sig: int) -> bool:
+    """Send `sig` (0: only check) to the process group of `proc`; False when the group is gone."""
+    proc.poll()  # reap the leader, so that a zombie leader does not count
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def stop_groups(procs: list[subprocess.Popen], wait_kill: float) -> None:
+    """SIGINT every process group, SIGKILL what is left after `wait_kill` s, reap the leaders."""
+    for p in procs:
+        _killpg(p, signal.SIGINT)
+    deadline = time.monotonic() + wait_kill
+    while time.monotonic() < deadline and any(_killpg(p, 0) for p in procs):
+        time.sleep(min(0.02, max(0.0, deadline - time.monotonic())))
+    for p in procs:
+        _killpg(p, signal.SIGKILL)
+    for p in procs:
+        p.wait()
+
+
+def _execute(spec: Spec, run: Run, dir_logs: Path, stop: threading.Event, echo: Callable[[str], None]) -> dict:
+    logs = [dir_logs / f"{run.name}_cmd{i}.log" for i in range(len(run.cmds))]
+    entry: dict[str, Any] = {"index": run.index, "name": run.name, "cmds": run.cmds, "logs": [str(p) for p in logs],
+                             "pids": [], "exit_codes": [None] * len(run.cmds), "start": round(time.time(), 3)}
+    echo(f"{run.name}: starting {len(run.cmds)} command(s)")
+    procs: list[subprocess.Popen] = []
+    error = None
+    last: int | None = None
+    try:
+        for i, (cmd, log) in enumerate(zip(run.cmds, logs, strict=True)):
+            if i and stop.wait(spec.time_wait_cmd):
+                break
+            with log.open("wb") as fh:
+                fh.write(f"$ {shlex.join(cmd)}\n".encode())
+                fh.flush()
+                try:
+                    procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                                  start_new_session=True))
+                except OSError as exc:
+                    error = f"cmd{i}: cannot start {cmd[0]!r}: {exc.strerror or exc}"
+                    fh.write(f"runrepeat: {error}\n".encode())
+                    break
+        if len(procs) == len(run.cmds):
+            while (last := procs[-1].poll()) is None and not stop.wait(spec.time_poll_procs):
+                pass
+    finally:
+        stop_groups(procs, spec.time_wait_kill)
+    end = round(time.time(), 3)
+    entry["exit_codes"][:len(procs)] = [p.returncode for p in procs]
+    status = "failed" if error else "interrupted" if last is None else "ok" if last == 0 else "failed"
+    entry.update(pids=[p.pid for p in procs], end=end, duration=round(end - entry["start"], 3), status=status,
+                 error=error)
+    echo(f"{run.name}: {status} after {entry['duration']:.1f} s (exit codes {entry['exit_codes']})"
+         + (f": {error}" if error else ""))
+    return entry
+
+
+def _read_summary(path: Path) -> dict[str, dict]:
+    if not path.exists():
+        return {}
+    try:
+        return {e["name"]: e for e in json.loads(path.read_text(encoding="utf-8"))}
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        raise ConfigError(f"{path}: not a runrepeat summary ({exc}); delete it or pass force") from None
+
+
+def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False, parallel: int = 1,
+            dry_run: bool = False, echo: Callable[[str], None] = print) -> list[dict]:
+    """Run `runs` (skipping those ok in dir_logs/summary.json unless `force`), up to `parallel` at once.
+
+    Returns the summary entries of `runs` (skipped ones as recorded); summary.json is rewritten after every run.
+    On KeyboardInterrupt the running commands' process groups are stopped, the summary written, and it re-raised.
+    """
+    if parallel < 1:
+        raise ConfigError(f"parallel: {parallel} must be >= 1")
+    dir_logs = Path(dir_logs)
+    summary_path = dir_logs / SUMMARY
+    try:
+        old = _read_summary(summary_path)
+    except ConfigError:
+        if not force:
+            raise
+        old = {}
+    done = set() if force else {r.name for r in runs if old.get(r.name, {}).get("status") == "ok"
+                                and old[r.name].get("cmds") == r.cmds}
+    if dry_run:
+        for r in runs:
+            echo(f"{r.name}:" + (" (ok in summary.json: skipped)" if r.name in done else ""))
+            for cmd in r.cmds:
+                echo(f"  {shlex.join(cmd)}")
+        return [{"name": r.name, "cmds": r.cmds, "status": "skip" if r.name in done else "run"} for r in runs]
+    dir_logs.mkdir(parents=True, exist_ok=True)
+    merged = dict(old)
+    for name in sorted(done):
+        echo(f"{name}: ok in {summary_path}: skipped (force reruns it)")
+    queue = deque(r for r in runs if r.name not in done)
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def record(entry: dict) -> None:
+        with lock:
+            merged[entry["name"]] = entry
+            atomic_write_text(summary_path, json.dumps(list(merged.values()), indent=1) + "\n")
+
+    def worker(finished: threading.Event) -> None:
+        try:
+            while not stop.is_set():
+                with lock:
+                    if not queue:
+                        return
+                    run = queue.popleft()
+                record(_execute(spec, run, dir_logs, stop, echo))
+                if queue and stop.wait(spec.time_sleep_runs):
+                    return
+        finally:
+            finished.set()
+
+    # Events, not Thread.join: a join interrupted by Ctrl-C may later return before the thread ended (3.11).
+    finished = [threading.Event() for _ in range(min(parallel, len(queue)))]
+    for ev in finished:
+        threading.Thread(target=worker, args=(ev,), daemon=True).start()
+    try:
+        for ev in finished:
+            while not ev.wait(0.05):
+                pass
+    except KeyboardInterrupt:
+        stop.set()
+        for ev in finished:
+            ev.wait()
+        echo("runrepeat: interrupted; the running commands were stopped")
+        raise
+    return [merged[r.name] for r in runs if r.name in merged]
+
