@@ -57,6 +57,8 @@ class StatsRow:
     best_num_evals: int
     wall_s: float
     evals_per_s: float
+    # more columns (multi-objective runs: per objective, hypervolume), written before the timing ones
+    extra: dict[str, float] = field(default_factory=dict)
 
 
 TIMING = ("wall_s", "evals_per_s")

@@ -26,7 +26,7 @@ from .config import Config
 from .errors import ConfigError, DseError
 from .evaluate import Prepared, fresh_seed, prepare
 from .evolution import Evolution, load_evolver
-from .records import StatsRow
+from .records import TIMING, StatsRow
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
@@ -72,8 +72,12 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
 
 
 def stats_csv(rows: list[StatsRow]) -> str:
-    header = [f.name for f in dataclasses.fields(StatsRow)]
-    return csv_text(header, ([getattr(r, h) for h in header] for r in rows))
+    """The CSV of the rows: StatsRow's fields in order, a row's `extra` columns just before the timing
+    columns (the same for every row of a run)."""
+    core = [f.name for f in dataclasses.fields(StatsRow) if f.name != "extra"]
+    extra = list(rows[0].extra) if rows else []
+    header = core[:-len(TIMING)] + extra + core[-len(TIMING):]
+    return csv_text(header, ([r.extra[h] if h in r.extra else getattr(r, h) for h in header] for r in rows))
 
 
 class Events:
