@@ -48,6 +48,10 @@ class Config:
     noise: bool = key(True, "sensor and actuation noise as set by the world file; false turns it off")
     lidar: str = key("analytic", "lidar ray caster: analytic (fast, exact for boxes/cylinders) or "
                      "pybullet (rayTestBatch, the reference)", choices=("analytic", "pybullet"))
+    backend: str = key("local", "where the worlds run: local processes, or ray (actors on a Ray cluster; "
+                       "pip install 'dse[ray]')", choices=("local", "ray"))
+    ray_address: str = key("", "the Ray cluster to join: auto, or HOST:PORT; empty: start an embedded "
+                           "local cluster (with backend ray)")
     # --- evaluation
     time_eval: float = key(60.0, "simulated time of one evaluation", "s", lo=0.01, hi=86400.0, section="eval")
     time_cycle: float = key(0.01, "control cycle of the FSM and behaviours", "s", lo=0.001, hi=1.0,
@@ -107,6 +111,12 @@ class Config:
                             section="evolution")
     file_start_genome: str = key("", "the genome config.start_genome returns to an evolver plug-in; "
                                  "empty: templates/example_genome.json", section="evolution")
+    objectives: str = key("", "multi-objective run: comma-separated objectives of the fitness (e.g. "
+                          "distance,collision_time), survivor selection by NSGA-II; empty: the single fitness",
+                          section="evolution")
+    hv_reference: str = key("", "reference point of the hypervolume: comma-separated numbers, one per objective, "
+                            "in their units; empty: 0 for max objectives, time_eval for collision_time",
+                            section="evolution")
     fitness_params: dict = key({}, "parameters for plug-ins' declare_parameter(name, default)",
                                section="fitness_params")
 
@@ -154,10 +164,38 @@ def validate(cfg: Config, source: str) -> Config:
         if m["choices"] and value not in m["choices"]:
             raise ConfigError(f"{source}: {name}: '{value}' is not one of {', '.join(m['choices'])}"
                               f"{closest(value, m['choices'])}")
+    _check_objectives(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
             raise ConfigError(f"{source}: fitness_params.{pname}: expected a number, bool or string")
     return cfg
+
+
+MAX_OBJECTIVES = 5
+
+
+def objective_names(cfg: Config) -> list[str]:
+    """The names of cfg.objectives (empty: a single-objective run)."""
+    return [n.strip() for n in cfg.objectives.split(",")] if cfg.objectives.strip() else []
+
+
+def _check_objectives(cfg: Config, source: str) -> None:
+    """The syntax of objectives and hv_reference; the names are checked against the fitness at plan time."""
+    names = objective_names(cfg)
+    if any(not n for n in names) or len(set(names)) != len(names) or len(names) > MAX_OBJECTIVES:
+        raise ConfigError(f"{source}: objectives: '{cfg.objectives}' should be 1 to {MAX_OBJECTIVES} different "
+                          "names separated by commas, e.g. distance,collision_time")
+    if not cfg.hv_reference.strip():
+        return
+    if not names:
+        raise ConfigError(f"{source}: hv_reference: is only used with objectives; set objectives or leave it empty")
+    try:
+        ref = [float(x) for x in cfg.hv_reference.split(",")]
+    except ValueError:
+        ref = []
+    if len(ref) != len(names) or not all(math.isfinite(x) for x in ref):
+        raise ConfigError(f"{source}: hv_reference: '{cfg.hv_reference}' should be {len(names)} finite "
+                          f"number(s) separated by commas, one per objective ({', '.join(names)})")
 
 
 def read_toml(path: Path) -> dict[str, Any]:

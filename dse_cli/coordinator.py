@@ -1,4 +1,4 @@
-"""The scheduler over world processes: num_worlds spawned processes with num_bots slots each.
+"""The scheduler over worlds: num_worlds world processes (or Ray actors) with num_bots slots each.
 
 Each pending evaluation goes to a free slot as soon as one is free. A world that dies (segfault,
 OOM kill, kill -9) is noticed at once through its process sentinel; a world whose evaluation runs
@@ -37,15 +37,69 @@ class Job:
     requeued: bool = False
 
 
+class ProcessWorld:
+    """A world in a spawned local process, talked to over a pipe; its sentinel tells of its death."""
+
+    def __init__(self, ctx: Any, k: int, cfg_data: dict[str, Any]):
+        from . import worldproc
+
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
+                                   name=f"dse-world-{k}", daemon=True)
+        self.process.start()
+        child.close()
+        self.sentinel: Any = self.process.sentinel
+
+    def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
+        self.conn.send(("eval", batch))
+
+    def dead(self) -> bool:
+        return not self.process.is_alive()
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(("stop",))
+        except (OSError, ValueError):
+            pass
+
+    def join(self, timeout: float) -> None:
+        self.process.join(timeout)
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(5)
+        self.conn.close()
+
+
 @dataclass
 class WorldHandle:
     index: int
-    process: Any
-    conn: Connection
+    world: Any  # ProcessWorld, or a raybackend.RayWorld: the same interface
     ready: bool = False
     pid: int = 0
     started: float = field(default_factory=time.monotonic)
     busy: dict[int, Job] = field(default_factory=dict)
+
+    @property
+    def conn(self) -> Connection:
+        return self.world.conn
+
+
+class LocalBackend:
+    """World processes on this machine, started with the spawn method."""
+
+    def __init__(self) -> None:
+        self.ctx = mp.get_context("spawn")
+
+    def start(self, k: int, cfg_data: dict[str, Any]) -> ProcessWorld:
+        return ProcessWorld(self.ctx, k, cfg_data)
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "local"}
+
+    def close(self) -> None:
+        pass
 
 
 def config_data(cfg: Config) -> dict[str, Any]:
@@ -53,30 +107,36 @@ def config_data(cfg: Config) -> dict[str, Any]:
     return {k: v for k, v in dataclasses.asdict(cfg).items() if v is not None}
 
 
-class LocalCoordinator:
+class Coordinator:
+    """The one scheduler, over local world processes or (backend "ray") Ray actors."""
+
     def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None):
         self.cfg = cfg
         self.on_event = on_event or (lambda e: None)
-        self.ctx = mp.get_context("spawn")
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
-        self.worlds = [self._spawn(k) for k in range(cfg.num_worlds)]
+        self.data = config_data(cfg)
+        if cfg.backend == "ray":
+            from . import raybackend
+
+            self.backend: Any = raybackend.RayBackend(cfg)
+        else:
+            self.backend = LocalBackend()
+        self.worlds: list[WorldHandle] = []
+        try:
+            self.worlds = [self._spawn(k) for k in range(cfg.num_worlds)]
+        except BaseException:
+            self.close()
+            raise
+
+    def describe(self) -> dict[str, Any]:
+        return self.backend.describe()
 
     # --- world processes -----------------------------------------------------------------------
     def _spawn(self, k: int) -> WorldHandle:
-        from . import worldproc
-
-        parent, child = self.ctx.Pipe()
-        proc = self.ctx.Process(target=worldproc.main, args=(child, config_data(self.cfg), os.getpid()),
-                                name=f"dse-world-{k}", daemon=True)
-        proc.start()
-        child.close()
-        return WorldHandle(k, proc, parent)
+        return WorldHandle(k, self.backend.start(k, self.data))
 
     def _kill(self, w: WorldHandle) -> None:
-        if w.process.is_alive():
-            w.process.kill()
-        w.process.join(5)
-        w.conn.close()
+        w.world.kill()
 
     def _restart(self, w: WorldHandle, why: str, queue: deque[Job], culprits: set[int]) -> None:
         """Kill and respawn world w; its evaluations go back to the front of the queue."""
@@ -117,7 +177,7 @@ class LocalCoordinator:
                 w.busy[slot] = job
                 batch.append((slot, job.request))
             if batch:
-                w.conn.send(("eval", batch))
+                w.world.send(batch)
 
     def _give_up(self, job: Job) -> EvalResult:
         msg = f"its world hung or died {job.attempts} times (max_attempts = {self.cfg.max_attempts})"
@@ -135,17 +195,16 @@ class LocalCoordinator:
             now = time.monotonic()
             times = [job.started + deadline - now for w in self.worlds for job in w.busy.values()]
             timeout = max(0.0, min(times + [1.0]))
-            handles = {w.conn: w for w in self.worlds} | {w.process.sentinel: w for w in self.worlds}
+            handles: dict[Any, WorldHandle] = {w.conn: w for w in self.worlds}
+            handles |= {w.world.sentinel: w for w in self.worlds if w.world.sentinel is not None}
             for ready in wait(list(handles), timeout):
                 w = handles[ready]
                 if self.worlds[w.index] is not w:
                     continue  # already restarted in this round
-                if ready is w.conn:
-                    self._receive(w, queue, results)
-                elif not w.process.is_alive() and self.worlds[w.index] is w:
-                    self._receive(w, queue, results)  # results it sent before dying still count
+                self._receive(w, queue, results)  # results it sent before dying still count
+                if w.world.dead() and self.worlds[w.index] is w:
                     self.on_event({"event": "crash", "world": w.index, "pid": w.pid,
-                                   "exitcode": w.process.exitcode})
+                                   "exitcode": getattr(getattr(w.world, "process", None), "exitcode", None)})
                     self._restart(w, "died", queue, set())
             now = time.monotonic()
             for w in list(self.worlds):
@@ -177,24 +236,32 @@ class LocalCoordinator:
                                        "reason": result.message, "traceback": result.traceback})
                 elif msg[0] == "error":
                     raise DseError(f"world process {w.index}: {msg[1]}")
+                elif msg[0] == "died":  # a Ray actor is gone; dead() now says so
+                    break
         except (EOFError, OSError):  # it died mid-message: the sentinel tells the rest
             pass
 
+    def wait_ready(self, timeout: float = START_TIMEOUT_S) -> None:
+        """Block until every world has started (for measuring start-up)."""
+        end = time.monotonic() + timeout
+        while not all(w.ready for w in self.worlds) and time.monotonic() < end:
+            for ready in wait([w.conn for w in self.worlds if not w.ready], 0.1):
+                w = next(x for x in self.worlds if x.conn is ready)
+                self._receive(w, deque(), {})
+
     def pids(self) -> list[int]:
-        return [w.process.pid for w in self.worlds]
+        return [w.pid for w in self.worlds]
 
     def close(self) -> None:
         for w in self.worlds:
-            try:
-                w.conn.send(("stop",))
-            except (OSError, ValueError):
-                pass
+            w.world.stop()
         end = time.monotonic() + 3.0
         for w in self.worlds:
-            w.process.join(max(0.0, end - time.monotonic()))
+            w.world.join(max(0.0, end - time.monotonic()))
             self._kill(w)
+        self.backend.close()
 
-    def __enter__(self) -> "LocalCoordinator":
+    def __enter__(self) -> "Coordinator":
         return self
 
     def __exit__(self, *exc: object) -> None:

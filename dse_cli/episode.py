@@ -137,9 +137,17 @@ class Episode:
     def result(self) -> EvalResult:
         self.ff.running = False
         comps = {k: float(v) for k, v in self.ff.components().items()}
+        try:
+            objectives = {k: float(v) for k, v in self.ff.objectives().items()}
+        except Exception as exc:  # a plug-in's bug: a FAIL only where the run needs the objectives
+            from .config import current
+
+            if current().objectives:
+                return failure(self.request, exc, self.wall0)
+            objectives = {}
         return EvalResult(self.request.uid, self.request.index, DONE, float(self.ff.fitness), comps,
                           self.k * self.dt_cycle, time.perf_counter() - self.wall0,
-                          history=tuple(self.history))
+                          history=tuple(self.history), objectives=objectives)
 
 
 def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResult:

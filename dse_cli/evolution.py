@@ -17,6 +17,21 @@ The loop never touches processes or physics: each generation it hands a list of 
 * One ``random.Random(seed)`` drives all variation and selection; its state is in the checkpoint, so a
   resumed run continues exactly as an uninterrupted one. Each request carries
   ``derive_seed(seed, uid, index)``.
+
+Multi-objective runs (``objectives = "distance,collision_time"``, names from the fitness's OBJECTIVES):
+* An individual keeps one objective vector per valid evaluation (``objective_samples``); its objective
+  vector is the per-objective mean. A FAIL (or a result without every objective) adds no sample.
+* Survivor selection is NSGA-II (``deap.tools.selNSGA2``: Pareto fronts, then crowding distance) over
+  the individuals with samples; those without rank worst, after them, by uid. The population is kept
+  in NSGA-II order (front, then larger crowding distance within the population, then uid); parents are
+  chosen by tournament (``num_tournament``, 2 = binary) on that order with the run's rng. Re-evaluation:
+  fewest evaluations first, then that order.
+* stats.csv: the fitness_* columns stay the fitness function's own scalar value (mean of ``samples``)
+  over the population; best_* is the population member best in the first objective (ties: the next
+  objectives, then uid); extra columns NAME_min, NAME_max, NAME_mean per objective and the hypervolume
+  of the population's objective vectors against ``hv_reference``.
+* hall_of_fame.json is the Pareto front of every individual seen (one per distinct objective vector,
+  the oldest), best in the first objective first.
 """
 
 from __future__ import annotations
@@ -32,10 +47,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from .config import Config
+from deap import base, tools
+from deap.tools.emo import assignCrowdingDist
+
+from .config import Config, objective_names
 from .errors import DseError, GenomeError, PluginError
-from .evaluate import derive_seed
+from .evaluate import derive_seed, fitness_factory
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict, operators
+from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import find_class, load_module
 from .records import DONE, EvalRequest, EvalResult, StatsRow
 from .template import Template
@@ -43,6 +62,30 @@ from .template import Template
 CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 1
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
 COUNTERS = ("retries", "restarts", "timeouts")
+
+
+# NSGA-II fitness (plain base.Fitness subclasses, never creator): all maximised, "min" objectives negated
+class Fitness1(base.Fitness):
+    weights = (1.0,)
+
+
+class Fitness2(base.Fitness):
+    weights = (1.0,) * 2
+
+
+class Fitness3(base.Fitness):
+    weights = (1.0,) * 3
+
+
+class Fitness4(base.Fitness):
+    weights = (1.0,) * 4
+
+
+class Fitness5(base.Fitness):
+    weights = (1.0,) * 5
+
+
+NSGA_FITNESS: dict[int, type[base.Fitness]] = {1: Fitness1, 2: Fitness2, 3: Fitness3, 4: Fitness4, 5: Fitness5}
 
 
 class Evaluator(Protocol):
@@ -73,17 +116,24 @@ class Individual:
     samples: list[float] = field(default_factory=list)
     failures: int = 0
     age: int = 0
+    objective_samples: list[list[float]] = field(default_factory=list)  # one vector per valid evaluation
 
     @property
     def fitness(self) -> float:
         return statistics.fmean(self.samples) if self.samples else math.nan
 
     @property
+    def objective_means(self) -> list[float]:
+        """The per-objective mean of the objective samples (empty without samples)."""
+        return [statistics.fmean(col) for col in zip(*self.objective_samples)]
+
+    @property
     def num_evals(self) -> int:
         return len(self.samples) + self.failures
 
     def copy(self) -> Individual:
-        return dataclasses.replace(self, samples=list(self.samples))
+        return dataclasses.replace(self, samples=list(self.samples),
+                                   objective_samples=[list(v) for v in self.objective_samples])
 
 
 def rank_key(ind: Individual) -> tuple[int, float, int]:
@@ -95,6 +145,14 @@ def rank_key(ind: Individual) -> tuple[int, float, int]:
 def re_eval_key(ind: Individual) -> tuple[int, tuple[int, float, int]]:
     """Who is re-evaluated first: fewest evaluations, then best mean fitness, then oldest."""
     return (ind.num_evals, rank_key(ind))
+
+
+class _Ranked:
+    """An individual as DEAP's NSGA-II sees it: its objective means, "min" ones negated, as fitness."""
+
+    def __init__(self, ind: Individual, signs: tuple[float, ...]) -> None:
+        self.ind = ind
+        self.fitness = NSGA_FITNESS[len(signs)]([s * v for s, v in zip(signs, ind.objective_means)])
 
 
 def _rng_to_json(state: tuple) -> list:
@@ -140,6 +198,10 @@ class Evolution:
         self.population: list[Individual] = []
         self.hall_of_fame: list[Individual] = []
         self.rows: list[StatsRow] = []
+        self.objectives: Objectives | None = None
+        if objective_names(cfg):
+            maker, source = fitness_factory(cfg, tmpl)
+            self.objectives = resolve_objectives(cfg, dict(getattr(maker, "OBJECTIVES", {})), source)
         if state is None:
             if cfg.seed < 0:
                 raise ValueError("Evolution needs a resolved run seed (cfg.seed >= 0)")
@@ -212,7 +274,11 @@ class Evolution:
         return ind
 
     def _tournament(self) -> Individual:
-        return min((self.rng.choice(self.population) for _ in range(self.cfg.num_tournament)), key=rank_key)
+        drawn = [self.rng.choice(self.population) for _ in range(self.cfg.num_tournament)]
+        if self.objectives is not None:  # the population is in NSGA-II order: the earliest wins
+            position = {id(ind): k for k, ind in enumerate(self.population)}
+            return min(drawn, key=lambda ind: position[id(ind)])
+        return min(drawn, key=rank_key)
 
     def _offspring(self) -> list[Individual]:
         cfg, spec, rng = self.cfg, self.spec, self.rng
@@ -247,7 +313,8 @@ class Evolution:
             offspring, re_eval = [self._new(g) for g in genomes], []
         else:
             offspring = self._offspring()
-            re_eval = sorted(self.population, key=re_eval_key)[:cfg.num_re_eval]
+            order = re_eval_key if self.objectives is None else (lambda i: i.num_evals)  # stable: NSGA-II order
+            re_eval = sorted(self.population, key=order)[:cfg.num_re_eval]
         requests = [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, 0), 0) for i in offspring]
         requests += [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, i.num_evals), i.num_evals)
                      for i in re_eval]
@@ -259,14 +326,21 @@ class Evolution:
         failures = 0
         for r in results:
             ind = by_uid[r.uid]
-            if r.status == DONE and not math.isnan(r.fitness):
+            vector = [r.objectives.get(n, math.nan) for n in self.objectives.names] if self.objectives else []
+            if r.status == DONE and not math.isnan(r.fitness) and is_finite(vector):
                 ind.samples.append(float(r.fitness))
+                if self.objectives:
+                    ind.objective_samples.append([float(v) for v in vector])
             else:
                 ind.failures += 1
                 failures += 1
         newborn = {i.uid for i in offspring}
-        self._update_hall_of_fame(self.population + offspring)  # before selection: re-evaluated losers too
-        self.population = sorted(self.population + offspring, key=rank_key)[:cfg.num_population]
+        if self.objectives is not None:
+            self._update_front(self.population + offspring)
+            self.population = self._nsga2(self.population + offspring, cfg.num_population)
+        else:
+            self._update_hall_of_fame(self.population + offspring)  # before selection: re-evaluated losers too
+            self.population = sorted(self.population + offspring, key=rank_key)[:cfg.num_population]
         for ind in self.population:
             if ind.uid not in newborn:
                 ind.age += 1
@@ -281,11 +355,49 @@ class Evolution:
         entries.update({i.uid: i.copy() for i in seen if not math.isnan(i.fitness)})
         self.hall_of_fame = sorted(entries.values(), key=rank_key)[:self.cfg.size_hall_of_fame]
 
+    # --- multi-objective
+    def _nsga2(self, candidates: list[Individual], k: int) -> list[Individual]:
+        """NSGA-II survivors among those with samples, in NSGA-II order; those without samples last."""
+        assert self.objectives is not None
+        valid = [i for i in candidates if i.objective_samples]
+        invalid = sorted((i for i in candidates if not i.objective_samples), key=lambda i: i.uid)
+        ranked = [_Ranked(i, self.objectives.signs) for i in valid]
+        chosen = [r.ind for r in tools.selNSGA2(ranked, min(k, len(valid)))] if valid and k else []
+        return self._nsga2_order(chosen) + invalid[:k - len(chosen)]
+
+    def _nsga2_order(self, inds: list[Individual]) -> list[Individual]:
+        """Sorted by Pareto front, then larger crowding distance (within `inds`), then uid."""
+        assert self.objectives is not None
+        ranked = [_Ranked(i, self.objectives.signs) for i in inds]
+        order: dict[int, tuple[int, float, int]] = {}
+        for f, front in enumerate(tools.sortNondominated(ranked, len(ranked))):
+            assignCrowdingDist(front)
+            for r in front:
+                order[r.ind.uid] = (f, -r.fitness.crowding_dist, r.ind.uid)
+        return sorted(inds, key=lambda i: order[i.uid])
+
+    def _update_front(self, seen: list[Individual]) -> None:
+        """The hall of fame: the Pareto front of all seen (one per distinct objective vector, the oldest)."""
+        assert self.objectives is not None
+        entries = {i.uid: i for i in self.hall_of_fame}
+        entries.update({i.uid: i.copy() for i in seen if i.objective_samples})
+        pool = sorted(entries.values(), key=lambda i: i.uid)
+        front = [pool[k] for k in front_indices([i.objective_means for i in pool], self.objectives.directions)]
+        self.hall_of_fame = sorted(front, key=self._front_key)
+
+    def _front_key(self, ind: Individual) -> tuple[float | int, ...]:
+        assert self.objectives is not None
+        return front_order_key(ind.objective_means, self.objectives.signs, ind.uid)
+
     def _row(self, evaluations: int, re_evaluations: int, failures: int, counters: dict[str, int],
              wall_s: float) -> StatsRow:
         values = [i.fitness for i in self.population if not math.isnan(i.fitness)]
         nan = math.nan
-        best = self.population[0]
+        best, extra = self.population[0], {}
+        if self.objectives is not None:
+            valid = [i for i in self.population if i.objective_samples]
+            best = min(valid, key=self._front_key) if valid else best
+            extra = objective_columns([i.objective_means for i in valid], self.objectives)
         return StatsRow(
             generation=self.generation, evaluations=evaluations, re_evaluations=re_evaluations, failures=failures,
             retries=counters["retries"], restarts=counters["restarts"], timeouts=counters["timeouts"],
@@ -294,14 +406,26 @@ class Evolution:
             fitness_std=statistics.pstdev(values) if values else nan,
             fitness_median=statistics.median(values) if values else nan,
             best_uid=best.uid, best_age=best.age, best_num_evals=best.num_evals,
-            wall_s=wall_s, evals_per_s=evaluations / wall_s if wall_s > 0 else 0.0)
+            wall_s=wall_s, evals_per_s=evaluations / wall_s if wall_s > 0 else 0.0, extra=extra)
 
     def hall_of_fame_json(self) -> dict[str, Any]:
-        return {"format": HALL_OF_FAME_FORMAT, "version": HALL_OF_FAME_VERSION, "individuals": [
-            {"uid": i.uid, "birth": i.birth, "age": i.age, "fitness": i.fitness,
-             "std": statistics.pstdev(i.samples) if i.samples else 0.0, "num_evals": i.num_evals,
-             "samples": list(i.samples), "failures": i.failures, "genome": _copy(i.genome)}
-            for i in self.hall_of_fame]}
+        """Single objective: the best size_hall_of_fame. Multi-objective: the Pareto front, with the run's
+        objectives (name: direction) and, per entry, its objective means and samples."""
+        obj = self.objectives
+        head: dict[str, Any] = {"format": HALL_OF_FAME_FORMAT, "version": HALL_OF_FAME_VERSION}
+        if obj is not None:
+            head["objectives"] = dict(zip(obj.names, obj.directions))
+            head["hv_reference"] = list(obj.reference)
+        entries = []
+        for i in self.hall_of_fame:
+            e = {"uid": i.uid, "birth": i.birth, "age": i.age, "fitness": i.fitness,
+                 "std": statistics.pstdev(i.samples) if i.samples else 0.0, "num_evals": i.num_evals,
+                 "samples": list(i.samples), "failures": i.failures}
+            if obj is not None:
+                e["objectives"] = dict(zip(obj.names, i.objective_means))
+                e["objective_samples"] = [list(v) for v in i.objective_samples]
+            entries.append({**e, "genome": _copy(i.genome)})
+        return {**head, "individuals": entries}
 
 
 def _copy(genome: dict[str, Any]) -> dict[str, Any]:

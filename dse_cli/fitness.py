@@ -15,6 +15,11 @@ Built-ins ("collision": physical contact, or any valid lidar return at or below 
 - ``gate``:   f = distance − t_collision + gate_bonus; each passing of the world's gate adds
   val_gate_bonus · max(0, 1 − Δt / time_gate_bonus), Δt the time since the last passing (or the
   start), so the clock resets on each passing.
+
+Objectives (for multi-objective runs, ``objectives = "distance,collision_time"``): a class declares
+``OBJECTIVES = {name: "max" | "min"}`` and ``objectives()`` returns their values at the end of an
+evaluation (by default the components() of the same names). driver: distance (max),
+collision_time (min, = t_collision); gate: those and gate_passes (max).
 """
 
 from __future__ import annotations
@@ -110,6 +115,8 @@ class Parameter:
 class FitnessFunction:
     """Base class of every fitness function (built-in or plug-in)."""
 
+    OBJECTIVES: dict[str, str] = {}  # name -> "max" or "min", for multi-objective runs
+
     def __init__(self, name: str = "fitness") -> None:
         self.name = name
         self.params: dict[str, Any] = {}
@@ -148,9 +155,20 @@ class FitnessFunction:
         """Named parts of the fitness (printed by test-fit); at least the fitness itself."""
         return {"fitness": float(self.fitness)}
 
+    def objectives(self) -> dict[str, float]:
+        """The value of each of OBJECTIVES; by default the components() of the same name."""
+        comps = self.components()
+        missing = [name for name in self.OBJECTIVES if name not in comps]
+        if missing:
+            raise KeyError(f"{type(self).__name__}: OBJECTIVES {', '.join(missing)} are not in components() "
+                           "(override objectives() or add them to components())")
+        return {name: float(comps[name]) for name in self.OBJECTIVES}
+
 
 class Driver(FitnessFunction):
     """f = distance − t_collision (the original's fit_fun_driver)."""
+
+    OBJECTIVES = {"distance": "max", "collision_time": "min"}
 
     def __init__(self, name: str = "driver") -> None:
         super().__init__(name)
@@ -181,12 +199,17 @@ class Driver(FitnessFunction):
     def components(self) -> dict[str, float]:
         return {"fitness": self.fitness, "distance": self.distance, "t_collision": self.t_collision}
 
+    def objectives(self) -> dict[str, float]:
+        return {"distance": float(self.distance), "collision_time": float(self.t_collision)}
+
 
 GATE_HYSTERESIS_M = 0.15  # a passing counts once the robot is this far beyond the gate line
 
 
 class Gate(Driver):
     """f = distance − t_collision + gate_bonus (the original's fit_fun_gate)."""
+
+    OBJECTIVES = {**Driver.OBJECTIVES, "gate_passes": "max"}
 
     def __init__(self, name: str = "gate") -> None:
         super().__init__(name)
@@ -230,6 +253,9 @@ class Gate(Driver):
 
     def components(self) -> dict[str, float]:
         return {**super().components(), "gate_bonus": self.gate_bonus, "gate_passes": float(self.gate_passes)}
+
+    def objectives(self) -> dict[str, float]:
+        return {**super().objectives(), "gate_passes": float(self.gate_passes)}
 
 
 BUILTINS: dict[str, type[FitnessFunction]] = {"driver": Driver, "gate": Gate}

@@ -1,4 +1,5 @@
-"""Plots of a run: fitness over generations from stats.csv, and an FSM genome as a Graphviz graph.
+"""Plots of a run: fitness (and, in multi-objective runs, each objective and the hypervolume) over
+generations from stats.csv, the Pareto front of hall_of_fame.json, and an FSM genome as a Graphviz graph.
 
 matplotlib is imported lazily inside the functions (headless, Agg), so importing this module is cheap.
 Every output is written atomically: rendered in memory, then written through a temporary file.
@@ -120,8 +121,11 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    fig = Figure(figsize=(8, 5))
-    ax = fig.add_subplot()
+    objectives = [] if aggregate else stats_objectives(frames)
+    panels = 1 + len(objectives) + (1 if objectives else 0)
+    fig = Figure(figsize=(8, 5) if panels == 1 else (8, 2.6 * panels + 1))
+    axes = [fig.add_subplot(panels, 1, k + 1) for k in range(panels)]
+    ax = axes[0]
     if aggregate:
         _draw_aggregate(ax, frames)
         ax.set_title(f"fitness over generations: mean of {len(frames)} runs (95 % confidence band)")
@@ -139,14 +143,33 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
             ax.plot(df["generation"], df["fitness_max"], color=colour, linestyle="-", label=f"{name} best")
             ax.plot(df["generation"], df["fitness_mean"], color=colour, linestyle="--", label=f"{name} mean")
         ax.set_title(f"fitness over generations: {len(frames)} runs (best solid, mean dashed)")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("generation")
     ax.set_ylabel("fitness")
-    ax.grid(True, alpha=0.4)
-    ax.legend(loc="best", fontsize="small")
+    for a, name in zip(axes[1:], objectives + ["hypervolume"]):
+        for i, (df, run_name) in enumerate(zip(frames, names)):
+            colour, label = f"C{i % 10}", (f"{run_name} " if len(frames) > 1 else "")
+            if name == "hypervolume":
+                a.plot(df["generation"], df[name], color=colour, label=f"{label}hypervolume")
+                continue
+            a.plot(df["generation"], df[f"{name}_mean"], color=colour, label=f"{label}mean")
+            a.fill_between(df["generation"], df[f"{name}_min"], df[f"{name}_max"], color=colour, alpha=0.2,
+                           linewidth=0, label=f"{label}min to max")
+        a.set_ylabel(name)
+    for a in axes:
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))
+        a.grid(True, alpha=0.4)
+        a.legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("generation")
     fig.tight_layout()
     _render_figure(fig, output, fmt)
     return output
+
+
+def stats_objectives(frames: list[pd.DataFrame]) -> list[str]:
+    """The objectives (NAME_min, NAME_max, NAME_mean columns) all frames have, when they have hypervolume."""
+    if not all("hypervolume" in df.columns for df in frames):
+        return []
+    names = [c[:-4] for c in frames[0].columns if c.endswith("_min") and c != "fitness_min"]
+    return [n for n in names if all(f"{n}_{s}" in df.columns for df in frames for s in ("min", "max", "mean"))]
 
 
 def aggregate_stats(frames: list[pd.DataFrame]) -> pd.DataFrame:
@@ -177,6 +200,81 @@ def _draw_aggregate(ax: Any, frames: list[pd.DataFrame]) -> None:
         ax.plot(gen, mean, color=colour, label=f"{label} (mean of {len(frames)} runs)")
         ax.fill_between(gen, mean - half, mean + half, color=colour, alpha=0.25, linewidth=0,
                         label=f"{label} 95 % CI")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the Pareto front of a multi-objective run
+
+
+def load_front(path: Path) -> tuple[dict[str, str], list[dict[str, Any]]]:
+    """(objectives name -> direction, individuals) of a multi-objective run's hall_of_fame.json."""
+    path = Path(path)
+    hof = path / "hall_of_fame.json" if path.is_dir() else path
+    try:
+        data = json.loads(hof.read_text("utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DseError(f"{hof}: cannot be read as a dse hall_of_fame.json ({exc}); give a run directory") from None
+    if not isinstance(data, dict) or not isinstance(data.get("objectives"), dict):
+        raise DseError(f"{hof}: not a multi-objective run (its hall of fame has no objectives); "
+                       "evolve with --objectives, e.g. --objectives distance,collision_time")
+    individuals = data.get("individuals")
+    if not isinstance(individuals, list) or not individuals:
+        raise DseError(f"{hof}: the Pareto front is empty (no individual with a valid evaluation yet)")
+    return data["objectives"], individuals
+
+
+def plot_front(path: Path, output: Path, objectives: list[str] | None = None) -> Path:
+    """The front of hall_of_fame.json: 2 objectives as a scatter with the front's staircase, 3 as
+    pairwise panels; each point is labelled with its rank K (for test-eval --rank K)."""
+    from .pareto import non_dominated
+
+    fmt = _format(output, STATS_FORMATS)
+    directions, individuals = load_front(path)
+    names = objectives or list(directions)
+    unknown = [n for n in names if n not in directions]
+    if unknown:
+        raise DseError(f"--objectives: '{unknown[0]}' is not an objective of this run; it has "
+                       f"{', '.join(directions)}")
+    if len(names) not in (2, 3) or len(set(names)) != len(names):
+        raise DseError(f"plot-front draws 2 or 3 different objectives; this run has {', '.join(directions)}: "
+                       "choose with --objectives a,b")
+    try:
+        values = {n: [float(e["objectives"][n]) for e in individuals] for n in names}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DseError(f"{path}: an individual has no number for objective {exc}; not a dse hall of fame") from None
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    pairs = [(names[0], names[1])] if len(names) == 2 else [(names[0], names[1]), (names[0], names[2]),
+                                                            (names[1], names[2])]
+    fig = Figure(figsize=(7, 6) if len(pairs) == 1 else (15, 5))
+    for k, (a, b) in enumerate(pairs):
+        ax = fig.add_subplot(1, len(pairs), k + 1)
+        xs, ys = values[a], values[b]
+        ax.scatter(xs, ys, color="C0", zorder=3)
+        for rank, (x, y) in enumerate(zip(xs, ys), start=1):
+            ax.annotate(str(rank), (x, y), textcoords="offset points", xytext=(4, 4), fontsize="small")
+        pts = [(xs[i], ys[i]) for i in non_dominated(list(zip(xs, ys)), [directions[a], directions[b]])]
+        sx, sy = (1.0 if directions[a] == "max" else -1.0), (1.0 if directions[b] == "max" else -1.0)
+        pts.sort(key=lambda p: (sx * p[0], -sy * p[1]))
+        corners = []
+        for i, p in enumerate(pts):  # the boundary of what the front dominates
+            corners.append(p)
+            if i + 1 < len(pts):
+                corners.append((p[0], pts[i + 1][1]))
+        ax.plot([c[0] for c in corners], [c[1] for c in corners], color="C1", zorder=2, label="front")
+        ax.set_xlabel(f"{a} ({directions[a]})")
+        ax.set_ylabel(f"{b} ({directions[b]})")
+        ax.grid(True, alpha=0.4)
+    path = Path(path)
+    where = _run_name(path if path.is_dir() else path.parent)
+    fig.suptitle(f"Pareto front of {where}: {len(individuals)} individuals (label = --rank)")
+    fig.tight_layout()
+    _render_figure(fig, output, fmt)
+    return output
 
 
 # ---------------------------------------------------------------------------------------------------------------

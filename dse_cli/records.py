@@ -33,6 +33,7 @@ class EvalResult:
     traceback: str = ""
     history: tuple[tuple[float, dict[str, float]], ...] = ()  # (t, components) samples, when asked
     attempts: int = 1  # how many times it was started (a hung or dead world makes it start again)
+    objectives: dict[str, float] = field(default_factory=dict)  # the fitness's objectives() at the end
 
 
 @dataclass(frozen=True)

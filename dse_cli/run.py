@@ -30,7 +30,7 @@ from .records import TIMING, StatsRow
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
-RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts"}
+RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "backend", "ray_address"}
 FILES = ("config.toml", "versions.json", "stats.csv", "hall_of_fame.json", "checkpoint.json", "events.jsonl")
 
 
@@ -167,18 +167,19 @@ def write_outputs(p: Plan) -> None:
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
             on_start: Callable[[], None] | None = None) -> Evolution:
     """Run (or continue) the plan's evolution to num_generations on world processes."""
-    from .coordinator import LocalCoordinator
+    from .coordinator import Coordinator
 
     p.run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
-    if not p.resumed:
-        atomic_write_text(p.run_dir / "versions.json", json.dumps(versions(p.prep, p.evolver_path), indent=1) + "\n")
     events = Events(p.run_dir / "events.jsonl")
     events({"event": "resume" if p.resumed else "start", "generation": p.evolution.generation,
             "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
     evo = p.evolution
     try:
-        with LocalCoordinator(p.cfg, on_event=events) as coordinator:
+        with Coordinator(p.cfg, on_event=events) as coordinator:
+            if not p.resumed:
+                info = versions(p.prep, p.evolver_path) | coordinator.describe()
+                atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
             if on_start:
                 on_start()
             while not evo.done:

@@ -95,7 +95,7 @@ def test_test_worlds_have_base_geometry(test_world, base):
 def test_box_and_door_moving_bodies():
     box = load_world("arena_box").moving[0]
     assert box.name == "box" and not box.loop
-    assert box.path == ((-1.4, 0.0), (1.4, 0.0))
+    assert box.path == ((-1.2, 0.0), (1.2, 0.0))
     assert (box.speed_mps, box.wait_s) == (0.15, 2.0)
     assert (box.shape.hx, box.shape.hy, box.shape.z1) == pytest.approx((0.15, 0.15, 0.3))
     door_world = load_world("arena_door")
@@ -342,14 +342,14 @@ def test_door_is_periodic():
 
 def test_box_pingpong_stays_on_its_path():
     box = load_world("arena_box").moving[0]
-    travel = 2.8 / 0.15
-    assert box.pose_at(0.0) == pytest.approx((-1.4, 0.0))
-    assert box.pose_at(travel) == pytest.approx((1.4, 0.0))
-    assert box.pose_at(travel + 1.9) == pytest.approx((1.4, 0.0))
-    assert box.pose_at(2 * travel + 2.0) == pytest.approx((-1.4, 0.0))
+    travel = 2.4 / 0.15
+    assert box.pose_at(0.0) == pytest.approx((-1.2, 0.0))
+    assert box.pose_at(travel) == pytest.approx((1.2, 0.0))
+    assert box.pose_at(travel + 1.9) == pytest.approx((1.2, 0.0))
+    assert box.pose_at(2 * travel + 2.0) == pytest.approx((-1.2, 0.0))
     for i in range(200):
         x, y = box.pose_at(i * 0.37)
-        assert -1.4 - 1e-9 <= x <= 1.4 + 1e-9 and y == 0.0
+        assert -1.2 - 1e-9 <= x <= 1.2 + 1e-9 and y == 0.0
 
 
 def test_loop_mode_goes_round_and_waits_at_start():

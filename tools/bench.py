@@ -4,6 +4,7 @@
     python tools/bench.py            # world: real-time factor for num_bots 1, 2, 4, 8, both layouts
     python tools/bench.py --quick    # fewer repeats
     python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
+    python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -90,21 +91,21 @@ def peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def evolve_once(num_worlds: int, num_bots: int, generations: int, world: str) -> dict[str, float]:
+def evolve_once(num_worlds: int, num_bots: int, generations: int, world: str, **flags: object) -> dict[str, float]:
     import resource
     import tempfile
 
     from dse_cli import run
-    from dse_cli.coordinator import LocalCoordinator
+    from dse_cli.coordinator import Coordinator
 
     cfg = cfgmod.load(None, {"world": world, "num_worlds": num_worlds, "num_bots": num_bots, "seed": 1,
-                             "num_generations": generations}, cwd=Path("/nonexistent"))
+                             "num_generations": generations, **flags}, cwd=Path("/nonexistent"))
     with tempfile.TemporaryDirectory() as tmp:
         p = run.plan(cfg, Path(tmp) / "run")
         evo = p.evolution
         t0 = time.perf_counter()
-        with LocalCoordinator(cfg) as co:
-            co.evaluate([])  # nothing: the worlds start in the background
+        with Coordinator(cfg) as co:
+            co.wait_ready()
             t_start = time.perf_counter() - t0
             cpu0 = resource.getrusage(resource.RUSAGE_SELF)
             t1 = time.perf_counter()
@@ -138,15 +139,28 @@ def bench_evolve(quick: bool) -> None:
               f"   ({r['eps'] / base:.2f}x one world)")
 
 
+def bench_ray(quick: bool) -> None:
+    gens = 5 if quick else 15
+    print(f"# the same run ({gens} default generations in arena_gate, 60 s evaluations) on both backends")
+    print(f"{'backend':<8} {'worlds':>6} {'bots':>4} {'evals/s':>8} {'start-up':>9} {'vs local':>9}")
+    for bots in (1, 4):
+        local = evolve_once(2, bots, gens, "arena_gate")
+        ray_ = evolve_once(2, bots, gens, "arena_gate", backend="ray")
+        print(f"{'local':<8} {2:>6} {bots:>4} {local['eps']:>8.1f} {local['start']:>8.2f}s {1:>9.2f}")
+        print(f"{'ray':<8} {2:>6} {bots:>4} {ray_['eps']:>8.1f} {ray_['start']:>8.2f}s "
+              f"{ray_['eps'] / local['eps']:>9.2f}")
+    print("# the scheduler's own limit: evaluations of 0.01 s simulated time (nearly free), 2 worlds x 8 bots")
+    for backend in ("local", "ray"):
+        r = evolve_once(2, 8, gens, "arena_empty", backend=backend, time_eval=0.01, num_population=60)
+        print(f"{backend:<8} {r['eps']:>8.0f} evaluations/s scheduled")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve"])
+    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()
-    if args.what == "world":
-        bench_world(args.quick)
-    else:
-        bench_evolve(args.quick)
+    {"world": bench_world, "evolve": bench_evolve, "ray": bench_ray}[args.what](args.quick)
 
 
 if __name__ == "__main__":

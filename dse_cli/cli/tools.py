@@ -32,7 +32,8 @@ def plot_stats_cmd(
     aggregate: Annotated[bool, typer.Option(help="the mean across runs with a 95 % confidence band, "
                                             "instead of one line per run")] = False,
 ) -> None:
-    """Plot best, mean and mean ± std of fitness over generations from stats.csv files."""
+    """Plot best, mean and mean ± std of fitness over generations from stats.csv files; for a
+    multi-objective run also each objective (mean, min to max) and the hypervolume, one panel each."""
     from ..plots import plot_stats
 
     paths = list(inputs or []) + list(input or [])
@@ -40,6 +41,23 @@ def plot_stats_cmd(
         raise DseError("plot-stats needs at least one stats.csv or run directory")
     target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
     out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate)}")
+
+
+@app.command("plot-front")
+@user_errors
+def plot_front_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="a multi-objective run directory or its hall_of_fame.json")],
+    output: OutputOpt = None,
+    objectives: Annotated[Optional[str], typer.Option(help="2 or 3 of the run's objectives, comma-separated "
+                                                      "[default: the run's]")] = None,
+) -> None:
+    """Draw the Pareto front of a multi-objective run (hall_of_fame.json): 2 objectives as a scatter with
+    the front line, 3 as pairwise panels; each point is labelled with its rank K for test-eval --rank K."""
+    from ..plots import plot_front
+
+    names = [n.strip() for n in objectives.split(",")] if objectives else None
+    target = output or (run_dir / "front.png" if run_dir.is_dir() else run_dir.with_name("front.png"))
+    out.print(f"wrote {plot_front(run_dir, target, names)}")
 
 
 @app.command("plot-fsm")

@@ -52,6 +52,9 @@ class Slot:
     budget: float = 0.0  # lower bound of the distance to the nearest obstacle (m)
     present: bool = False  # in the arena (between reset_slot and remove)
     queries: list[int] = field(default_factory=list)
+    robots: frozenset[int] = frozenset()  # the bodies among the queries that are other robots
+    robot_d: float = QUERY_MARGIN_M  # distance to the nearest other robot at the last query
+    robot_contact: bool = False  # touched another robot during the last drive
 
 
 class World:
@@ -110,6 +113,7 @@ class World:
             others = [o.body for j, o in enumerate(self.slots) if j != i and o.present] \
                 if self.layout == "shared" else []
             s.queries = [self.walls] + s.movers + others
+            s.robots = frozenset(others)
 
     # --- episode control ---------------------------------------------------------------------
     def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
@@ -151,10 +155,12 @@ class World:
         self._place(s, x, y, th)
         if s.movers:
             self._place_movers(s, t)
-        d = QUERY_MARGIN_M
+        d = s.robot_d = QUERY_MARGIN_M
         for body in s.queries:
             for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
                 d = min(d, pt[8])
+                if body in s.robots:
+                    s.robot_d = min(s.robot_d, pt[8])
         return d
 
     def drive(self, i: int, v: float, w: float) -> tuple[int, bool]:
@@ -167,6 +173,7 @@ class World:
         x, y, th = s.x, s.y, s.th
         travel = ((abs(v) + abs(w) * robot.BOUND_RADIUS_M) + self.approach) * dt
         executed, contact = 0, False
+        s.robot_contact = False
         for _ in range(self.n_sub):
             s.steps += 1
             nx, ny, nth = robot.arc(x, y, th, v, w, dt)
@@ -176,6 +183,7 @@ class World:
                 d = self.clearance(i, nx, ny, nth, t)
                 if d <= CONTACT_TOL_M:
                     contact = True
+                    s.robot_contact = s.robot_contact or s.robot_d <= CONTACT_TOL_M
                     if d < KEEP_OUT_M:
                         before = self.clearance(i, x, y, th, t)
                         if d < before:  # closer still: the wheels stall
@@ -188,6 +196,14 @@ class World:
         if self.sync_bodies:  # other robots query this body, or the GUI shows it
             self._place(s, x, y, th)
         return executed, contact
+
+    def nearest_robot(self, i: int) -> float:
+        """Distance (m, axle to axle) to the nearest other robot in a shared arena; inf when alone."""
+        if self.layout != "shared":
+            return math.inf
+        s = self.slots[i]
+        return min((math.hypot(o.x - s.x, o.y - s.y) for j, o in enumerate(self.slots) if j != i and o.present),
+                   default=math.inf)
 
     # --- sensing -------------------------------------------------------------------------------
     def lidar_origin(self, i: int) -> tuple[float, float, float]:

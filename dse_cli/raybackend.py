@@ -1,0 +1,158 @@
+"""The Ray backend: each world is a Ray actor holding one PyBullet client with num_bots bots — the
+same Runner as a local world process. The coordinator stays the one scheduler: a small thread per
+actor calls ``advance`` and forwards what it returns over a local pipe, so the coordinator waits on
+Ray actors exactly as on world processes (deadlines, kill and restart, requeue, events). Ray's own
+restarts and task retries are off, so a genome that always crashes cannot loop.
+
+Ray is imported only here, and only when ``backend = "ray"``. Usage statistics stay off unless
+RAY_USAGE_STATS_ENABLED is set; no dashboard is started.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+from multiprocessing import Pipe
+from typing import Any
+
+from .config import Config
+from .errors import ConfigError
+from .records import EvalRequest
+
+ADVANCE_S = 0.05  # an advance call returns after at most this much wall time without a result
+
+
+class WorldActor:
+    """The body of the Ray actor (wrapped with ray.remote in RayBackend)."""
+
+    def __init__(self, cfg_data: dict[str, Any]):
+        from . import config as cfgmod
+        from .episode import Runner
+        from .evaluate import prepare
+        from .sim.world import World
+
+        cfg = cfgmod.from_mapping(cfg_data, "world actor")
+        cfgmod.set_current(cfg)
+        prep = prepare(cfg)
+        self.world = World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar)
+        self.runner = Runner(self.world, prep.setup)
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def advance(self, batch: list[tuple[int, EvalRequest]]) -> list[tuple[int, Any]]:
+        """Start `batch`, then step until something ends or ADVANCE_S has passed."""
+        import time
+
+        for slot, request in batch:
+            self.runner.start(slot, request)
+        end = time.monotonic() + ADVANCE_S
+        finished: list[tuple[int, Any]] = []
+        while True:
+            finished += self.runner.step()
+            if finished or not self.runner.active or time.monotonic() >= end:
+                return finished
+
+
+class RayWorld:
+    """One world actor, seen by the coordinator through a pipe like a world process."""
+
+    def __init__(self, actor_cls: Any, k: int, cfg_data: dict[str, Any]):
+        import ray
+
+        self.ray = ray
+        self.actor = actor_cls.options(name=None).remote(cfg_data)
+        self.conn, self._out = Pipe(duplex=False)
+        self.sentinel = None
+        self.inbox: queue.Queue[list[tuple[int, EvalRequest]]] = queue.Queue()
+        self._dead = threading.Event()
+        self._stopped = threading.Event()
+        self.thread = threading.Thread(target=self._pump, name=f"dse-ray-world-{k}", daemon=True)
+        self.thread.start()
+
+    def _pump(self) -> None:
+        ray = self.ray
+        try:
+            self._out.send(("ready", ray.get(self.actor.pid.remote())))
+            busy = 0
+            while not self._stopped.is_set():
+                batch: list[tuple[int, EvalRequest]] = []
+                if not busy:
+                    try:
+                        batch = self.inbox.get(timeout=0.2)
+                    except queue.Empty:
+                        continue
+                while not self.inbox.empty():
+                    batch += self.inbox.get_nowait()
+                busy += len(batch)
+                for slot, result in ray.get(self.actor.advance.remote(batch)):
+                    busy -= 1
+                    self._out.send(("result", slot, result))
+        except Exception as exc:  # RayActorError, RayTaskError, a closed pipe: the actor is gone to us
+            if self._stopped.is_set():
+                return
+            self._dead.set()
+            try:
+                self._out.send(("died", str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
+            except OSError:
+                pass
+
+    def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
+        self.inbox.put(batch)
+
+    def dead(self) -> bool:
+        return self._dead.is_set()
+
+    def stop(self) -> None:
+        self._stopped.set()
+
+    def join(self, timeout: float) -> None:
+        pass
+
+    def kill(self) -> None:
+        self._stopped.set()
+        try:
+            self.ray.kill(self.actor, no_restart=True)
+        except Exception:  # already gone
+            pass
+
+
+class RayBackend:
+    def __init__(self, cfg: Config):
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("backend: ray is not installed; pip install 'dse[ray]' (on every node of the "
+                              "cluster)") from None
+        self.ray = ray
+        self.owns_cluster = not cfg.ray_address
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
+        if self.owns_cluster:  # an embedded local cluster on loopback, with room for every world
+            kwargs |= {"num_cpus": max(cfg.num_worlds, os.cpu_count() or 1), "_node_ip_address": "127.0.0.1"}
+        else:
+            kwargs["address"] = cfg.ray_address
+        try:
+            ray.init(**kwargs)
+        except Exception as exc:
+            raise ConfigError(f"ray_address: cannot connect to the Ray cluster at '{cfg.ray_address}': "
+                              f"{str(exc).splitlines()[0]}") from None
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if cfg.num_worlds > cpus:
+            self.close()
+            raise ConfigError(f"num_worlds: {cfg.num_worlds} worlds need {cfg.num_worlds} CPUs, and the Ray "
+                              f"cluster has {cpus:g}; lower --num-worlds or add nodes")
+        self.actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(WorldActor)
+
+    def start(self, k: int, cfg_data: dict[str, Any]) -> RayWorld:
+        return RayWorld(self.actor_cls, k, cfg_data)
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "ray", "ray": self.ray.__version__, "ray_nodes": len(self.ray.nodes()),
+                "ray_cpus": self.ray.cluster_resources().get("CPU", 0), "ray_address": "embedded"
+                if self.owns_cluster else "joined"}
+
+    def close(self) -> None:
+        if self.ray.is_initialized():
+            self.ray.shutdown()  # an embedded cluster stops with it; a joined one keeps running

@@ -1,0 +1,155 @@
+"""The Ray backend on a real local Ray cluster on 127.0.0.1: the same results as the local backend,
+fault injection into actors, and no Ray process left behind."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_evolve import (
+    SMALL,
+    alive,
+    events,
+    evolve_in_process,
+    generations_done,
+    results_of,
+    start_cli,
+    wait_for,
+    world_pids,
+)
+
+from dse_cli.records import FAULT_COUNTERS, TIMING
+
+ray = pytest.importorskip("ray")
+pytestmark = [pytest.mark.ray, pytest.mark.sim]
+RAY = str(Path(sys.executable).parent / "ray")
+DSE = str(Path(sys.executable).parent / "dse")
+LONG = {"num_generations": 6, "time_eval": 10.0}
+
+
+def ray_processes() -> list[str]:
+    out = subprocess.run(["pgrep", "-fa", "raylet|gcs_server|ray::"], capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if "pgrep" not in line]
+
+
+@pytest.fixture(scope="module")
+def local_reference(tmp_path_factory) -> Path:
+    return evolve_in_process(tmp_path_factory.mktemp("local") / "run", **LONG)
+
+
+@pytest.fixture(scope="module")
+def small_reference(tmp_path_factory) -> Path:
+    return evolve_in_process(tmp_path_factory.mktemp("small") / "run")
+
+
+def test_embedded_cluster_gives_the_local_results_and_leaves_nothing(small_reference, tmp_path):
+    d = evolve_in_process(tmp_path / "run", backend="ray", num_worlds=2, num_bots=2)
+    assert results_of(d) == results_of(small_reference)
+    import json
+
+    v = json.loads((d / "versions.json").read_text())
+    assert v["backend"] == "ray" and v["ray"] == ray.__version__ and v["ray_nodes"] == 1
+    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path):
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
+                    "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
+                   timeout=120)
+    try:
+        res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(tmp_path / "run"),
+                              "--backend", "ray", "--ray-address", f"127.0.0.1:{port}", "--num-worlds", "2",
+                              *[a for k, v in SMALL.items() for a in (f"--{k.replace('_', '-')}", str(v))]],
+                             capture_output=True, text=True, timeout=300, env=env)
+        assert res.returncode == 0, res.stderr
+        assert results_of(tmp_path / "run") == results_of(small_reference)
+        assert ray_processes(), "dse stopped the user's cluster"
+        status = subprocess.run([RAY, "status", f"--address=127.0.0.1:{port}"], capture_output=True, text=True,
+                                timeout=60, env=env)
+        assert status.returncode == 0
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+    assert wait_for(lambda: not ray_processes(), timeout=30)
+
+
+def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path):
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=1",
+                    "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
+                   timeout=120)
+    try:
+        res = subprocess.run([DSE, "evolve", "--quiet", "--run-dir", str(tmp_path / "run"), "--backend", "ray",
+                              "--ray-address", f"127.0.0.1:{port}", "--num-worlds", "3"],
+                             capture_output=True, text=True, timeout=300, env=env)
+        assert res.returncode == 2 and "num_worlds" in res.stderr and "Traceback" not in res.stderr
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+
+
+def test_killed_actor_loses_nothing(local_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **LONG)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=120)
+    os.kill(world_pids(d)[0], signal.SIGKILL)
+    assert proc.wait(300) == 0, proc.stderr.read()
+    kinds = [e["event"] for e in events(d)]
+    assert "crash" in kinds and "restart" in kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(local_reference, TIMING + FAULT_COUNTERS)
+    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+
+
+def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, time_timeout=1.0, **LONG)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=120)
+    os.kill(world_pids(d)[1], signal.SIGSTOP)
+    assert proc.wait(300) == 0, proc.stderr.read()
+    kinds = [e["event"] for e in events(d)]
+    assert "timeout" in kinds and "restart" in kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(local_reference, TIMING + FAULT_COUNTERS)
+    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+
+
+def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(local_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **LONG)
+    assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 130
+    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+    pids = world_pids(d)
+    assert not any(alive(p) for p in pids)
+    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "local"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert results_of(d) == results_of(local_reference)
+
+
+def test_local_run_resumes_on_ray(local_reference, tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, "--no-report", num_worlds=2, **LONG)
+    assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
+    proc.kill()
+    proc.wait(10)
+    time.sleep(0.5)
+    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "ray"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert results_of(d) == results_of(local_reference)
+    assert shutil.which("pgrep") is None or wait_for(lambda: not ray_processes(), timeout=20)
