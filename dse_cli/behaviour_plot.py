@@ -54,7 +54,7 @@ class Recording:
 
     @property
     def duration_s(self) -> float:
-        return max((rows[-1][0] for rows in self.bots if rows), default=0.0)
+        return max((rows[-1][COL["time_s"]] for rows in self.bots if rows), default=0.0)
 
 
 def record(prep: Prepared, genome: Genome, seed: int) -> Recording:

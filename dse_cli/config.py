@@ -45,6 +45,11 @@ class Config:
     num_worlds: int = key(1, "number of world processes", lo=1, hi=256)
     num_bots: int = key(1, "number of robots per world", lo=1, hi=64)
     seed: int = key(-1, "run seed; -1 draws a fresh one (printed and recorded)", lo=-1, hi=2**63 - 1)
+    eval_mode: str = key("individual", "individual: each bot runs its own evaluation; swarm: one genome drives "
+                         "all num_bots bots of one shared arena at once", choices=("individual", "swarm"))
+    swarm_aggregate: str = key("mean", "how a swarm evaluation's fitness comes from its bots'",
+                               choices=("mean", "min", "sum"))
+    spawn: str = key("", "spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) instead of the world file's")
     noise: bool = key(True, "sensor and actuation noise as set by the world file; false turns it off")
     lidar: str = key("analytic", "lidar ray caster: analytic (fast, exact for boxes/cylinders) or "
                      "pybullet (rayTestBatch, the reference)", choices=("analytic", "pybullet"))
@@ -225,7 +230,10 @@ def from_mapping(data: Mapping[str, Any], source: str, base: Config = DEFAULTS) 
         else:
             value = _check_type(name, value, source)
         changes[name] = value
-    return validate(dataclasses.replace(base, **changes), source)
+    cfg = validate(dataclasses.replace(base, **changes), source)
+    if cfg.eval_mode == "swarm" and cfg.layout != "shared":  # a swarm shares one arena
+        cfg = dataclasses.replace(cfg, layout="shared")
+    return cfg
 
 
 def load(path: Path | None = None, overrides: Mapping[str, Any] | None = None,

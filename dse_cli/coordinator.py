@@ -160,6 +160,8 @@ class Coordinator:
             free = [s for s in range(self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
                 continue  # a shared world starts its bots together
+            if self.cfg.eval_mode == "swarm":
+                free = free[:1]  # one swarm evaluation takes the whole world
             batch = []
             for slot in free:
                 while queue and queue[0].attempts >= self.cfg.max_attempts:

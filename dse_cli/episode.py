@@ -7,6 +7,7 @@ process or world.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import traceback
@@ -15,6 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import swarm
 from .behaviours import BehaviourSet
 from .config import Config
 from .controller import TIME_STATE, VARIABLES, Controller, sector_minima
@@ -23,7 +25,7 @@ from .records import DONE, FAIL, PROG, REST, WAIT, EvalRequest, EvalResult
 from .sim import robot
 from .sim.world import World
 
-TRACE_HEADER = ["time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
+TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,7 @@ class Episode:
                               f"of the control cycle time_cycle {cfg.time_cycle} s")
         self.fit_every = round(every)
         ff.pose, ff.time_s, ff.contact = world.pose(slot), 0.0, False
+        self.shared = ff.shared = world.layout == "shared"
         ff.reset()
         ff.running = True
         self.history: list[tuple[float, dict[str, float]]] = []
@@ -120,13 +123,16 @@ class Episode:
         ff.time_s = k * self.dt_cycle
         ff.pose = self.world.pose(self.slot)
         ff.contact = ff.contact or contact
+        if self.shared:
+            ff.nearest_robot_m = self.world.nearest_robot(self.slot)
+            ff.robot_contact = ff.robot_contact or self.world.slots[self.slot].robot_contact
         self.odom_msg.set(*self.odom, v, w)
         ff.odom_handler(self.odom_msg)
         if k % self.fit_every == 0:
             ff.fitness_updater()
-            ff.contact = False
+            ff.contact = ff.robot_contact = False
         if self.trace is not None:
-            self.trace.append([round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[self.state],
+            self.trace.append([self.slot, round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[self.state],
                                self.ctrl.behaviour_names[self.state], *x, int(contact), float(ff.fitness)])
         if self.history_every and k % self.history_every == 0:
             self.history.append((ff.time_s, dict(ff.components())))
@@ -173,6 +179,8 @@ class Runner:
         self.status = on_status or (lambda slot, code: None)
         self.active: dict[int, Episode] = {}
         self.finished: list[tuple[int, EvalResult]] = []
+        self.swarms: dict[int, tuple[EvalRequest, list[int], dict[int, EvalResult]]] = {}  # by leading slot
+        self.member_of: dict[int, int] = {}  # slot -> leading slot of its swarm
         for slot in range(world.num_bots):
             self.status(slot, WAIT)
 
@@ -182,11 +190,38 @@ class Runner:
     def _finish(self, slot: int, result: EvalResult) -> None:
         self.active.pop(slot, None)
         self.world.remove(slot)
-        self.finished.append((slot, result))
         self.status(slot, result.status)
         self.status(slot, WAIT)
+        leader = self.member_of.pop(slot, None)
+        if leader is None:
+            self.finished.append((slot, result))
+            return
+        req, slots, got = self.swarms[leader]
+        got[slot] = result
+        if result.status == FAIL:  # one bot failed: so has the swarm; stop the others
+            for other in slots:
+                if other in self.active and self.member_of.get(other) == leader:
+                    self._finish(other, dataclasses.replace(result, message=f"bot {slot}: {result.message}"))
+        if len(got) == len(slots):
+            del self.swarms[leader]
+            self.finished.append((leader, swarm.combine(req, [got[i] for i in slots],
+                                                        self.setup.cfg.swarm_aggregate)))
 
     def start(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None) -> None:
+        """Start req on `slot`; a swarm request (bots > 1) takes slots 0 … bots-1 and reports one result
+        on slot 0 when all its bots have ended."""
+        if req.bots > 1:
+            slots = list(range(req.bots))
+            self.swarms[slot] = (req, slots, {})
+            for i in slots:
+                self.member_of[i] = slot
+            for i in slots:
+                if self.member_of.get(i) == slot:  # not already ended by a failing sibling
+                    self._start_one(i, dataclasses.replace(req, seed=swarm.bot_seed(req.seed, i), bots=1), trace)
+            return
+        self._start_one(slot, req, trace)
+
+    def _start_one(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None) -> None:
         from .errors import DseError
 
         wall0 = time.perf_counter()
@@ -207,20 +242,24 @@ class Runner:
         from .errors import DseError
 
         deadline = self.setup.cfg.time_timeout
+        ended: list[tuple[int, EvalResult]] = []  # finished after the cycle: all bots saw the same arena
         for slot, ep in list(self.active.items()):
             try:
                 done = ep.cycle()
             except DseError:
                 raise
             except Exception as exc:
-                self._finish(slot, failure(ep.request, exc, ep.wall0))
+                ended.append((slot, failure(ep.request, exc, ep.wall0)))
                 continue
             if done:
-                self._finish(slot, ep.result())
+                ended.append((slot, ep.result()))
             elif time.perf_counter() - ep.wall0 > deadline:
-                self._finish(slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
-                                              time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
-                                              message=f"missed the deadline time_timeout = {deadline:g} s"))
+                ended.append((slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
+                                               time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
+                                               message=f"missed the deadline time_timeout = {deadline:g} s")))
+        for slot, result in ended:
+            if slot in self.active:  # not already ended with a failing swarm sibling
+                self._finish(slot, result)
         out, self.finished = self.finished, []
         return out
 

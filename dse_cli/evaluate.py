@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -10,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from . import swarm
 from .behaviours import Behaviour
 from .config import Config
 from .controller import Controller
@@ -76,9 +78,19 @@ def prepare(cfg: Config) -> Prepared:
     from .sim.worldspec import check_rates
 
     check_rates(world, cfg.time_cycle)
-    if cfg.layout == "shared" and cfg.num_bots > len(world.spawn):
-        raise ConfigError(f"num_bots: world '{world.name}' has {len(world.spawn)} spawn poses; the shared "
-                          f"layout with num_bots {cfg.num_bots} needs one per bot")
+    if cfg.spawn:
+        poses = swarm.parse_spawn(cfg.spawn)
+        for i, (x, y, _) in enumerate(poses):
+            if abs(x) >= world.size_m[0] / 2 or abs(y) >= world.size_m[1] / 2:
+                raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
+                                  f"{world.size_m[1]} m arena of world '{world.name}'")
+        world = dataclasses.replace(world, spawn=poses)
+    if cfg.layout == "shared":
+        where = "spawn" if cfg.spawn else f"world '{world.name}'"
+        if cfg.num_bots > len(world.spawn):
+            raise ConfigError(f"num_bots: {where} has {len(world.spawn)} spawn poses; the shared layout with "
+                              f"num_bots {cfg.num_bots} needs one per bot (give them with --spawn)")
+        swarm.check_overlap(world.spawn, cfg.num_bots, where)
     make_fitness, source = fitness_factory(cfg, tmpl)
 
     def make_controller(genome: dict[str, Any]) -> Controller:
@@ -138,7 +150,8 @@ def evaluate_genome(prep: Prepared, genome: Genome, seed: int, repeats: int = 1,
                     on_sample: Callable[[float, dict[str, float]], None] | None = None) -> EvalReport:
     """Run a genome `repeats` times (seeds derived from `seed`) and collect the results."""
     seeds = [derive_seed(seed, 0, i) for i in range(repeats)]
-    requests = [EvalRequest(0, genome_to_dict(genome), s, i) for i, s in enumerate(seeds)]
+    bots = prep.cfg.num_bots if prep.cfg.eval_mode == "swarm" else 1
+    requests = [EvalRequest(0, genome_to_dict(genome), s, i, bots) for i, s in enumerate(seeds)]
     traces: dict[int, list[list[Any]]] | None = {} if trace_path else None
     world = _world(prep, gui)
     try:

@@ -315,8 +315,9 @@ class Evolution:
             offspring = self._offspring()
             order = re_eval_key if self.objectives is None else (lambda i: i.num_evals)  # stable: NSGA-II order
             re_eval = sorted(self.population, key=order)[:cfg.num_re_eval]
-        requests = [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, 0), 0) for i in offspring]
-        requests += [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, i.num_evals), i.num_evals)
+        bots = cfg.num_bots if cfg.eval_mode == "swarm" else 1
+        requests = [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, 0), 0, bots) for i in offspring]
+        requests += [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, i.num_evals), i.num_evals, bots)
                      for i in re_eval]
         results = evaluator.evaluate(requests) if requests else []
         if len(results) != len(requests) or any((r.uid, r.index) != (q.uid, q.index)

@@ -126,6 +126,9 @@ class FitnessFunction:
         self.time_s = 0.0
         self.pose = (0.0, 0.0, 0.0)
         self.world: Any = None
+        self.shared = False  # in a shared arena with other robots
+        self.nearest_robot_m = math.inf  # distance to the nearest other robot (axle to axle)
+        self.robot_contact = False  # touched another robot since the last fitness_updater
 
     def declare_parameter(self, name: str, default: Any) -> Parameter:
         """The value of [fitness_params] `name` in the configuration, else `default`."""
@@ -177,7 +180,7 @@ class Driver(FitnessFunction):
         self.reset()
 
     def reset(self) -> None:
-        self.fitness = self.distance = self.t_collision = 0.0
+        self.fitness = self.distance = self.t_collision = self.t_robot_collision = 0.0
         self.lidar_collision = False
         self._last: tuple[float, float] | None = None
 
@@ -194,10 +197,15 @@ class Driver(FitnessFunction):
     def fitness_updater(self) -> None:
         if self.running and (self.lidar_collision or self.contact):
             self.t_collision += self.params["time_cycle"]
+        if self.running and self.robot_contact:
+            self.t_robot_collision += self.params["time_cycle"]
         self.fitness = self.distance - self.t_collision
 
     def components(self) -> dict[str, float]:
-        return {"fitness": self.fitness, "distance": self.distance, "t_collision": self.t_collision}
+        comps = {"fitness": self.fitness, "distance": self.distance, "t_collision": self.t_collision}
+        if self.shared:  # robot-robot collision time: part of t_collision, shown on its own
+            comps["t_robot_collision"] = self.t_robot_collision
+        return comps
 
     def objectives(self) -> dict[str, float]:
         return {"distance": float(self.distance), "collision_time": float(self.t_collision)}

@@ -18,6 +18,7 @@ class EvalRequest:
     genome: dict[str, Any]
     seed: int
     index: int = 0  # which evaluation of this genome (0 = first, then re-evaluations)
+    bots: int = 1  # bots it drives at once: num_bots in a swarm evaluation (one genome, one shared arena)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ import statistics
 from typing import Sequence
 
 from .errors import ConfigError
+from .records import DONE, FAIL, EvalRequest, EvalResult
 from .sim import robot
 
 AGGREGATES = ("mean", "min", "sum")
@@ -49,3 +50,25 @@ def check_overlap(poses: Sequence[tuple[float, float, float]], n: int, source: s
             if d < 2 * robot.BOUND_RADIUS_M:
                 raise ConfigError(f"{source}: spawn poses {j + 1} and {i + 1} are {d:.3f} m apart; robots need "
                                   f"{2 * robot.BOUND_RADIUS_M:.3f} m so that they do not overlap")
+
+
+def bot_seed(seed: int, bot: int) -> int:
+    """The seed of one bot of a swarm evaluation with `seed`."""
+    import numpy as np
+
+    return int(np.random.SeedSequence([seed, bot]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def combine(request: EvalRequest, results: Sequence[EvalResult], mode: str) -> EvalResult:
+    """One result of a swarm evaluation from its bots': FAIL if any bot failed, else every value
+    aggregated over the bots, and each bot's own fitness as fitness_bot<i>."""
+    failed = [r for r in results if r.status == FAIL]
+    wall, sim = max(r.wall_s for r in results), max(r.time_sim_s for r in results)
+    if failed:
+        return EvalResult(request.uid, request.index, FAIL, math.nan, time_sim_s=sim, wall_s=wall,
+                          message=failed[0].message, traceback=failed[0].traceback)
+    comps = {k: aggregate([r.components[k] for r in results], mode) for k in results[0].components}
+    comps |= {f"fitness_bot{i}": r.fitness for i, r in enumerate(results)}
+    objectives = {k: aggregate([r.objectives[k] for r in results], mode) for k in results[0].objectives}
+    return EvalResult(request.uid, request.index, DONE, aggregate([r.fitness for r in results], mode), comps,
+                      sim, wall, objectives=objectives)

@@ -44,7 +44,7 @@ def _rows_ok(rec: bp.Recording, bots: int) -> None:
     for rows in rec.bots:
         assert len(rows) == round(TIME_EVAL / rec.time_cycle)
         assert all(len(r) == len(bp.TRACE_HEADER) for r in rows)
-        assert rows[-1][0] == pytest.approx(TIME_EVAL)
+        assert rows[-1][bp.COL["time_s"]] == pytest.approx(TIME_EVAL)
         assert isinstance(rows[0][bp.COL["x_m"]], float) and isinstance(rows[0][bp.COL["state"]], str)
         assert set(r[bp.COL["state"]] for r in rows) <= set(rec.states)
     assert all(np.isfinite(rec.fitness))
@@ -59,7 +59,7 @@ def test_record_rows_and_bots(gate: bp.Recording, door: bp.Recording, shared: bp
     assert door.world.moving and not gate.world.moving
     assert shared.layout == "shared" and shared.seeds[0] != shared.seeds[1]
     # the two shared bots start at different spawn poses
-    assert abs(shared.bots[0][0][1] - shared.bots[1][0][1]) > 1.0
+    assert abs(shared.bots[0][0][bp.COL["x_m"]] - shared.bots[1][0][bp.COL["x_m"]]) > 1.0
 
 
 def test_record_isolated_uses_one_bot() -> None:

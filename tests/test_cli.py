@@ -169,10 +169,10 @@ def test_trace_csv(in_tmp):
     with (in_tmp / "out.csv").open() as fh:
         rows = list(csv.reader(fh))
     head, body = rows[0], rows[1:]
-    assert head[:3] == ["repeat", "time_s", "x_m"]
+    assert head[:4] == ["repeat", "bot", "time_s", "x_m"]
     assert {"y_m", "yaw_rad", "state", "behaviour", "front", "time_state", "contact", "fitness"} <= set(head)
     assert Counter(row[0] for row in body) == {"0": 200, "1": 200}  # 2 s / 0.01 s per repeat
-    times = [float(row[1]) for row in body if row[0] == "0"]
+    times = [float(row[2]) for row in body if row[0] == "0"]
     assert times[0] == pytest.approx(0.01) and times[-1] == pytest.approx(2.0)
     assert all(b > a for a, b in zip(times, times[1:]))
     assert body[0][head.index("state")] == "cruise" and body[0][head.index("behaviour")] == "forward"

@@ -95,13 +95,20 @@ def eval_genome(
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
     fitness_file: FitnessFileOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
     lidar: LidarOpt = None,
+    eval_mode: Annotated[Optional[str], typer.Option(help="individual, or swarm: the genome drives all "
+                                                     "--num-bots bots of one shared arena at once")] = None,
+    swarm_aggregate: Annotated[Optional[str], typer.Option(help="swarm fitness from the bots': mean, min "
+                                                           "or sum [default: mean]")] = None,
+    spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
+                                                 "[default: the world's]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
 
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
-                 file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar)
+                 file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
+                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
     g = load_genome_file(genome, prep.template, rank)
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
