@@ -24,6 +24,7 @@ from .config import Config
 from .errors import DseError
 from .records import FAIL, EvalRequest, EvalResult
 
+START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
 GRACE_S = 2.0  # the world process's own deadline check gets this long before the process is killed
 START_TIMEOUT_S = 120.0
 
@@ -35,6 +36,7 @@ class Job:
     attempts: int = 0  # starts that count against max_attempts
     started: float = 0.0
     requeued: bool = False
+    suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
 
 
 class ProcessWorld:
@@ -80,6 +82,7 @@ class WorldHandle:
     pid: int = 0
     started: float = field(default_factory=time.monotonic)
     busy: dict[int, Job] = field(default_factory=dict)
+    last_words: str = ""  # what a Ray actor said when it died
 
     @property
     def conn(self) -> Connection:
@@ -115,15 +118,16 @@ class Coordinator:
         self.on_event = on_event or (lambda e: None)
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
         self.data = config_data(cfg)
+        self.backend: Any = LocalBackend()
         if cfg.backend == "ray":
             from . import raybackend
 
-            self.backend: Any = raybackend.RayBackend(cfg)
-        else:
-            self.backend = LocalBackend()
+            self.backend = raybackend.RayBackend(cfg)
         self.worlds: list[WorldHandle] = []
-        try:
-            self.worlds = [self._spawn(k) for k in range(cfg.num_worlds)]
+        self.failed_starts = [0] * cfg.num_worlds
+        try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
+            for k in range(cfg.num_worlds):
+                self.worlds.append(self._spawn(k))
         except BaseException:
             self.close()
             raise
@@ -141,11 +145,21 @@ class Coordinator:
     def _restart(self, w: WorldHandle, why: str, queue: deque[Job], culprits: set[int]) -> None:
         """Kill and respawn world w; its evaluations go back to the front of the queue."""
         self._kill(w)
+        if not w.ready:  # it never started: after a few tries that is the run's end, not a retry
+            self.failed_starts[w.index] += 1
+            if self.failed_starts[w.index] >= START_FAILURES:
+                raise DseError(f"world process {w.index} died {START_FAILURES} times while starting"
+                               + (f": {w.last_words}" if w.last_words else
+                                  f" (exit code {getattr(getattr(w.world, 'process', None), 'exitcode', None)})"))
         self.counters["restarts"] += 1
         self.on_event({"event": "restart", "world": w.index, "pid": w.pid, "reason": why})
+        alone = len(w.busy) == 1
         for slot in sorted(w.busy, reverse=True):
             job = w.busy[slot]
-            if job.pos not in culprits and why != "died":
+            if why == "died" and not alone:
+                job.attempts -= 1  # one of them may have killed it: each runs alone until it is known
+                job.suspect = True
+            elif job.pos not in culprits and why != "died":
                 job.attempts -= 1  # an innocent bystander of a hung evaluation: this start does not count
             job.requeued = True
             queue.appendleft(job)
@@ -162,12 +176,14 @@ class Coordinator:
                 continue  # a shared world starts its bots together
             if self.cfg.eval_mode == "swarm":
                 free = free[:1]  # one swarm evaluation takes the whole world
-            batch = []
+            if any(job.suspect for job in w.busy.values()):
+                continue  # a suspect runs alone
+            batch: list[tuple[int, EvalRequest]] = []
             for slot in free:
                 while queue and queue[0].attempts >= self.cfg.max_attempts:
                     job = queue.popleft()
                     results[job.pos] = self._give_up(job)
-                if not queue:
+                if not queue or (queue[0].suspect and (w.busy or batch)):
                     break
                 job = queue.popleft()
                 if job.requeued:
@@ -178,6 +194,8 @@ class Coordinator:
                 job.started = time.monotonic()
                 w.busy[slot] = job
                 batch.append((slot, job.request))
+                if job.suspect:
+                    break
             if batch:
                 w.world.send(batch)
 
@@ -228,9 +246,11 @@ class Coordinator:
                 msg = w.conn.recv()
                 if msg[0] == "ready":
                     w.ready, w.pid = True, msg[1]
+                    self.failed_starts[w.index] = 0
                     self.on_event({"event": "world_start", "world": w.index, "pid": w.pid})
                 elif msg[0] == "result":
                     job = w.busy.pop(msg[1])
+                    job.suspect = False
                     result = dataclasses.replace(msg[2], attempts=job.attempts)
                     results[job.pos] = result
                     if result.status == FAIL:
@@ -239,6 +259,7 @@ class Coordinator:
                 elif msg[0] == "error":
                     raise DseError(f"world process {w.index}: {msg[1]}")
                 elif msg[0] == "died":  # a Ray actor is gone; dead() now says so
+                    w.last_words = msg[1]
                     break
         except (EOFError, OSError):  # it died mid-message: the sentinel tells the rest
             pass

@@ -224,14 +224,26 @@ class Evolution:
                 "rows": [dataclasses.asdict(r) for r in self.rows]}
 
     def _restore(self, state: dict[str, Any]) -> None:
-        if state.get("format") != CHECKPOINT_FORMAT or state.get("version") != CHECKPOINT_VERSION:
-            raise DseError(f'checkpoint: expected "format": "{CHECKPOINT_FORMAT}" and "version": '
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT \
+                or state.get("version") != CHECKPOINT_VERSION:
+            raise DseError(f'checkpoint.json: expected "format": "{CHECKPOINT_FORMAT}" and "version": '
                            f"{CHECKPOINT_VERSION}")
-        self.seed, self.generation, self.next_uid = state["seed"], state["generation"], state["next_uid"]
-        self.rng.setstate(_rng_from_json(state["rng_state"]))
-        self.population = [Individual(**d) for d in state["population"]]
-        self.hall_of_fame = [Individual(**d) for d in state["hall_of_fame"]]
-        self.rows = [StatsRow(**d) for d in state["rows"]]
+        try:
+            self.seed, self.generation, self.next_uid = state["seed"], state["generation"], state["next_uid"]
+            if not all(isinstance(v, int) and not isinstance(v, bool) for v in (self.seed, self.generation,
+                                                                                 self.next_uid)):
+                raise ValueError("seed, generation and next_uid must be whole numbers")
+            self.rng.setstate(_rng_from_json(state["rng_state"]))
+            self.population = [Individual(**d) for d in state["population"]]
+            self.hall_of_fame = [Individual(**d) for d in state["hall_of_fame"]]
+            self.rows = [StatsRow(**d) for d in state["rows"]]
+            if self.generation > 0 and not self.population:
+                raise ValueError("the population is empty")
+            for ind in self.population:
+                genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, DseError) as exc:
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise DseError(f"checkpoint.json is damaged ({what}); it cannot be resumed") from None
 
     # --- genomes
     def _plugin_name(self, method: str) -> str:
@@ -292,7 +304,7 @@ class Evolution:
             g1 = genome_from_dict(a.genome, spec, f"individual {a.uid}")
             g2 = genome_from_dict(b.genome, spec, f"individual {b.uid}")
             if rng.random() < cfg.prob_crossover:
-                g1, g2 = operators.crossover(g1, g2, spec, rng)
+                g1, g2 = operators.crossover(g1, g2, spec, rng, cfg.mode_genome_repair)
             for g in (g1, g2):
                 if rng.random() < cfg.prob_mutation:
                     g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic)
@@ -336,15 +348,20 @@ class Evolution:
                 ind.failures += 1
                 failures += 1
         newborn = {i.uid for i in offspring}
+        candidates = self.population + offspring
         if self.objectives is not None:
-            self._update_front(self.population + offspring)
-            self.population = self._nsga2(self.population + offspring, cfg.num_population)
+            survivors = self._nsga2(candidates, cfg.num_population)
         else:
-            self._update_hall_of_fame(self.population + offspring)  # before selection: re-evaluated losers too
-            self.population = sorted(self.population + offspring, key=rank_key)[:cfg.num_population]
-        for ind in self.population:
+            survivors = sorted(candidates, key=rank_key)[:cfg.num_population]
+        for ind in survivors:
             if ind.uid not in newborn:
                 ind.age += 1
+        # the hall of fame sees every candidate (re-evaluated losers too), with the survivors' new ages
+        if self.objectives is not None:
+            self._update_front(candidates)
+        else:
+            self._update_hall_of_fame(candidates)
+        self.population = survivors
         row = self._row(len(requests), len(re_eval), failures,
                         {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS}, time.perf_counter() - t0)
         self.rows.append(row)

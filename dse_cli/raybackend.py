@@ -94,7 +94,7 @@ class RayWorld:
                 return
             self._dead.set()
             try:
-                self._out.send(("died", str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
+                self._out.send(("died", str(exc).strip() or type(exc).__name__))
             except OSError:
                 pass
 
@@ -116,6 +116,9 @@ class RayWorld:
             self.ray.kill(self.actor, no_restart=True)
         except Exception:  # already gone
             pass
+        self.thread.join(1.0)
+        self.conn.close()
+        self._out.close()
 
 
 class RayBackend:

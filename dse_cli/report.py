@@ -54,7 +54,14 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
     out = run_dir / "report"
     out.mkdir(exist_ok=True)
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
-    hof = json.loads((run_dir / "hall_of_fame.json").read_text())["individuals"]
+    try:
+        hof = json.loads((run_dir / "hall_of_fame.json").read_text())["individuals"]
+        for e in hof:
+            _ = (e["uid"], e["fitness"], e["std"], e["num_evals"], e["birth"], e["age"], e["genome"]["states"],
+                 e["genome"]["transitions"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise DseError(f"{run_dir}/hall_of_fame.json: not a dse hall of fame ({exc}); rewrite it with dse evolve "
+                       "--resume") from None
     parts = [f"<h1>dse run {html.escape(run_dir.name)}</h1>"]
     parts.append("<h2>Fitness over generations</h2>" + _img(plot_stats([run_dir], out / "stats.png")))
     if hof:

@@ -121,8 +121,10 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     if resume is not None:
         cfg = _resume_config(resume, given or {})
         run_dir = resume
-    elif cfg.seed < 0:
-        cfg = cfg.replace(seed=fresh_seed())
+    else:
+        cfg = _absolute_paths(cfg)
+        if cfg.seed < 0:
+            cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
     evolver = load_evolver(cfg)
@@ -131,6 +133,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
         evolver_path = cfg.file_evolver or "evolver.py"
     state = None
     if resume is not None:
+        _check_unchanged(resume, prep, evolver_path)
         try:
             state = json.loads((resume / "checkpoint.json").read_text())
         except (OSError, ValueError) as exc:
@@ -140,9 +143,45 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
         if (run_dir / "checkpoint.json").exists():
             raise DseError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, or choose "
                            "another --run-dir")
-    evolution = Evolution(cfg, prep.template, evolver, state)
+    try:
+        evolution = Evolution(cfg, prep.template, evolver, state)
+    except DseError as exc:
+        if resume is not None and str(exc).startswith("checkpoint"):
+            raise DseError(f"{resume}/{exc}") from None
+        raise
     assert run_dir is not None
     return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None)
+
+
+PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
+
+
+def _absolute_paths(cfg: Config) -> Config:
+    """Every path of the run made absolute, and the plug-ins found in the working directory named, so
+    that a resume from another directory runs the same code on the same files."""
+    changes = {k: str(Path(getattr(cfg, k)).resolve()) for k in PATH_KEYS if getattr(cfg, k)}
+    if not cfg.file_evolver and Path("evolver.py").is_file():
+        changes["file_evolver"] = str(Path("evolver.py").resolve())
+    fitness_builtin = (cfg.fitness or "driver") in ("driver", "gate")
+    if not cfg.file_fitness and not fitness_builtin and Path("fitness.py").is_file():
+        changes["file_fitness"] = str(Path("fitness.py").resolve())
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) -> None:
+    """Refuse a resume whose world, template, behaviour set or plug-ins changed since the run began."""
+    try:
+        recorded = json.loads((run_dir / "versions.json").read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # nothing recorded to compare with
+    now = versions(prep, evolver_path)["files"]
+    for what, entry in recorded.items():
+        if what in now and now[what]["sha256"] != entry.get("sha256"):
+            raise DseError(f"--resume: the {what.replace('_', ' ')} {now[what]['path']} changed since the run "
+                           "began, so the resumed run would not be the same run; restore it, or start a new run")
+        if what not in now:
+            raise DseError(f"--resume: the run used the {what.replace('_', ' ')} {entry.get('path')}, which this "
+                           "resume does not find; run from the same setup")
 
 
 def _resume_config(run_dir: Path, given: dict[str, Any]) -> Config:
@@ -170,6 +209,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     from .coordinator import Coordinator
 
     p.run_dir.mkdir(parents=True, exist_ok=True)
+    lock = _lock(p.run_dir)
     atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
     events = Events(p.run_dir / "events.jsonl")
     events({"event": "resume" if p.resumed else "start", "generation": p.evolution.generation,
@@ -193,7 +233,21 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         raise
     finally:
         events.close()
+        lock.close()
     return evo
+
+
+def _lock(run_dir: Path) -> Any:
+    """An exclusive lock on the run directory for as long as a coordinator writes to it."""
+    import fcntl
+
+    fh = (run_dir / ".lock").open("a")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise DseError(f"{run_dir} is in use by another dse evolve; wait for it to end, or stop it") from None
+    return fh
 
 
 def dry_run(p: Plan) -> str:

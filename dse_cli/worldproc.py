@@ -46,8 +46,10 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
         prep = prepare(cfg)
         world = World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar)
         runner = Runner(world, prep.setup)
-    except DseError as exc:
-        conn.send(("error", str(exc)))
+    except Exception as exc:  # it cannot start: say why, rather than die and be restarted for ever
+        import traceback
+
+        conn.send(("error", str(exc) if isinstance(exc, DseError) else traceback.format_exc().strip()))
         return
     conn.send(("ready", os.getpid()))
     last_check = time.monotonic()

@@ -256,3 +256,97 @@ def test_evolver_plugin_drives_creation_and_variation(tmp_path, monkeypatch):
     start = json.loads(template("example_genome.json").read_text())
     assert all(e["genome"]["states"] == start["states"] for e in hof)  # the example only copies its start genome
     assert "evolver_plugin" in json.loads((d / "versions.json").read_text())["files"]
+
+
+def test_a_world_that_cannot_start_ends_the_run_with_one_line(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "seg.py").write_text(
+        "import multiprocessing, os, signal\n"
+        "from dse_cli.fitness import Driver\n"
+        "if multiprocessing.parent_process() is not None:  # only inside the world processes\n"
+        "    os.kill(os.getpid(), signal.SIGSEGV)\n"
+        "class Seg(Driver):\n"
+        "    pass\n")
+    res = subprocess.run([DSE, "evolve", "--quiet", "--fitness-file", "seg.py", "--num-generations", "1",
+                          "--num-population", "2", "--time-eval", "1", "--run-dir", "r"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert "died 3 times while starting" in res.stderr and "Traceback" not in res.stderr
+
+
+CRASHER = ("import os, signal\n"
+           "from dse_cli.fitness import Driver\n"
+           "class Crash(Driver):\n"
+           "    def fitness_updater(self):\n"
+           "        super().fitness_updater()\n"
+           "        if abs(self.time_s - 0.5) < 1e-9 and int(self.pose[1] * 1e6) % 4 == 0:\n"
+           "            os.kill(os.getpid(), signal.SIGKILL)  # some evaluations kill their world\n")
+
+
+def test_a_crashing_evaluation_fails_alone_whatever_num_bots(tmp_path):
+    (tmp_path / "crash.py").write_text(CRASHER)
+    flags = {"file_fitness": str(tmp_path / "crash.py"), "num_generations": 1, "max_attempts": 2}
+    a = evolve_in_process(tmp_path / "a", num_bots=1, **flags)
+    b = evolve_in_process(tmp_path / "b", num_bots=4, num_worlds=2, **flags)
+    assert results_of(a, TIMING + FAULT_COUNTERS) == results_of(b, TIMING + FAULT_COUNTERS)
+    rows = list(csv.DictReader((a / "stats.csv").open()))
+    assert 0 < sum(int(r["failures"]) for r in rows) < sum(int(r["evaluations"]) for r in rows)
+
+
+def test_resume_from_another_directory_uses_the_same_plugins(tmp_path, monkeypatch):
+    import shutil
+
+    from dse_cli.resources import template
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    shutil.copy(template("evolver.py"), work / "evolver.py")
+    ref = evolve_in_process(work / "ref", num_generations=3)
+    proc = start_cli(work / "run", "--no-report", num_generations=3)
+    proc.wait(120)
+    # extend the run from another working directory: the recorded plug-in path is used
+    cfgtext = (work / "run" / "config.toml").read_text()
+    assert str(work / "evolver.py") in cfgtext  # the plug-in found in the working directory is recorded
+    monkeypatch.chdir(tmp_path)
+    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(work / "run"),
+                          "--num-generations", "4"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert results_of(work / "run")[0][:4] == results_of(ref)[0]
+    (work / "evolver.py").write_text((work / "evolver.py").read_text() + "\n# changed\n")
+    res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(work / "run"), "--num-generations", "5"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "changed since the run began" in res.stderr
+
+
+@pytest.mark.parametrize("damage", ["[]", '{"format": "dse-evolution-checkpoint", "version": 1}',
+                                    "not json"])
+def test_a_damaged_checkpoint_is_one_line(reference, tmp_path, damage):
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(reference, d)
+    (d / "checkpoint.json").write_text(damage)
+    res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
+    assert res.exit_code == 2, res.output
+    assert "checkpoint.json" in res.output and "Traceback" not in res.output
+
+
+def test_a_run_directory_in_use_is_refused(reference, tmp_path):
+    import fcntl
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(reference, d)
+    with (d / ".lock").open("a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
+    assert res.exit_code == 2 and "in use by another dse evolve" in res.output
+
+
+def test_hall_of_fame_ages_match_the_stats(reference):
+    rows, hof = results_of(reference)
+    best = {e["uid"]: e for e in hof["individuals"]}
+    last = rows[-1]
+    if int(last["best_uid"]) in best:
+        assert best[int(last["best_uid"])]["age"] == int(last["best_age"])

@@ -140,12 +140,13 @@ def _child(base: Genome, other: Genome, transitions: tuple[Transition, ...]) -> 
     return _with(base, states=tuple(states), transitions=transitions)
 
 
-def crossover(a: Genome, b: Genome, spec: GenomeSpec, rng: random.Random) -> tuple[Genome, Genome]:
+def crossover(a: Genome, b: Genome, spec: GenomeSpec, rng: random.Random,
+              mode: str = "random") -> tuple[Genome, Genome]:
     """One-point crossover of the transition lists, states matched by name; both children repaired."""
     point = rng.randint(0, min(len(a.transitions), len(b.transitions)))
     c1 = _child(a, b, a.transitions[:point] + b.transitions[point:])
     c2 = _child(b, a, b.transitions[:point] + a.transitions[point:])
-    return repair(c1, spec, rng), repair(c2, spec, rng)
+    return repair(c1, spec, rng, mode), repair(c2, spec, rng, mode)
 
 
 def _levels(g: Genome) -> dict[str, float]:

@@ -239,7 +239,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
                          "supported (this dse reads version 1)")
     step = top.num("step_s", 0.005, lo=1e-5, hi=0.1)
     lt = _Table(data.get("lidar", {}), "lidar", path, set(Lidar.__dataclass_fields__))
-    num_rays = lt.num("num_rays", 360, lo=4, hi=16384)
+    num_rays = lt.num("num_rays", 360, lo=8, hi=16384)  # at least 2 rays in each of the 4 sectors
     if num_rays != int(num_rays):
         raise WorldError(f"{path}: lidar.num_rays: expected a whole number")
     lidar = Lidar(int(num_rays), lt.num("rate_hz", 5.0, lo=0.1, hi=1000),
