@@ -1,7 +1,8 @@
 """The Ray backend: each world is a Ray actor holding one PyBullet client with num_bots bots — the
-same Runner as a local world process. The coordinator stays the one scheduler: a small thread per
-actor calls ``advance`` and forwards what it returns over a local pipe, so the coordinator waits on
-Ray actors exactly as on world processes (deadlines, kill and restart, requeue, events). Ray's own
+same Runner as a local world process, stepped by a thread of its own. The coordinator stays the one
+scheduler: it submits requests to the actor, and a small thread per actor collects what ended and
+forwards it over a local pipe, so the coordinator waits on Ray actors exactly as on world processes
+(deadlines, kill and restart, requeue, events). Ray's own
 restarts and task retries are off, so a genome that always crashes cannot loop.
 
 Ray is imported only here, and only when ``backend = "ray"``. Usage statistics stay off unless
@@ -20,11 +21,13 @@ from .config import Config
 from .errors import ConfigError
 from .records import EvalRequest
 
-ADVANCE_S = 0.05  # an advance call returns after at most this much wall time without a result
+COLLECT_S = 0.2  # a collect call returns after at most this long without a result
 
 
 class WorldActor:
-    """The body of the Ray actor (wrapped with ray.remote in RayBackend)."""
+    """The body of the Ray actor (wrapped with ray.remote, max_concurrency 2, in RayBackend): a thread
+    steps the world continuously, as a world process does; ``submit`` hands it requests and
+    ``collect`` returns what ended."""
 
     def __init__(self, cfg_data: dict[str, Any]):
         from . import config as cfgmod
@@ -37,22 +40,36 @@ class WorldActor:
         prep = prepare(cfg)
         self.world = World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar)
         self.runner = Runner(self.world, prep.setup)
+        self.inbox: queue.Queue[list[tuple[int, EvalRequest]]] = queue.Queue()
+        self.outbox: queue.Queue[tuple[int, Any]] = queue.Queue()
+        threading.Thread(target=self._loop, name="dse-world", daemon=True).start()
+
+    def _loop(self) -> None:
+        while True:
+            try:  # idle: wait for work; busy: take what is there and step on
+                batch = self.inbox.get_nowait() if self.runner.active else self.inbox.get()
+            except queue.Empty:
+                batch = []
+            for slot, request in batch:
+                self.runner.start(slot, request)
+            for item in self.runner.step():
+                self.outbox.put(item)
 
     def pid(self) -> int:
         return os.getpid()
 
-    def advance(self, batch: list[tuple[int, EvalRequest]]) -> list[tuple[int, Any]]:
-        """Start `batch`, then step until something ends or ADVANCE_S has passed."""
-        import time
+    def submit(self, batch: list[tuple[int, EvalRequest]]) -> None:
+        self.inbox.put(batch)
 
-        for slot, request in batch:
-            self.runner.start(slot, request)
-        end = time.monotonic() + ADVANCE_S
-        finished: list[tuple[int, Any]] = []
-        while True:
-            finished += self.runner.step()
-            if finished or not self.runner.active or time.monotonic() >= end:
-                return finished
+    def collect(self, timeout: float) -> list[tuple[int, Any]]:
+        """What ended: waits up to `timeout` s for the first, then takes all there are."""
+        try:
+            out = [self.outbox.get(timeout=timeout)]
+        except queue.Empty:
+            return []
+        while not self.outbox.empty():
+            out.append(self.outbox.get_nowait())
+        return out
 
 
 class RayWorld:
@@ -62,10 +79,9 @@ class RayWorld:
         import ray
 
         self.ray = ray
-        self.actor = actor_cls.options(name=None).remote(cfg_data)
+        self.actor = actor_cls.remote(cfg_data)
         self.conn, self._out = Pipe(duplex=False)
         self.sentinel = None
-        self.inbox: queue.Queue[list[tuple[int, EvalRequest]]] = queue.Queue()
         self._dead = threading.Event()
         self._stopped = threading.Event()
         self.thread = threading.Thread(target=self._pump, name=f"dse-ray-world-{k}", daemon=True)
@@ -75,19 +91,8 @@ class RayWorld:
         ray = self.ray
         try:
             self._out.send(("ready", ray.get(self.actor.pid.remote())))
-            busy = 0
             while not self._stopped.is_set():
-                batch: list[tuple[int, EvalRequest]] = []
-                if not busy:
-                    try:
-                        batch = self.inbox.get(timeout=0.2)
-                    except queue.Empty:
-                        continue
-                while not self.inbox.empty():
-                    batch += self.inbox.get_nowait()
-                busy += len(batch)
-                for slot, result in ray.get(self.actor.advance.remote(batch)):
-                    busy -= 1
+                for slot, result in ray.get(self.actor.collect.remote(COLLECT_S)):
                     self._out.send(("result", slot, result))
         except Exception as exc:  # RayActorError, RayTaskError, a closed pipe: the actor is gone to us
             if self._stopped.is_set():
@@ -99,7 +104,7 @@ class RayWorld:
                 pass
 
     def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
-        self.inbox.put(batch)
+        self.actor.submit.remote(batch)
 
     def dead(self) -> bool:
         return self._dead.is_set()
@@ -146,7 +151,8 @@ class RayBackend:
             self.close()
             raise ConfigError(f"num_worlds: {cfg.num_worlds} worlds need {cfg.num_worlds} CPUs, and the Ray "
                               f"cluster has {cpus:g}; lower --num-worlds or add nodes")
-        self.actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(WorldActor)
+        self.actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,  # type: ignore[call-overload]
+                                    max_concurrency=2)(WorldActor)
 
     def start(self, k: int, cfg_data: dict[str, Any]) -> RayWorld:
         return RayWorld(self.actor_cls, k, cfg_data)
