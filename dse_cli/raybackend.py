@@ -139,6 +139,12 @@ class RayBackend:
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
         if self.owns_cluster:  # an embedded local cluster on loopback, with room for every world
             kwargs |= {"num_cpus": max(cfg.num_worlds, os.cpu_count() or 1), "_node_ip_address": "127.0.0.1"}
+            # Ray turns 127.0.0.1 into the machine's network address unless it is in its single-machine
+            # mode (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): an embedded cluster
+            # serves only this process, so keep it on loopback
+            from ray._private import ray_constants
+
+            ray_constants.ENABLE_RAY_CLUSTER = False
         else:
             kwargs["address"] = cfg.ray_address
         try:

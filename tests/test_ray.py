@@ -32,6 +32,8 @@ pytestmark = [pytest.mark.ray, pytest.mark.sim]
 RAY = str(Path(sys.executable).parent / "ray")
 DSE = str(Path(sys.executable).parent / "dse")
 LONG = {"num_generations": 6, "time_eval": 10.0}
+# a head node started here stays on 127.0.0.1 (Ray's single-machine mode), and so does its driver
+LOOPBACK = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
 def ray_processes() -> list[str]:
@@ -67,7 +69,7 @@ def free_port() -> int:
 
 def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path):
     port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, **LOOPBACK}
     subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
                     "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
                    timeout=120)
@@ -79,6 +81,8 @@ def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_pa
         assert res.returncode == 0, res.stderr
         assert results_of(tmp_path / "run") == results_of(small_reference)
         assert ray_processes(), "dse stopped the user's cluster"
+        assert all("192." not in line and "10." not in line.split("--node_ip_address=")[-1][:3]
+                   for line in ray_processes() if "--node_ip_address=" in line)
         status = subprocess.run([RAY, "status", f"--address=127.0.0.1:{port}"], capture_output=True, text=True,
                                 timeout=60, env=env)
         assert status.returncode == 0
@@ -89,7 +93,7 @@ def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_pa
 
 def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path):
     port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, **LOOPBACK}
     subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=1",
                     "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
                    timeout=120)

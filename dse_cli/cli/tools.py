@@ -83,7 +83,7 @@ def plot_fsm_cmd(
 
 def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Optional[str], config: Optional[Path],
                seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
-               layout: Optional[str]) -> tuple[Any, Any, str]:
+               layout: Optional[str], eval_mode: Optional[str] = None) -> tuple[Any, Any, str]:
     from .. import config as cfgmod
     from ..behaviour_plot import record
     from ..evaluate import fresh_seed, prepare
@@ -91,7 +91,7 @@ def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Option
     from ..template import load_template
 
     flags = {"world": world, "worlds_dir": worlds_dir, "seed": seed, "time_eval": time_eval,
-             "num_bots": num_bots, "layout": layout, "num_worlds": 1}
+             "num_bots": num_bots, "layout": layout, "num_worlds": 1, "eval_mode": eval_mode}
     cfg = cfgmod.load(config, flags)
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
@@ -108,13 +108,16 @@ def plot_behaviour_cmd(
     config: ConfigOpt = None, seed: SeedOpt = None, time_eval: TimeEvalOpt = None,
     num_bots: Annotated[Optional[int], typer.Option(help="bots of a shared world, one path each")] = None,
     layout: Annotated[Optional[str], typer.Option(help="isolated or shared")] = None,
+    eval_mode: Annotated[Optional[str], typer.Option(help="swarm: the genome on all --num-bots bots of one "
+                                                     "shared arena (the same as --layout shared)")] = None,
     animate: Annotated[Optional[Path], typer.Option(help="also write an animation of the run (.gif)")] = None,
 ) -> None:
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions."""
     from ..behaviour_plot import animate_behaviour, plot_behaviour
 
-    rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout)
+    rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
+                                  eval_mode)
     target = output or Path("behaviour.png")
     out.print(f"wrote {plot_behaviour(rec, target, title=title)}")
     if animate is not None:
