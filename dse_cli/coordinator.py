@@ -10,15 +10,17 @@ as FAIL. Results do not depend on which world or slot ran them (each request car
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import multiprocessing as mp
 import os
+import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from .config import Config
 from .errors import DseError
@@ -39,6 +41,18 @@ class Job:
     suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
 
 
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked while a child is spawned: the child inherits the mask through exec and unblocks
+    it only once it ignores SIGINT, so a Ctrl-C at start-up cannot print its traceback; here it stays
+    pending and arrives when the block ends, so it is not lost."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class ProcessWorld:
     """A world in a spawned local process, talked to over a pipe; its sentinel tells of its death."""
 
@@ -48,7 +62,8 @@ class ProcessWorld:
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
                                    name=f"dse-world-{k}", daemon=True)
-        self.process.start()
+        with _sigint_blocked():  # Ctrl-C is the coordinator's to handle
+            self.process.start()
         child.close()
         self.sentinel: Any = self.process.sentinel
 

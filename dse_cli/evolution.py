@@ -209,6 +209,11 @@ class Evolution:
             self.rng.seed(cfg.seed)
         else:
             self._restore(state)
+        if evolver is not None:  # the run's own random.Random: seeded by --seed, kept in the checkpoint
+            try:
+                evolver.rng = self.rng  # type: ignore[attr-defined]
+            except AttributeError:  # a class with __slots__ and no rng: it cannot draw reproducibly
+                pass
 
     @property
     def done(self) -> bool:

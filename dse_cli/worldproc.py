@@ -32,6 +32,7 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
     """Entry point of a spawned world process."""
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
     if os.getppid() != parent_pid:
         return
     try:

@@ -8,6 +8,8 @@ Copy this file to ./evolver.py (or point file_evolver / --file-evolver at it) an
 * ``reproduce(self, genomes)`` gets the genome dicts of the selected parents (a list) and returns one
   child genome; ``reproduce(self, *genomes)`` works too. Children are repaired into the template's
   limits (max_transitions, max_transitions_same) before they are evaluated.
+* For randomness use ``self.rng``: dse sets it to the run's random.Random, seeded by --seed and kept
+  in the checkpoint, so a run with your evolver is reproducible and resumes exactly.
 """
 
 from dse_cli.config import config

@@ -281,3 +281,23 @@ def test_hall_of_fame_entry_follows_a_re_evaluated_individual_that_then_dies():
         assert entry["fitness"] == statistics.fmean(entry["samples"])
         assert -100.0 not in entry["samples"] or entry["num_evals"] == 2
     assert all(e["uid"] != 3 or e["num_evals"] == 2 for e in evo.hall_of_fame_json()["individuals"])
+
+
+def test_an_evolver_plugin_draws_from_the_runs_rng(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "evolver.py").write_text(
+        "from dse_cli.config import config\n"
+        "class Evolver:\n"
+        "    def start_genome(self):\n"
+        "        g = dict(config.start_genome)\n"
+        "        g['start'] = self.rng.choice(sorted(g['states']))\n"
+        "        return g\n"
+        "    def reproduce(self, genomes):\n"
+        "        return genomes[self.rng.randrange(len(genomes))]\n")
+
+    def starts(seed):
+        cfg = cfgmod.load(None, {"seed": seed, "num_population": 8}, cwd=tmp_path)
+        evo = Evolution(cfg, load_template(), load_evolver(cfg))
+        return [evo._call_plugin("start_genome")["start"] for _ in range(8)]
+
+    assert starts(1) == starts(1) and starts(1) != starts(2)
