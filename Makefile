@@ -32,7 +32,7 @@ evolve: setup
 	$(BIN)/dse evolve --num-worlds $(NUM_WORLDS) --num-bots 4
 
 test: setup
-	$(BIN)/python -m pytest tests -m "not slow or slow" -p no:cacheprovider
+	$(BIN)/python -m pytest tests -p no:cacheprovider
 
 test-fast: setup
 	$(BIN)/python -m pytest tests -m "not sim and not slow"
