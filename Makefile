@@ -40,6 +40,7 @@ test-fast: setup
 bench: setup
 	$(BIN)/python tools/bench.py world
 	$(BIN)/python tools/bench.py evolve
+	$(BIN)/python tools/bench.py ray
 
 lint: setup
 	$(BIN)/ruff check dse_cli tests tools
