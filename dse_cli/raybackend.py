@@ -30,16 +30,9 @@ class WorldActor:
     ``collect`` returns what ended."""
 
     def __init__(self, cfg_data: dict[str, Any]):
-        from . import config as cfgmod
-        from .episode import Runner
-        from .evaluate import prepare
-        from .sim.world import World
+        from .worldproc import open_world
 
-        cfg = cfgmod.from_mapping(cfg_data, "world actor")
-        cfgmod.set_current(cfg)
-        prep = prepare(cfg)
-        self.world = World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar)
-        self.runner = Runner(self.world, prep.setup)
+        self.runner = open_world(cfg_data, "world actor")
         self.inbox: queue.Queue[list[tuple[int, EvalRequest]]] = queue.Queue()
         self.outbox: queue.Queue[tuple[int, Any]] = queue.Queue()
         threading.Thread(target=self._loop, name="dse-world", daemon=True).start()

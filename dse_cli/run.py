@@ -162,7 +162,9 @@ def _absolute_paths(cfg: Config) -> Config:
     changes = {k: str(Path(getattr(cfg, k)).resolve()) for k in PATH_KEYS if getattr(cfg, k)}
     if not cfg.file_evolver and Path("evolver.py").is_file():
         changes["file_evolver"] = str(Path("evolver.py").resolve())
-    fitness_builtin = (cfg.fitness or "driver") in ("driver", "gate")
+    from .fitness import BUILTINS
+
+    fitness_builtin = not cfg.fitness or cfg.fitness in BUILTINS
     if not cfg.file_fitness and not fitness_builtin and Path("fitness.py").is_file():
         changes["file_fitness"] = str(Path("fitness.py").resolve())
     return cfg.replace(**changes) if changes else cfg

@@ -28,6 +28,20 @@ def _die_with_parent() -> None:
         pass
 
 
+def open_world(cfg_data: dict[str, Any], source: str) -> Any:
+    """The configuration loaded in this process, and a Runner over a new world built from it: what a
+    world process and a Ray world actor both start with."""
+    from . import config as cfgmod
+    from .episode import Runner
+    from .evaluate import prepare
+    from .sim.world import World
+
+    cfg = cfgmod.from_mapping(cfg_data, source)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg)
+    return Runner(World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar), prep.setup)
+
+
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
     """Entry point of a spawned world process."""
     _die_with_parent()
@@ -35,18 +49,11 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
     if os.getppid() != parent_pid:
         return
-    try:
-        from . import config as cfgmod
-        from .episode import Runner
-        from .errors import DseError
-        from .evaluate import prepare
-        from .sim.world import World
+    from .errors import DseError
 
-        cfg = cfgmod.from_mapping(cfg_data, "world process")
-        cfgmod.set_current(cfg)
-        prep = prepare(cfg)
-        world = World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar)
-        runner = Runner(world, prep.setup)
+    try:
+        runner = open_world(cfg_data, "world process")
+        world = runner.world
     except Exception as exc:  # it cannot start: say why, rather than die and be restarted for ever
         import traceback
 

@@ -76,6 +76,25 @@ LidarOpt = Annotated[Optional[str], typer.Option(help="lidar caster: analytic or
                                                  "[default: analytic]")]
 
 
+def _load(config: Optional[Path], **flags: Any) -> Any:
+    """Flags over the config file over defaults, a fresh seed when none is set, then everything an
+    evaluation needs (Prepared); flags that are None were not given."""
+    from .. import config as cfgmod
+    from ..evaluate import fresh_seed, prepare
+
+    if flags.get("time_eval") is None:
+        flags["time_eval"] = flags.pop("time_limit", None)
+    flags.pop("time_limit", None)
+    for k in ("file_fitness", "file_template"):
+        if flags.get(k) is not None:
+            flags[k] = str(flags[k])
+    cfg = cfgmod.load(config, flags)
+    if cfg.seed < 0:
+        cfg = cfg.replace(seed=fresh_seed())
+        cfgmod.set_current(cfg)
+    return prepare(cfg)
+
+
 def _fmt(x: float) -> str:
     return "FAIL" if math.isnan(x) else f"{x:.3f}"
 

@@ -25,28 +25,12 @@ from .app import (
     WorldOpt,
     WorldsDirOpt,
     _fmt,
+    _load,
     app,
     err,
     out,
     user_errors,
 )
-
-
-def _load(config: Optional[Path], **flags: Any):
-    from .. import config as cfgmod
-    from ..evaluate import fresh_seed, prepare
-
-    if flags.get("time_eval") is None:
-        flags["time_eval"] = flags.pop("time_limit", None)
-    flags.pop("time_limit", None)
-    for k in ("file_fitness", "file_template"):
-        if flags.get(k) is not None:
-            flags[k] = str(flags[k])
-    cfg = cfgmod.load(config, flags)
-    if cfg.seed < 0:
-        cfg = cfg.replace(seed=fresh_seed())
-        cfgmod.set_current(cfg)
-    return prepare(cfg)
 
 
 def _render_results(prep: Any, report: Any, seed: int) -> None:

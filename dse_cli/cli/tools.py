@@ -8,7 +8,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ..errors import DseError
-from .app import ConfigOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, app, out, user_errors
+from .app import ConfigOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, _load, app, out, user_errors
 
 InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files or run directories")]
 OutputOpt = Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format "
@@ -84,20 +84,13 @@ def plot_fsm_cmd(
 def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Optional[str], config: Optional[Path],
                seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
                layout: Optional[str], eval_mode: Optional[str] = None) -> tuple[Any, Any, str]:
-    from .. import config as cfgmod
     from ..behaviour_plot import record
-    from ..evaluate import fresh_seed, prepare
     from ..plots import genome_source
-    from ..template import load_template
 
-    flags = {"world": world, "worlds_dir": worlds_dir, "seed": seed, "time_eval": time_eval,
-             "num_bots": num_bots, "layout": layout, "num_worlds": 1, "eval_mode": eval_mode}
-    cfg = cfgmod.load(config, flags)
-    if cfg.seed < 0:
-        cfg = cfg.replace(seed=fresh_seed())
-    prep = prepare(cfg)
-    g, title = genome_source(genome, load_template(cfg.file_template or None), rank)
-    return record(prep, g, cfg.seed), prep, title
+    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval, num_bots=num_bots,
+                 layout=layout, num_worlds=1, eval_mode=eval_mode)
+    g, title = genome_source(genome, prep.template, rank)
+    return record(prep, g, prep.cfg.seed), prep, title
 
 
 @app.command("plot-behaviour")
