@@ -118,26 +118,28 @@ def test_hall_of_fame_loads_in_test_eval(reference):
     assert "fitness mean ± std" in res.output
 
 
-def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
-    d = tmp_path / "run"
-    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
-    os.kill(world_pids(d)[0], signal.SIGKILL)
-    assert proc.wait(180) == 0, proc.stderr.read()
+def fault_a_world(d: Path, reference: Path, sig: int, which: int, events_expected: tuple[str, ...],
+                  *extra: str, timeout: float = 180, **flags) -> None:
+    """Start a run, signal one world process once two generations are done, and check that the run
+    finishes, logged what happened, and ends with the unfaulted reference's results."""
+    proc = start_cli(d, *extra, num_worlds=2, **flags)
+    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
+    os.kill(world_pids(d)[which], sig)
+    assert proc.wait(timeout + 120) == 0, proc.stderr.read()
     kinds = [e["event"] for e in events(d)]
-    assert "crash" in kinds and "restart" in kinds
-    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(long_reference, TIMING + FAULT_COUNTERS)
+    assert all(k in kinds for k in events_expected), kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
+
+
+def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
+    fault_a_world(tmp_path / "run", long_reference, signal.SIGKILL, 0, ("crash", "restart"),
+                  num_generations=8, time_eval=10.0)
 
 
 def test_stopped_world_is_killed_at_the_deadline(long_reference, tmp_path):
     d = tmp_path / "run"
-    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2, time_timeout=1.0)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
-    os.kill(world_pids(d)[1], signal.SIGSTOP)
-    assert proc.wait(180) == 0, proc.stderr.read()
-    kinds = [e["event"] for e in events(d)]
-    assert "timeout" in kinds and "restart" in kinds
-    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(long_reference, TIMING + FAULT_COUNTERS)
+    fault_a_world(d, long_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
+                  num_generations=8, time_eval=10.0, time_timeout=1.0)
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert sum(int(r["timeouts"]) for r in rows) >= 1 and sum(int(r["restarts"]) for r in rows) >= 1
 

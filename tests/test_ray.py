@@ -16,16 +16,14 @@ import pytest
 from test_evolve import (
     SMALL,
     alive,
-    events,
     evolve_in_process,
+    fault_a_world,
     generations_done,
     results_of,
     start_cli,
     wait_for,
     world_pids,
 )
-
-from dse_cli.records import FAULT_COUNTERS, TIMING
 
 ray = pytest.importorskip("ray")
 pytestmark = [pytest.mark.ray, pytest.mark.sim]
@@ -107,26 +105,14 @@ def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path):
 
 
 def test_killed_actor_loses_nothing(local_reference, tmp_path):
-    d = tmp_path / "run"
-    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **LONG)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=120)
-    os.kill(world_pids(d)[0], signal.SIGKILL)
-    assert proc.wait(300) == 0, proc.stderr.read()
-    kinds = [e["event"] for e in events(d)]
-    assert "crash" in kinds and "restart" in kinds
-    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(local_reference, TIMING + FAULT_COUNTERS)
+    fault_a_world(tmp_path / "run", local_reference, signal.SIGKILL, 0, ("crash", "restart"),
+                  "--backend", "ray", "--no-report", timeout=120, **LONG)
     assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
 
 
 def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_path):
-    d = tmp_path / "run"
-    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, time_timeout=1.0, **LONG)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=120)
-    os.kill(world_pids(d)[1], signal.SIGSTOP)
-    assert proc.wait(300) == 0, proc.stderr.read()
-    kinds = [e["event"] for e in events(d)]
-    assert "timeout" in kinds and "restart" in kinds
-    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(local_reference, TIMING + FAULT_COUNTERS)
+    fault_a_world(tmp_path / "run", local_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
+                  "--backend", "ray", "--no-report", timeout=120, time_timeout=1.0, **LONG)
     assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
 
 
