@@ -60,7 +60,7 @@ class Recording:
 def record(prep: Prepared, genome: Genome, seed: int) -> Recording:
     """Run `genome` once per bot on one world of `prep` (shared: num_bots bots together; isolated: one)."""
     from .episode import run_on_world
-    from .sim.world import World
+    from .sim.world import build_world
 
     cfg = prep.cfg
     n = cfg.num_bots if cfg.layout == "shared" else 1
@@ -68,7 +68,7 @@ def record(prep: Prepared, genome: Genome, seed: int) -> Recording:
     data = genome_to_dict(genome)
     requests = [EvalRequest(0, data, s, i) for i, s in enumerate(seeds)]
     traces: dict[int, list[list[Any]]] = {}
-    world = World(prep.world, n, cfg.layout, cfg.time_cycle, cfg.lidar)
+    world = build_world(prep.world, dataclasses.replace(cfg, num_bots=n))
     try:
         results = run_on_world(world, dataclasses.replace(prep.setup, cfg=dataclasses.replace(cfg, num_bots=n)),
                                requests, traces=traces)

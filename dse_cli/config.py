@@ -53,6 +53,9 @@ class Config:
     noise: bool = key(True, "sensor and actuation noise as set by the world file; false turns it off")
     lidar: str = key("analytic", "lidar ray caster: analytic (fast, exact for boxes/cylinders) or "
                      "pybullet (rayTestBatch, the reference)", choices=("analytic", "pybullet"))
+    physics: str = key("kinematic", "robot physics: kinematic (fast: exact arcs of motor-limited wheel speeds) "
+                       "or dynamic (a PyBullet multibody with velocity-driven wheel joints)",
+                       choices=("kinematic", "dynamic"))
     backend: str = key("local", "where the worlds run: local processes, or ray (actors on a Ray cluster; "
                        "pip install 'dse[ray]')", choices=("local", "ray"))
     ray_address: str = key("", "the Ray cluster to join: auto, or HOST:PORT; empty: start an embedded "

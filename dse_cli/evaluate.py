@@ -119,12 +119,12 @@ def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
 
 
 def _world(prep: Prepared, gui: bool = False):
-    from .sim.world import World
+    from .sim.world import build_world
 
     if gui and not os.environ.get("DISPLAY"):
         raise ConfigError("--gui needs a display, and DISPLAY is not set (run without --gui, or under "
                           "X11 / xvfb-run)")
-    return World(prep.world, prep.cfg.num_bots, prep.cfg.layout, prep.cfg.time_cycle, prep.cfg.lidar, gui)
+    return build_world(prep.world, prep.cfg, gui)
 
 
 @dataclass

@@ -254,10 +254,10 @@ def _lock(run_dir: Path) -> Any:
 
 def dry_run(p: Plan) -> str:
     """Validate everything and build one world in this process; nothing is written."""
-    from .sim.world import World
+    from .sim.world import build_world
 
     t0 = time.perf_counter()
-    world = World(p.prep.world, p.cfg.num_bots, p.cfg.layout, p.cfg.time_cycle, p.cfg.lidar)
+    world = build_world(p.prep.world, p.cfg)
     world.close()
     return (f"dry run: configuration, template, world '{p.prep.world.name}', fitness {p.prep.fitness_source} "
             f"and plug-ins are valid; one world with {p.cfg.num_bots} bot(s) built in "

@@ -34,12 +34,12 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     from . import config as cfgmod
     from .episode import Runner
     from .evaluate import prepare
-    from .sim.world import World
+    from .sim.world import build_world
 
     cfg = cfgmod.from_mapping(cfg_data, source)
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
-    return Runner(World(prep.world, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar), prep.setup)
+    return Runner(build_world(prep.world, cfg), prep.setup)
 
 
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:

@@ -57,6 +57,13 @@ class Slot:
     robot_contact: bool = False  # touched another robot during the last drive
 
 
+def build_world(spec: WorldSpec, cfg, gui: bool = False) -> "World":
+    """The world of a configuration: its bots, layout, control cycle, lidar and physics model."""
+    if cfg.physics == "dynamic":
+        raise ConfigError("physics: 'dynamic' is not built yet")
+    return World(spec, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar, gui)
+
+
 class World:
     def __init__(self, spec: WorldSpec, num_bots: int = 1, layout: str = "isolated", time_cycle: float = 0.01,
                  lidar: str = "analytic", gui: bool = False):
