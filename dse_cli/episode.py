@@ -63,7 +63,6 @@ class Episode:
         self.cmd = [robot.clamp_command(b.vel_linear, b.vel_angular) for b in self.behaviours]
         self.vars = [spec.lidar.range_max_m] * 5 + [0.0]
         self.state, self.k, self.k_enter = self.ctrl.start, 0, 0
-        self.odom = (0.0, 0.0, 0.0)
         self.odom_msg = Odometry()
         lid = spec.lidar
         self.scan_msg = LaserScan(np.zeros(lid.num_rays), 0.0, 2 * math.pi * (1 - 1 / lid.num_rays),
@@ -107,18 +106,7 @@ class Episode:
                 break
         b = self.ctrl.behaviour_of[self.state]
         v, w = (0.0, 0.0) if self.blocked[b] else self.cmd[b]
-        if self.slip is not None and (v or w):
-            left, right = robot.wheel_speeds(v, w)
-            sl, sr = self.slip[k]
-            vt, wt = robot.body_speeds(left * (1 + sl), right * (1 + sr))
-        else:
-            vt, wt = v, w
-        executed, contact = self.world.drive(self.slot, vt, wt)
-        if executed:  # odometry integrates the wheel encoders: the wheels' actual speeds, while not stalled
-            self.odom = robot.arc(*self.odom, vt, wt, executed * self.world.dt)
-            v, w = vt, wt
-        else:
-            v = w = 0.0
+        _, contact = self.world.drive(self.slot, v, w, self.slip[k] if self.slip is not None else None)
         self.k = k = k + 1
         ff.time_s = k * self.dt_cycle
         ff.pose = self.world.pose(self.slot)
@@ -126,7 +114,7 @@ class Episode:
         if self.shared:
             ff.nearest_robot_m = self.world.nearest_robot(self.slot)
             ff.robot_contact = ff.robot_contact or self.world.slots[self.slot].robot_contact
-        self.odom_msg.set(*self.odom, v, w)
+        self.odom_msg.set(*self.world.odometry(self.slot))
         ff.odom_handler(self.odom_msg)
         if k % self.fit_every == 0:
             ff.fitness_updater()

@@ -75,8 +75,9 @@ def prepare(cfg: Config) -> Prepared:
     """Load and check everything an evaluation needs, before any world is built."""
     tmpl = load_template(cfg.file_template or None)
     world = load_world(cfg.world, cfg.worlds_dir or None)
-    from .sim.worldspec import check_rates
+    from .sim.worldspec import check_physics, check_rates
 
+    check_physics(world, cfg.physics)
     check_rates(world, cfg.time_cycle)
     if cfg.spawn:
         poses = swarm.parse_spawn(cfg.spawn)

@@ -131,7 +131,10 @@ class RayBackend:
         self.owns_cluster = not cfg.ray_address
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
         if self.owns_cluster:  # an embedded local cluster on loopback, with room for every world
-            kwargs |= {"num_cpus": max(cfg.num_worlds, os.cpu_count() or 1), "_node_ip_address": "127.0.0.1"}
+            # address "local": a new cluster of our own even when this machine already runs one (without it
+            # ray.init joins that cluster, a user's own included)
+            kwargs |= {"address": "local", "num_cpus": max(cfg.num_worlds, os.cpu_count() or 1),
+                       "_node_ip_address": "127.0.0.1"}
             # Ray turns 127.0.0.1 into the machine's network address unless it is in its single-machine
             # mode (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): an embedded cluster
             # serves only this process, so keep it on loopback

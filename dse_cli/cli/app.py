@@ -74,6 +74,8 @@ NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="se
                                                   "as the world sets it [default: on]")]
 LidarOpt = Annotated[Optional[str], typer.Option(help="lidar caster: analytic or pybullet "
                                                  "[default: analytic]")]
+PhysicsOpt = Annotated[Optional[str], typer.Option(help="robot physics: kinematic (fast, motor-limited exact "
+                                                   "arcs) or dynamic (PyBullet wheel dynamics) [default: kinematic]")]
 
 
 def _load(config: Optional[Path], **flags: Any) -> Any:

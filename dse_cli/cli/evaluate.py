@@ -18,6 +18,7 @@ from .app import (
     LidarOpt,
     NoiseOpt,
     NumBotsOpt,
+    PhysicsOpt,
     SeedOpt,
     TemplateOpt,
     TimeEvalOpt,
@@ -78,7 +79,7 @@ def eval_genome(
     = None,
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
     fitness_file: FitnessFileOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
-    lidar: LidarOpt = None,
+    lidar: LidarOpt = None, physics: PhysicsOpt = None,
     eval_mode: Annotated[Optional[str], typer.Option(help="individual, or swarm: the genome drives all "
                                                      "--num-bots bots of one shared arena at once")] = None,
     swarm_aggregate: Annotated[Optional[str], typer.Option(help="swarm fitness from the bots': mean, min "
@@ -92,11 +93,11 @@ def eval_genome(
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
                  file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
+                 physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
     g = load_genome_file(genome, prep.template, rank)
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
-              f"{cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
+              f"{cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     if targets is not None:
@@ -131,7 +132,7 @@ def test_fit(
                                                "original's RTF); 0 = as fast as possible")] = 0.0,
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
-    seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
     from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
@@ -140,10 +141,10 @@ def test_fit(
         raise DseError("give either --behaviour or --genome, not both")
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
-                 noise=noise, num_bots=1)
+                 noise=noise, physics=physics, num_bots=1)
     g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
     what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
-    out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · "
+    out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · {prep.cfg.physics} physics · "
               f"{prep.cfg.time_eval:g} s · seed {prep.cfg.seed}")
 
     def sample(t: float, comps: dict[str, float]) -> None:

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ..errors import DseError
-from .app import ConfigOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, _load, app, out, user_errors
+from .app import ConfigOpt, PhysicsOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, _load, app, out, user_errors
 
 InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files or run directories")]
 OutputOpt = Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format "
@@ -83,12 +83,13 @@ def plot_fsm_cmd(
 
 def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Optional[str], config: Optional[Path],
                seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
-               layout: Optional[str], eval_mode: Optional[str] = None) -> tuple[Any, Any, str]:
+               layout: Optional[str], eval_mode: Optional[str] = None,
+               physics: Optional[str] = None) -> tuple[Any, Any, str]:
     from ..behaviour_plot import record
     from ..plots import genome_source
 
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval, num_bots=num_bots,
-                 layout=layout, num_worlds=1, eval_mode=eval_mode)
+                 layout=layout, num_worlds=1, eval_mode=eval_mode, physics=physics)
     g, title = genome_source(genome, prep.template, rank)
     return record(prep, g, prep.cfg.seed), prep, title
 
@@ -104,13 +105,14 @@ def plot_behaviour_cmd(
     eval_mode: Annotated[Optional[str], typer.Option(help="swarm: the genome on all --num-bots bots of one "
                                                      "shared arena (the same as --layout shared)")] = None,
     animate: Annotated[Optional[Path], typer.Option(help="also write an animation of the run (.gif)")] = None,
+    physics: PhysicsOpt = None,
 ) -> None:
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions."""
     from ..behaviour_plot import animate_behaviour, plot_behaviour
 
     rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
-                                  eval_mode)
+                                  eval_mode, physics)
     target = output or Path("behaviour.png")
     out.print(f"wrote {plot_behaviour(rec, target, title=title)}")
     if animate is not None:

@@ -1,9 +1,21 @@
-"""The TurtleBot3 burger: dimensions, limits, its PyBullet body and its kinematics.
+"""The TurtleBot3 burger: dimensions, limits, its wheel motors, its PyBullet body and its kinematics.
 
-The robot is a kinematic differential-drive base: each physics step moves it along the exact arc of
-its wheel speeds, and a PyBullet contact query (``getClosestPoints``) rejects any step that would
-push it into an obstacle, so it never passes through a wall. Measured against wheel dynamics this
-is several times faster and matches commanded motion exactly (../shared/reference, tools/bench.py).
+In the default (kinematic) physics the robot is a differential-drive base whose wheels follow the
+commanded speeds through `Motor` (the TurtleBot3's motor command rate and acceleration limit): each
+physics step moves it along the exact arc of the wheels' actual speeds, and a PyBullet contact query
+(``getClosestPoints``) rejects any step that would push it into an obstacle, so it never passes
+through a wall. The dynamic physics (dse_cli/sim/dynamic.py) drives PyBullet wheel joints with the
+same `Motor`'s set-points.
+
+Motor figures and where they come from (defaults of a world file's ``[motor]`` table):
+- rate_hz 30: the OpenCR firmware sets the Dynamixel wheel speeds at CONTROL_MOTOR_SPEED_FREQUENCY
+  = 30 Hz (turtlebot3_core_config.h); the Gazebo burger model's diff-drive plugin updates at
+  ``update_rate`` 30 (ROBOTIS-GIT/turtlebot3_simulations, turtlebot3_burger/model.sdf).
+- accel_mps2 1.0: that plugin's ``max_wheel_acceleration`` 1.0 (each wheel's rim speed moves
+  towards the command by at most 1.0 m/s² × the update period; gazebo_ros_diff_drive), and the
+  gz-sim model's ``max_linear_acceleration`` 1.0 m/s².
+- max_torque_nm 1.4: the stall torque of the XL430-W250 wheel servo at 11.1 V (ROBOTIS e-manual);
+  the Gazebo model's ``max_wheel_torque`` 20 is far above what the real servo gives.
 """
 
 from __future__ import annotations
@@ -23,6 +35,39 @@ HALF = (FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2)
 BOUND_RADIUS_M = math.hypot(-BODY_OFFSET_X_M + HALF[0], HALF[1])
 # no point of a robot moves faster than this (linear limit plus rotation of the farthest corner)
 MAX_POINT_SPEED_MPS = MAX_LINEAR_MPS + MAX_ANGULAR_RPS * BOUND_RADIUS_M
+
+
+class Motor:
+    """The two wheel motors: actual rim speeds (m/s) that follow the commanded ones.
+
+    The command is sampled whenever the motor clock ticks (rate_hz, from the start of the episode)
+    and held until the next tick; each physics step every wheel's speed moves towards the held
+    command by at most accel_mps2 × dt. A command that reverses every control cycle thus mostly
+    cancels out, as on a real TurtleBot3, instead of moving the robot at full speed on the spot."""
+
+    __slots__ = ("dv", "ticks_per_step", "left", "right", "target_left", "target_right", "steps")
+
+    def __init__(self, accel_mps2: float, rate_hz: float, dt: float):
+        self.dv = accel_mps2 * dt
+        self.ticks_per_step = rate_hz * dt
+        self.reset()
+
+    def reset(self) -> None:
+        self.left = self.right = self.target_left = self.target_right = 0.0
+        self.steps = 0
+
+    def step(self, left: float, right: float) -> tuple[float, float]:
+        """One physics step with commanded rim speeds (left, right): the wheels' speeds during it."""
+        n = self.steps
+        if n == 0 or int(n * self.ticks_per_step) != int((n - 1) * self.ticks_per_step):
+            self.target_left, self.target_right = left, right
+        self.steps = n + 1
+        dv = self.dv
+        self.left = min(self.left + dv, self.target_left) if self.target_left > self.left else \
+            max(self.left - dv, self.target_left)
+        self.right = min(self.right + dv, self.target_right) if self.target_right > self.right else \
+            max(self.right - dv, self.target_right)
+        return self.left, self.right
 
 
 def clamp_command(v: float, w: float) -> tuple[float, float]:

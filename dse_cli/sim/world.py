@@ -45,6 +45,7 @@ class Slot:
 
     body: int
     movers: list[int]  # PyBullet bodies of the moving bodies this slot sees
+    motor: robot.Motor
     x: float = 0.0
     y: float = 0.0
     th: float = 0.0
@@ -55,12 +56,16 @@ class Slot:
     robots: frozenset[int] = frozenset()  # the bodies among the queries that are other robots
     robot_d: float = QUERY_MARGIN_M  # distance to the nearest other robot at the last query
     robot_contact: bool = False  # touched another robot during the last drive
+    odom: tuple[float, float, float] = (0.0, 0.0, 0.0)  # wheel-encoder odometry, from (0, 0, 0) at reset
+    speeds: tuple[float, float] = (0.0, 0.0)  # body speeds (m/s, rad/s) the wheels turned at last
 
 
 def build_world(spec: WorldSpec, cfg, gui: bool = False) -> "World":
     """The world of a configuration: its bots, layout, control cycle, lidar and physics model."""
     if cfg.physics == "dynamic":
-        raise ConfigError("physics: 'dynamic' is not built yet")
+        from .dynamic import DynamicWorld
+
+        return DynamicWorld(spec, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar, gui)
     return World(spec, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar, gui)
 
 
@@ -88,7 +93,8 @@ class World:
             movers = shared_movers or [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving]
             for m in movers:
                 c.setCollisionFilterGroupMask(m, -1, 1 if shared else 1 << (1 + i), -1)
-            self.slots.append(Slot(robot.create_body(c, group, -1), movers))
+            motor = robot.Motor(spec.motor.accel_mps2, spec.motor.rate_hz, self.dt)
+            self.slots.append(Slot(robot.create_body(c, group, -1), movers, motor))
         self._update_queries()
         # how fast an obstacle may approach a standing robot: moving bodies, and other robots
         self.approach = max([m.speed_mps for m in spec.moving] + ([robot.MAX_POINT_SPEED_MPS]
@@ -97,9 +103,10 @@ class World:
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
 
-    def _compound(self, shapes: list[Shape] | tuple[Shape, ...], rgba: tuple[float, ...]) -> int:
-        """One static body made of boxes and cylinders, placed so its frame is the arena's."""
-        c = self.client
+    def _compound(self, shapes: list[Shape] | tuple[Shape, ...], rgba: tuple[float, ...], client=None) -> int:
+        """One static body made of boxes and cylinders, placed so its frame is the arena's (in `client`,
+        by default the world's own)."""
+        c = client or self.client
         types = [p.GEOM_BOX if s.kind == "box" else p.GEOM_CYLINDER for s in shapes]
         kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
                   radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
@@ -126,6 +133,8 @@ class World:
     def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
         s = self.slots[i]
         s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
+        s.odom, s.speeds = (0.0, 0.0, 0.0), (0.0, 0.0)
+        s.motor.reset()
         self._place(s, x, y, th)
         if not s.present:
             s.present = True
@@ -145,6 +154,11 @@ class World:
     def pose(self, i: int) -> tuple[float, float, float]:
         s = self.slots[i]
         return s.x, s.y, s.th
+
+    def odometry(self, i: int) -> tuple[float, float, float, float, float]:
+        """(x, y, yaw) integrated from the wheel encoders since the reset, and the body speeds."""
+        s = self.slots[i]
+        return (*s.odom, *s.speeds)
 
     def _place(self, s: Slot, x: float, y: float, th: float) -> None:
         self.client.resetBasePositionAndOrientation(s.body, (x, y, 0.0), _quat(th))
@@ -170,21 +184,33 @@ class World:
                     s.robot_d = min(s.robot_d, pt[8])
         return d
 
-    def drive(self, i: int, v: float, w: float) -> tuple[int, bool]:
-        """Drive slot i with body speeds (v m/s, w rad/s) for one control cycle.
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> tuple[int, bool]:
+        """Drive slot i with the command (v m/s, w rad/s) for one control cycle.
 
-        Returns (physics steps executed, contact): a step that would bring the robot within
-        KEEP_OUT_M of an obstacle, and closer than it was, is not executed; contact is True when the
-        robot came within CONTACT_TOL_M of anything."""
-        s, dt = self.slots[i], self.dt
+        The wheels follow the command through the slot's Motor, each with its relative speed error
+        `slip` (noise); the base moves along the exact arc of their actual speeds in every physics
+        step, and the encoders integrate them. A step that would bring the robot within KEEP_OUT_M
+        of an obstacle, and closer than it was, is not executed: the base stalls while its wheels
+        slip and keep turning, as a real robot's do against a wall, so odometry still counts them.
+        Returns (physics steps executed, contact): contact is True when the robot came within
+        CONTACT_TOL_M of anything."""
+        s, dt, motor = self.slots[i], self.dt, self.slots[i].motor
+        cmd_left, cmd_right = robot.wheel_speeds(v, w)
+        gain_left, gain_right = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         x, y, th = s.x, s.y, s.th
-        travel = ((abs(v) + abs(w) * robot.BOUND_RADIUS_M) + self.approach) * dt
+        ox, oy, oth = s.odom
+        bv = bw = 0.0
         executed, contact = 0, False
         s.robot_contact = False
         for _ in range(self.n_sub):
             s.steps += 1
-            nx, ny, nth = robot.arc(x, y, th, v, w, dt)
+            left, right = motor.step(cmd_left, cmd_right)
+            bv, bw = robot.body_speeds(left * gain_left, right * gain_right)
+            if bv or bw:
+                ox, oy, oth = robot.arc(ox, oy, oth, bv, bw, dt)
+            travel = ((abs(bv) + abs(bw) * robot.BOUND_RADIUS_M) + self.approach) * dt
             s.budget -= travel
+            nx, ny, nth = robot.arc(x, y, th, bv, bw, dt) if bv or bw else (x, y, th)
             if s.budget <= CONTACT_TOL_M:
                 t = s.steps * self.dt
                 d = self.clearance(i, nx, ny, nth, t)
@@ -193,13 +219,14 @@ class World:
                     s.robot_contact = s.robot_contact or s.robot_d <= CONTACT_TOL_M
                     if d < KEEP_OUT_M:
                         before = self.clearance(i, x, y, th, t)
-                        if d < before:  # closer still: the wheels stall
+                        if d < before:  # closer still: the wheels slip, the base stalls
                             s.budget = before
                             continue
                 s.budget = d
             x, y, th = nx, ny, nth
             executed += 1
         s.x, s.y, s.th = x, y, th
+        s.odom, s.speeds = (ox, oy, oth), (bv, bw)
         if self.sync_bodies:  # other robots query this body, or the GUI shows it
             self._place(s, x, y, th)
         return executed, contact

@@ -88,6 +88,15 @@ class Noise:
 
 
 @dataclass(frozen=True)
+class Motor:
+    """The wheel actuators (defaults and their sources: dse_cli/sim/robot.py)."""
+
+    accel_mps2: float = 1.0  # acceleration limit of each wheel's rim speed
+    rate_hz: float = 30.0  # how often the motor controller takes a new command
+    max_torque_nm: float = 1.4  # torque limit of each wheel motor (the dynamic model)
+
+
+@dataclass(frozen=True)
 class WorldSpec:
     name: str
     path: Path
@@ -101,6 +110,7 @@ class WorldSpec:
     gate: tuple[tuple[float, float], tuple[float, float]] | None
     lidar: Lidar
     noise: Noise
+    motor: Motor = Motor()
 
     def without_noise(self) -> "WorldSpec":
         import dataclasses
@@ -163,7 +173,7 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) 
     return merged
 
 
-TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "arena", "boxes",
+TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "motor", "arena", "boxes",
             "cylinders", "spawn", "gate", "moving"}
 
 
@@ -248,6 +258,10 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         raise WorldError(f"{path}: lidar.range_min_m must be below lidar.range_max_m")
     nt = _Table(data.get("noise", {}), "noise", path, set(Noise.__dataclass_fields__))
     noise = Noise(*(nt.num(k, getattr(Noise(), k), lo=0, hi=10) for k in Noise.__dataclass_fields__))
+    mot = _Table(data.get("motor", {}), "motor", path, set(Motor.__dataclass_fields__))
+    motor = Motor(mot.num("accel_mps2", Motor.accel_mps2, lo=0.01, hi=1000),
+                  mot.num("rate_hz", Motor.rate_hz, lo=1, hi=10000),
+                  mot.num("max_torque_nm", Motor.max_torque_nm, lo=0.001, hi=1000))
     at = _Table(data.get("arena", {}), "arena", path, {"size_m", "wall_thickness_m", "wall_height_m"})
     sx, sy = at.vec("size_m", 2, [4.0, 3.0])
     if sx <= 0 or sy <= 0:
@@ -296,7 +310,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         gate = ((a[0], a[1]), (b[0], b[1]))
     raw = path.read_bytes()
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise)
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, motor)
 
 
 def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:
@@ -310,3 +324,14 @@ def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> t
         raise ConfigError(f"{source}: time_cycle: the lidar period {1 / spec.lidar.rate_hz:g} s of world "
                           f"'{spec.name}' is not a whole multiple of time_cycle {time_cycle} s")
     return round(subs), round(scan)
+
+
+DYNAMIC_MAX_STEP_S = 0.01  # coarser, and the wheels sink into the floor and the solver drifts (reference)
+
+
+def check_physics(spec: WorldSpec, physics: str, source: str = "config") -> None:
+    """The dynamic physics needs a fine enough physics step."""
+    if physics == "dynamic" and spec.step_s > DYNAMIC_MAX_STEP_S + 1e-12:
+        raise ConfigError(f"{source}: physics: 'dynamic' needs a physics step of at most {DYNAMIC_MAX_STEP_S} s, "
+                          f"and world '{spec.name}' sets step_s = {spec.step_s} s; lower step_s in {spec.path} "
+                          "or use physics = \"kinematic\"")
