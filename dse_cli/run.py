@@ -20,7 +20,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
-from . import __version__
+from . import __version__, runs
 from . import config as cfgmod
 from .config import Config
 from .errors import ConfigError, DseError
@@ -114,6 +114,7 @@ class Plan:
     evolution: Evolution
     evolver_path: str | None
     resumed: bool
+    runs_root: Path = Path("runs")
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -150,7 +151,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{resume}/{exc}") from None
         raise
     assert run_dir is not None
-    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None)
+    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root)
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
@@ -216,6 +217,8 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     events = Events(p.run_dir / "events.jsonl")
     events({"event": "resume" if p.resumed else "start", "generation": p.evolution.generation,
             "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
+    if runs.in_runs(p.run_dir, p.runs_root):  # runs/latest: what the tools take when given no run
+        runs.set_latest(p.run_dir, p.runs_root)
     evo = p.evolution
     try:
         with Coordinator(p.cfg, on_event=events) as coordinator:

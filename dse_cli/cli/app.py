@@ -74,6 +74,9 @@ NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="se
                                                   "as the world sets it [default: on]")]
 LidarOpt = Annotated[Optional[str], typer.Option(help="lidar caster: analytic or pybullet "
                                                  "[default: analytic]")]
+RankOpt = Annotated[Optional[int], typer.Option(min=1, help="entry of a hall_of_fame.json or run directory "
+                                                 "(1 = first) [default: the best: the best post-evaluated one "
+                                                 "when the run was post-evaluated, else 1]", show_default=False)]
 
 
 def _load(config: Optional[Path], **flags: Any) -> Any:
@@ -82,17 +85,41 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     from .. import config as cfgmod
     from ..evaluate import fresh_seed, prepare
 
+    cfg = cfgmod.load(config, _flag_values(flags))
+    if cfg.seed < 0:
+        cfg = cfg.replace(seed=fresh_seed())
+        cfgmod.set_current(cfg)
+    return prepare(cfg)
+
+
+def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:
+    """The flags as config keys: --time-limit is time_eval, paths are strings."""
+    flags = dict(flags)
     if flags.get("time_eval") is None:
         flags["time_eval"] = flags.pop("time_limit", None)
     flags.pop("time_limit", None)
     for k in ("file_fitness", "file_template"):
         if flags.get(k) is not None:
             flags[k] = str(flags[k])
-    cfg = cfgmod.load(config, flags)
-    if cfg.seed < 0:
+    return flags
+
+
+def _load_run(run_dir: Optional[Path], config: Optional[Path], **flags: Any) -> tuple[Any, str]:
+    """As _load, but for a run (a run directory or its hall_of_fame.json) its own config.toml, or the
+    --config given instead, under the flags given; a fresh seed unless --seed. Also the header note
+    that says where the settings came from ("" when not from a run)."""
+    if run_dir is None:
+        return _load(config, **flags), ""
+    from .. import config as cfgmod
+    from .. import runs
+    from ..evaluate import fresh_seed, prepare
+
+    given = _flag_values(flags)
+    cfg, note = runs.settings(run_dir, given, config)
+    if given.get("seed") is None:
         cfg = cfg.replace(seed=fresh_seed())
-        cfgmod.set_current(cfg)
-    return prepare(cfg)
+    cfgmod.set_current(cfg)
+    return prepare(cfg), note
 
 
 def _fmt(x: float) -> str:

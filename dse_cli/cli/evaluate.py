@@ -18,6 +18,7 @@ from .app import (
     LidarOpt,
     NoiseOpt,
     NumBotsOpt,
+    RankOpt,
     SeedOpt,
     TemplateOpt,
     TimeEvalOpt,
@@ -26,6 +27,7 @@ from .app import (
     WorldsDirOpt,
     _fmt,
     _load,
+    _load_run,
     app,
     err,
     out,
@@ -62,13 +64,15 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
 @app.command("eval-genome")
 @user_errors
 def eval_genome(
-    genome: Annotated[Path, typer.Argument(help="genome JSON file, or a hall_of_fame.json (see --rank)")]
-    = Path("test_candidate.json"),
+    genome: Annotated[Optional[Path], typer.Argument(
+        help="genome JSON file, a run directory or its hall_of_fame.json (see --rank); a run's own settings "
+             "are used, flags override them [default: ./test_candidate.json, else the latest run's best]",
+        show_default=False)] = None,
     config: ConfigOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None, seed: SeedOpt = None,
     time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
     repeats: Annotated[int, typer.Option(min=1, max=100000, help="evaluations, each with its own seed "
                                          "derived from --seed; prints each fitness and mean ± std")] = 1,
-    rank: Annotated[int, typer.Option(min=1, help="entry of a hall_of_fame.json (1 = best)")] = 1,
+    rank: RankOpt = None,
     trace: Annotated[Optional[Path], typer.Option(help="CSV with one row per control cycle: time, pose, "
                                                   "state, behaviour, variables, fitness so far")] = None,
     gui: Annotated[bool, typer.Option(help="show the PyBullet GUI, in real time (needs a display)")] = False,
@@ -87,16 +91,21 @@ def eval_genome(
                                                  "[default: the world's]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
+    from .. import runs
     from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
 
-    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                 time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
-                 file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
-    g = load_genome_file(genome, prep.template, rank)
+    # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
+    found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
+                         genome_first=True)
+    prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
+                               time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
+                               fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
+                               lidar=lidar, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
+    path, label = _genome_label(found, rank)
+    g = load_genome_file(path, prep.template, found_rank(path, rank))
     cfg = prep.cfg
-    out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
-              f"{cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
+    out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
+              f"{prep.fitness_source} · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}", markup=False)
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     if targets is not None:
@@ -109,9 +118,28 @@ def eval_genome(
     if plot is not None:
         from ..behaviour_plot import plot_behaviour, record
 
-        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=str(genome))}")
+        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
     if not report.fitnesses:
         raise typer.Exit(1)
+
+
+def found_rank(path: Path, rank: Optional[int]) -> int:
+    """--rank when given, else the best of a hall of fame (post-evaluated when it was)."""
+    from .. import runs
+
+    return rank if rank is not None else runs.best_rank(path)[0]
+
+
+def _genome_label(found: Any, rank: Optional[int]) -> tuple[Path, str]:
+    """The file to read (a run directory's hall_of_fame.json) and how the header names it."""
+    from .. import runs
+
+    path = found.path / "hall_of_fame.json" if found.path.is_dir() else found.path
+    label = str(path)
+    if found.run_dir is not None:
+        which = f"rank {rank}" if rank is not None else runs.best_rank(path)[1]
+        label += f" ({which})" if rank is None else f" {which}"
+    return path, label + (f" — {found.how}" if found.how else "")
 
 
 app.command("test-eval", help="Evaluate a genome in a world and print its fitness (alias of eval-genome).")(

@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from ..config import DEFAULTS
+from ..errors import DseError
 from .app import ConfigOpt, _fmt, app, out, user_errors
 
 
@@ -25,7 +26,8 @@ def _evolve(**kw: Any) -> None:
     from .. import config as cfgmod
     from .. import run
 
-    config, run_dir, resume, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("resume"), kw.pop("name")
+    config, run_dir, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("name")
+    resume = _resume_target(kw.pop("resume"), kw.pop("resume_dir"), kw.get("num_generations"))
     dry, quiet, no_report = kw.pop("dry_run"), kw.pop("quiet"), kw.pop("no_report")
     for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
         if kw.get(k) is not None:
@@ -68,9 +70,9 @@ def _evolve(**kw: Any) -> None:
     failures = sum(r.failures for r in evo.rows)
     table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
                   f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
-    table.add_row("look at the best", f"dse test-eval {p.run_dir}/hall_of_fame.json --rank 1 --world {cfg.world}")
+    table.add_row("look at the best", f"dse test-eval {p.run_dir} --rank 1")
     table.add_row("plot it", f"dse plot-stats {p.run_dir} · dse plot-fsm {p.run_dir} · "
-                  f"dse plot-behaviour {p.run_dir} --world {cfg.world}")
+                  f"dse plot-behaviour {p.run_dir}")
     if not no_report and evo.hall_of_fame:
         from ..report import write_report
 
@@ -78,6 +80,18 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         out.print(table)
     out.print(str(p.run_dir))
+
+
+def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Optional[int]) -> Optional[Path]:
+    """--resume RUN_DIR continues that run; --resume alone the latest run in runs/ (dse runs lists them)."""
+    from .. import runs
+
+    if resume_dir is not None and not resume:
+        raise DseError(f"{resume_dir}: a run directory as argument is the run to continue with --resume; to "
+                       "start a run in a directory use --run-dir")
+    if not resume:
+        return None
+    return resume_dir if resume_dir is not None else runs.to_resume(num_generations)
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -93,8 +107,12 @@ def _evolve_signature() -> inspect.Signature:
         inspect.Parameter("config", kw, default=None, annotation=ConfigOpt),
         inspect.Parameter("run_dir", kw, default=None, annotation=Annotated[Optional[Path], typer.Option(
             help="where to write the run [default: runs/<UTC time>[-NAME]]")]),
-        inspect.Parameter("resume", kw, default=None, annotation=Annotated[Optional[Path], typer.Option(
-            help="continue the stopped or killed run in this run directory (num_generations may be raised)")]),
+        inspect.Parameter("resume_dir", kw, default=None, annotation=Annotated[Optional[Path], typer.Argument(
+            metavar="RUN_DIR", show_default=False, help="with --resume: the run to continue [default: the "
+            "latest run in runs/]")]),
+        inspect.Parameter("resume", kw, default=False, annotation=Annotated[bool, typer.Option(
+            "--resume", help="continue a stopped or killed run: RUN_DIR, or the latest in runs/ when it is "
+            "unfinished (num_generations may be raised)")]),
         inspect.Parameter("name", kw, default=None, annotation=Annotated[Optional[str], typer.Option(
             help="a suffix for the run directory's name")]),
         inspect.Parameter("dry_run", kw, default=False, annotation=Annotated[bool, typer.Option(

@@ -8,18 +8,24 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ..errors import DseError
-from .app import ConfigOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, _load, app, out, user_errors
+from .app import ConfigOpt, RankOpt, SeedOpt, TimeEvalOpt, WorldOpt, WorldsDirOpt, _load_run, app, out, user_errors
 
-InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files or run directories")]
+InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files or run directories "
+                                                           "[default: the latest run]", show_default=False)]
 OutputOpt = Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format "
                                                    "follows the extension")]
-RankOpt = Annotated[int, typer.Option(min=1, help="entry of a hall_of_fame.json or run directory (1 = best)")]
 
 
-def _one_input(arg: Optional[Path], opt: Optional[Path], what: str) -> Path:
-    if (arg is None) == (opt is None):
+def _one_input(arg: Optional[Path], opt: Optional[Path], what: str) -> Optional[Path]:
+    if arg is not None and opt is not None:
         raise DseError(f"give the {what} once: as an argument or with --input")
-    return arg or opt  # type: ignore[return-value]
+    return arg or opt
+
+
+def _using(command: str, found: Any) -> None:
+    """The first line of a command given no input: which default it used."""
+    if found.how:
+        out.print(f"{command}: using {found.how}", markup=False)
 
 
 @app.command("plot-stats")
@@ -34,11 +40,14 @@ def plot_stats_cmd(
 ) -> None:
     """Plot best, mean and mean ± std of fitness over generations from stats.csv files; for a
     multi-objective run also each objective (mean, min to max) and the hypervolume, one panel each."""
+    from .. import runs
     from ..plots import plot_stats
 
     paths = list(inputs or []) + list(input or [])
     if not paths:
-        raise DseError("plot-stats needs at least one stats.csv or run directory")
+        found = runs.resolve(None, "plot-stats")
+        _using("plot-stats", found)
+        paths = [found.path]
     target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
     out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate)}")
 
@@ -46,15 +55,21 @@ def plot_stats_cmd(
 @app.command("plot-front")
 @user_errors
 def plot_front_cmd(
-    run_dir: Annotated[Path, typer.Argument(help="a multi-objective run directory or its hall_of_fame.json")],
+    run_dir: Annotated[Optional[Path], typer.Argument(help="a multi-objective run directory or its "
+                                                      "hall_of_fame.json [default: the latest run]",
+                                                      show_default=False)] = None,
     output: OutputOpt = None,
     objectives: Annotated[Optional[str], typer.Option(help="2 or 3 of the run's objectives, comma-separated "
                                                       "[default: the run's]")] = None,
 ) -> None:
     """Draw the Pareto front of a multi-objective run (hall_of_fame.json): 2 objectives as a scatter with
     the front line, 3 as pairwise panels; each point is labelled with its rank K for test-eval --rank K."""
+    from .. import runs
     from ..plots import plot_front
 
+    found = runs.resolve(run_dir, "plot-front")
+    _using("plot-front", found)
+    run_dir = found.path
     names = [n.strip() for n in objectives.split(",")] if objectives else None
     target = output or (run_dir / "front.png" if run_dir.is_dir() else run_dir.with_name("front.png"))
     out.print(f"wrote {plot_front(run_dir, target, names)}")
@@ -63,41 +78,62 @@ def plot_front_cmd(
 @app.command("plot-fsm")
 @user_errors
 def plot_fsm_cmd(
-    genome: Annotated[Optional[Path], typer.Argument(help="genome JSON, hall_of_fame.json or run directory")]
-    = None,
+    genome: Annotated[Optional[Path], typer.Argument(help="genome JSON, hall_of_fame.json or run directory "
+                                                     "[default: the latest run's best, else ./test_candidate.json]",
+                                                     show_default=False)] = None,
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="as the original's tool")] = None,
-    output: OutputOpt = None, rank: RankOpt = 1,
-    template: Annotated[Optional[Path], typer.Option(help="genome template [default: the shipped one]")] = None,
+    output: OutputOpt = None, rank: RankOpt = None,
+    template: Annotated[Optional[Path], typer.Option(help="genome template [default: the run's, else the "
+                                                     "shipped one]")] = None,
 ) -> None:
     """Draw an FSM genome with Graphviz (PNG, SVG, PDF, or .dot which needs no binary).
 
     Exit code 3 when the dot binary is missing (the .dot file is written then)."""
+    from .. import runs
     from ..plots import genome_source, plot_fsm
     from ..template import load_template
 
-    path = _one_input(genome, input, "genome")
-    g, title = genome_source(path, load_template(template), rank)
+    found = runs.resolve(_one_input(genome, input, "genome"), "plot-fsm", genome_file=runs.CANDIDATE)
+    path = found.path
+    r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(path)
+    if found.run_dir is not None and template is None:
+        cfg, settings = runs.settings(found.run_dir, {})
+        template = Path(cfg.file_template) if cfg.file_template else None
+    if found.how:
+        out.print(f"plot-fsm: using {found.how}{', ' + which if found.run_dir else ''}", markup=False)
+    g, title = genome_source(path, load_template(template), r)
     target = output or (path / "best_fsm.png" if path.is_dir() else path.with_suffix(".png"))
     out.print(f"wrote {plot_fsm(g, target, title=title)}")
 
 
-def _behaviour(genome: Path, rank: int, world: Optional[str], worlds_dir: Optional[str], config: Optional[Path],
-               seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
+def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str], worlds_dir: Optional[str],
+               config: Optional[Path], seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
                layout: Optional[str], eval_mode: Optional[str] = None) -> tuple[Any, Any, str]:
+    from .. import runs
     from ..behaviour_plot import record
     from ..plots import genome_source
 
-    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval, num_bots=num_bots,
-                 layout=layout, num_worlds=1, eval_mode=eval_mode)
-    g, title = genome_source(genome, prep.template, rank)
+    found = runs.resolve(genome, "plot-behaviour")
+    prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
+                               time_eval=time_eval, num_bots=num_bots, layout=layout, num_worlds=1,
+                               eval_mode=eval_mode)
+    r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(found.path)
+    g, title = genome_source(found.path, prep.template, r)
+    head = [f"plot-behaviour: {found.how or found.path}", which if found.run_dir else "", settings,
+            f"world {prep.world.name}", f"fitness {prep.fitness_source}", f"{prep.cfg.time_eval:g} s",
+            f"seed {prep.cfg.seed}"]
+    out.print(" · ".join(h for h in head if h), markup=False)
     return record(prep, g, prep.cfg.seed), prep, title
 
 
 @app.command("plot-behaviour")
 @user_errors
 def plot_behaviour_cmd(
-    genome: Annotated[Path, typer.Argument(help="genome JSON, hall_of_fame.json or run directory")],
-    output: OutputOpt = None, rank: RankOpt = 1, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
+    genome: Annotated[Optional[Path], typer.Argument(help="genome JSON, hall_of_fame.json or run directory; a "
+                                                     "run's own settings are used, flags override them "
+                                                     "[default: the latest run's best]", show_default=False)]
+    = None,
+    output: OutputOpt = None, rank: RankOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     config: ConfigOpt = None, seed: SeedOpt = None, time_eval: TimeEvalOpt = None,
     num_bots: Annotated[Optional[int], typer.Option(help="bots of a shared world, one path each")] = None,
     layout: Annotated[Optional[str], typer.Option(help="isolated or shared")] = None,
@@ -165,9 +201,14 @@ def init_cmd(
 
 @app.command("report")
 @user_errors
-def report_cmd(run_dir: Annotated[Path, typer.Argument(help="a run directory written by dse evolve")]) -> None:
+def report_cmd(run_dir: Annotated[Optional[Path], typer.Argument(
+        help="a run directory written by dse evolve [default: the latest run]", show_default=False)] = None,
+) -> None:
     """One self-contained HTML page for a run: settings, stats plot, the best individual's FSM and
     behaviour, the hall of fame, failures and restarts."""
+    from .. import runs
     from ..report import write_report
 
-    out.print(f"wrote {write_report(run_dir)}")
+    found = runs.resolve(run_dir, "report")
+    _using("report", found)
+    out.print(f"wrote {write_report(found.path)}")

@@ -1,0 +1,40 @@
+"""`dse runs`: what is in ./runs, one line per run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from .app import app, out, user_errors
+
+
+@app.command("runs")
+@user_errors
+def runs_cmd(
+    root: Annotated[Path, typer.Argument(help="the folder of runs")] = Path("runs"),
+) -> None:
+    """List the runs in ./runs, oldest first: name, start time (UTC), world, fitness, generations done
+    of planned, best fitness (post-evaluated where the run was) and status: finished, interrupted,
+    failed, or running (a dse evolve holds its lock). The run the tools take by default is marked."""
+    from .. import runs
+
+    found = runs.all_runs(root)
+    if not found:
+        out.print(f"no runs in {root}/ (dse evolve writes them there)", markup=False)
+        return
+    latest, _ = runs.latest(root)
+    table = Table(box=None, pad_edge=False)
+    for col, justify in (("run", "left"), ("started (UTC)", "left"), ("world", "left"), ("fitness", "left"),
+                         ("generations", "right"), ("best", "right"), ("status", "left")):
+        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+    for path in found:
+        i = runs.info(path)
+        best = "-" if i.best_fitness is None else f"{i.best_fitness:.3f}" + (" (post)" if i.best_post_evaluated
+                                                                             else "")
+        mark = " (latest)" if latest is not None and path.resolve() == latest.resolve() else ""
+        table.add_row(path.name + mark, i.started[:19].replace("T", " "), i.world, i.fitness,
+                      f"{i.generations_done}/{i.generations_planned}", best, i.status)
+    out.print(table)
