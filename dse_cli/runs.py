@@ -124,7 +124,7 @@ def resolve(arg: Path | None, command: str, *, genome_file: Path | None = None, 
         return Found(arg, run_of(arg), "")
     candidate = genome_file if genome_file is not None and genome_file.is_file() else None
     if candidate is not None and genome_first:
-        return Found(candidate, None, f"./{candidate}")
+        return Found(candidate, None, f"the default ./{candidate}")
     run, how = latest(root)
     if run is not None:
         return Found(run, run, how)
