@@ -169,14 +169,16 @@ def best_rank(path: Path) -> tuple[int, str]:
 
 
 # --- a run's own settings -----------------------------------------------------------------------------
-def settings(run_dir: Path, flags: Mapping[str, Any], config_file: Path | None = None) -> tuple[Config, str]:
+def settings(run_dir: Path, flags: Mapping[str, Any], config_file: Path | None = None,
+             fixed: Mapping[str, Any] | None = None) -> tuple[Config, str]:
     """The run's config.toml (or `config_file` instead, when given), then the flags that were given
-    (not None) over it; and a note for the header line saying so."""
+    (not None) over it, then what the command itself fixes (`fixed`, e.g. num_bots 1); and a note for
+    the header line saying so."""
     source = config_file or run_dir / "config.toml"
     cfg = cfgmod.from_mapping(cfgmod.read_toml(source), str(source))
     given = {k: v for k, v in flags.items() if v is not None}
-    cfg = cfgmod.from_mapping(given, "command line", cfg)
-    shown = sorted("--" + k.replace("_", "-") for k in given if k not in ("seed", "num_worlds"))
+    cfg = cfgmod.from_mapping({**given, **(fixed or {})}, "command line", cfg)
+    shown = sorted("--" + k.replace("_", "-") for k in given if k != "seed")
     return cfg, f"settings of {source}" + (f" ({', '.join(shown)} from the command line)" if shown else "")
 
 

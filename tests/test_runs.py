@@ -147,6 +147,10 @@ def test_a_run_given_takes_its_settings_and_flags_override_them(tmp_path):
     cfg, note = runs.settings(run, {"time_eval": 5.0, "seed": 3, "world": None})
     assert (cfg.world, cfg.fitness, cfg.time_eval, cfg.seed) == ("arena_gate", "gate", 5.0, 3)
     assert note == f"settings of {run}/config.toml (--time-eval from the command line)"
+    (tmp_path / "other.toml").write_text('world = "arena_empty"\n')
+    cfg, note = runs.settings(run, {}, tmp_path / "other.toml", fixed={"num_bots": 2})
+    assert (cfg.world, cfg.fitness, cfg.num_bots) == ("arena_empty", "", 2)
+    assert note == f"settings of {tmp_path / 'other.toml'}"
     assert runs.run_of(run / "hall_of_fame.json") == run and runs.run_of(run) == run
     (tmp_path / "g.json").write_text("{}")
     assert runs.run_of(tmp_path / "g.json") is None
@@ -224,6 +228,10 @@ def test_tools_given_a_gate_run_use_its_world_fitness_and_time(workdir, tmp_path
     res = dse(tmp_path, "plot-behaviour", str(run), "--seed", "1", "-o", str(tmp_path / "b.png"))
     line = first_line(res)
     assert "world arena_gate" in line and "fitness built-in 'gate'" in line and " 2 s " in line, line
+    res = dse(workdir, "test-fit", "--genome", str(run), "--seed", "1")
+    line = first_line(res)
+    assert line.startswith("fitness built-in 'gate'") and "world arena_gate · 2 s" in line, line
+    assert f"settings of {run}/config.toml ·" in line
 
 
 @pytest.mark.sim

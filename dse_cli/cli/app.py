@@ -104,18 +104,19 @@ def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:
     return flags
 
 
-def _load_run(run_dir: Optional[Path], config: Optional[Path], **flags: Any) -> tuple[Any, str]:
+def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[dict[str, Any]] = None,
+              **flags: Any) -> tuple[Any, str]:
     """As _load, but for a run (a run directory or its hall_of_fame.json) its own config.toml, or the
-    --config given instead, under the flags given; a fresh seed unless --seed. Also the header note
-    that says where the settings came from ("" when not from a run)."""
+    --config given instead, under the flags given and what the command fixes; a fresh seed unless
+    --seed. Also the header note that says where the settings came from ("" when not from a run)."""
     if run_dir is None:
-        return _load(config, **flags), ""
+        return _load(config, **flags, **(fixed or {})), ""
     from .. import config as cfgmod
     from .. import runs
     from ..evaluate import fresh_seed, prepare
 
     given = _flag_values(flags)
-    cfg, note = runs.settings(run_dir, given, config)
+    cfg, note = runs.settings(run_dir, given, config, fixed)
     if given.get("seed") is None:
         cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)

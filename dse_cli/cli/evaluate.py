@@ -26,7 +26,6 @@ from .app import (
     WorldOpt,
     WorldsDirOpt,
     _fmt,
-    _load,
     _load_run,
     app,
     err,
@@ -153,7 +152,9 @@ def test_fit(
     world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     behaviour: Annotated[Optional[str], typer.Option(help="run this behaviour of the set all the time "
                                                      "[default: forward]")] = None,
-    genome: Annotated[Optional[Path], typer.Option(help="run this genome instead of a fixed behaviour")] = None,
+    genome: Annotated[Optional[Path], typer.Option(help="run this genome instead of a fixed behaviour (a run "
+                                                   "directory or its hall_of_fame.json: its best, with the "
+                                                   "run's settings)")] = None,
     time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
     time_factor: Annotated[float, typer.Option(min=0.0, help="simulated seconds per wall second (the "
                                                "original's RTF); 0 = as fast as possible")] = 0.0,
@@ -166,13 +167,19 @@ def test_fit(
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
-    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                 time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
-                 noise=noise, num_bots=1)
-    g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
+    from .. import runs
+
+    run = runs.run_of(genome) if genome else None
+    prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
+                               time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
+                               file_template=template, noise=noise, fixed={"num_bots": 1})
+    if genome is not None and genome.is_dir():
+        genome = genome / "hall_of_fame.json"
+    g = (load_genome_file(genome, prep.template, runs.best_rank(genome)[0]) if genome
+         else fixed_behaviour_genome(prep, behaviour or "forward"))
     what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
-    out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · "
-              f"{prep.cfg.time_eval:g} s · seed {prep.cfg.seed}")
+    out.print(f"fitness {prep.fitness_source} · {what}{' · ' + settings if settings else ''} · world "
+              f"{prep.world.name} · {prep.cfg.time_eval:g} s · seed {prep.cfg.seed}", markup=False)
 
     def sample(t: float, comps: dict[str, float]) -> None:
         parts = "  ".join(f"{k} {v:8.3f}" for k, v in comps.items())

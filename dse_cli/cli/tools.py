@@ -96,11 +96,15 @@ def plot_fsm_cmd(
     found = runs.resolve(_one_input(genome, input, "genome"), "plot-fsm", genome_file=runs.CANDIDATE)
     path = found.path
     r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(path)
-    if found.run_dir is not None and template is None:
-        cfg, settings = runs.settings(found.run_dir, {})
-        template = Path(cfg.file_template) if cfg.file_template else None
-    if found.how:
-        out.print(f"plot-fsm: using {found.how}{', ' + which if found.run_dir else ''}", markup=False)
+    head = [f"plot-fsm: using {found.how}" if found.how else f"plot-fsm: {path}"]
+    if found.run_dir is not None:
+        head.append(which)
+        if template is None:  # the run's own template
+            cfg, _ = runs.settings(found.run_dir, {})
+            template = Path(cfg.file_template) if cfg.file_template else None
+            head += [f"template {template} from {found.run_dir}/config.toml"] if template else []
+    if found.how or found.run_dir is not None:
+        out.print(", ".join(head), markup=False)
     g, title = genome_source(path, load_template(template), r)
     target = output or (path / "best_fsm.png" if path.is_dir() else path.with_suffix(".png"))
     out.print(f"wrote {plot_fsm(g, target, title=title)}")
@@ -115,8 +119,8 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
 
     found = runs.resolve(genome, "plot-behaviour")
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
-                               time_eval=time_eval, num_bots=num_bots, layout=layout, num_worlds=1,
-                               eval_mode=eval_mode)
+                               time_eval=time_eval, num_bots=num_bots, layout=layout, eval_mode=eval_mode,
+                               fixed={"num_worlds": 1})
     r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(found.path)
     g, title = genome_source(found.path, prep.template, r)
     head = [f"plot-behaviour: {found.how or found.path}", which if found.run_dir else "", settings,
