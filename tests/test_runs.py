@@ -288,7 +288,7 @@ def test_a_running_run_is_shown_running_then_interrupted_then_bare_resume_finish
         line = one_error_line(dse(d, "evolve", "--resume"))
         assert "in use by another dse evolve" in line
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)  # as SIGINT; not ignored in a background shell
         proc.communicate(timeout=120)
     assert proc.returncode == 130
     row = runs_table(d)[f"{long.name} (latest)"]
