@@ -101,7 +101,7 @@ def eval_genome(
                                fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
                                lidar=lidar, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
     path, label = _genome_label(found, rank)
-    g = load_genome_file(path, prep.template, found_rank(path, rank))
+    g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg
     out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
               f"{prep.fitness_source} · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}", markup=False)
@@ -122,7 +122,7 @@ def eval_genome(
         raise typer.Exit(1)
 
 
-def found_rank(path: Path, rank: Optional[int]) -> int:
+def _rank_or_best(path: Path, rank: Optional[int]) -> int:
     """--rank when given, else the best of a hall of fame (post-evaluated when it was)."""
     from .. import runs
 

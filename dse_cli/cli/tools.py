@@ -215,4 +215,4 @@ def report_cmd(run_dir: Annotated[Optional[Path], typer.Argument(
 
     found = runs.resolve(run_dir, "report")
     _using("report", found)
-    out.print(f"wrote {write_report(found.path)}")
+    out.print(f"wrote {write_report(found.run_dir or found.path)}")
