@@ -142,6 +142,19 @@ def test_status_and_best_of_each_kind_of_run(tmp_path):
     assert status["stopped"].best_fitness == 10.0 and not status["stopped"].best_post_evaluated
 
 
+def test_dse_runs_lists_each_run_and_marks_the_latest(tmp_path):
+    res = dse(tmp_path, "runs")
+    assert res.exit_code == 0 and res.stdout.strip() == "no runs in runs/ (dse evolve writes them there)"
+    root = tmp_path / "runs"
+    fake_run(root, "a", 3, 3, [{"time": "2026-01-01T10:00:00.000+00:00", "event": "start"}], post_eval=[4.0, 7.5])
+    b = fake_run(root, "b", 1, 3, [{"time": "2026-01-02T10:00:00.000+00:00", "event": "start"}])
+    runs.set_latest(b, root)
+    table = runs_table(tmp_path)
+    assert list(table) == ["a", "b (latest)"]
+    assert table["a"] == ["2026-01-01", "10:00:00", "arena_gate", "gate", "3/3", "7.500", "(post)", "finished"]
+    assert table["b (latest)"] == ["2026-01-02", "10:00:00", "arena_gate", "gate", "1/3", "10.000", "interrupted"]
+
+
 def test_a_run_given_takes_its_settings_and_flags_override_them(tmp_path):
     run = fake_run(tmp_path, "r", 1, 1)
     cfg, note = runs.settings(run, {"time_eval": 5.0, "seed": 3, "world": None})
