@@ -19,6 +19,7 @@ from .app import (
     NoiseOpt,
     NumBotsOpt,
     PhysicsOpt,
+    RankOpt,
     SeedOpt,
     TemplateOpt,
     TimeEvalOpt,
@@ -26,7 +27,7 @@ from .app import (
     WorldOpt,
     WorldsDirOpt,
     _fmt,
-    _load,
+    _load_run,
     app,
     err,
     out,
@@ -63,13 +64,15 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
 @app.command("eval-genome")
 @user_errors
 def eval_genome(
-    genome: Annotated[Path, typer.Argument(help="genome JSON file, or a hall_of_fame.json (see --rank)")]
-    = Path("test_candidate.json"),
+    genome: Annotated[Optional[Path], typer.Argument(
+        help="genome JSON file, a run directory or its hall_of_fame.json (see --rank); a run's own settings "
+             "are used, flags override them [default: ./test_candidate.json, else the latest run's best]",
+        show_default=False)] = None,
     config: ConfigOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None, seed: SeedOpt = None,
     time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
     repeats: Annotated[int, typer.Option(min=1, max=100000, help="evaluations, each with its own seed "
                                          "derived from --seed; prints each fitness and mean ± std")] = 1,
-    rank: Annotated[int, typer.Option(min=1, help="entry of a hall_of_fame.json (1 = best)")] = 1,
+    rank: RankOpt = None,
     trace: Annotated[Optional[Path], typer.Option(help="CSV with one row per control cycle: time, pose, "
                                                   "state, behaviour, variables, fitness so far")] = None,
     gui: Annotated[bool, typer.Option(help="show the PyBullet GUI, in real time (needs a display)")] = False,
@@ -88,16 +91,23 @@ def eval_genome(
                                                  "[default: the world's]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
+    from .. import runs
     from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
 
-    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                 time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
-                 file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
-    g = load_genome_file(genome, prep.template, rank)
+    # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
+    found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
+                         genome_first=True)
+    prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
+                               time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
+                               fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
+                               lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
+                               spawn=spawn)
+    path, label = _genome_label(found, rank)
+    g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg
-    out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
-              f"{cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
+    out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
+              f"{prep.fitness_source} · {cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}",
+              markup=False)
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     if targets is not None:
@@ -110,9 +120,28 @@ def eval_genome(
     if plot is not None:
         from ..behaviour_plot import plot_behaviour, record
 
-        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=str(genome))}")
+        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
     if not report.fitnesses:
         raise typer.Exit(1)
+
+
+def _rank_or_best(path: Path, rank: Optional[int]) -> int:
+    """--rank when given, else the best of a hall of fame (post-evaluated when it was)."""
+    from .. import runs
+
+    return rank if rank is not None else runs.best_rank(path)[0]
+
+
+def _genome_label(found: Any, rank: Optional[int]) -> tuple[Path, str]:
+    """The file to read (a run directory's hall_of_fame.json) and how the header names it."""
+    from .. import runs
+
+    path = found.path / "hall_of_fame.json" if found.path.is_dir() else found.path
+    label = str(path)
+    if found.run_dir is not None:
+        which = f"rank {rank}" if rank is not None else runs.best_rank(path)[1]
+        label += f" ({which})" if rank is None else f" {which}"
+    return path, label + (f" — {found.how}" if found.how else "")
 
 
 app.command("test-eval", help="Evaluate a genome in a world and print its fitness (alias of eval-genome).")(
@@ -126,7 +155,9 @@ def test_fit(
     world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     behaviour: Annotated[Optional[str], typer.Option(help="run this behaviour of the set all the time "
                                                      "[default: forward]")] = None,
-    genome: Annotated[Optional[Path], typer.Option(help="run this genome instead of a fixed behaviour")] = None,
+    genome: Annotated[Optional[Path], typer.Option(help="run this genome instead of a fixed behaviour (a run "
+                                                   "directory or its hall_of_fame.json: its best, with the "
+                                                   "run's settings)")] = None,
     time_eval: TimeEvalOpt = None, time_limit: TimeLimitOpt = None,
     time_factor: Annotated[float, typer.Option(min=0.0, help="simulated seconds per wall second (the "
                                                "original's RTF); 0 = as fast as possible")] = 0.0,
@@ -139,13 +170,20 @@ def test_fit(
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
-    prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                 time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
-                 noise=noise, physics=physics, num_bots=1)
-    g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
+    from .. import runs
+
+    run = runs.run_of(genome) if genome else None
+    prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
+                               time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
+                               file_template=template, noise=noise, physics=physics, fixed={"num_bots": 1})
+    if genome is not None and genome.is_dir():
+        genome = genome / "hall_of_fame.json"
+    g = (load_genome_file(genome, prep.template, runs.best_rank(genome)[0]) if genome
+         else fixed_behaviour_genome(prep, behaviour or "forward"))
     what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
-    out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · {prep.cfg.physics} physics · "
-              f"{prep.cfg.time_eval:g} s · seed {prep.cfg.seed}")
+    out.print(f"fitness {prep.fitness_source} · {what}{' · ' + settings if settings else ''} · world "
+              f"{prep.world.name} · {prep.cfg.physics} physics · {prep.cfg.time_eval:g} s · seed {prep.cfg.seed}",
+              markup=False)
 
     def sample(t: float, comps: dict[str, float]) -> None:
         parts = "  ".join(f"{k} {v:8.3f}" for k, v in comps.items())
