@@ -1,3 +1,3 @@
 """dse: driving swarm evolution — evolve FSM controllers for TurtleBot3 robots in headless PyBullet."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -27,6 +27,7 @@ from .errors import ConfigError, DseError
 from .evaluate import Prepared, fresh_seed, prepare
 from .evolution import Evolution, load_evolver
 from .records import TIMING, StatsRow
+from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
@@ -67,8 +68,8 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
         files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
     if evolver_path:
         files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": _sha(evolver_path)}
-    return {"dse": __version__, "python": platform.python_version(), **libs, "platform": platform.platform(),
-            "files": files, "command": sys.argv}
+    return {"dse": __version__, "sim_model": SIM_MODEL, "python": platform.python_version(), **libs,
+            "platform": platform.platform(), "files": files, "command": sys.argv}
 
 
 def stats_csv(rows: list[StatsRow]) -> str:
@@ -174,9 +175,14 @@ def _absolute_paths(cfg: Config) -> Config:
 def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) -> None:
     """Refuse a resume whose world, template, behaviour set or plug-ins changed since the run began."""
     try:
-        recorded = json.loads((run_dir / "versions.json").read_text())["files"]
+        info = json.loads((run_dir / "versions.json").read_text())
+        recorded = info["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return  # nothing recorded to compare with
+    if info.get("sim_model", 1) != SIM_MODEL:
+        raise DseError(f"--resume: {run_dir} was made by dse {info.get('dse', '?')}, whose simulation (model "
+                       f"{info.get('sim_model', 1)}) differs from this dse's (model {SIM_MODEL}: wheels follow a motor "
+                       "model); resuming would mix two physics in one run: finish it with that dse, or start a new run")
     now = versions(prep, evolver_path)["files"]
     for what, entry in recorded.items():
         if what in now and now[what]["sha256"] != entry.get("sha256"):

@@ -229,3 +229,22 @@ def test_evolve_in_dynamic_physics_is_the_same_for_any_num_worlds_and_num_bots(t
         outs.append([line.rsplit(",", 2)[0] for line in (d / "stats.csv").read_text().splitlines()]
                     + [(d / "hall_of_fame.json").read_text()])
     assert outs[0] == outs[1]
+
+
+@pytest.mark.sim
+def test_resume_of_a_run_made_with_the_old_physics_is_refused(tmp_path):
+    import json
+
+    d = tmp_path / "run"
+    args = ["evolve", "--quiet", "--no-report", "--run-dir", str(d), "--num-population", "2", "--num-generations", "1",
+            "--time-eval", "0.5", "--seed", "3"]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    info = json.loads((d / "versions.json").read_text())
+    assert info["sim_model"] == robot.SIM_MODEL
+    del info["sim_model"]  # what dse 0.1 wrote
+    (d / "versions.json").write_text(json.dumps(info))
+    before = (d / "stats.csv").read_text()
+    res = CliRunner().invoke(app, ["evolve", "--resume", str(d), "--num-generations", "3"])
+    assert res.exit_code == 2, res.output
+    assert "simulation (model 1) differs from this dse's (model 2" in res.output and "Traceback" not in res.output
+    assert (d / "stats.csv").read_text() == before

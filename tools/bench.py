@@ -5,6 +5,7 @@
     python tools/bench.py --quick    # fewer repeats
     python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
+    python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -155,12 +156,69 @@ def bench_ray(quick: bool) -> None:
         print(f"{backend:<8} {r['eps']:>8.0f} evaluations/s scheduled")
 
 
+def physics_rtf(physics: str, num_bots: int, time_eval: float, rounds: int) -> float:
+    """Median RTF of one world evaluating the example genome in arena_gate, one evaluation per slot."""
+    from dse_cli.sim.world import build_world
+
+    cfg = cfgmod.load(None, {"world": "arena_gate", "num_bots": num_bots, "time_eval": time_eval, "seed": 1,
+                             "physics": physics}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+    world = build_world(prep.world, cfg)
+    rates = []
+    try:
+        for r in range(rounds):
+            reqs = [EvalRequest(0, genome, derive_seed(1, r, i), i) for i in range(num_bots)]
+            t0 = time.perf_counter()
+            assert all(x.status == "DONE" for x in run_on_world(world, prep.setup, reqs))
+            rates.append(num_bots * time_eval / (time.perf_counter() - t0))
+    finally:
+        world.close()
+    return statistics.median(rates)
+
+
+def bench_physics(quick: bool) -> None:
+    import math
+
+    from dse_cli.sim import fidelity
+    from dse_cli.sim.dynamic import DynamicWorld
+
+    spec = fidelity.free_space()
+    seeds = range(1, 4 if quick else 11)
+    print("# kinematic vs dynamic physics: the same open-loop commands in free space, 20 s (tests/test_physics.py)")
+    print(f"{'commands':<10} {'n':>3} " + " ".join(f"{f'at {t} s':>17}" for t in (5, 10, 20))
+          + "   (worst position error, worst heading error)")
+    for kind in ("scripted", "chatter", "random"):
+        worst = [(0.0, 0.0)] * 3
+        for seed in (seeds if kind == "random" else [0]):
+            cmds = fidelity.commands(kind, 2000, seed)
+            runs = []
+            for cls in (World, DynamicWorld):
+                w = cls(spec, 1)
+                runs.append(fidelity.trajectory(w, cmds, 500))
+                w.close()
+            err = fidelity.errors(*runs)
+            worst = [(max(a, e[0]), max(b, e[1])) for (a, b), e in zip(worst, (err[0], err[1], err[3]))]
+        print(f"{kind:<10} {len(seeds) if kind == 'random' else 1:>3} "
+              + " ".join(f"{d * 100:>7.1f} cm {math.degrees(h):>5.1f} deg" for d, h in worst))
+    rounds = 2 if quick else 3
+    print("# real-time factor of one world process, example genome in arena_gate, 360-ray lidar at 5 Hz")
+    print(f"{'physics':<10} {'bots':>4} {'RTF':>8}")
+    rtf = {}
+    for physics, bots in (("kinematic", 1), ("dynamic", 1), ("dynamic", 4)):
+        rtf[physics, bots] = physics_rtf(physics, bots, 20.0 if physics == "dynamic" else 60.0, rounds)
+        print(f"{physics:<10} {bots:>4} {rtf[physics, bots]:>7.0f}x")
+    dyn = max(rtf["dynamic", 1], rtf["dynamic", 4])
+    print(f"dynamic / kinematic cost: {rtf['kinematic', 1] / rtf['dynamic', 1]:.1f}x; the original's full run "
+          f"({FULL_EVALS} evaluations of 60 s) in dynamic physics on 2 worlds: ~{FULL_EVALS * 60 / (2 * dyn) / 60:.0f} min")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray"])
+    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray", "physics"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()
-    {"world": bench_world, "evolve": bench_evolve, "ray": bench_ray}[args.what](args.quick)
+    {"world": bench_world, "evolve": bench_evolve, "ray": bench_ray, "physics": bench_physics}[args.what](args.quick)
 
 
 if __name__ == "__main__":

@@ -102,6 +102,7 @@ class DynamicWorld(World):
                       for _ in range(num_bots)]
         self.commands: list[tuple[float, float, float, float]] = [(0.0, 0.0, 1.0, 1.0)] * num_bots
         self.contacts = [False] * num_bots
+        self.sent: list[tuple[float, float] | None] = [None] * num_bots  # wheel set-points last sent (rad/s)
         self.approach, self.sync_bodies = 0.0, False
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
@@ -176,7 +177,7 @@ class DynamicWorld(World):
         s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
         s.odom, s.speeds, s.present, s.robot_contact = (0.0, 0.0, 0.0), (0.0, 0.0), True, False
         s.motor.reset()
-        self.contacts[i] = False
+        self.contacts[i], self.sent[i] = False, None
 
     def remove(self, i: int) -> None:
         s, g = self.slots[i], self.group_of[i]
@@ -219,9 +220,11 @@ class DynamicWorld(World):
             for i, s in zip(present, slots):
                 cl, cr, gl, gr = self.commands[i]
                 left, right = s.motor.step(cl, cr)
-                c.setJointMotorControlArray(s.body, [0, 1], p.VELOCITY_CONTROL,
-                                            targetVelocities=[left * gl / r, right * gr / r],
-                                            forces=[self.spec.motor.max_torque_nm] * 2)
+                target = (left * gl / r, right * gr / r)
+                if target != self.sent[i]:  # a motor keeps its set-point: send only changes
+                    self.sent[i] = target
+                    c.setJointMotorControlArray(s.body, [0, 1], p.VELOCITY_CONTROL, targetVelocities=list(target),
+                                                forces=[self.spec.motor.max_torque_nm] * 2)
             g.steps += 1
             if g.movers:
                 self._move_arena(g)

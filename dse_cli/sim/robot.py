@@ -22,6 +22,10 @@ from __future__ import annotations
 
 import math
 
+# the simulation's version, recorded in every run's versions.json: a resume with another is refused.
+# 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2)
+SIM_MODEL = 2
+
 WHEEL_RADIUS_M = 0.033
 WHEEL_SEPARATION_M = 0.160
 FOOTPRINT_M = (0.138, 0.178)  # length (x) by width (y), wheels included
