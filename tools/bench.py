@@ -209,8 +209,9 @@ def bench_physics(quick: bool) -> None:
         rtf[physics, bots] = physics_rtf(physics, bots, 20.0 if physics == "dynamic" else 60.0, rounds)
         print(f"{physics:<10} {bots:>4} {rtf[physics, bots]:>7.0f}x")
     dyn = max(rtf["dynamic", 1], rtf["dynamic", 4])
+    full_min = FULL_EVALS * 60 / (2 * dyn) / 60
     print(f"dynamic / kinematic cost: {rtf['kinematic', 1] / rtf['dynamic', 1]:.1f}x; the original's full run "
-          f"({FULL_EVALS} evaluations of 60 s) in dynamic physics on 2 worlds: ~{FULL_EVALS * 60 / (2 * dyn) / 60:.0f} min")
+          f"({FULL_EVALS} evaluations of 60 s) in dynamic physics on 2 worlds: ~{full_min:.0f} min")
 
 
 def main() -> None:
