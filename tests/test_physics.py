@@ -248,3 +248,11 @@ def test_resume_of_a_run_made_with_the_old_physics_is_refused(tmp_path):
     assert res.exit_code == 2, res.output
     assert "simulation (model 1) differs from this dse's (model 2" in res.output and "Traceback" not in res.output
     assert (d / "stats.csv").read_text() == before
+
+
+@pytest.mark.sim
+def test_swarm_evaluation_runs_in_dynamic_physics():
+    res = CliRunner().invoke(app, ["test-eval", str(EXAMPLE), "--eval-mode", "swarm", "--num-bots", "3",
+                                   "--physics", "dynamic", "--time-eval", "3", "--seed", "2"])
+    assert res.exit_code == 0, res.output
+    assert "dynamic physics" in res.output and "fitness_bot2" in res.output
