@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,8 +39,18 @@ def builtins_type(default: Any) -> type:
 @dataclass(frozen=True)
 class Config:
     # --- where and what
-    world: str = key("arena_empty", "world to evaluate in: a name from worlds/ or --worlds-dir")
+    world: str = key("arena_empty", "world to evaluate in: a name from worlds/ or --worlds-dir, a world "
+                     ".toml, a Gazebo .world/.sdf or a ROS map .yaml")
     worlds_dir: str = key("", "an extra folder of world files, searched before the shipped worlds")
+    models_path: str = key("", "folders searched for an SDF world's model://NAME, separated by "
+                           f"'{os.pathsep}' (--models-path may be repeated), before GAZEBO_MODEL_PATH, "
+                           "GZ_SIM_RESOURCE_PATH and the world file's folder")
+    map_wall_height_m: float = key(0.5, "height of the walls a ROS map's occupied cells become", "m",
+                                   lo=0.01, hi=100.0)
+    map_unknown: str = key("wall", "what a ROS map's unknown cells are: wall, or free space",
+                           choices=("wall", "free"))
+    strict: bool = key(False, "an SDF element dse cannot use is an error, instead of a warning that "
+                       "it was skipped")
     layout: str = key("isolated", "isolated: each bot in its own copy of the arena; shared: all in one",
                       choices=("isolated", "shared"))
     num_worlds: int = key(1, "number of world processes", lo=1, hi=256)

@@ -21,7 +21,7 @@ from .fitness import BUILTINS, FitnessFunction
 from .genome import Genome, genome_from_dict, genome_to_dict, load_genome
 from .plugins import find_class, load_module
 from .records import FAIL, EvalRequest, EvalResult
-from .sim.worldspec import WorldSpec, load_world
+from .sim.worldspec import ImportOptions, WorldSpec, load_world
 from .storage import atomic_write_text, csv_text
 from .template import Template, load_template
 
@@ -74,14 +74,14 @@ class Prepared:
 def prepare(cfg: Config) -> Prepared:
     """Load and check everything an evaluation needs, before any world is built."""
     tmpl = load_template(cfg.file_template or None)
-    world = load_world(cfg.world, cfg.worlds_dir or None)
+    world = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
     from .sim.worldspec import check_rates
 
     check_rates(world, cfg.time_cycle)
     if cfg.spawn:
         poses = swarm.parse_spawn(cfg.spawn)
         for i, (x, y, _) in enumerate(poses):
-            if abs(x) >= world.size_m[0] / 2 or abs(y) >= world.size_m[1] / 2:
+            if not world.contains(x, y):
                 raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
                                   f"{world.size_m[1]} m arena of world '{world.name}'")
         world = dataclasses.replace(world, spawn=poses)

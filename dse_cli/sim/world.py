@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
 from ..errors import ConfigError
 from . import quiet_stdout, robot
 from .lidar import AnalyticCaster, Box, Circle, finish, pybullet_cast
-from .worldspec import Shape, WorldSpec
+from .meshes import merged
+from .worldspec import Mesh, Shape, WorldSpec
 
 with quiet_stdout():  # pybullet prints its build time on import
     import pybullet as p
@@ -32,7 +34,13 @@ CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
 # distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
 KEEP_OUT_M = 0.001
 ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
+# PyBullet reports distances to triangle meshes this much short of the true ones (their collision
+# margin; measured, tests/test_imported_worlds.py): added back, a mesh wall stops a robot where a box does
+MESH_MARGIN_M = 0.001
 MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
+
+
+GEOM = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "sphere": p.GEOM_SPHERE}
 
 
 def _quat(yaw: float) -> tuple[float, float, float, float]:
@@ -79,7 +87,7 @@ class World:
         self.gui = gui
         c = self.client
         shared = layout == "shared"
-        self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0))
+        self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0), spec.meshes)
         c.setCollisionFilterGroupMask(self.walls, -1, 1, -1)
         shared_movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving] if shared else []
         self.slots: list[Slot] = []
@@ -95,23 +103,34 @@ class World:
                                                                  if shared and num_bots > 1 else [0.0]))
         self.sync_bodies = gui or (shared and num_bots > 1)
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
-        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
+        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
 
-    def _compound(self, shapes: list[Shape] | tuple[Shape, ...], rgba: tuple[float, ...]) -> int:
-        """One static body made of boxes and cylinders, placed so its frame is the arena's."""
+    def _compound(self, shapes: Sequence[Shape], rgba: tuple[float, ...], meshes: Sequence[Mesh] = ()) -> int:
+        """One static body made of boxes, cylinders and spheres, placed so its frame is the arena's;
+        meshes (merged into one triangle mesh) are its one fixed link."""
         c = self.client
-        types = [p.GEOM_BOX if s.kind == "box" else p.GEOM_CYLINDER for s in shapes]
-        kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
-                  radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
-        pos = [[s.x, s.y, (s.z0 + s.z1) / 2] for s in shapes]
-        orn = [list(_quat(s.yaw)) for s in shapes]
-        col = c.createCollisionShapeArray(types, collisionFramePositions=pos, collisionFrameOrientations=orn,
-                                          **kw)
-        vis = -1
-        if self.gui:
-            vis = c.createVisualShapeArray(types, visualFramePositions=pos, visualFrameOrientations=orn,
-                                           rgbaColors=[list(rgba)] * len(shapes), **kw)
-        return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
+        col = vis = -1
+        if shapes:
+            types = [GEOM[s.kind] for s in shapes]
+            kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
+                      radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
+            pos = [[s.x, s.y, (s.z0 + s.z1) / 2] for s in shapes]
+            orn = [list(_quat(s.yaw)) for s in shapes]
+            col = c.createCollisionShapeArray(types, collisionFramePositions=pos, collisionFrameOrientations=orn,
+                                              **kw)
+            if self.gui:
+                vis = c.createVisualShapeArray(types, visualFramePositions=pos, visualFrameOrientations=orn,
+                                               rgbaColors=[list(rgba)] * len(shapes), **kw)
+        if not meshes:
+            return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
+        verts, faces = merged(meshes)
+        mesh_kw = dict(vertices=verts.tolist(), indices=faces.ravel().tolist())
+        link_col = c.createCollisionShape(p.GEOM_MESH, flags=p.GEOM_FORCE_CONCAVE_TRIMESH, **mesh_kw)
+        link_vis = c.createVisualShape(p.GEOM_MESH, rgbaColor=list(rgba), **mesh_kw) if self.gui else -1
+        return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0], linkMasses=[0], linkCollisionShapeIndices=[
+            link_col], linkVisualShapeIndices=[link_vis], linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0], linkJointTypes=[p.JOINT_FIXED], linkJointAxis=[[0, 0, 1]])
 
     def _update_queries(self) -> None:
         """What each robot's contact queries pair it with: the arena, its moving bodies, and in a
@@ -165,7 +184,7 @@ class World:
         d = s.robot_d = QUERY_MARGIN_M
         for body in s.queries:
             for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
-                d = min(d, pt[8])
+                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] >= 0 else 0.0))  # only meshes are links
                 if body in s.robots:
                     s.robot_d = min(s.robot_d, pt[8])
         return d

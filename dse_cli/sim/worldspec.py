@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..config import read_toml
 from ..errors import ConfigError, WorldError, closest
 from ..resources import data_dir
@@ -22,9 +24,10 @@ from ..resources import data_dir
 
 @dataclass(frozen=True)
 class Shape:
-    """A box (half extents hx, hy) or a cylinder (radius r) standing on z0..z1, at (x, y, yaw)."""
+    """A box (half extents hx, hy) or a cylinder (radius r) standing on z0..z1, or a sphere of
+    radius r centred at height (z0 + z1) / 2, at (x, y, yaw)."""
 
-    kind: str  # "box" | "cylinder"
+    kind: str  # "box" | "cylinder" | "sphere" (a sphere's z0..z1 is its diameter)
     x: float
     y: float
     yaw: float
@@ -33,6 +36,45 @@ class Shape:
     r: float
     z0: float
     z1: float
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A static triangle mesh in the arena frame: vertices (n x 3, m) and faces (k x 3 indices)."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    @property
+    def z0(self) -> float:
+        return float(self.vertices[:, 2].min())
+
+    @property
+    def z1(self) -> float:
+        return float(self.vertices[:, 2].max())
+
+
+@dataclass(frozen=True)
+class ImportOptions:
+    """How Gazebo SDF worlds and ROS maps are read (the config keys models_path, map_wall_height_m,
+    map_unknown and strict)."""
+
+    models_path: tuple[str, ...] = ()
+    map_wall_height_m: float = 0.5
+    map_unknown: str = "wall"  # "wall" | "free"
+    strict: bool = False
+
+    @classmethod
+    def of(cls, cfg: Any) -> "ImportOptions":
+        """The import options of a configuration (dse_cli.config.Config)."""
+        import os
+
+        paths = tuple(d for d in cfg.models_path.split(os.pathsep) if d)
+        return cls(paths, cfg.map_wall_height_m, cfg.map_unknown, cfg.strict)
+
+
+IMPORTED = (".world", ".sdf", ".yaml", ".yml")
 
 
 @dataclass(frozen=True)
@@ -101,6 +143,14 @@ class WorldSpec:
     gate: tuple[tuple[float, float], tuple[float, float]] | None
     lidar: Lidar
     noise: Noise
+    meshes: tuple[Mesh, ...] = ()
+    center_m: tuple[float, float] = (0.0, 0.0)  # the arena's centre; (0, 0) for dse worlds
+    parts: tuple[str, ...] = ()  # where the geometry came from, one line per source
+    warnings: tuple[str, ...] = ()  # what an import skipped or changed
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies strictly inside the arena's bounds."""
+        return abs(x - self.center_m[0]) < self.size_m[0] / 2 and abs(y - self.center_m[1]) < self.size_m[1] / 2
 
     def without_noise(self) -> "WorldSpec":
         import dataclasses
@@ -119,7 +169,7 @@ def known_worlds(worlds_dir: str | Path | None = None) -> list[str]:
 
 
 def find_world(name: str, worlds_dir: str | Path | None = None) -> Path:
-    if name.endswith(".toml") or "/" in name:
+    if name.endswith((".toml",) + IMPORTED) or "/" in name:
         path = Path(name)
         if not path.is_file():
             raise WorldError(f"world file {name} not found")
@@ -131,16 +181,23 @@ def find_world(name: str, worlds_dir: str | Path | None = None) -> Path:
     raise WorldError(f"world '{name}' not found{closest(name, known)}; known: {', '.join(known)}")
 
 
-def load_world(name: str, worlds_dir: str | Path | None = None) -> WorldSpec:
+def load_world(name: str, worlds_dir: str | Path | None = None, opts: ImportOptions | None = None) -> WorldSpec:
+    """A dse world (.toml, by name or path), a Gazebo SDF world (.world/.sdf) or a ROS map (.yaml)."""
     path = find_world(name, worlds_dir)
-    data = _read_with_base(path, worlds_dir, set())
+    if path.suffix.lower() in IMPORTED:
+        from .importers import import_world
+
+        return import_world(path, opts)
+    data, imported = _read_with_base(path, worlds_dir, set(), opts)
     try:
-        return _parse(data, path)
+        return _parse(data, path, imported)
     except (KeyError, TypeError, ValueError) as exc:  # a malformed value the checks below missed
         raise WorldError(f"{path}: {exc}") from None
 
 
-def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) -> dict[str, Any]:
+def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path],
+                    opts: ImportOptions | None) -> tuple[dict[str, Any], WorldSpec | None]:
+    """The world file's tables over its base's, and the imported world at the bottom of the chain."""
     if path.resolve() in seen:
         raise WorldError(f"{path}: base: worlds extend each other in a cycle")
     seen.add(path.resolve())
@@ -150,17 +207,23 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) 
         raise WorldError(str(exc)) from None
     base = data.pop("base", None)
     if base is None:
-        return data
+        return data, None
     if not isinstance(base, str):
-        raise WorldError(f"{path}: base: expected the name of another world")
+        raise WorldError(f"{path}: base: expected the name of another world, or a .world/.sdf/.yaml path")
+    if base.endswith(IMPORTED) and not Path(base).is_absolute():
+        base = str(path.parent / base)  # an imported base lies beside the world file
     try:
         base_path = find_world(base, worlds_dir)
     except WorldError as exc:
         raise WorldError(f"{path}: base: {exc}") from None
-    merged = _read_with_base(base_path, worlds_dir, seen)
+    if base_path.suffix.lower() in IMPORTED:
+        from .importers import import_world
+
+        return data, import_world(base_path, opts)
+    merged, imported = _read_with_base(base_path, worlds_dir, seen, opts)
     merged.pop("description", None)
     merged.update(data)
-    return merged
+    return merged, imported
 
 
 TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "arena", "boxes",
@@ -230,7 +293,7 @@ def _shape(t: _Table, kind: str) -> Shape:
     return Shape("cylinder", x, y, 0.0, 0.0, 0.0, r, z0, z0 + h)
 
 
-def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
+def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) -> WorldSpec:
     top = _Table(data, "", path, TOP_KEYS)
     if data.get("format") != "dse-world":
         raise WorldError(f"{path}: format: expected \"dse-world\"")
@@ -238,6 +301,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         raise WorldError(f"{path}: version: world format version {data.get('version')!r} is not "
                          "supported (this dse reads version 1)")
     step = top.num("step_s", 0.005, lo=1e-5, hi=0.1)
+    own_arena = imported is None or "arena" in data
     lt = _Table(data.get("lidar", {}), "lidar", path, set(Lidar.__dataclass_fields__))
     num_rays = lt.num("num_rays", 360, lo=8, hi=16384)  # at least 2 rays in each of the 4 sectors
     if num_rays != int(num_rays):
@@ -256,7 +320,10 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
     wh = at.num("wall_height_m", 0.25, positive=True)
     walls = [Shape("box", 0.0, s * (sy + th) / 2, 0.0, sx / 2 + th, th / 2, 0.0, 0.0, wh) for s in (-1, 1)]
     walls += [Shape("box", s * (sx + th) / 2, 0.0, 0.0, th / 2, sy / 2 + th, 0.0, 0.0, wh) for s in (-1, 1)]
-    static = list(walls)
+    static = list(imported.static if imported else ()) + (walls if own_arena else [])
+    center = (0.0, 0.0) if own_arena or imported is None else imported.center_m
+    if imported is not None and not own_arena:
+        sx, sy = imported.size_m
     for kind, key_ in (("box", "boxes"), ("cylinder", "cylinders")):
         allowed = {"name", "center_m", "size_m", "yaw_rad", "z_m"} if kind == "box" else \
             {"name", "center_m", "radius_m", "height_m", "z_m"}
@@ -283,10 +350,11 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
                              mt.num("speed_mps", positive=True), mt.num("wait_s", 0.0, lo=0, hi=1e6),
                              mode == "loop"))
     spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
-                  for i, s in enumerate(top.list_of_tables("spawn"))) or ((0.0, 0.0, 0.0),)
+                  for i, s in enumerate(top.list_of_tables("spawn"))) or (imported.spawn if imported else ()) \
+        or ((0.0, 0.0, 0.0),)
     for i, (x, y, _) in enumerate(spawn):
-        if abs(x) >= sx / 2 or abs(y) >= sy / 2:
-            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx} x {sy} m arena")
+        if abs(x - center[0]) >= sx / 2 or abs(y - center[1]) >= sy / 2:
+            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx:g} x {sy:g} m arena")
     gate = None
     if "gate" in data:
         gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
@@ -294,9 +362,15 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         if a == b:
             raise WorldError(f"{path}: gate: a_m and b_m must differ")
         gate = ((a[0], a[1]), (b[0], b[1]))
-    raw = path.read_bytes()
+    raw = path.read_bytes() + (imported.sha256.encode() if imported else b"")
+    extra: dict[str, Any] = {}
+    if imported is not None:
+        extra = {"meshes": imported.meshes, "center_m": center, "warnings": imported.warnings,
+                 "parts": imported.parts + (f"{path}: {'the arena, ' if own_arena else ''}"
+                                            f"{len(static) - len(imported.static)} shape(s), spawn, gate and "
+                                            "settings over the base",)}
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise)
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, **extra)
 
 
 def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:

@@ -1,0 +1,68 @@
+"""Imported worlds (a Gazebo ``.world``/``.sdf`` or a ROS ``map.yaml``) as a `WorldSpec`.
+
+The arena frame of an imported world is the file's own frame (not centred): its bounds are those of
+its geometry and spawn poses, and `WorldSpec.center_m` says where their centre lies.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+from typing import Sequence
+
+from .worldspec import ImportOptions, Lidar, Mesh, Noise, Shape, WorldSpec
+
+DEFAULT_SIZE_M = (4.0, 3.0)
+PAD_M = 0.001
+
+
+def _bounds(shapes: Sequence[Shape], meshes: Sequence[Mesh],
+            spawn: Sequence[tuple[float, float, float]]) -> tuple[float, float, float, float] | None:
+    xs: list[float] = []
+    ys: list[float] = []
+    for s in shapes:
+        ext = s.r if s.kind != "box" else abs(s.hx * math.cos(s.yaw)) + abs(s.hy * math.sin(s.yaw))
+        eyt = s.r if s.kind != "box" else abs(s.hx * math.sin(s.yaw)) + abs(s.hy * math.cos(s.yaw))
+        xs += [s.x - ext, s.x + ext]
+        ys += [s.y - eyt, s.y + eyt]
+    for m in meshes:
+        xs += [float(m.vertices[:, 0].min()), float(m.vertices[:, 0].max())]
+        ys += [float(m.vertices[:, 1].min()), float(m.vertices[:, 1].max())]
+    for x, y, _ in spawn:
+        xs.append(x)
+        ys.append(y)
+    return (min(xs), min(ys), max(xs), max(ys)) if xs else None
+
+
+def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
+    """A Gazebo SDF world or a ROS map, with dse's default physics step, lidar and noise."""
+    opts = opts or ImportOptions()
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from .rosmap import read_map
+
+        m = read_map(path, opts)
+        shapes, meshes, spawn = m["shapes"], [], [m["spawn"]]
+        parts, warnings, digest = m["parts"], [], m["sha256"]
+        x0, y0, x1, y1 = m["bounds"]
+        description = f"ROS map {path.name}"
+    else:
+        from .sdf import read_sdf
+
+        sdf = read_sdf(path, opts)
+        shapes, meshes, spawn, parts, warnings = sdf.shapes, sdf.meshes, sdf.spawn, sdf.parts, sdf.warnings
+        digest = hashlib.sha256("".join(f"{k}\n{v}\n" for k, v in sorted(sdf.files.items())).encode()).hexdigest()
+        b = _bounds(shapes, meshes, spawn)
+        x0, y0, x1, y1 = b if b else (-DEFAULT_SIZE_M[0] / 2, -DEFAULT_SIZE_M[1] / 2, *[d / 2 for d in DEFAULT_SIZE_M])
+        description = f"Gazebo SDF world {path.name}"
+    if not spawn:
+        spawn = [((x0 + x1) / 2, (y0 + y1) / 2, 0.0)]
+        parts = [*parts, f"{path}: no TurtleBot3 included: one spawn pose at the centre of the bounds"]
+    num_tri = sum(len(m.faces) for m in meshes)
+    summary = f"{path}: {len(shapes)} primitive(s), {len(meshes)} mesh(es) of {num_tri} triangle(s)"
+    x0, y0, x1, y1 = x0 - PAD_M, y0 - PAD_M, x1 + PAD_M, y1 + PAD_M  # spawn poses at the edge lie inside
+    size = (x1 - x0, y1 - y0)
+    return WorldSpec(path.stem, path, digest, description, 0.005, size, tuple(shapes), (),
+                     tuple((float(x), float(y), float(t)) for x, y, t in spawn), None, Lidar(), Noise(),
+                     tuple(meshes), ((x0 + x1) / 2, (y0 + y1) / 2), tuple([summary, *parts]), tuple(warnings))
+

@@ -1,0 +1,112 @@
+"""Triangle meshes of imported worlds, read and built with trimesh (pycollada reads COLLADA .dae):
+mesh files with a scale and a pose, primitives that stand tilted, and the 2-D slice of meshes at
+the lidar's height (the line segments the analytic lidar and the world pictures use)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from ..errors import WorldError
+from .worldspec import Mesh
+
+FLOOR_M = 0.005  # geometry whose top lies at or below this height is the floor, not an obstacle
+CIRCLE_SECTIONS = 64  # facets of a tilted cylinder's mesh
+
+
+@contextlib.contextmanager
+def _quiet_trimesh() -> Iterator[None]:
+    """trimesh logs (with tracebacks) when optional helpers such as scipy are missing: not our user's news."""
+    log = logging.getLogger("trimesh")
+    before = log.disabled
+    log.disabled = True
+    try:
+        yield
+    finally:
+        log.disabled = before
+
+
+def _mesh(name: str, tm, transform: np.ndarray) -> Mesh:
+    v = np.asarray(tm.vertices, dtype=float)
+    v = v @ transform[:3, :3].T + transform[:3, 3]
+    return Mesh(name, v, np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3))
+
+
+def load_mesh_file(path: Path, scale: Sequence[float], transform: np.ndarray, name: str, where: str) -> Mesh:
+    """A .dae, .stl or .obj file, scaled in its own frame, then placed by `transform` (4 x 4)."""
+    import trimesh
+
+    if path.suffix.lower() not in (".dae", ".stl", ".obj"):
+        raise WorldError(f"{where}: mesh {path.name}: only .dae, .stl and .obj meshes are supported")
+    try:
+        with _quiet_trimesh():
+            tm = trimesh.load(str(path), force="mesh")
+    except Exception as exc:  # trimesh and pycollada raise many kinds for a broken file
+        raise WorldError(f"{where}: mesh {path}: cannot be read: {type(exc).__name__}: {exc}") from None
+    if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
+        raise WorldError(f"{where}: mesh {path}: holds no triangles")
+    s = np.diag([*scale, 1.0])
+    return _mesh(name, tm, transform @ s)
+
+
+def primitive_mesh(kind: str, dims: Sequence[float], transform: np.ndarray, name: str) -> Mesh:
+    """A box (size x, y, z), cylinder (radius, length), sphere (radius), capsule (radius, length) or
+    ellipsoid (radii x, y, z) as a mesh, for shapes the upright primitives cannot express."""
+    import trimesh
+
+    if kind == "box":
+        tm = trimesh.creation.box(extents=dims)
+    elif kind == "cylinder":
+        tm = trimesh.creation.cylinder(radius=dims[0], height=dims[1], sections=CIRCLE_SECTIONS)
+    elif kind == "capsule":
+        tm = trimesh.creation.capsule(height=dims[1], radius=dims[0], count=[CIRCLE_SECTIONS, CIRCLE_SECTIONS])
+    else:  # ellipsoid (a sphere is an ellipsoid with equal radii)
+        tm = trimesh.creation.icosphere(subdivisions=3)
+        tm.vertices = tm.vertices * np.asarray(dims, dtype=float)
+    return _mesh(name, tm, transform)
+
+
+def drop_floor(mesh: Mesh) -> Mesh | None:
+    """The mesh without its triangles that lie entirely at floor level; None when nothing is left."""
+    top = mesh.vertices[mesh.faces][:, :, 2].max(axis=1)
+    keep = top > FLOOR_M
+    if keep.all():
+        return mesh
+    if not keep.any():
+        return None
+    faces = mesh.faces[keep]
+    used, inverse = np.unique(faces, return_inverse=True)
+    return Mesh(mesh.name, mesh.vertices[used], inverse.reshape(-1, 3))
+
+
+def slice_segments(meshes: Sequence[Mesh], z: float) -> np.ndarray:
+    """The meshes' cut with the horizontal plane at height z: line segments (k x 4: ax, ay, bx, by)."""
+    import trimesh
+
+    parts = []
+    with _quiet_trimesh():
+        for m in meshes:
+            if not m.z0 <= z <= m.z1:
+                continue
+            tm = trimesh.Trimesh(m.vertices, m.faces, process=False)
+            seg = trimesh.intersections.mesh_plane(tm, [0.0, 0.0, 1.0], [0.0, 0.0, z])
+            if len(seg):
+                parts.append(np.asarray(seg)[:, :, :2].reshape(-1, 4))
+    if not parts:
+        return np.zeros((0, 4))
+    seg = np.concatenate(parts)
+    return seg[np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) > 1e-12]
+
+
+def merged(meshes: Sequence[Mesh]) -> tuple[np.ndarray, np.ndarray]:
+    """All meshes as one vertex array and one face array (for one PyBullet triangle-mesh shape)."""
+    verts, faces, n = [], [], 0
+    for m in meshes:
+        verts.append(m.vertices)
+        faces.append(m.faces + n)
+        n += len(m.vertices)
+    return np.concatenate(verts), np.concatenate(faces)
