@@ -105,25 +105,25 @@ def _corners(cx: float, cy: float, yaw: float, hx: float, hy: float) -> list[tup
 def _shape_patch(shape: Shape, x: float, y: float, **kw: Any) -> Any:
     from matplotlib.patches import Circle, Polygon
 
-    if shape.kind == "cylinder":
+    if shape.kind != "box":
         return Circle((x, y), shape.r, **kw)
     return Polygon(_corners(x, y, shape.yaw, shape.hx, shape.hy), closed=True, **kw)
 
 
 def _mover_patch(shape: Shape, x: float, y: float, patch: Any) -> None:
-    if shape.kind == "cylinder":
+    if shape.kind != "box":
         patch.set_center((x, y))
     else:
         patch.set_xy(_corners(x, y, shape.yaw, shape.hx, shape.hy))
 
 
 def _draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
-    """Arena, static shapes and gate; returns legend handles."""
+    """Arena, static shapes, meshes and gate; returns legend handles."""
     from matplotlib.lines import Line2D
 
-    sx, sy = spec.size_m
-    for shape in spec.static:
-        ax.add_patch(_shape_patch(shape, shape.x, shape.y, facecolor="0.55", edgecolor="0.3", lw=0.5, zorder=1))
+    from .world_plot import draw_geometry
+
+    draw_geometry(ax, spec)
     handles = []
     if spec.gate is not None:
         (ax_, ay), (bx, by) = spec.gate
@@ -131,12 +131,6 @@ def _draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
         ax.annotate("gate", ((ax_ + bx) / 2, (ay + by) / 2), xytext=(4, 4), textcoords="offset points",
                     color="green", fontsize=8, zorder=6)
         handles.append(Line2D([], [], ls="--", color="green", lw=2, label="gate"))
-    margin = 0.15
-    ax.set_xlim(-sx / 2 - margin, sx / 2 + margin)
-    ax.set_ylim(-sy / 2 - margin, sy / 2 + margin)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
     return handles
 
 

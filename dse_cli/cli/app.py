@@ -72,6 +72,14 @@ TemplateOpt = Annotated[Optional[Path], typer.Option("--template", help="genome 
                                                      "[default: templates/fsm_template.json]")]
 NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="sensor and actuation noise "
                                                   "as the world sets it [default: on]")]
+ModelsPathOpt = Annotated[Optional[list[str]], typer.Option(
+    help="folder holding Gazebo models (model://NAME); may be repeated; searched before GAZEBO_MODEL_PATH, "
+         "GZ_SIM_RESOURCE_PATH and the world file's folder")]
+MapWallHeightOpt = Annotated[Optional[float], typer.Option(help="height of a ROS map's walls (m) [default: 0.5]")]
+MapUnknownOpt = Annotated[Optional[str], typer.Option(help="a ROS map's unknown cells: wall or free "
+                                                      "[default: wall]")]
+StrictOpt = Annotated[Optional[bool], typer.Option("--strict/--no-strict", help="an SDF element dse cannot "
+                                                   "use is an error, not a warning [default: off]")]
 LidarOpt = Annotated[Optional[str], typer.Option(help="lidar caster: analytic or pybullet "
                                                  "[default: analytic]")]
 
@@ -88,11 +96,29 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     for k in ("file_fitness", "file_template"):
         if flags.get(k) is not None:
             flags[k] = str(flags[k])
+    join_models_path(flags)
     cfg = cfgmod.load(config, flags)
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
         cfgmod.set_current(cfg)
-    return prepare(cfg)
+    prep = prepare(cfg)
+    print_world_warnings(prep.world)
+    return prep
+
+
+def join_models_path(flags: dict[str, Any]) -> None:
+    """Repeated --models-path DIR flags as the one models_path key (folders joined by os.pathsep)."""
+    import os
+
+    if flags.get("models_path"):
+        flags["models_path"] = os.pathsep.join(flags["models_path"])
+    else:
+        flags.pop("models_path", None)
+
+
+def print_world_warnings(spec: Any) -> None:
+    for w in spec.warnings:
+        err.print(f"warning: {w}", markup=False)
 
 
 def _fmt(x: float) -> str:

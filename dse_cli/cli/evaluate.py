@@ -16,9 +16,13 @@ from .app import (
     FitnessOpt,
     LayoutOpt,
     LidarOpt,
+    MapUnknownOpt,
+    MapWallHeightOpt,
+    ModelsPathOpt,
     NoiseOpt,
     NumBotsOpt,
     SeedOpt,
+    StrictOpt,
     TemplateOpt,
     TimeEvalOpt,
     TimeLimitOpt,
@@ -85,6 +89,8 @@ def eval_genome(
                                                            "or sum [default: mean]")] = None,
     spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
                                                  "[default: the world's]")] = None,
+    models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
+    map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
@@ -92,7 +98,8 @@ def eval_genome(
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
                  file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
+                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn, models_path=models_path,
+                 map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict)
     g = load_genome_file(genome, prep.template, rank)
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
@@ -132,6 +139,8 @@ def test_fit(
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
     seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
+    map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
     from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
@@ -140,7 +149,8 @@ def test_fit(
         raise DseError("give either --behaviour or --genome, not both")
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
-                 noise=noise, num_bots=1)
+                 noise=noise, num_bots=1, models_path=models_path, map_wall_height_m=map_wall_height_m,
+                 map_unknown=map_unknown, strict=strict)
     g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
     what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
     out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · "

@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 from ..config import DEFAULTS
-from .app import ConfigOpt, _fmt, app, out, user_errors
+from .app import ConfigOpt, _fmt, app, join_models_path, out, print_world_warnings, user_errors
 
 
 def _evolve(**kw: Any) -> None:
@@ -30,6 +30,7 @@ def _evolve(**kw: Any) -> None:
     for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
         if kw.get(k) is not None:
             kw[k] = str(kw[k])
+    join_models_path(kw)
     given = {k: v for k, v in kw.items() if v is not None}
     if resume is not None:
         cfg = cfgmod.DEFAULTS
@@ -45,6 +46,7 @@ def _evolve(**kw: Any) -> None:
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=out, disable=quiet)
     if not quiet:
+        print_world_warnings(p.prep.world)
         out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
                   f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")
@@ -114,7 +116,8 @@ def _evolve_signature() -> inspect.Signature:
         decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
         if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
             decl += ("--" + name[5:].replace("_", "-") + "-file",)
-        ann = Annotated[Optional[m["type"]], typer.Option(*decl, help=help_, show_default=False)]  # type: ignore
+        typ = list[str] if name == "models_path" else m["type"]  # a repeatable flag
+        ann = Annotated[Optional[typ], typer.Option(*decl, help=help_, show_default=False)]  # type: ignore
         params.append(inspect.Parameter(name, kw, default=None, annotation=ann))
     return inspect.Signature(params)
 

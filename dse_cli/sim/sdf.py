@@ -281,8 +281,8 @@ class _Reader:
             self.out.parts.append(f"{path}: model '{full}': {made} collision part(s)"
                                   + (f" (included by {included_from.name})" if included_from else ""))
             if not static:
-                self.out.warnings.append(f"{path}: model '{full}' is not static: dse keeps it as an obstacle "
-                                         "at its initial pose")
+                self.out.parts.append(f"{path}: model '{full}' is not static: dse keeps it as an obstacle "
+                                      "at its initial pose")
 
     def geometry(self, g: Any, T: np.ndarray, path: Path, where: str) -> None:
         if g is None or len(g) == 0:
