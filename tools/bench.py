@@ -3,6 +3,7 @@
 
     python tools/bench.py            # world: real-time factor for num_bots 1, 2, 4, 8, both layouts
     python tools/bench.py --quick    # fewer repeats
+    python tools/bench.py imported   # only world's last part: imported SDF / map / mesh worlds vs arena_gate
     python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
 
@@ -64,6 +65,87 @@ def reset_cost(rounds: int = 2000) -> float:
     return dt
 
 
+def lab_layout(seed: int = 7) -> list[tuple[str, float, float, float, float, float]]:
+    """A 12 m x 8 m lab: outer walls, two inner walls with doors, and ~300 small boxes and cylinders
+    on a jittered grid, the middle kept clear for the spawn pose. (kind, x, y, yaw, a, b): a box's
+    size a x b, a cylinder's radius a."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    items = [("box", 0.0, 4.05, 0.0, 12.2, 0.1), ("box", 0.0, -4.05, 0.0, 12.2, 0.1),
+             ("box", 6.05, 0.0, 0.0, 0.1, 8.0), ("box", -6.05, 0.0, 0.0, 0.1, 8.0)]
+    for x in (-2.0, 2.0):  # inner walls with a 1 m door in the middle
+        items += [("box", x, 2.25, 0.0, 0.1, 3.5), ("box", x, -2.25, 0.0, 0.1, 3.5)]
+    for gx in np.arange(-5.6, 5.7, 0.5):
+        for gy in np.arange(-3.6, 3.7, 0.5):
+            if abs(gx) < 1.2 and abs(gy) < 1.2 or min(abs(gx - 2.0), abs(gx + 2.0)) < 0.4 or rng.random() < 0.35:
+                continue
+            x, y = gx + rng.uniform(-0.1, 0.1), gy + rng.uniform(-0.1, 0.1)
+            if rng.random() < 0.5:
+                items.append(("box", x, y, rng.uniform(-1.5, 1.5), 0.2, 0.15))
+            else:
+                items.append(("cylinder", x, y, 0.0, 0.08, 0.0))
+    return items
+
+
+def imported_worlds(folder: Path) -> dict[str, str]:
+    """The lab as a Gazebo SDF world of primitives, as a ROS map, and as that map extruded into one
+    .stl mesh (the usual form of a lab's COLLADA world); returns name -> path."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    from dse_cli.sim.rosmap import rectangles
+
+    items = lab_layout()
+    models = "".join(
+        f'<model name="o{i}"><static>true</static><pose>{x} {y} 0.25 0 0 {yaw}</pose><link name="l">'
+        f'<collision name="c"><geometry>' + (f"<box><size>{a} {b} 0.5</size></box>" if kind == "box" else
+                                             f"<cylinder><radius>{a}</radius><length>0.5</length></cylinder>")
+        + "</geometry></collision></link></model>" for i, (kind, x, y, yaw, a, b) in enumerate(items))
+    robot = "<include><uri>model://turtlebot3_burger</uri><pose>0 0 0 0 0 0</pose></include>"
+    (folder / "lab_primitives.world").write_text(f'<sdf version="1.6"><world name="lab">{models}{robot}</world></sdf>')
+    res, w, h = 0.05, 260, 180  # 13 m x 9 m of cells, origin at (-6.5, -4.5)
+    u, v = np.meshgrid((np.arange(w) + 0.5) * res - 6.5, (np.arange(h) + 0.5) * res - 4.5)
+    occ = np.zeros((h, w), bool)
+    for kind, x, y, yaw, a, b in items:
+        lx = np.cos(yaw) * (u - x) + np.sin(yaw) * (v - y)
+        ly = -np.sin(yaw) * (u - x) + np.cos(yaw) * (v - y)
+        occ |= (np.abs(lx) <= a / 2) & (np.abs(ly) <= b / 2) if kind == "box" else lx ** 2 + ly ** 2 <= a * a
+    Image.fromarray(np.where(occ, 0, 254).astype(np.uint8)[::-1].copy()).save(folder / "lab_map.pgm")
+    (folder / "lab_map.yaml").write_text("image: lab_map.pgm\nresolution: 0.05\norigin: [-6.5, -4.5, 0.0]\n"
+                                         "occupied_thresh: 0.65\nfree_thresh: 0.196\nnegate: 0\n")
+    boxes = []
+    for i0, j0, bw, bh in rectangles(occ):
+        m = trimesh.creation.box(extents=[bw * res, bh * res, 0.5])
+        m.apply_translation([-6.5 + (i0 + bw / 2) * res, -4.5 + (j0 + bh / 2) * res, 0.25])
+        boxes.append(m)
+    trimesh.util.concatenate(boxes).export(folder / "lab_mesh.stl")
+    mesh = ('<model name="lab"><static>true</static><link name="l"><collision name="c"><geometry><mesh>'
+            "<uri>lab_mesh.stl</uri></mesh></geometry></collision></link></model>")
+    (folder / "lab_mesh.world").write_text(f'<sdf version="1.6"><world name="lab">{mesh}{robot}</world></sdf>')
+    return {"lab_primitives": str(folder / "lab_primitives.world"), "lab_map": str(folder / "lab_map.yaml"),
+            "lab_mesh": str(folder / "lab_mesh.world")}
+
+
+def bench_imported(rounds: int) -> None:
+    import tempfile
+
+    from dse_cli.sim.worldspec import load_world
+
+    print("# imported worlds (the same 12 m x 8 m lab) against arena_gate: one bot, isolated, analytic lidar")
+    print(f"{'world':<15} {'what':<44} {'RTF':>6} {'of arena_gate':>13}")
+    gate = world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds)
+    print(f"{'arena_gate':<15} {'7 boxes':<44} {gate:>6.0f} {1:>13.2f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, path in imported_worlds(Path(tmp)).items():
+            spec = load_world(path)
+            what = (f"{len(spec.static)} primitives" if not spec.meshes else
+                    f"1 mesh of {sum(len(m.faces) for m in spec.meshes)} triangles")
+            rtf = world_rtf(path, 1, "isolated", "analytic", 60.0, rounds)
+            print(f"{name:<15} {what:<44} {rtf:>6.0f} {rtf / gate:>13.2f}")
+
+
 def bench_world(quick: bool) -> None:
     rounds = 3 if quick else 5
     print("# one world process, example genome, 360-ray lidar at 5 Hz, 60 s evaluations")
@@ -79,6 +161,7 @@ def bench_world(quick: bool) -> None:
     print(f"analytic lidar speed-up over rayTestBatch (arena_gate, 1 bot): {fast / ref:.1f}x")
     print(f"world reset between evaluations: {reset_cost() * 1e3:.3f} ms "
           f"({reset_cost() / (60.0 / fast) * 100:.3f} % of a 60 s evaluation)")
+    bench_imported(rounds)
 
 
 FULL_EVALS = 30 + 100 * (15 + 3)  # the original's default run: 1,830 evaluations of 60 s
@@ -157,9 +240,12 @@ def bench_ray(quick: bool) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray"])
+    ap.add_argument("what", nargs="?", default="world", choices=["world", "imported", "evolve", "ray"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()
+    if args.what == "imported":  # only the imported worlds' part of `world`
+        bench_imported(3 if args.quick else 5)
+        return
     {"world": bench_world, "evolve": bench_evolve, "ray": bench_ray}[args.what](args.quick)
 
 

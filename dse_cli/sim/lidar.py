@@ -30,57 +30,108 @@ def plane_shapes(shapes: Sequence[Shape], z: float) -> tuple[list[Box], list[Cir
     return boxes, circles
 
 
-CULL_FROM = 32  # with this many static boxes or segments, a scan only looks at those within range
+SPARSE_FROM = 32  # with this many static boxes and circles (or any mesh), the sparse caster below
+ANGLE_TOL = 1e-9  # rad: a ray this close outside an item's angle is tried on it too (rounding)
+PIECE_M = 0.5  # the sparse caster cuts longer segments into collinear pieces: a long wall's rays are few
+CELL_M = 1.0  # the sparse caster's grid: per cell, the items a sensor in it may see
+
+
+def pieces(seg: np.ndarray) -> np.ndarray:
+    """Segments (k x 4) cut into collinear pieces no longer than PIECE_M."""
+    n = np.maximum(1, np.ceil(np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) / PIECE_M)).astype(np.int64)
+    idx = np.repeat(np.arange(len(seg)), n)
+    j = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    f0, f1 = (j / n[idx])[:, None], ((j + 1) / n[idx])[:, None]
+    a, b = seg[idx, :2], seg[idx, 2:]
+    return np.hstack([a + (b - a) * f0, np.where(f1 == 1.0, b, a + (b - a) * f1)])
+
+
+def box_segments(boxes: Sequence[Box]) -> np.ndarray:
+    """The four edges of each box as segments (k x 4: ax, ay, bx, by)."""
+    out = []
+    for cx, cy, yaw, hx, hy in boxes:
+        c, s = math.cos(yaw), math.sin(yaw)
+        pts = [(cx + c * dx - s * dy, cy + s * dx + c * dy) for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+        out += [(*pts[k], *pts[(k + 1) % 4]) for k in range(4)]
+    return np.array(out, dtype=float).reshape(-1, 4)
 
 
 class AnalyticCaster:
-    """Exact ray-box (slab), ray-circle and ray-segment intersection for all rays at once. Meshes
-    are sliced at the sensor's height into segments once; with many boxes or segments (a map, a
-    lab's mesh) each scan first drops those out of range, which changes no result."""
+    """Exact ray-box (slab), ray-circle and ray-segment intersection for all rays at once.
+
+    A world of a few shapes is cast densely (every ray against every shape). A large one (a map's
+    boxes, a lab's primitives, any mesh, sliced at the sensor's height into segments once) is cast
+    sparsely: each segment or circle within range is tried only on the rays of the angle it
+    subtends from the sensor, so a scan costs what the sensor can see, not what the world holds."""
 
     def __init__(self, static: Sequence[Shape], lidar: Lidar, z: float, meshes: Sequence[Mesh] = ()):
         a = np.arange(lidar.num_rays) * (2 * math.pi / lidar.num_rays)
         self.ca, self.sa = np.cos(a), np.sin(a)
+        self.step = 2 * math.pi / lidar.num_rays
         self.range_max = lidar.range_max_m
         self.boxes, self.circles = plane_shapes(static, z)
-        self._static = self._box_arrays(self.boxes)
-        b = np.array(self.boxes, dtype=float).reshape(-1, 5)
-        self._box_reach = (b[:, 0], b[:, 1], np.hypot(b[:, 3], b[:, 4]) + self.range_max + 1e-6)
         self.segments = slice_segments(meshes, z) if meshes else np.zeros((0, 4))
-        g = self.segments
-        self._seg = (g[:, 0:1], g[:, 1:2], g[:, 2:3] - g[:, 0:1], g[:, 3:4] - g[:, 1:2])
-        self._seg_reach = ((g[:, 0] + g[:, 2]) / 2, (g[:, 1] + g[:, 3]) / 2,
-                           np.hypot(g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]) / 2 + self.range_max + 1e-6)
+        self.sparse = bool(meshes) or len(self.boxes) + len(self.circles) >= SPARSE_FROM
+        if self.sparse:  # everything static becomes segments and circles of the sparse caster
+            g = pieces(np.concatenate([box_segments(self.boxes), self.segments]))
+            self._seg = (g[:, 0], g[:, 1], g[:, 2] - g[:, 0], g[:, 3] - g[:, 1])
+            self._seg_mid = ((g[:, 0] + g[:, 2]) / 2, (g[:, 1] + g[:, 3]) / 2,
+                             np.hypot(g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]) / 2)
+            self._circ = np.array(self.circles, dtype=float).reshape(-1, 3).T
+            self.boxes, self.circles = [], []
+        self._cells: dict[tuple[str, int, int], tuple[np.ndarray, ...]] = {}
+        self._static = self._box_arrays(self.boxes)
 
-    @staticmethod
-    def _near(ox: float, oy: float, reach: tuple[np.ndarray, ...]) -> np.ndarray | None:
-        """Indices of the items whose bounding circle lies within range of (ox, oy); None: all."""
-        cx, cy, r = reach
-        if len(cx) < CULL_FROM:
-            return None
-        return np.flatnonzero((cx - ox) ** 2 + (cy - oy) ** 2 <= r * r)
+    def _candidates(self, key: str, cx: np.ndarray, cy: np.ndarray, rad: np.ndarray, ox: float,
+                    oy: float) -> tuple[np.ndarray, ...]:
+        """(indices, centres x, y, radii) of the items that can lie within range of a sensor anywhere
+        in (ox, oy)'s grid cell: worked out once per cell, so a scan looks only at the neighbourhood."""
+        cell = (key, math.floor(ox / CELL_M), math.floor(oy / CELL_M))
+        got = self._cells.get(cell)
+        if got is None:
+            mx, my = (cell[1] + 0.5) * CELL_M, (cell[2] + 0.5) * CELL_M
+            reach = self.range_max + CELL_M * math.sqrt(0.5) + 1e-6
+            idx = np.flatnonzero(np.hypot(cx - mx, cy - my) - rad <= reach)
+            got = self._cells[cell] = (idx, cx[idx], cy[idx], rad[idx])
+        return got
 
-    def _static_boxes(self, ox: float, oy: float) -> tuple[np.ndarray, ...] | None:
-        if not self.boxes:
-            return None
-        idx = self._near(ox, oy, self._box_reach)
-        if idx is None:
-            return self._static
-        return tuple(a[idx] for a in self._static) if len(idx) else None
+    def _rays_of(self, key: str, cx: np.ndarray, cy: np.ndarray, rad: np.ndarray, ox: float, oy: float,
+                 th: float) -> tuple[np.ndarray, np.ndarray]:
+        """(item, ray) index pairs: the rays that can hit each item's bounding circle (centre, radius)."""
+        n = self.ca.shape[0]
+        near, ux, uy, r = self._candidates(key, cx, cy, rad, ox, oy)
+        ux, uy = ux - ox, uy - oy
+        d = np.hypot(ux, uy)
+        keep = np.flatnonzero(d - r <= self.range_max + 1e-6)
+        near, ux, uy, d, r = near[keep], ux[keep], uy[keep], d[keep], r[keep]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            half = np.where(d > r, np.arcsin(np.minimum(r / d, 1.0)), math.pi)
+        phi = np.arctan2(uy, ux) - th
+        k0 = np.ceil((phi - half - ANGLE_TOL) / self.step).astype(np.int64)
+        count = np.minimum(np.floor((phi + half + ANGLE_TOL) / self.step).astype(np.int64) - k0 + 1, n)
+        item = np.repeat(near, count)
+        offs = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        return item, (np.repeat(k0, count) + offs) % n
 
-    def _segments(self, ox: float, oy: float, dx: np.ndarray, dy: np.ndarray, best: np.ndarray) -> None:
+    def _cast_sparse(self, ox: float, oy: float, th: float, dx: np.ndarray, dy: np.ndarray,
+                     best: np.ndarray) -> None:
         ax, ay, ex, ey = self._seg
-        idx = self._near(ox, oy, self._seg_reach)
-        if idx is not None:
-            ax, ay, ex, ey = ax[idx], ay[idx], ex[idx], ey[idx]
-        if not len(ax):
-            return
-        qx, qy = ax - ox, ay - oy
-        den = dx * ey - dy * ex  # rays x segments
-        t = (qx * ey - qy * ex) / den
-        u = (qx * dy - qy * dx) / den
-        t = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
-        np.minimum(best, t.min(axis=0), out=best)
+        i, k = self._rays_of("seg", *self._seg_mid, ox, oy, th) if len(ax) else ((), ())
+        if len(i):
+            qx, qy, ex, ey, rx, ry = ax[i] - ox, ay[i] - oy, ex[i], ey[i], dx[k], dy[k]
+            den = rx * ey - ry * ex
+            t = (qx * ey - qy * ex) / den
+            u = (qx * ry - qy * rx) / den
+            np.minimum.at(best, k, np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf))
+        qx_, qy_, r = self._circ
+        i, k = self._rays_of("circle", qx_, qy_, r, ox, oy, th) if len(r) else ((), ())
+        if len(i):
+            mx, my, rr, rx, ry = ox - qx_[i], oy - qy_[i], r[i], dx[k], dy[k]
+            proj = mx * rx + my * ry
+            cc = mx * mx + my * my - rr * rr
+            disc = proj * proj - cc
+            t = -proj - np.sqrt(disc)
+            np.minimum.at(best, k, np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf))
 
     @staticmethod
     def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, ...]:
@@ -93,8 +144,7 @@ class AnalyticCaster:
         dx = self.ca * ct - self.sa * st  # world-frame ray directions
         dy = self.sa * ct + self.ca * st
         best = np.full(dx.shape, np.inf)
-        near = self._static_boxes(ox, oy)
-        arrays = [near] if near is not None else []
+        arrays = [self._static] if self.boxes else []
         if boxes:
             arrays.append(self._box_arrays(boxes))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -116,8 +166,8 @@ class AnalyticCaster:
                 t = -proj - np.sqrt(disc)
                 t = np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf)
                 np.minimum(best, t, out=best)
-            if len(self.segments):
-                self._segments(ox, oy, dx, dy, best)
+            if self.sparse:
+                self._cast_sparse(ox, oy, th, dx, dy, best)
         best[best > self.range_max] = np.inf
         return best
 
