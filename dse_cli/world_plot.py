@@ -65,8 +65,8 @@ def plot_world(spec: WorldSpec, output: Path) -> Path:
     from matplotlib.lines import Line2D
 
     (sx, sy) = spec.size_m
-    width = 7.0
-    fig, ax = plt.subplots(figsize=(width, max(3.0, min(9.0, width * sy / max(sx, 1e-6) + 0.8))), dpi=100)
+    width = 8.0  # the plot takes about 70 % of it, the legend the rest
+    fig, ax = plt.subplots(figsize=(width, max(3.0, min(10.0, 0.7 * width * sy / max(sx, 1e-6) + 1.0))), dpi=100)
     try:
         draw_geometry(ax, spec)
         handles = [Line2D([], [], color="0.45", lw=6, label="obstacles")]
@@ -88,7 +88,7 @@ def plot_world(spec: WorldSpec, output: Path) -> Path:
             ax.annotate(str(i), (x, y), xytext=(4, -10), textcoords="offset points", color="tab:blue", fontsize=8)
         handles.append(Line2D([], [], marker="o", ls="", color="tab:blue", label="spawn poses"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-        ax.set_title(f"{spec.name}: {len(spec.static)} shapes, {len(spec.meshes)} meshes", fontsize=10)
+        ax.set_title(f"{spec.name}: {len(spec.static)} shape(s), {len(spec.meshes)} mesh(es)", fontsize=10)
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format=ext[1:])

@@ -279,3 +279,27 @@ def test_evolve_and_test_eval_on_an_imported_world_are_deterministic(tmp_path):
     assert "fitness mean" in outs[0].output
     lines = [[ln for ln in o.output.splitlines() if "fitness mean" in ln] for o in outs]
     assert lines[0] == lines[1]
+
+
+def test_pose_forms_link_relative_to_degrees_quaternions_and_include_overrides(tmp_path):
+    models = tmp_path / "models" / "post"
+    models.mkdir(parents=True)
+    (models / "model.config").write_text('<model><sdf version="1.5">old.sdf</sdf><sdf version="1.7">model.sdf</sdf>'
+                                         "</model>")
+    (models / "model.sdf").write_text(
+        '<sdf version="1.7"><model name="post"><pose>9 9 0 0 0 0</pose><link name="l">'
+        '<collision name="c"><pose>0 0 0.25 0 0 0</pose><geometry><cylinder><radius>0.1</radius>'
+        "<length>0.5</length></cylinder></geometry></collision></link></model></sdf>")
+    body = ('<include><uri>model://post</uri><pose>1 2 0 0 0 0</pose><static>true</static></include>'
+            '<model name="m"><static>true</static><pose degrees="true">1 0 0 0 0 90</pose>'
+            '<link name="base"><pose>0.5 0 0 0 0 0</pose></link>'
+            '<link name="arm"><pose relative_to="base">0 0.5 0 0 0 0</pose>'
+            '<collision name="c"><pose rotation_format="quat_xyzw">0 0 0.1 0 0 0.7071067811865476 '
+            "0.7071067811865476</pose><geometry><box><size>0.4 0.2 0.2</size></box></geometry></collision>"
+            "</link></model>")
+    w = load_world(sdf(tmp_path, body))
+    post, arm = w.static
+    assert (post.kind, post.x, post.y, post.z1) == ("cylinder", 1.0, 2.0, 0.5)  # the include's pose wins
+    # m at (1, 0) turned 90 degrees: base 0.5 m along its x is (1, 0.5); arm 0.5 m along base's y is (0.5, 0.5)
+    assert (arm.x, arm.y) == pytest.approx((0.5, 0.5)) and math.cos(arm.yaw) == pytest.approx(-1.0)
+    assert not any("not static" in p for p in w.parts)
