@@ -73,8 +73,8 @@ TemplateOpt = Annotated[Optional[Path], typer.Option("--template", help="genome 
 NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="sensor and actuation noise "
                                                   "as the world sets it [default: on]")]
 ModelsPathOpt = Annotated[Optional[list[str]], typer.Option(
-    metavar="DIR", help="folder holding Gazebo models (model://NAME); may be repeated; searched before GAZEBO_MODEL_PATH, "
-         "GZ_SIM_RESOURCE_PATH and the world file's folder")]
+    metavar="DIR", help="folder holding Gazebo models (model://NAME); may be repeated; searched before "
+                        "GAZEBO_MODEL_PATH, GZ_SIM_RESOURCE_PATH and the world file's folder")]
 MapWallHeightOpt = Annotated[Optional[float], typer.Option(help="height of a ROS map's walls (m) [default: 0.5]")]
 MapUnknownOpt = Annotated[Optional[str], typer.Option(help="a ROS map's unknown cells: wall or free "
                                                       "[default: wall]")]
