@@ -5,6 +5,11 @@ A world is found by name in ``--worlds-dir`` (when given) and then in the shippe
 path to a ``.toml`` file is accepted too. ``base = "other_world"`` takes every table of another
 world and replaces the tables (and top-level keys) the file sets itself. All geometry is in metres
 in the arena frame, whose origin is the arena centre; heights are measured from the floor.
+
+A Gazebo SDF world (``.world``/``.sdf``) or a ROS map (``.yaml``) loads as a `WorldSpec` too
+(importers.py), directly or as the ``base`` of a world file (a path relative to that file), which
+then adds what they cannot say: spawn poses, a gate, moving bodies, noise. Their arena frame is the
+file's own, and `WorldSpec.center_m` is the centre of their bounds.
 """
 
 from __future__ import annotations
@@ -354,7 +359,7 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
         or ((0.0, 0.0, 0.0),)
     for i, (x, y, _) in enumerate(spawn):
         if abs(x - center[0]) >= sx / 2 or abs(y - center[1]) >= sy / 2:
-            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx:g} x {sy:g} m arena")
+            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx} x {sy} m arena")
     gate = None
     if "gate" in data:
         gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
