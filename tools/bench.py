@@ -31,8 +31,10 @@ from dse_cli.resources import template  # noqa: E402
 from dse_cli.sim.world import World  # noqa: E402
 
 
-def world_rtf(world_name: str, num_bots: int, layout: str, lidar: str, time_eval: float, rounds: int) -> float:
-    """Median RTF over `rounds` runs of num_bots evaluations (one per slot) on one world."""
+def world_rtf(world_name: str, num_bots: int, layout: str, lidar: str, time_eval: float, rounds: int,
+              clock=time.perf_counter) -> float:
+    """Median RTF over `rounds` runs of num_bots evaluations (one per slot) on one world; `clock`
+    time.process_time gives it per CPU second (steadier on a shared machine)."""
     cfg = cfgmod.load(None, {"world": world_name, "num_bots": num_bots, "layout": layout, "lidar": lidar,
                              "time_eval": time_eval, "seed": 1}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
@@ -42,9 +44,9 @@ def world_rtf(world_name: str, num_bots: int, layout: str, lidar: str, time_eval
     try:
         for r in range(rounds):
             reqs = [EvalRequest(0, genome, derive_seed(1, r, i), i) for i in range(num_bots)]
-            t0 = time.perf_counter()
+            t0 = clock()
             results = run_on_world(world, prep.setup, reqs)
-            wall = time.perf_counter() - t0
+            wall = clock() - t0
             assert all(x.status == "DONE" for x in results)
             rates.append(num_bots * time_eval / wall)
     finally:
@@ -133,17 +135,20 @@ def bench_imported(rounds: int) -> None:
 
     from dse_cli.sim.worldspec import load_world
 
-    print("# imported worlds (the same 12 m x 8 m lab) against arena_gate: one bot, isolated, analytic lidar")
-    print(f"{'world':<15} {'what':<44} {'RTF':>6} {'of arena_gate':>13}")
-    gate = world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds)
-    print(f"{'arena_gate':<15} {'7 boxes':<44} {gate:>6.0f} {1:>13.2f}")
+    print("# imported worlds (the same 12 m x 8 m lab) against arena_gate: one bot, isolated, analytic lidar;")
+    print("# RTF per wall second and per CPU second of the world process (steadier when the machine is shared)")
+    print(f"{'world':<15} {'what':<30} {'RTF wall':>8} {'of gate':>7} {'RTF CPU':>8} {'of gate':>7}")
+    gate = (world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds),
+            world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds, time.process_time))
+    print(f"{'arena_gate':<15} {'7 boxes':<30} {gate[0]:>8.0f} {1:>7.2f} {gate[1]:>8.0f} {1:>7.2f}")
     with tempfile.TemporaryDirectory() as tmp:
         for name, path in imported_worlds(Path(tmp)).items():
             spec = load_world(path)
             what = (f"{len(spec.static)} primitives" if not spec.meshes else
                     f"1 mesh of {sum(len(m.faces) for m in spec.meshes)} triangles")
-            rtf = world_rtf(path, 1, "isolated", "analytic", 60.0, rounds)
-            print(f"{name:<15} {what:<44} {rtf:>6.0f} {rtf / gate:>13.2f}")
+            wall = world_rtf(path, 1, "isolated", "analytic", 60.0, rounds)
+            cpu = world_rtf(path, 1, "isolated", "analytic", 60.0, rounds, time.process_time)
+            print(f"{name:<15} {what:<30} {wall:>8.0f} {wall / gate[0]:>7.2f} {cpu:>8.0f} {cpu / gate[1]:>7.2f}")
 
 
 def bench_world(quick: bool) -> None:

@@ -36,14 +36,14 @@ PIECE_M = 0.5  # the sparse caster cuts longer segments into collinear pieces: a
 CELL_M = 1.0  # the sparse caster's grid: per cell, the items a sensor in it may see
 
 
-def pieces(seg: np.ndarray) -> np.ndarray:
-    """Segments (k x 4) cut into collinear pieces no longer than PIECE_M."""
+def pieces(seg: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (k x 4) cut into collinear pieces no longer than PIECE_M, with their normals (k x 2)."""
     n = np.maximum(1, np.ceil(np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) / PIECE_M)).astype(np.int64)
     idx = np.repeat(np.arange(len(seg)), n)
     j = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
     f0, f1 = (j / n[idx])[:, None], ((j + 1) / n[idx])[:, None]
     a, b = seg[idx, :2], seg[idx, 2:]
-    return np.hstack([a + (b - a) * f0, np.where(f1 == 1.0, b, a + (b - a) * f1)])
+    return np.hstack([a + (b - a) * f0, np.where(f1 == 1.0, b, a + (b - a) * f1)]), normal[idx]
 
 
 def box_segments(boxes: Sequence[Box]) -> np.ndarray:
@@ -73,36 +73,45 @@ class AnalyticCaster:
         self.segments = slice_segments(meshes, z) if meshes else np.zeros((0, 4))
         self.sparse = bool(meshes) or len(self.boxes) + len(self.circles) >= SPARSE_FROM
         if self.sparse:  # everything static becomes segments and circles of the sparse caster
-            g = pieces(np.concatenate([box_segments(self.boxes), self.segments]))
+            edges = box_segments(self.boxes)
+            e = edges[:, 2:] - edges[:, :2]  # counter-clockwise edges: (ey, -ex) points out of the box
+            g, nrm = pieces(np.concatenate([edges, self.segments]),  # a mesh's cut may be open: no normals
+                            np.concatenate([np.column_stack([e[:, 1], -e[:, 0]]), np.zeros((len(self.segments), 2))]))
             self._seg = (g[:, 0], g[:, 1], g[:, 2] - g[:, 0], g[:, 3] - g[:, 1])
+            # a sensor behind a box's edge (outside the box) sees another edge of it first, so that
+            # edge is skipped; a mesh's segments have no normal (its winding may be anything): all tried
+            nx, ny = nrm[:, 0], nrm[:, 1]
             self._seg_mid = ((g[:, 0] + g[:, 2]) / 2, (g[:, 1] + g[:, 3]) / 2,
-                             np.hypot(g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]) / 2)
-            self._circ = np.array(self.circles, dtype=float).reshape(-1, 3).T
+                             np.hypot(g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]) / 2, nx, ny, nx * g[:, 0] + ny * g[:, 1])
+            c = np.array(self.circles, dtype=float).reshape(-1, 3).T
+            self._circ = (c[0], c[1], c[2], *np.zeros((3, c.shape[1])))
             self.boxes, self.circles = [], []
         self._cells: dict[tuple[str, int, int], tuple[np.ndarray, ...]] = {}
         self._static = self._box_arrays(self.boxes)
 
-    def _candidates(self, key: str, cx: np.ndarray, cy: np.ndarray, rad: np.ndarray, ox: float,
-                    oy: float) -> tuple[np.ndarray, ...]:
-        """(indices, centres x, y, radii) of the items that can lie within range of a sensor anywhere
-        in (ox, oy)'s grid cell: worked out once per cell, so a scan looks only at the neighbourhood."""
+    def _candidates(self, key: str, items: tuple[np.ndarray, ...], ox: float, oy: float) -> tuple[np.ndarray, ...]:
+        """The indices and `items` arrays (centre x, y, radius, facing nx, ny, c) of the items that can
+        lie within range of a sensor anywhere in (ox, oy)'s grid cell: worked out once per cell, so a
+        scan looks only at the neighbourhood."""
+        cx, cy, rad = items[:3]
         cell = (key, math.floor(ox / CELL_M), math.floor(oy / CELL_M))
         got = self._cells.get(cell)
         if got is None:
             mx, my = (cell[1] + 0.5) * CELL_M, (cell[2] + 0.5) * CELL_M
             reach = self.range_max + CELL_M * math.sqrt(0.5) + 1e-6
             idx = np.flatnonzero(np.hypot(cx - mx, cy - my) - rad <= reach)
-            got = self._cells[cell] = (idx, cx[idx], cy[idx], rad[idx])
+            got = self._cells[cell] = (idx, *(a[idx] for a in items))
         return got
 
-    def _rays_of(self, key: str, cx: np.ndarray, cy: np.ndarray, rad: np.ndarray, ox: float, oy: float,
+    def _rays_of(self, key: str, items: tuple[np.ndarray, ...], ox: float, oy: float,
                  th: float) -> tuple[np.ndarray, np.ndarray]:
-        """(item, ray) index pairs: the rays that can hit each item's bounding circle (centre, radius)."""
+        """(item, ray) index pairs: the rays that can hit each item's bounding circle, for the items
+        that face the sensor (nx * ox + ny * oy >= c)."""
         n = self.ca.shape[0]
-        near, ux, uy, r = self._candidates(key, cx, cy, rad, ox, oy)
+        near, ux, uy, r, nx, ny, c = self._candidates(key, items, ox, oy)
         ux, uy = ux - ox, uy - oy
         d = np.hypot(ux, uy)
-        keep = np.flatnonzero(d - r <= self.range_max + 1e-6)
+        keep = np.flatnonzero((d - r <= self.range_max + 1e-6) & (nx * ox + ny * oy >= c))
         near, ux, uy, d, r = near[keep], ux[keep], uy[keep], d[keep], r[keep]
         with np.errstate(divide="ignore", invalid="ignore"):
             half = np.where(d > r, np.arcsin(np.minimum(r / d, 1.0)), math.pi)
@@ -116,15 +125,15 @@ class AnalyticCaster:
     def _cast_sparse(self, ox: float, oy: float, th: float, dx: np.ndarray, dy: np.ndarray,
                      best: np.ndarray) -> None:
         ax, ay, ex, ey = self._seg
-        i, k = self._rays_of("seg", *self._seg_mid, ox, oy, th) if len(ax) else ((), ())
+        i, k = self._rays_of("seg", self._seg_mid, ox, oy, th) if len(ax) else ((), ())
         if len(i):
             qx, qy, ex, ey, rx, ry = ax[i] - ox, ay[i] - oy, ex[i], ey[i], dx[k], dy[k]
             den = rx * ey - ry * ex
             t = (qx * ey - qy * ex) / den
             u = (qx * ry - qy * rx) / den
             np.minimum.at(best, k, np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf))
-        qx_, qy_, r = self._circ
-        i, k = self._rays_of("circle", qx_, qy_, r, ox, oy, th) if len(r) else ((), ())
+        qx_, qy_, r = self._circ[:3]
+        i, k = self._rays_of("circle", self._circ, ox, oy, th) if len(r) else ((), ())
         if len(i):
             mx, my, rr, rx, ry = ox - qx_[i], oy - qy_[i], r[i], dx[k], dy[k]
             proj = mx * rx + my * ry
