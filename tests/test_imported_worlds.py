@@ -303,3 +303,75 @@ def test_pose_forms_link_relative_to_degrees_quaternions_and_include_overrides(t
     # m at (1, 0) turned 90 degrees: base 0.5 m along its x is (1, 0.5); arm 0.5 m along base's y is (0.5, 0.5)
     assert (arm.x, arm.y) == pytest.approx((0.5, 0.5)) and math.cos(arm.yaw) == pytest.approx(-1.0)
     assert not any("not static" in p for p in w.parts)
+
+
+def clutter_world(tmp_path: Path) -> str:
+    """A walled room with 60 boxes and cylinders on a grid: enough for the sparse lidar."""
+    rng = np.random.default_rng(4)
+    body = static_model("walls", "<box><size>6.2 0.1 0.5</size></box>", "0 2.05 0.25 0 0 0")
+    body += static_model("s", "<box><size>6.2 0.1 0.5</size></box>", "0 -2.05 0.25 0 0 0")
+    body += static_model("e", "<box><size>0.1 4 0.5</size></box>", "3.05 0 0.25 0 0 0")
+    body += static_model("w", "<box><size>0.1 4 0.5</size></box>", "-3.05 0 0.25 0 0 0")
+    for i, (x, y) in enumerate((x, y) for x in np.arange(-2.5, 2.6, 0.6) for y in np.arange(-1.5, 1.6, 0.6)):
+        x, y = x + rng.uniform(-0.1, 0.1), y + rng.uniform(-0.1, 0.1)
+        geometry = ("<box><size>0.2 0.12 0.4</size></box>" if i % 2 else
+                    "<cylinder><radius>0.07</radius><length>0.4</length></cylinder>")
+        body += static_model(f"o{i}", geometry, f"{x} {y} 0.2 0 0 {rng.uniform(-3, 3)}")
+    return sdf(tmp_path, body, name="clutter.world")
+
+
+@pytest.mark.sim
+def test_sparse_lidar_of_a_large_world_equals_the_dense_one_and_raytestbatch(tmp_path, monkeypatch):
+    from dse_cli.sim import lidar
+    from dse_cli.sim.world import World
+
+    spec = load_world(clutter_world(tmp_path))
+    world = World(spec, 1)
+    assert world.caster.sparse and len(spec.static) > lidar.SPARSE_FROM
+    monkeypatch.setattr(lidar, "SPARSE_FROM", 10**9)
+    dense = lidar.AnalyticCaster(spec.static, spec.lidar, world.lidar_z)
+    assert not dense.sparse
+    rng = np.random.default_rng(8)
+    agree = []
+    try:
+        while len(agree) < 40:
+            pose = (rng.uniform(-2.9, 2.9), rng.uniform(-1.9, 1.9), rng.uniform(-3, 3))
+            if world.clearance(0, *pose, 0.0) < 0.02:
+                continue
+            world.reset_slot(0, *pose)
+            ox, oy, th = world.lidar_origin(0)
+            a = world.scan_raw(0)
+            np.testing.assert_allclose(a, dense.cast(ox, oy, th), rtol=0, atol=1e-9)
+            b = world.scan_raw(0, "pybullet")
+            with np.errstate(invalid="ignore"):
+                agree.append((np.isinf(a) & np.isinf(b)) | (np.abs(a - b) < 0.005))
+    finally:
+        world.close()
+    assert np.concatenate(agree).mean() >= 0.995  # PyBullet's cylinders are a few mm fat
+
+
+@pytest.mark.sim
+def test_thousands_of_map_boxes_all_collide_and_are_seen(tmp_path):
+    """PyBullet keeps 16 shapes per compound and 127 links per body: every box must still count."""
+    from PIL import Image
+
+    from dse_cli.sim.world import World
+
+    grid = np.full((140, 140), 254, np.uint8)
+    grid[:2, :] = grid[-2:, :] = grid[:, :2] = grid[:, -2:] = 0
+    grid[10:110:2, 10:110:2] = 0  # 2,500 single occupied cells: no two merge
+    Image.fromarray(grid).save(tmp_path / "dots.png")
+    (tmp_path / "dots.yaml").write_text("image: dots.png\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n")
+    spec = load_world(str(tmp_path / "dots.yaml"))
+    assert len(spec.static) > 2500
+    world = World(spec, 1)
+    try:
+        for s in spec.static[::97] + spec.static[-3:]:  # across the compound, its links and the mesh overflow
+            assert world.clearance(0, s.x, s.y, 0.0, 0.0) < 0, s
+        world.reset_slot(0, 6.0, 6.0, -2.4)  # in the free corner, looking at the dots
+        a, b = world.scan_raw(0), world.scan_raw(0, "pybullet")
+    finally:
+        world.close()
+    with np.errstate(invalid="ignore"):
+        assert ((np.isinf(a) & np.isinf(b)) | (np.abs(a - b) < 0.005)).mean() >= 0.99
+    assert np.isfinite(a).mean() > 0.9

@@ -20,8 +20,9 @@ import numpy as np
 
 from ..errors import ConfigError
 from . import quiet_stdout, robot
+from .bodies import quat as _quat
+from .bodies import static_body
 from .lidar import AnalyticCaster, Box, Circle, finish, pybullet_cast
-from .meshes import merged
 from .worldspec import Mesh, Shape, WorldSpec
 
 with quiet_stdout():  # pybullet prints its build time on import
@@ -38,13 +39,6 @@ ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never l
 # margin; measured, tests/test_imported_worlds.py): added back, a mesh wall stops a robot where a box does
 MESH_MARGIN_M = 0.001
 MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
-
-
-GEOM = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "sphere": p.GEOM_SPHERE}
-
-
-def _quat(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
 @dataclass
@@ -87,6 +81,7 @@ class World:
         self.gui = gui
         c = self.client
         shared = layout == "shared"
+        self._mesh_link: dict[int, int] = {}  # body -> its triangle-mesh link
         self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0), spec.meshes)
         c.setCollisionFilterGroupMask(self.walls, -1, 1, -1)
         shared_movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving] if shared else []
@@ -106,31 +101,14 @@ class World:
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
 
     def _compound(self, shapes: Sequence[Shape], rgba: tuple[float, ...], meshes: Sequence[Mesh] = ()) -> int:
-        """One static body made of boxes, cylinders and spheres, placed so its frame is the arena's;
-        meshes (merged into one triangle mesh) are its one fixed link."""
-        c = self.client
-        col = vis = -1
-        if shapes:
-            types = [GEOM[s.kind] for s in shapes]
-            kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
-                      radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
-            pos = [[s.x, s.y, (s.z0 + s.z1) / 2] for s in shapes]
-            orn = [list(_quat(s.yaw)) for s in shapes]
-            col = c.createCollisionShapeArray(types, collisionFramePositions=pos, collisionFrameOrientations=orn,
-                                              **kw)
-            if self.gui:
-                vis = c.createVisualShapeArray(types, visualFramePositions=pos, visualFrameOrientations=orn,
-                                               rgbaColors=[list(rgba)] * len(shapes), **kw)
-        if not meshes:
-            return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
-        verts, faces = merged(meshes)
-        mesh_kw = dict(vertices=verts.tolist(), indices=faces.ravel().tolist())
-        link_col = c.createCollisionShape(p.GEOM_MESH, flags=p.GEOM_FORCE_CONCAVE_TRIMESH, **mesh_kw)
-        link_vis = c.createVisualShape(p.GEOM_MESH, rgbaColor=list(rgba), **mesh_kw) if self.gui else -1
-        return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0], linkMasses=[0], linkCollisionShapeIndices=[
-            link_col], linkVisualShapeIndices=[link_vis], linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]],
-            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
-            linkParentIndices=[0], linkJointTypes=[p.JOINT_FIXED], linkJointAxis=[[0, 0, 1]])
+        """One static body of boxes, cylinders, spheres and meshes, its frame the arena's (bodies.py);
+        every link is in collision group 1 (what robots and the pybullet lidar look for)."""
+        body, mesh_link = static_body(self.client, shapes, rgba, meshes, self.gui)
+        for link in range(self.client.getNumJoints(body)):
+            self.client.setCollisionFilterGroupMask(body, link, 1, -1)
+        if mesh_link is not None:
+            self._mesh_link[body] = mesh_link
+        return body
 
     def _update_queries(self) -> None:
         """What each robot's contact queries pair it with: the arena, its moving bodies, and in a
@@ -184,7 +162,7 @@ class World:
         d = s.robot_d = QUERY_MARGIN_M
         for body in s.queries:
             for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
-                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] >= 0 else 0.0))  # only meshes are links
+                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] == self._mesh_link.get(body) else 0.0))
                 if body in s.robots:
                     s.robot_d = min(s.robot_d, pt[8])
         return d
