@@ -4,6 +4,7 @@ one-line errors, both lidars and the contact queries on the imported geometry, e
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 from pathlib import Path
@@ -156,7 +157,12 @@ def mesh_world(tmp_path: Path) -> str:
     def wall(extents, centre, name, scale=1.0):
         m = trimesh.creation.box(extents=[e / scale for e in extents])
         m.apply_translation([c / scale for c in centre])
-        data = m.export(file_type=name.rsplit(".", 1)[1])
+        log = logging.getLogger("trimesh")  # it logs a traceback when scipy is missing (it falls back)
+        log.disabled = True
+        try:
+            data = m.export(file_type=name.rsplit(".", 1)[1])
+        finally:
+            log.disabled = False
         (tmp_path / name).write_bytes(data if isinstance(data, bytes) else data.encode())
 
     wall([0.1, 3.2, 0.5], [2.05, 0.0, 0.25], "east.stl")

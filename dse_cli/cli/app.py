@@ -82,6 +82,8 @@ StrictOpt = Annotated[Optional[bool], typer.Option("--strict/--no-strict", help=
                                                    "use is an error, not a warning [default: off]")]
 LidarOpt = Annotated[Optional[str], typer.Option(help="lidar caster: analytic or pybullet "
                                                  "[default: analytic]")]
+PhysicsOpt = Annotated[Optional[str], typer.Option(help="robot physics: kinematic (fast, motor-limited exact "
+                                                   "arcs) or dynamic (PyBullet wheel dynamics) [default: kinematic]")]
 
 
 def _load(config: Optional[Path], **flags: Any) -> Any:

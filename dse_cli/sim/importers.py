@@ -64,5 +64,6 @@ def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
     size = (x1 - x0, y1 - y0)
     return WorldSpec(path.stem, path, digest, description, 0.005, size, tuple(shapes), (),
                      tuple((float(x), float(y), float(t)) for x, y, t in spawn), None, Lidar(), Noise(),
-                     tuple(meshes), ((x0 + x1) / 2, (y0 + y1) / 2), tuple([summary, *parts]), tuple(warnings))
+                     meshes=tuple(meshes), center_m=((x0 + x1) / 2, (y0 + y1) / 2), parts=tuple([summary, *parts]),
+                     warnings=tuple(warnings))
 
