@@ -381,3 +381,21 @@ def test_thousands_of_map_boxes_all_collide_and_are_seen(tmp_path):
     with np.errstate(invalid="ignore"):
         assert ((np.isinf(a) & np.isinf(b)) | (np.abs(a - b) < 0.005)).mean() >= 0.99
     assert np.isfinite(a).mean() > 0.9
+
+
+@pytest.mark.sim
+def test_dynamic_physics_stops_at_mesh_walls_and_sees_them(tmp_path):
+    from dse_cli.sim.dynamic import DynamicWorld
+
+    spec = load_world(mesh_world(tmp_path))
+    world = DynamicWorld(spec, 1, time_cycle=0.01)
+    try:
+        world.reset_slot(0, -1.0, 0.0, 0.0)
+        for _ in range(3000):
+            world.drive(0, 0.2, 0.0)
+        x, y, _ = world.pose(0)
+        scan = world.scan_raw(0)
+    finally:
+        world.close()
+    assert 2.0 - 0.01 < x + FRONT_M <= 2.0 + 1e-3 and abs(y) < 0.02  # pressed against the stl wall
+    assert scan[0] == pytest.approx(2.0 - (x - 0.032), abs=0.01)
