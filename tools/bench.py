@@ -140,7 +140,7 @@ def bench_imported(rounds: int) -> None:
     print(f"{'world':<15} {'what':<30} {'RTF wall':>8} {'of gate':>7} {'RTF CPU':>8} {'of gate':>7}")
     gate = (world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds),
             world_rtf("arena_gate", 1, "isolated", "analytic", 60.0, rounds, time.process_time))
-    print(f"{'arena_gate':<15} {'7 boxes':<30} {gate[0]:>8.0f} {1:>7.2f} {gate[1]:>8.0f} {1:>7.2f}")
+    print(f"{'arena_gate':<15} {'6 boxes':<30} {gate[0]:>8.0f} {1:>7.2f} {gate[1]:>8.0f} {1:>7.2f}")
     with tempfile.TemporaryDirectory() as tmp:
         for name, path in imported_worlds(Path(tmp)).items():
             spec = load_world(path)
