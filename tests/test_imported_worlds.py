@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
 from dse_cli.cli import app
+from dse_cli.errors import WorldError
 from dse_cli.sim.worldspec import ImportOptions, load_world
 
 FIX = Path(__file__).parent / "fixtures" / "worlds"
@@ -399,3 +400,19 @@ def test_dynamic_physics_stops_at_mesh_walls_and_sees_them(tmp_path):
         world.close()
     assert 2.0 - 0.01 < x + FRONT_M <= 2.0 + 1e-3 and abs(y) < 0.02  # pressed against the stl wall
     assert scan[0] == pytest.approx(2.0 - (x - 0.032), abs=0.01)
+
+
+def test_models_are_found_along_models_path_then_the_environment(tmp_path, monkeypatch):
+    world = tmp_path / "worlds"
+    world.mkdir()
+    (world / "w.world").write_text((FIX / "room.world").read_text())
+    with pytest.raises(WorldError, match="model://crate not found"):
+        load_world(str(world / "w.world"))
+    shutil.copytree(FIX / "models", tmp_path / "gz")
+    monkeypatch.setenv("GAZEBO_MODEL_PATH", f"/nonexistent:{tmp_path / 'gz'}")
+    assert len(load_world(str(world / "w.world")).static) == 9
+    monkeypatch.delenv("GAZEBO_MODEL_PATH")
+    shutil.copytree(FIX / "models", tmp_path / "mine")
+    r = cli("world", "show", str(world / "w.world"), "--models-path", "/nonexistent", "--models-path",
+            str(tmp_path / "mine"))
+    assert r.exit_code == 0 and f"{tmp_path / 'mine'}/crate/model.sdf: model 'crate_1'" in r.output
