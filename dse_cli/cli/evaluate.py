@@ -16,11 +16,15 @@ from .app import (
     FitnessOpt,
     LayoutOpt,
     LidarOpt,
+    MapUnknownOpt,
+    MapWallHeightOpt,
+    ModelsPathOpt,
     NoiseOpt,
     NumBotsOpt,
     PhysicsOpt,
     RankOpt,
     SeedOpt,
+    StrictOpt,
     TemplateOpt,
     TimeEvalOpt,
     TimeLimitOpt,
@@ -89,6 +93,8 @@ def eval_genome(
                                                            "or sum [default: mean]")] = None,
     spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
                                                  "[default: the world's]")] = None,
+    models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
+    map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
@@ -101,7 +107,8 @@ def eval_genome(
                                time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
                                fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
-                               spawn=spawn)
+                               spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
+                               map_unknown=map_unknown, strict=strict)
     path, label = _genome_label(found, rank)
     g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg
@@ -164,6 +171,8 @@ def test_fit(
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
     seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
+    models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
+    map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
     from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
@@ -175,7 +184,9 @@ def test_fit(
     run = runs.run_of(genome) if genome else None
     prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                                time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
-                               file_template=template, noise=noise, physics=physics, fixed={"num_bots": 1})
+                               file_template=template, noise=noise, physics=physics, models_path=models_path,
+                               map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,
+                               fixed={"num_bots": 1})
     if genome is not None and genome.is_dir():
         genome = genome / "hall_of_fame.json"
     g = (load_genome_file(genome, prep.template, runs.best_rank(genome)[0]) if genome

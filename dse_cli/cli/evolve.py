@@ -12,7 +12,7 @@ from rich.table import Table
 
 from ..config import DEFAULTS
 from ..errors import DseError
-from .app import ConfigOpt, _fmt, app, out, user_errors
+from .app import ConfigOpt, _fmt, app, join_models_path, out, print_world_warnings, user_errors
 
 
 def _evolve(**kw: Any) -> None:
@@ -32,6 +32,7 @@ def _evolve(**kw: Any) -> None:
     for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
         if kw.get(k) is not None:
             kw[k] = str(kw[k])
+    join_models_path(kw)
     given = {k: v for k, v in kw.items() if v is not None}
     if resume is not None:
         cfg = cfgmod.DEFAULTS
@@ -47,6 +48,7 @@ def _evolve(**kw: Any) -> None:
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=out, disable=quiet)
     if not quiet:
+        print_world_warnings(p.prep.world)
         out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
                   f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")
@@ -132,7 +134,9 @@ def _evolve_signature() -> inspect.Signature:
         decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
         if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
             decl += ("--" + name[5:].replace("_", "-") + "-file",)
-        ann = Annotated[Optional[m["type"]], typer.Option(*decl, help=help_, show_default=False)]  # type: ignore
+        repeat = {"metavar": "DIR"} if name == "models_path" else {}  # a repeatable flag
+        typ = list[str] if repeat else m["type"]
+        ann = Annotated[Optional[typ], typer.Option(*decl, help=help_, show_default=False, **repeat)]  # type: ignore
         params.append(inspect.Parameter(name, kw, default=None, annotation=ann))
     return inspect.Signature(params)
 

@@ -104,8 +104,9 @@ class DynamicWorld(World):
         self.contacts = [False] * num_bots
         self.sent: list[tuple[float, float] | None] = [None] * num_bots  # wheel set-points last sent (rad/s)
         self.approach, self.sync_bodies = 0.0, False
+        self._mesh_link: dict[int, int] = {}  # World._compound records an imported world's mesh link
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
-        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
+        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
         for g in self.groups:
             self._rebuild(g)
 
@@ -120,11 +121,12 @@ class DynamicWorld(World):
         ground = c.createMultiBody(0, c.createCollisionShape(p.GEOM_PLANE), -1, [0.0, 0.0, 0.0])
         c.setCollisionFilterGroupMask(ground, -1, GROUND_GROUP, -1)
         c.changeDynamics(ground, -1, lateralFriction=1.0)
-        g.walls = self._compound(self.spec.static, (0.6, 0.6, 0.65, 1.0), c)
+        g.walls = self._compound(self.spec.static, (0.6, 0.6, 0.65, 1.0), c, self.spec.meshes)
         g.movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0), c) for m in self.spec.moving]
         for body in [g.walls, *g.movers]:
-            c.setCollisionFilterGroupMask(body, -1, ARENA_GROUP, -1)
-            c.changeDynamics(body, -1, lateralFriction=BODY_FRICTION)
+            for link in range(-1, c.getNumJoints(body)):  # an imported world's walls have links (bodies.py)
+                c.setCollisionFilterGroupMask(body, link, ARENA_GROUP, -1)
+                c.changeDynamics(body, link, lateralFriction=BODY_FRICTION)
         g.steps = 0
         g.pending.clear()
         for i in g.slots:

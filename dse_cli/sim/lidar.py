@@ -1,5 +1,5 @@
-"""The lidar: a vectorised analytic ray caster over the world's boxes and cylinders, and PyBullet's
-own ``rayTestBatch`` as the reference it is tested against.
+"""The lidar: a vectorised analytic ray caster over the world's boxes, cylinders, spheres and mesh
+slices, and PyBullet's own ``rayTestBatch`` as the reference it is tested against.
 
 Rays lie in the horizontal plane at the sensor's height, start at the sensor, never see the robot's
 own body, and are numbered as ROS ``LaserScan``: index 0 straight ahead, counter-clockwise.
@@ -14,28 +14,133 @@ from typing import Sequence
 
 import numpy as np
 
-from .worldspec import Lidar, Shape
+from .meshes import slice_segments
+from .worldspec import Lidar, Mesh, Shape
 
 Box = tuple[float, float, float, float, float]  # centre x, centre y, yaw, half x, half y
 Circle = tuple[float, float, float]  # centre x, centre y, radius
 
 
 def plane_shapes(shapes: Sequence[Shape], z: float) -> tuple[list[Box], list[Circle]]:
-    """The 2-D cuts at height z of the shapes that reach it."""
+    """The 2-D cuts at height z of the shapes that reach it (a sphere's is a circle of its own radius)."""
     boxes = [(s.x, s.y, s.yaw, s.hx, s.hy) for s in shapes if s.kind == "box" and s.z0 <= z <= s.z1]
     circles = [(s.x, s.y, s.r) for s in shapes if s.kind == "cylinder" and s.z0 <= z <= s.z1]
+    circles += [(s.x, s.y, math.sqrt(max(0.0, s.r * s.r - (z - (s.z0 + s.z1) / 2) ** 2)))
+                for s in shapes if s.kind == "sphere" and s.z0 <= z <= s.z1]
     return boxes, circles
 
 
-class AnalyticCaster:
-    """Exact ray-box (slab) and ray-circle intersection for all rays at once."""
+SPARSE_FROM = 32  # with this many static boxes and circles (or any mesh), the sparse caster below
+ANGLE_TOL = 1e-9  # rad: a ray this close outside an item's angle is tried on it too (rounding)
+PIECE_M = 0.5  # the sparse caster cuts longer segments into collinear pieces: a long wall's rays are few
+CELL_M = 1.0  # the sparse caster's grid: per cell, the items a sensor in it may see
 
-    def __init__(self, static: Sequence[Shape], lidar: Lidar, z: float):
+
+def pieces(seg: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (k x 4) cut into collinear pieces no longer than PIECE_M, with their normals (k x 2)."""
+    n = np.maximum(1, np.ceil(np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) / PIECE_M)).astype(np.int64)
+    idx = np.repeat(np.arange(len(seg)), n)
+    j = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    f0, f1 = (j / n[idx])[:, None], ((j + 1) / n[idx])[:, None]
+    a, b = seg[idx, :2], seg[idx, 2:]
+    return np.hstack([a + (b - a) * f0, np.where(f1 == 1.0, b, a + (b - a) * f1)]), normal[idx]
+
+
+def box_segments(boxes: Sequence[Box]) -> np.ndarray:
+    """The four edges of each box as segments (k x 4: ax, ay, bx, by)."""
+    out = []
+    for cx, cy, yaw, hx, hy in boxes:
+        c, s = math.cos(yaw), math.sin(yaw)
+        pts = [(cx + c * dx - s * dy, cy + s * dx + c * dy) for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+        out += [(*pts[k], *pts[(k + 1) % 4]) for k in range(4)]
+    return np.array(out, dtype=float).reshape(-1, 4)
+
+
+class AnalyticCaster:
+    """Exact ray-box (slab), ray-circle and ray-segment intersection for all rays at once.
+
+    A world of a few shapes is cast densely (every ray against every shape). A large one (a map's
+    boxes, a lab's primitives, any mesh, sliced at the sensor's height into segments once) is cast
+    sparsely: each segment or circle within range is tried only on the rays of the angle it
+    subtends from the sensor, so a scan costs what the sensor can see, not what the world holds."""
+
+    def __init__(self, static: Sequence[Shape], lidar: Lidar, z: float, meshes: Sequence[Mesh] = ()):
         a = np.arange(lidar.num_rays) * (2 * math.pi / lidar.num_rays)
         self.ca, self.sa = np.cos(a), np.sin(a)
+        self.step = 2 * math.pi / lidar.num_rays
         self.range_max = lidar.range_max_m
         self.boxes, self.circles = plane_shapes(static, z)
+        self.segments = slice_segments(meshes, z) if meshes else np.zeros((0, 4))
+        self.sparse = bool(meshes) or len(self.boxes) + len(self.circles) >= SPARSE_FROM
+        if self.sparse:  # everything static becomes segments and circles of the sparse caster
+            edges = box_segments(self.boxes)
+            e = edges[:, 2:] - edges[:, :2]  # counter-clockwise edges: (ey, -ex) points out of the box
+            g, nrm = pieces(np.concatenate([edges, self.segments]),  # a mesh's cut may be open: no normals
+                            np.concatenate([np.column_stack([e[:, 1], -e[:, 0]]), np.zeros((len(self.segments), 2))]))
+            self._seg = (g[:, 0], g[:, 1], g[:, 2] - g[:, 0], g[:, 3] - g[:, 1])
+            # a sensor behind a box's edge (outside the box) sees another edge of it first, so that
+            # edge is skipped; a mesh's segments have no normal (its winding may be anything): all tried
+            nx, ny = nrm[:, 0], nrm[:, 1]
+            self._seg_mid = ((g[:, 0] + g[:, 2]) / 2, (g[:, 1] + g[:, 3]) / 2,
+                             np.hypot(g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]) / 2, nx, ny, nx * g[:, 0] + ny * g[:, 1])
+            c = np.array(self.circles, dtype=float).reshape(-1, 3).T
+            self._circ = (c[0], c[1], c[2], *np.zeros((3, c.shape[1])))
+            self.boxes, self.circles = [], []
+        self._cells: dict[tuple[str, int, int], tuple[np.ndarray, ...]] = {}
         self._static = self._box_arrays(self.boxes)
+
+    def _candidates(self, key: str, items: tuple[np.ndarray, ...], ox: float, oy: float) -> tuple[np.ndarray, ...]:
+        """The indices and `items` arrays (centre x, y, radius, facing nx, ny, c) of the items that can
+        lie within range of a sensor anywhere in (ox, oy)'s grid cell: worked out once per cell, so a
+        scan looks only at the neighbourhood."""
+        cx, cy, rad = items[:3]
+        cell = (key, math.floor(ox / CELL_M), math.floor(oy / CELL_M))
+        got = self._cells.get(cell)
+        if got is None:
+            mx, my = (cell[1] + 0.5) * CELL_M, (cell[2] + 0.5) * CELL_M
+            reach = self.range_max + CELL_M * math.sqrt(0.5) + 1e-6
+            idx = np.flatnonzero(np.hypot(cx - mx, cy - my) - rad <= reach)
+            got = self._cells[cell] = (idx, *(a[idx] for a in items))
+        return got
+
+    def _rays_of(self, key: str, items: tuple[np.ndarray, ...], ox: float, oy: float,
+                 th: float) -> tuple[np.ndarray, np.ndarray]:
+        """(item, ray) index pairs: the rays that can hit each item's bounding circle, for the items
+        that face the sensor (nx * ox + ny * oy >= c)."""
+        n = self.ca.shape[0]
+        near, ux, uy, r, nx, ny, c = self._candidates(key, items, ox, oy)
+        ux, uy = ux - ox, uy - oy
+        d = np.hypot(ux, uy)
+        keep = np.flatnonzero((d - r <= self.range_max + 1e-6) & (nx * ox + ny * oy >= c))
+        near, ux, uy, d, r = near[keep], ux[keep], uy[keep], d[keep], r[keep]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            half = np.where(d > r, np.arcsin(np.minimum(r / d, 1.0)), math.pi)
+        phi = np.arctan2(uy, ux) - th
+        k0 = np.ceil((phi - half - ANGLE_TOL) / self.step).astype(np.int64)
+        count = np.minimum(np.floor((phi + half + ANGLE_TOL) / self.step).astype(np.int64) - k0 + 1, n)
+        item = np.repeat(near, count)
+        offs = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        return item, (np.repeat(k0, count) + offs) % n
+
+    def _cast_sparse(self, ox: float, oy: float, th: float, dx: np.ndarray, dy: np.ndarray,
+                     best: np.ndarray) -> None:
+        ax, ay, ex, ey = self._seg
+        i, k = self._rays_of("seg", self._seg_mid, ox, oy, th) if len(ax) else ((), ())
+        if len(i):
+            qx, qy, ex, ey, rx, ry = ax[i] - ox, ay[i] - oy, ex[i], ey[i], dx[k], dy[k]
+            den = rx * ey - ry * ex
+            t = (qx * ey - qy * ex) / den
+            u = (qx * ry - qy * rx) / den
+            np.minimum.at(best, k, np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf))
+        qx_, qy_, r = self._circ[:3]
+        i, k = self._rays_of("circle", self._circ, ox, oy, th) if len(r) else ((), ())
+        if len(i):
+            mx, my, rr, rx, ry = ox - qx_[i], oy - qy_[i], r[i], dx[k], dy[k]
+            proj = mx * rx + my * ry
+            cc = mx * mx + my * my - rr * rr
+            disc = proj * proj - cc
+            t = -proj - np.sqrt(disc)
+            np.minimum.at(best, k, np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf))
 
     @staticmethod
     def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, ...]:
@@ -70,6 +175,8 @@ class AnalyticCaster:
                 t = -proj - np.sqrt(disc)
                 t = np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf)
                 np.minimum(best, t, out=best)
+            if self.sparse:
+                self._cast_sparse(ox, oy, th, dx, dy, best)
         best[best > self.range_max] = np.inf
         return best
 

@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
 from ..errors import ConfigError
 from . import quiet_stdout, robot
+from .bodies import quat as _quat
+from .bodies import static_body
 from .lidar import AnalyticCaster, Box, Circle, finish, pybullet_cast
-from .worldspec import Shape, WorldSpec
+from .worldspec import Mesh, Shape, WorldSpec
 
 with quiet_stdout():  # pybullet prints its build time on import
     import pybullet as p
@@ -32,11 +35,10 @@ CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
 # distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
 KEEP_OUT_M = 0.001
 ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
+# PyBullet reports distances to triangle meshes this much short of the true ones (their collision
+# margin; measured, tests/test_imported_worlds.py): added back, a mesh wall stops a robot where a box does
+MESH_MARGIN_M = 0.001
 MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
-
-
-def _quat(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
 @dataclass
@@ -84,7 +86,8 @@ class World:
         self.gui = gui
         c = self.client
         shared = layout == "shared"
-        self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0))
+        self._mesh_link: dict[int, int] = {}  # body -> its triangle-mesh link
+        self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0), meshes=spec.meshes)
         c.setCollisionFilterGroupMask(self.walls, -1, 1, -1)
         shared_movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving] if shared else []
         self.slots: list[Slot] = []
@@ -101,24 +104,20 @@ class World:
                                                                  if shared and num_bots > 1 else [0.0]))
         self.sync_bodies = gui or (shared and num_bots > 1)
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
-        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z)
+        self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
 
-    def _compound(self, shapes: list[Shape] | tuple[Shape, ...], rgba: tuple[float, ...], client=None) -> int:
-        """One static body made of boxes and cylinders, placed so its frame is the arena's (in `client`,
-        by default the world's own)."""
+    def _compound(self, shapes: Sequence[Shape], rgba: tuple[float, ...], client=None,
+                  meshes: Sequence[Mesh] = ()) -> int:
+        """One static body of boxes, cylinders, spheres and meshes, its frame the arena's (bodies.py), in
+        `client` (by default the world's own); every link is in collision group 1 (what robots and the
+        pybullet lidar look for; the base's group is the caller's)."""
         c = client or self.client
-        types = [p.GEOM_BOX if s.kind == "box" else p.GEOM_CYLINDER for s in shapes]
-        kw = dict(halfExtents=[[s.hx, s.hy, (s.z1 - s.z0) / 2] for s in shapes],
-                  radii=[s.r for s in shapes], lengths=[s.z1 - s.z0 for s in shapes])
-        pos = [[s.x, s.y, (s.z0 + s.z1) / 2] for s in shapes]
-        orn = [list(_quat(s.yaw)) for s in shapes]
-        col = c.createCollisionShapeArray(types, collisionFramePositions=pos, collisionFrameOrientations=orn,
-                                          **kw)
-        vis = -1
-        if self.gui:
-            vis = c.createVisualShapeArray(types, visualFramePositions=pos, visualFrameOrientations=orn,
-                                           rgbaColors=[list(rgba)] * len(shapes), **kw)
-        return c.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
+        body, mesh_link = static_body(c, shapes, rgba, meshes, self.gui)
+        for link in range(c.getNumJoints(body)):
+            c.setCollisionFilterGroupMask(body, link, 1, -1)
+        if mesh_link is not None:
+            self._mesh_link[body] = mesh_link
+        return body
 
     def _update_queries(self) -> None:
         """What each robot's contact queries pair it with: the arena, its moving bodies, and in a
@@ -179,7 +178,7 @@ class World:
         d = s.robot_d = QUERY_MARGIN_M
         for body in s.queries:
             for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
-                d = min(d, pt[8])
+                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] == self._mesh_link.get(body) else 0.0))
                 if body in s.robots:
                     s.robot_d = min(s.robot_d, pt[8])
         return d
