@@ -1,3 +1,17 @@
 """dse: driving swarm evolution — evolve FSM controllers for TurtleBot3 robots in headless PyBullet."""
 
 __version__ = "0.1.0"
+
+
+def main() -> None:
+    """The `dse` command. A Ctrl-C while its modules load (before any command runs) ends it quietly
+    with exit code 130, as one inside a command does."""
+    import sys
+
+    try:
+        from .cli import main as cli_main
+
+        cli_main()
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        raise SystemExit(130) from None

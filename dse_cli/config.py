@@ -114,6 +114,9 @@ class Config:
                                  section="evolution")
     max_attempts: int = key(3, "attempts of an evaluation whose world hung or died before it counts as "
                             "FAIL", lo=1, hi=100, section="evolution")
+    max_failed_generations: int = key(1, "stop the run (exit code 1, resumable) after this many consecutive "
+                                      "generations in which every evaluation failed; 0: never stop", lo=0,
+                                      hi=10**6, section="evolution")
     file_evolver: str = key("", "evolver plug-in (a class Evolver with start_genome() and reproduce()); "
                             "empty: ./evolver.py when present, else the built-in operators",
                             section="evolution")

@@ -98,6 +98,7 @@ class WorldHandle:
     started: float = field(default_factory=time.monotonic)
     busy: dict[int, Job] = field(default_factory=dict)
     last_words: str = ""  # what a Ray actor said when it died
+    gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
 
     @property
     def conn(self) -> Connection:
@@ -184,7 +185,7 @@ class Coordinator:
     def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:
         shared = self.cfg.layout == "shared"
         for w in self.worlds:
-            if not w.ready:
+            if not w.ready or w.gone:
                 continue
             free = [s for s in range(self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
@@ -212,7 +213,14 @@ class Coordinator:
                 if job.suspect:
                     break
             if batch:
-                w.world.send(batch)
+                try:
+                    w.world.send(batch)
+                except (OSError, EOFError):  # it died since its last result: its sentinel tells the rest
+                    w.gone = True
+                    for slot, _ in reversed(batch):
+                        job = w.busy.pop(slot)
+                        job.attempts -= 1  # it never reached the world
+                        queue.appendleft(job)
 
     def _give_up(self, job: Job) -> EvalResult:
         msg = f"its world hung or died {job.attempts} times (max_attempts = {self.cfg.max_attempts})"
@@ -277,20 +285,29 @@ class Coordinator:
                     w.last_words = msg[1]
                     break
         except (EOFError, OSError):  # it died mid-message: the sentinel tells the rest
-            pass
+            w.gone = True
 
     def wait_ready(self, timeout: float = START_TIMEOUT_S) -> None:
-        """Block until every world has started (for measuring start-up)."""
+        """Block until every world has started or died (for measuring start-up, and at close, so that
+        every world that starts is logged whatever the run's length)."""
         end = time.monotonic() + timeout
-        while not all(w.ready for w in self.worlds) and time.monotonic() < end:
-            for ready in wait([w.conn for w in self.worlds if not w.ready], 0.1):
-                w = next(x for x in self.worlds if x.conn is ready)
-                self._receive(w, deque(), {})
+        while time.monotonic() < end:
+            waiting = [w for w in self.worlds if not w.ready and not w.gone and not w.world.dead()]
+            if not waiting:
+                return
+            handles: dict[Any, WorldHandle] = {w.conn: w for w in waiting}
+            handles |= {w.world.sentinel: w for w in waiting if w.world.sentinel is not None}
+            for ready in wait(list(handles), min(0.5, max(0.0, end - time.monotonic()))):
+                self._receive(handles[ready], deque(), {})
 
     def pids(self) -> list[int]:
         return [w.pid for w in self.worlds]
 
-    def close(self) -> None:
+    def close(self, drain: bool = False) -> None:
+        """Stop every world; with `drain`, first wait for the worlds still starting, so that their
+        start is logged (a run ends the same way however quickly it ran)."""
+        if drain:
+            self.wait_ready()
         for w in self.worlds:
             w.world.stop()
         end = time.monotonic() + 3.0
@@ -302,5 +319,5 @@ class Coordinator:
     def __enter__(self) -> "Coordinator":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(drain=exc_type is None)

@@ -31,9 +31,39 @@ class PluginError(DseError):
 
 
 class EvaluationFailed(DseError):
-    """Every evaluation of a command failed (the genome or fitness raised); details were printed."""
+    """Every evaluation of a command failed (the genome or fitness raised), or a run stopped because
+    whole generations failed; details were printed."""
 
     exit_code = 1
+
+
+class Interrupted(DseError):
+    """Ctrl-C or SIGTERM stopped a run; the message says how to continue it."""
+
+    exit_code = 130
+
+
+class WriteError(DseError):
+    """A file or folder dse must write cannot be written (no such place, not a folder, read-only,
+    disk full): the message names the path."""
+
+
+def write_error(path: object, exc: OSError) -> WriteError:
+    """The one line for an OSError while writing `path`."""
+    where = exc.filename if exc.filename is not None else path
+    why = exc.strerror or type(exc).__name__
+    if isinstance(exc, (NotADirectoryError, FileExistsError)) and where != path:
+        why = f"{why} (a file stands where a folder is needed)"
+    place = "" if str(where) == str(path) else f"{shorten(str(where))}: "
+    return WriteError(f"cannot write {shorten(str(path))}: {place}{why}")
+
+
+def shorten(text: str, limit: int = 120) -> str:
+    """An echoed value cut to a readable length: its start and end, and how much was left out."""
+    if len(text) <= limit:
+        return text
+    keep = limit // 2 - 10
+    return f"{text[:keep]}…[{len(text) - 2 * keep} characters]…{text[-keep:]}"
 
 
 def closest(name: str, known: list[str] | tuple[str, ...] | set[str]) -> str:

@@ -13,6 +13,7 @@ import datetime as dt
 import hashlib
 import json
 import platform
+import shlex
 import sys
 import time
 from dataclasses import dataclass
@@ -23,14 +24,15 @@ from typing import Any, Callable
 from . import __version__
 from . import config as cfgmod
 from .config import Config
-from .errors import ConfigError, DseError
+from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evaluate import Prepared, fresh_seed, prepare
 from .evolution import Evolution, load_evolver
 from .records import TIMING, StatsRow
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
-RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "backend", "ray_address"}
+RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
+             "ray_address"}
 FILES = ("config.toml", "versions.json", "stats.csv", "hall_of_fame.json", "checkpoint.json", "events.jsonl")
 
 
@@ -96,9 +98,12 @@ class Events:
         import os
 
         self.counts[event["event"]] = self.counts.get(event["event"], 0) + 1
-        self.fh.write(json.dumps({"time": utc_now(), **event}) + "\n")
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        try:
+            self.fh.write(json.dumps({"time": utc_now(), **event}) + "\n")
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
 
     def close(self) -> None:
         self.fh.close()
@@ -119,9 +124,14 @@ class Plan:
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
          given: dict[str, Any] | None = None, runs_root: Path = Path("runs")) -> Plan:
     if resume is not None:
+        if run_dir is not None and Path(run_dir).resolve() != Path(resume).resolve():
+            raise ConfigError(f"--resume {resume} continues the run in that directory; drop --run-dir {run_dir} "
+                              "(a run cannot move), or start a new run there without --resume")
         cfg = _resume_config(resume, given or {})
         run_dir = resume
     else:
+        if run_dir is not None and Path(run_dir).exists() and not Path(run_dir).is_dir():
+            raise WriteError(f"--run-dir {shorten(str(run_dir))} is a file, not a folder; choose another --run-dir")
         cfg = _absolute_paths(cfg)
         if cfg.seed < 0:
             cfg = cfg.replace(seed=fresh_seed())
@@ -134,10 +144,8 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     state = None
     if resume is not None:
         _check_unchanged(resume, prep, evolver_path)
-        try:
-            state = json.loads((resume / "checkpoint.json").read_text())
-        except (OSError, ValueError) as exc:
-            raise DseError(f"{resume}/checkpoint.json: cannot be read ({exc}); nothing to resume") from None
+        if (resume / "checkpoint.json").exists():  # else: stopped before its first generation, so it starts
+            state = _read_checkpoint(resume, cfg)
     else:
         run_dir = run_dir or new_run_dir(runs_root, name)
         if (run_dir / "checkpoint.json").exists():
@@ -186,9 +194,36 @@ def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) ->
                            "resume does not find; run from the same setup")
 
 
+def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
+    """checkpoint.json, checked against the run's config.toml: the same seed and results-affecting keys
+    (its stored hash), and a generation that its own stats rows account for."""
+    path = run_dir / "checkpoint.json"
+    try:
+        state = json.loads(path.read_text())
+    except RecursionError:
+        raise DseError(f"{path}: nested too deeply to be a checkpoint; it cannot be resumed") from None
+    except (OSError, ValueError) as exc:
+        raise DseError(f"{path}: cannot be read ({shorten(str(exc))}); nothing to resume") from None
+    if not isinstance(state, dict):
+        return state  # Evolution says what is wrong with it
+    seed, generation, rows = state.get("seed"), state.get("generation"), state.get("rows")
+    if isinstance(seed, int) and seed != cfg.seed:
+        raise DseError(f"{path}: seed {shorten(str(seed))} differs from seed {cfg.seed} in config.toml; the "
+                       "checkpoint is not this run's and cannot be resumed")
+    if isinstance(generation, int) and isinstance(rows, list) and not 0 <= generation == len(rows):
+        raise DseError(f"{path}: generation {shorten(str(generation))} is impossible (the checkpoint holds "
+                       f"{len(rows)} generation(s) of stats); it is damaged and cannot be resumed")
+    recorded = state.get("config_sha256")
+    if recorded is not None and recorded != config_hash(cfg):
+        raise DseError(f"{run_dir}/config.toml was edited since the run began (a key that changes the results "
+                       f"differs); restore it, or start a new run (only {', '.join(sorted(RESUMABLE))} may change "
+                       "on resume, as flags)")
+    return state
+
+
 def _resume_config(run_dir: Path, given: dict[str, Any]) -> Config:
-    if not (run_dir / "checkpoint.json").is_file():
-        raise DseError(f"{run_dir}: no checkpoint.json here, so there is no run to resume")
+    if not (run_dir / "config.toml").is_file():
+        raise DseError(f"{run_dir}: no checkpoint.json (nor config.toml) here, so there is no run to resume")
     stored = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
     for k, v in given.items():
         if v is not None and k not in RESUMABLE and getattr(stored, k) != v:
@@ -197,29 +232,78 @@ def _resume_config(run_dir: Path, given: dict[str, Any]) -> Config:
     return stored.replace(**{k: v for k, v in given.items() if k in RESUMABLE and v is not None})
 
 
+def config_hash(cfg: Config) -> str:
+    """SHA-256 of the keys that decide a run's results (all but RESUMABLE): the checkpoint stores it,
+    so that a resume can tell an edited config.toml from the one the run began with."""
+    kept = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in RESUMABLE}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def write_outputs(p: Plan) -> None:
     """stats.csv, hall_of_fame.json, then the checkpoint (last: it is what a resume trusts)."""
     evo = p.evolution
     atomic_write_text(p.run_dir / "stats.csv", stats_csv(evo.rows))
     atomic_write_text(p.run_dir / "hall_of_fame.json", json.dumps(evo.hall_of_fame_json(), indent=1) + "\n")
-    atomic_write_text(p.run_dir / "checkpoint.json", json.dumps(evo.checkpoint()) + "\n")
+    checkpoint = {**evo.checkpoint(), "config_sha256": config_hash(p.cfg)}
+    atomic_write_text(p.run_dir / "checkpoint.json", json.dumps(checkpoint) + "\n")
+
+
+def resume_command(run_dir: Path) -> str:
+    return f"dse evolve --resume {shlex.quote(str(run_dir))}"
+
+
+def failed_generations(rows: list[StatsRow]) -> int:
+    """How many of the last generations had every one of their evaluations fail."""
+    n = 0
+    for row in reversed(rows):
+        if not (row.evaluations and row.failures == row.evaluations):
+            break
+        n += 1
+    return n
+
+
+class _FailWatch:
+    """The run's events, passed through; remembers the reason of the last failed evaluation."""
+
+    def __init__(self, events: Callable[[dict[str, Any]], None]):
+        self.events, self.reason = events, ""
+
+    def __call__(self, event: dict[str, Any]) -> None:
+        if event["event"] == "fail":
+            self.reason = str(event.get("reason", ""))
+        self.events(event)
 
 
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
             on_start: Callable[[], None] | None = None) -> Evolution:
-    """Run (or continue) the plan's evolution to num_generations on world processes."""
+    """Run (or continue) the plan's evolution to num_generations on world processes.
+
+    Ends early with EvaluationFailed (exit code 1) after max_failed_generations generations in a row
+    in which every evaluation failed, with Interrupted on Ctrl-C or SIGTERM, and with WriteError when
+    the run directory cannot be written; each time the files of the last generation are kept and
+    the message says how to continue."""
     from .coordinator import Coordinator
 
-    p.run_dir.mkdir(parents=True, exist_ok=True)
-    lock = _lock(p.run_dir)
-    atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
-    events = Events(p.run_dir / "events.jsonl")
-    events({"event": "resume" if p.resumed else "start", "generation": p.evolution.generation,
-            "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
-    evo = p.evolution
     try:
-        with Coordinator(p.cfg, on_event=events) as coordinator:
-            if not p.resumed:
+        p.run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise write_error(p.run_dir, exc) from None
+    lock = _lock(p.run_dir)
+    evo = p.evolution
+    again = resume_command(p.run_dir)
+    saved = evo.generation  # generations in the checkpoint on disk
+    try:
+        atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
+        events = Events(p.run_dir / "events.jsonl")
+    except (OSError, DseError):
+        lock.close()
+        raise
+    watch = _FailWatch(events)
+    events({"event": "resume" if p.resumed else "start", "generation": evo.generation,
+            "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
+    try:
+        with Coordinator(p.cfg, on_event=watch) as coordinator:
+            if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
             if on_start:
@@ -227,16 +311,39 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             while not evo.done:
                 row = evo.step(coordinator)
                 write_outputs(p)
+                saved = evo.generation
                 if on_generation:
                     on_generation(row, evo)
+                failed = failed_generations(evo.rows)
+                if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
+                    events({"event": "stop", "generation": evo.generation, "reason": "failed generations"})
+                    raise EvaluationFailed(
+                        f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
+                        f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
+                        f"{shorten(watch.reason.splitlines()[-1] if watch.reason else 'unknown', 200)}; "
+                        f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
+                        f"tracebacks); fix the cause, then continue with {again}")
         events({"event": "finish", "generation": evo.generation - 1})
     except KeyboardInterrupt:
-        events({"event": "stop", "generation": evo.generation, "reason": "interrupted"})
-        raise
+        _try(events, {"event": "stop", "generation": evo.generation, "reason": "interrupted"})
+        done = f"after generation {saved - 1}" if saved else "before its first generation"
+        raise Interrupted(f"interrupted {done}; continue with: {again}") from None
+    except WriteError as exc:
+        _try(events, {"event": "stop", "generation": evo.generation, "reason": str(exc)})
+        kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
+        raise WriteError(f"{exc}; {kept}; free space or fix the permissions, then continue with: {again}") from None
     finally:
-        events.close()
+        _try(events.close)
         lock.close()
     return evo
+
+
+def _try(fn: Callable[..., Any], *args: Any) -> None:
+    """Record what we can when the disk is failing; the error being raised matters more."""
+    try:
+        fn(*args)
+    except (OSError, DseError):
+        pass
 
 
 def _lock(run_dir: Path) -> Any:

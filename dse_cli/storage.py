@@ -9,12 +9,24 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from .errors import write_error
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so that a reader sees the old file or the new one, never a part; an
+    OSError (no such folder, a file in the way, read-only, disk full) is a WriteError naming `path`,
+    and the old file is left as it was."""
     path = Path(path)
+    try:
+        _write(path, data)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+
+
+def _write(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:

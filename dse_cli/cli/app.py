@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 
 from .. import __version__
-from ..errors import DseError
+from ..errors import ConfigError, DseError, Interrupted, write_error
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="dse: driving swarm evolution. Evolve and evaluate FSM controllers for "
@@ -42,11 +42,16 @@ def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except DseError as exc:
-            err.print(f"error: {exc}", markup=False, soft_wrap=True)
+            err.print(f"{'' if isinstance(exc, Interrupted) else 'error: '}{exc}", markup=False, soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             err.print("interrupted")
             raise typer.Exit(130) from None
+        except OSError as exc:  # a place the user named cannot be used (no such folder, a file, read-only)
+            if exc.filename is None:
+                raise
+            err.print(f"error: {write_error(exc.filename, exc)}", markup=False, soft_wrap=True)
+            raise typer.Exit(2) from None
 
     return wrapper
 
@@ -82,6 +87,9 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     from .. import config as cfgmod
     from ..evaluate import fresh_seed, prepare
 
+    if None not in (flags.get("time_eval"), flags.get("time_limit")) and flags["time_eval"] != flags["time_limit"]:
+        raise ConfigError(f"--time-eval {flags['time_eval']:g} and --time-limit {flags['time_limit']:g} are the "
+                          "same setting (the original's name for it); give one of them")
     if flags.get("time_eval") is None:
         flags["time_eval"] = flags.pop("time_limit", None)
     flags.pop("time_limit", None)

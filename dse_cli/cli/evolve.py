@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from ..config import DEFAULTS
+from ..errors import ConfigError
 from .app import ConfigOpt, _fmt, app, out, user_errors
 
 
@@ -32,6 +33,9 @@ def _evolve(**kw: Any) -> None:
             kw[k] = str(kw[k])
     given = {k: v for k, v in kw.items() if v is not None}
     if resume is not None:
+        if config is not None:
+            raise ConfigError(f"--resume {resume} uses the run's own config.toml; drop --config {config} (only "
+                              "flags such as --num-generations may change on resume)")
         cfg = cfgmod.DEFAULTS
     else:
         cfg = cfgmod.load(config, given)
@@ -49,6 +53,7 @@ def _evolve(**kw: Any) -> None:
                   f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")
     t0 = time.perf_counter()
+    first = p.evolution.generation
     with progress:
         task = progress.add_task("generation", total=total, completed=p.evolution.generation, info="starting worlds")
 
@@ -61,7 +66,8 @@ def _evolve(**kw: Any) -> None:
     best = evo.hall_of_fame[0] if evo.hall_of_fame else None
     table = Table(box=None, show_header=False, pad_edge=False)
     table.add_row("run directory", str(p.run_dir))
-    table.add_row("generations", f"{evo.generation} ({len(evo.rows)} this time, {time.perf_counter() - t0:.1f} s)")
+    table.add_row("generations", f"{evo.generation} ({evo.generation - first} this time, "
+                  f"{time.perf_counter() - t0:.1f} s)")
     if best is not None:
         table.add_row("best individual", f"uid {best.uid}: fitness {best.fitness:.3f} over {best.num_evals} "
                       f"evaluation(s), age {best.age}")
