@@ -1,0 +1,90 @@
+"""Worlds that die at awkward moments: between results, between generations, at random."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from dse_cli import config as cfgmod
+from dse_cli.coordinator import Coordinator
+from dse_cli.evaluate import derive_seed
+from dse_cli.records import FAULT_COUNTERS, TIMING, EvalRequest
+from test_evolve import evolve_in_process, events, results_of, start_cli, wait_for
+
+pytestmark = pytest.mark.sim
+
+
+def requests(n: int) -> list[EvalRequest]:
+    import json
+
+    from dse_cli.resources import template
+
+    genome = json.loads(template("example_genome.json").read_text())
+    return [EvalRequest(i, genome, derive_seed(1, i, 0)) for i in range(n)]
+
+
+def zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return False
+
+
+def test_a_world_that_died_between_evaluations_is_restarted_not_written_to():
+    cfg = cfgmod.load(None, {"time_eval": 1.0, "num_bots": 2}, cwd=Path("/nonexistent"))
+    seen: list[dict] = []
+    with Coordinator(cfg, on_event=seen.append) as co:
+        first = co.evaluate(requests(4))
+        pid = co.pids()[0]
+        os.kill(pid, signal.SIGKILL)
+        assert wait_for(lambda: zombie(pid), timeout=10)  # dead, its pipe closed, not yet noticed
+        again = co.evaluate(requests(4))  # the first send goes to the dead world
+    strip = [(r.uid, r.status, r.fitness) for r in first]
+    assert [(r.uid, r.status, r.fitness) for r in again] == strip
+    assert [e["event"] for e in seen].count("restart") == 1 and not any(e["event"] == "fail" for e in seen)
+
+
+def world_of_this_run(pid: int, coordinator_pid: int) -> bool:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1]) == coordinator_pid
+    except (OSError, ValueError, IndexError):
+        return False
+
+
+def test_killing_busy_worlds_at_many_random_moments_loses_nothing(tmp_path):
+    flags = {"num_generations": 6, "num_population": 8, "time_eval": 2.0, "num_bots": 4}
+    reference = evolve_in_process(tmp_path / "ref", **flags)
+    d = tmp_path / "run"
+    proc = start_cli(d, "--no-report", num_worlds=2, max_attempts=100, **flags)
+    rng = random.Random(5)
+    kills: list[int] = []
+
+    def killer() -> None:
+        while proc.poll() is None and len(kills) < 12:
+            time.sleep(rng.uniform(0.0, 0.4))
+            pids = [e["pid"] for e in events(d) if e["event"] == "world_start"]
+            live = [p for p in pids[-2:] if world_of_this_run(p, proc.pid) and not zombie(p)]
+            if live:
+                pid = rng.choice(live)
+                os.kill(pid, signal.SIGKILL)
+                kills.append(pid)
+
+    t = threading.Thread(target=killer, daemon=True)
+    t.start()
+    _, err = proc.communicate(timeout=600)
+    t.join()
+    assert proc.returncode == 0, err
+    assert kills and "crash" in [e["event"] for e in events(d)]
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
+
+
+def test_every_world_that_starts_is_logged_however_short_the_run(tmp_path):
+    d = evolve_in_process(tmp_path / "run", num_worlds=8, num_generations=0, num_population=2, time_eval=0.1)
+    starts = [e for e in events(d) if e["event"] == "world_start"]
+    assert sorted(e["world"] for e in starts) == list(range(8))
