@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from . import proctree
 from .config import read_toml
 from .errors import ConfigError, closest
 from .storage import atomic_write_text
@@ -261,6 +262,7 @@ def _execute(spec: Spec, run: Run, dir_logs: Path, stop: threading.Event, echo: 
                              "pids": [], "exit_codes": [None] * len(run.cmds), "start": round(time.time(), 3)}
     echo(f"{run.name}: starting {len(run.cmds)} command(s)")
     procs: list[subprocess.Popen] = []
+    tracked: dict[int, int] = {}
     error = None
     last: int | None = None
     try:
@@ -278,10 +280,15 @@ def _execute(spec: Spec, run: Run, dir_logs: Path, stop: threading.Event, echo: 
                     fh.write(f"runrepeat: {error}\n".encode())
                     break
         if len(procs) == len(run.cmds):
-            while (last := procs[-1].poll()) is None and not stop.wait(spec.time_poll_procs):
-                pass
+            while (last := procs[-1].poll()) is None:
+                tracked |= proctree.descendants({p.pid for p in procs})
+                if stop.wait(spec.time_poll_procs):
+                    break
     finally:
+        tracked |= proctree.descendants({p.pid for p in procs})
         stop_groups(procs, spec.time_wait_kill)
+        tracked = {pid: t for pid, t in tracked.items() if pid not in {p.pid for p in procs}}
+        proctree.end(tracked, spec.time_wait_kill)  # descendants that left their command's process group
     end = round(time.time(), 3)
     entry["exit_codes"][:len(procs)] = [p.returncode for p in procs]
     status = "failed" if error else "interrupted" if last is None else "ok" if last == 0 else "failed"
@@ -302,11 +309,13 @@ def _read_summary(path: Path) -> dict[str, dict]:
 
 
 def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False, parallel: int = 1,
-            dry_run: bool = False, echo: Callable[[str], None] = print) -> list[dict]:
+            dry_run: bool = False, echo: Callable[[str], None] = print, orphans: bool = False) -> list[dict]:
     """Run `runs` (skipping those ok in dir_logs/summary.json unless `force`), up to `parallel` at once.
 
     Returns the summary entries of `runs` (skipped ones as recorded); summary.json is rewritten after every run.
     On KeyboardInterrupt the running commands' process groups are stopped, the summary written, and it re-raised.
+    With `orphans` (the caller is a child subreaper with no children of its own besides the runs'), every
+    descendant left once no run is running is ended too: those that escaped before they were seen.
     """
     if parallel < 1:
         raise ConfigError(f"parallel: {parallel} must be >= 1")
@@ -333,6 +342,7 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
     queue = deque(r for r in runs if r.name not in done)
     lock = threading.Lock()
     stop = threading.Event()
+    active = [0]  # runs in progress
 
     def record(entry: dict) -> None:
         with lock:
@@ -346,7 +356,14 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
                     if not queue:
                         return
                     run = queue.popleft()
-                record(_execute(spec, run, dir_logs, stop, echo))
+                    active[0] += 1
+                try:
+                    record(_execute(spec, run, dir_logs, stop, echo))
+                finally:
+                    with lock:
+                        active[0] -= 1
+                        if orphans and not active[0]:
+                            proctree.end(proctree.descendants({os.getpid()}), spec.time_wait_kill)
                 if queue and stop.wait(spec.time_sleep_runs):
                     return
         finally:

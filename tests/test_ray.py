@@ -4,7 +4,6 @@ fault injection into actors, and no Ray process left behind."""
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -34,9 +33,49 @@ LONG = {"num_generations": 6, "time_eval": 10.0}
 LOOPBACK = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
-def ray_processes() -> list[str]:
-    out = subprocess.run(["pgrep", "-fa", "raylet|gcs_server|ray::"], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if "pgrep" not in line]
+TAG = "DSE_TEST_CLUSTER"
+
+
+def ray_processes(tag: str) -> list[int]:
+    """The processes of the clusters this test started: those whose environment carries its tag
+    (every Ray process inherits it from the driver or `ray start`), never any other process."""
+    mark = f"{TAG}={tag}".encode() + b"\0"
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if mark in (entry / "environ").read_bytes() and alive(int(entry.name)):
+                found.append(int(entry.name))
+        except OSError:  # gone, or not ours to read
+            continue
+    return found
+
+
+def stop_cluster(tag: str) -> None:
+    """End the processes of the test's own cluster: SIGTERM, then SIGKILL what is left."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in ray_processes(tag):
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        if wait_for(lambda: not ray_processes(tag), timeout=15):
+            return
+
+
+@pytest.fixture
+def tag(monkeypatch, request) -> str:
+    """A tag in this test's environment, inherited by every Ray process it starts; its clusters are
+    ended at the end of the test, whatever happened."""
+    value = f"{os.getpid()}-{request.node.name}-{time.monotonic_ns()}"
+    monkeypatch.setenv(TAG, value)
+    yield value
+    stop_cluster(value)
+
+
+def cluster_env() -> dict[str, str]:
+    return {**os.environ, **LOOPBACK}
 
 
 @pytest.fixture(scope="module")
@@ -49,14 +88,14 @@ def small_reference(tmp_path_factory) -> Path:
     return evolve_in_process(tmp_path_factory.mktemp("small") / "run")
 
 
-def test_embedded_cluster_gives_the_local_results_and_leaves_nothing(small_reference, tmp_path):
+def test_embedded_cluster_gives_the_local_results_and_leaves_nothing(small_reference, tmp_path, tag):
     d = evolve_in_process(tmp_path / "run", backend="ray", num_worlds=2, num_bots=2)
     assert results_of(d) == results_of(small_reference)
     import json
 
     v = json.loads((d / "versions.json").read_text())
     assert v["backend"] == "ray" and v["ray"] == ray.__version__ and v["ray_nodes"] == 1
-    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+    assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
 
 
 def free_port() -> int:
@@ -65,9 +104,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path):
+def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path, tag):
     port = free_port()
-    env = {**os.environ, **LOOPBACK}
+    env = cluster_env()
     subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
                     "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
                    timeout=120)
@@ -78,20 +117,21 @@ def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_pa
                              capture_output=True, text=True, timeout=300, env=env)
         assert res.returncode == 0, res.stderr
         assert results_of(tmp_path / "run") == results_of(small_reference)
-        assert ray_processes(), "dse stopped the user's cluster"
+        assert ray_processes(tag), "dse stopped the user's cluster"
+        lines = [Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode() for pid in ray_processes(tag)]
         assert all("192." not in line and "10." not in line.split("--node_ip_address=")[-1][:3]
-                   for line in ray_processes() if "--node_ip_address=" in line)
+                   for line in lines if "--node_ip_address=" in line)
         status = subprocess.run([RAY, "status", f"--address=127.0.0.1:{port}"], capture_output=True, text=True,
                                 timeout=60, env=env)
         assert status.returncode == 0
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
-    assert wait_for(lambda: not ray_processes(), timeout=30)
+        stop_cluster(tag)
+    assert not ray_processes(tag)
 
 
-def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path):
+def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path, tag):
     port = free_port()
-    env = {**os.environ, **LOOPBACK}
+    env = cluster_env()
     subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=1",
                     "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
                    timeout=120)
@@ -101,28 +141,28 @@ def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path):
                              capture_output=True, text=True, timeout=300, env=env)
         assert res.returncode == 2 and "num_worlds" in res.stderr and "Traceback" not in res.stderr
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+        stop_cluster(tag)
 
 
-def test_killed_actor_loses_nothing(local_reference, tmp_path):
+def test_killed_actor_loses_nothing(local_reference, tmp_path, tag):
     fault_a_world(tmp_path / "run", local_reference, signal.SIGKILL, 0, ("crash", "restart"),
                   "--backend", "ray", "--no-report", timeout=120, **LONG)
-    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+    assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
 
 
-def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_path):
+def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_path, tag):
     fault_a_world(tmp_path / "run", local_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
                   "--backend", "ray", "--no-report", timeout=120, time_timeout=1.0, **LONG)
-    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+    assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
 
 
-def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(local_reference, tmp_path):
+def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(local_reference, tmp_path, tag):
     d = tmp_path / "run"
     proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **LONG)
     assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(60) == 130
-    assert wait_for(lambda: not ray_processes(), timeout=20), ray_processes()
+    assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
     pids = world_pids(d)
     assert not any(alive(p) for p in pids)
     res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "local"],
@@ -131,7 +171,7 @@ def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(loc
     assert results_of(d) == results_of(local_reference)
 
 
-def test_local_run_resumes_on_ray(local_reference, tmp_path):
+def test_local_run_resumes_on_ray(local_reference, tmp_path, tag):
     d = tmp_path / "run"
     proc = start_cli(d, "--no-report", num_worlds=2, **LONG)
     assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
@@ -142,4 +182,4 @@ def test_local_run_resumes_on_ray(local_reference, tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert results_of(d) == results_of(local_reference)
-    assert shutil.which("pgrep") is None or wait_for(lambda: not ray_processes(), timeout=20)
+    assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)

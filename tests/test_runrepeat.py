@@ -5,6 +5,8 @@ from __future__ import annotations
 import _thread
 import json
 import os
+import signal
+import subprocess
 import sys
 import threading
 import time
@@ -297,3 +299,52 @@ def test_ctrl_c_stops_the_running_commands_and_reraises(tmp_path):
     assert not alive(child) and not alive(grandchild)
     [entry] = json.loads((tmp_path / "logs" / "summary.json").read_text())
     assert entry["status"] == "interrupted" and not any(alive(p) for p in entry["pids"])
+
+
+# --- processes that escape, and SIGTERM
+
+DSE = str(Path(PY).parent / "dse")
+
+
+def escaper(pidfile: Path, then: str = "time.sleep(60)") -> str:
+    """A command that starts `sleep 302` in a session of its own (out of the command's process group,
+    as `setsid sleep 302 &` does), writes its pid to pidfile, then runs `then`."""
+    return cmd("import subprocess, time\n"
+               "g = subprocess.Popen(['sleep', '302'], start_new_session=True)\n"
+               f"open({str(pidfile)!r}, 'w').write(str(g.pid))\n" + then + "\n")
+
+
+def wait_then_exit(pidfile: Path) -> str:
+    return cmd(f"import os, time\nwhile not os.path.exists({str(pidfile)!r}): time.sleep(0.01)\n")
+
+
+def test_a_descendant_that_left_the_process_group_is_ended(tmp_path):
+    pid = tmp_path / "pid"
+    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{escaper(pid)}, {wait_then_exit(pid)}]\n")
+    [entry] = go(path)
+    stray = int(wait_for(pid))
+    assert entry["status"] == "ok" and not alive(stray)
+
+
+def test_the_cli_ends_an_orphan_that_escaped_at_once(tmp_path):
+    pid = tmp_path / "pid"
+    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{escaper(pid, then='pass')}]\n")
+    res = subprocess.run([DSE, "runrepeat", str(path), "--dir-logs", str(tmp_path / "logs")], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert not alive(int(wait_for(pid)))
+
+
+def test_sigterm_to_runrepeat_stops_the_commands_like_ctrl_c(tmp_path):
+    pids = tmp_path / "pids"
+    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{sleeper(pids)}, {cmd('import time; time.sleep(60)')}]\n")
+    proc = subprocess.Popen([DSE, "runrepeat", str(path), "--dir-logs", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(pids)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    child, grandchild = map(int, pids.read_text().split())
+    assert not alive(child) and not alive(grandchild)
+    [entry] = json.loads((tmp_path / "logs" / "summary.json").read_text())
+    assert entry["status"] == "interrupted"

@@ -138,13 +138,22 @@ def runrepeat_cmd(
             for cmd in r.cmds:
                 out.print("  " + " ".join(cmd), markup=False)
         return
+    import signal
+
+    from ..proctree import become_subreaper
+
     logs = dir_logs or file.parent / f"{file.stem}_logs"
+    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the runs as Ctrl-C does
     summary = runrepeat.run_all(spec, runs, logs, force=force, parallel=parallel,
-                                echo=lambda s: out.print(s, markup=False))
+                                echo=lambda s: out.print(s, markup=False), orphans=become_subreaper())
     failed = [s for s in summary if s.get("status") == "failed"]
     out.print(f"{len(summary) - len(failed)} of {len(summary)} runs ok · logs and summary.json in {logs}")
     if failed:
         raise typer.Exit(1)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 @app.command("init")

@@ -1,0 +1,93 @@
+"""The processes a command leaves behind, found under /proc by their ancestry, and ended.
+
+A command run in its own process group can start descendants that leave the group (``setsid sleep
+302 &``); killing the group misses them. runrepeat therefore remembers every descendant of its
+commands while they run, and (as a child subreaper, so that orphans are re-parented to it rather
+than to init) ends whatever descendants of its own are left once a run is over. Every pid is
+remembered with its start time, so a pid the kernel has since given to another process is never
+signalled.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import time
+from pathlib import Path
+
+PR_SET_CHILD_SUBREAPER = 36
+
+
+def become_subreaper() -> bool:
+    """Orphaned descendants are re-parented to this process instead of init (Linux); False elsewhere."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def table() -> dict[int, tuple[int, int, str]]:
+    """Every process: pid -> (parent pid, start time in clock ticks, state letter)."""
+    out: dict[int, tuple[int, int, str]] = {}
+    try:
+        entries = list(os.scandir("/proc"))
+    except OSError:  # no /proc: nothing can be tracked
+        return out
+    for entry in entries:
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = Path(entry.path, "stat").read_text().rsplit(")", 1)[1].split()
+            out[int(entry.name)] = (int(fields[1]), int(fields[19]), fields[0])
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def descendants(roots: set[int], procs: dict[int, tuple[int, int, str]] | None = None) -> dict[int, int]:
+    """pid -> start time of every descendant of `roots` (not the roots themselves)."""
+    procs = table() if procs is None else procs
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in procs.items():
+        children.setdefault(ppid, []).append(pid)
+    found: dict[int, int] = {}
+    todo = list(roots)
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in found and child not in roots:
+                found[child] = procs[child][1]
+                todo.append(child)
+    return found
+
+
+def _living(known: dict[int, int]) -> dict[int, int]:
+    procs = table()
+    return {pid: start for pid, start in known.items() if pid in procs and procs[pid][1] == start
+            and procs[pid][2] != "Z"}
+
+
+def end(known: dict[int, int], wait_s: float) -> None:
+    """SIGINT the still-living processes of `known`, SIGKILL what is left after `wait_s`, and reap
+    those that are our own children (orphans re-parented to us)."""
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        for pid in _living(known):
+            try:
+                os.kill(pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        deadline = time.monotonic() + (wait_s if sig == signal.SIGINT else 5.0)
+        while _living(known) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    reap(known)
+
+
+def reap(known: dict[int, int]) -> None:
+    """Collect the exit status of those of `known` that are our children and have ended."""
+    procs = table()
+    for pid, start in known.items():
+        if pid in procs and procs[pid][0] == os.getpid() and procs[pid][1] == start:
+            try:
+                os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                pass
