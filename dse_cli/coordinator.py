@@ -39,6 +39,7 @@ class Job:
     started: float = 0.0
     requeued: bool = False
     suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
+    fault: str = ""  # what happened to its world last time
 
 
 @contextlib.contextmanager
@@ -170,8 +171,12 @@ class Coordinator:
         self.counters["restarts"] += 1
         self.on_event({"event": "restart", "world": w.index, "pid": w.pid, "reason": why})
         alone = len(w.busy) == 1
+        exitcode = getattr(getattr(w.world, "process", None), "exitcode", None)
         for slot in sorted(w.busy, reverse=True):
             job = w.busy[slot]
+            job.fault = (f"its world process died (exit code {exitcode})" if why == "died" else
+                         f"it ran past time_timeout = {self.cfg.time_timeout:g} s and its world was killed"
+                         if job.pos in culprits else f"its world {why}")
             if why == "died" and not alone:
                 job.attempts -= 1  # one of them may have killed it: each runs alone until it is known
                 job.suspect = True
@@ -184,6 +189,9 @@ class Coordinator:
     # --- scheduling -----------------------------------------------------------------------------
     def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:
         shared = self.cfg.layout == "shared"
+        for job in [j for j in queue if j.attempts >= self.cfg.max_attempts]:  # no world needed to give up
+            queue.remove(job)
+            results[job.pos] = self._give_up(job)
         for w in self.worlds:
             if not w.ready or w.gone:
                 continue
@@ -196,9 +204,6 @@ class Coordinator:
                 continue  # a suspect runs alone
             batch: list[tuple[int, EvalRequest]] = []
             for slot in free:
-                while queue and queue[0].attempts >= self.cfg.max_attempts:
-                    job = queue.popleft()
-                    results[job.pos] = self._give_up(job)
                 if not queue or (queue[0].suspect and (w.busy or batch)):
                     break
                 job = queue.popleft()
@@ -223,7 +228,8 @@ class Coordinator:
                         queue.appendleft(job)
 
     def _give_up(self, job: Job) -> EvalResult:
-        msg = f"its world hung or died {job.attempts} times (max_attempts = {self.cfg.max_attempts})"
+        msg = (f"{job.fault or 'its world hung or died'} ({job.attempts} attempt(s), max_attempts = "
+               f"{self.cfg.max_attempts})")
         self.on_event({"event": "fail", "uid": job.request.uid, "index": job.request.index, "reason": msg})
         return EvalResult(job.request.uid, job.request.index, FAIL, math.nan, message=msg, attempts=job.attempts)
 
@@ -321,3 +327,13 @@ class Coordinator:
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close(drain=exc_type is None)
+
+
+def evaluate_apart(cfg: Config, requests: list[EvalRequest]) -> list[EvalResult]:
+    """The requests on one world process of their own, one attempt each: a plug-in that hangs past
+    time_timeout, exits or crashes its process makes a FAIL saying so, and this process goes on."""
+    co = Coordinator(cfg.replace(num_worlds=1, max_attempts=1, backend="local"))
+    try:
+        return co.evaluate(requests)
+    finally:
+        co.close()  # no drain: a world restarted after the last fault is not waited for

@@ -142,7 +142,8 @@ class Episode:
 
     def result(self) -> EvalResult:
         self.ff.running = False
-        comps = {k: float(v) for k, v in self.ff.components().items()}
+        fitness = number(self.ff.fitness, "self.fitness")
+        comps = {k: number(v, f"components()[{k!r}]") for k, v in self.ff.components().items()}
         try:
             objectives = {k: float(v) for k, v in self.ff.objectives().items()}
         except Exception as exc:  # a plug-in's bug: a FAIL only where the run needs the objectives
@@ -151,15 +152,53 @@ class Episode:
             if current().objectives:
                 return failure(self.request, exc, self.wall0)
             objectives = {}
-        return EvalResult(self.request.uid, self.request.index, DONE, float(self.ff.fitness), comps,
+        return EvalResult(self.request.uid, self.request.index, DONE, fitness, comps,
                           self.k * self.dt_cycle, time.perf_counter() - self.wall0,
                           history=tuple(self.history), objectives=objectives)
 
 
+class BadValue(TypeError):
+    """A plug-in handed over a value of the wrong kind; the message says which (no traceback of ours)."""
+
+
+def number(value: Any, what: str) -> float:
+    """A fitness plug-in's value as a float; anything else (a string, None, a list) is its bug."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        from .errors import shorten
+
+        raise BadValue(f"the fitness plug-in set {what} to {shorten(repr(value), 60)} "
+                        f"({type(value).__name__}); it must be a number")
+    return float(value)
+
+
 def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResult:
-    """An exception in a genome or fitness plug-in is reported as data: a FAIL with its traceback."""
+    """An exception in a genome or fitness plug-in is reported as data: a FAIL with its traceback.
+    A plug-in calling sys.exit() is one too: it ends its evaluation, never the process."""
+    from .errors import shorten
+
+    if isinstance(exc, SystemExit):
+        return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
+                          f"the plug-in called sys.exit({shorten(repr(exc.code), 60)})", plugin_traceback(exc))
+    if isinstance(exc, BadValue):
+        return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
+                          str(exc))
     return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
-                      f"{type(exc).__name__}: {exc}", traceback.format_exc())
+                      shorten(f"{type(exc).__name__}: {exc}", 300), plugin_traceback(exc))
+
+
+def plugin_traceback(exc: BaseException) -> str:
+    """The traceback of an exception, showing only the plug-in's frames when there are any (ours are
+    the same every time and hide where its bug is)."""
+    import os
+
+    ours = os.path.dirname(os.path.abspath(__file__)) + os.sep
+    tb = traceback.TracebackException.from_exception(exc)
+    theirs = [f for f in tb.stack if not f.filename.startswith(ours)]
+    if theirs:
+        tb.stack = traceback.StackSummary.from_list(theirs)
+    return "".join(tb.format())
 
 
 class Runner:
@@ -229,10 +268,10 @@ class Runner:
         shared = self.world.layout == "shared"
         try:
             self.active[slot] = Episode(self.world, slot, req, self.setup, slot if shared else 0, trace,
-                                        self.history_every_s, self.on_sample)
+                                        req.history_every_s or self.history_every_s, self.on_sample)
         except DseError:
             raise
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             self._finish(slot, failure(req, exc, wall0))
             return
         self.status(slot, PROG)
@@ -246,14 +285,15 @@ class Runner:
         for slot, ep in list(self.active.items()):
             try:
                 done = ep.cycle()
+                if done:
+                    ended.append((slot, ep.result()))
+                    continue
             except DseError:
                 raise
-            except Exception as exc:
+            except (Exception, SystemExit) as exc:
                 ended.append((slot, failure(ep.request, exc, ep.wall0)))
                 continue
-            if done:
-                ended.append((slot, ep.result()))
-            elif time.perf_counter() - ep.wall0 > deadline:
+            if time.perf_counter() - ep.wall0 > deadline:
                 ended.append((slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
                                                time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
                                                message=f"missed the deadline time_timeout = {deadline:g} s")))

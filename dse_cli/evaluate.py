@@ -25,6 +25,13 @@ from .sim.worldspec import WorldSpec, load_world
 from .storage import atomic_write_text, csv_text
 from .template import Template, load_template
 
+REAL_UNSUPPORTED = "real robots are not supported yet"
+
+
+def uses_plugin(prep: Prepared) -> bool:
+    """Whether the fitness is a user's plug-in (code that may hang or end its process)."""
+    return not prep.fitness_source.startswith("built-in")
+
 
 def fresh_seed() -> int:
     return int.from_bytes(os.urandom(4), "little")
@@ -147,11 +154,21 @@ class EvalReport:
 def evaluate_genome(prep: Prepared, genome: Genome, seed: int, repeats: int = 1, *,
                     trace_path: Path | None = None, gui: bool = False, time_factor: float = 0.0,
                     history_every_s: float = 0.0,
-                    on_sample: Callable[[float, dict[str, float]], None] | None = None) -> EvalReport:
-    """Run a genome `repeats` times (seeds derived from `seed`) and collect the results."""
+                    on_sample: Callable[[float, dict[str, float]], None] | None = None,
+                    apart: bool = False) -> EvalReport:
+    """Run a genome `repeats` times (seeds derived from `seed`) and collect the results. With `apart`
+    (and no trace, GUI or pacing, which need this process) they run in a world process of their own,
+    so that a plug-in that hangs or ends its process is a FAIL, not the end of this one."""
     seeds = [derive_seed(seed, 0, i) for i in range(repeats)]
     bots = prep.cfg.num_bots if prep.cfg.eval_mode == "swarm" else 1
-    requests = [EvalRequest(0, genome_to_dict(genome), s, i, bots) for i, s in enumerate(seeds)]
+    requests = [EvalRequest(0, genome_to_dict(genome), s, i, bots, history_every_s) for i, s in enumerate(seeds)]
+    if apart and not (trace_path or gui or time_factor):
+        from .coordinator import evaluate_apart
+
+        results = evaluate_apart(prep.cfg, requests)
+        for t, comps in results[0].history if on_sample else ():
+            on_sample(t, comps)  # type: ignore[misc]
+        return EvalReport(seeds, results)
     traces: dict[int, list[list[Any]]] | None = {} if trace_path else None
     world = _world(prep, gui)
     try:
@@ -192,7 +209,8 @@ def load_targets(path: Path) -> list[dict[str, Any]]:
     return targets
 
 
-def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]]) -> EvalReport:
+def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]],
+                        apart: bool = False) -> EvalReport:
     """One evaluation per target; a real robot answers FAIL (not supported yet, as in the original)."""
     import dataclasses
 
@@ -202,9 +220,8 @@ def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list
         report.seeds.append(s)
         report.targets.append(t["name"])
         if t["type"] == "real":
-            report.results.append(EvalResult(0, i, FAIL, math.nan,
-                                             message="real robots are not supported yet"))
+            report.results.append(EvalResult(0, i, FAIL, math.nan, message=REAL_UNSUPPORTED))
             continue
         p = prepare(dataclasses.replace(prep.cfg, world=t.get("world", prep.cfg.world), num_bots=1))
-        report.results.append(evaluate_genome(p, genome, s).results[0])
+        report.results.append(evaluate_genome(p, genome, s, apart=apart).results[0])
     return report

@@ -19,6 +19,7 @@ class EvalRequest:
     seed: int
     index: int = 0  # which evaluation of this genome (0 = first, then re-evaluations)
     bots: int = 1  # bots it drives at once: num_bots in a swarm evaluation (one genome, one shared arena)
+    history_every_s: float = 0.0  # > 0: the result carries the fitness components sampled this often
 
 
 @dataclass(frozen=True)

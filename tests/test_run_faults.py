@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+from test_evolve import DSE, SMALL, events, evolve_in_process, generations_done, results_of, start_cli, wait_for
 from typer.testing import CliRunner
 
 from dse_cli import runrepeat, storage
 from dse_cli.cli import app
-from test_evolve import DSE, SMALL, evolve_in_process, events, generations_done, results_of, start_cli, wait_for
 
 pytestmark = pytest.mark.sim
 
@@ -94,6 +94,7 @@ def test_unwritable_places_are_one_line_and_exit_2(reference, tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("x")
     under = tmp_path / "afile" / "sub"
+    hof = str(reference / "hall_of_fame.json")
     r = CliRunner()
     cases = [(["init", str(under)], "afile"),
              (["plot-fsm", str(reference), "-o", str(under / "g.dot")], "g.dot"),
@@ -101,10 +102,8 @@ def test_unwritable_places_are_one_line_and_exit_2(reference, tmp_path, monkeypa
              (["evolve", "--quiet", "--run-dir", str(tmp_path / "afile")], "is a file"),
              (["evolve", "--quiet", "--run-dir", str(under / "run"), "--num-generations", "0",
                "--num-population", "2", "--time-eval", "0.5"], "afile"),
-             (["test-eval", str(reference / "hall_of_fame.json"), "--time-eval", "0.5", "--seed", "1", "--trace", str(under / "t.csv")],
-              "t.csv"),
-             (["test-eval", str(reference / "hall_of_fame.json"), "--time-eval", "0.5", "--seed", "1", "--plot", str(under / "p.png")],
-              "p.png"),
+             (["test-eval", hof, "--time-eval", "0.5", "--seed", "1", "--trace", str(under / "t.csv")], "t.csv"),
+             (["test-eval", hof, "--time-eval", "0.5", "--seed", "1", "--plot", str(under / "p.png")], "p.png"),
              (["plot-behaviour", str(reference), "--time-eval", "0.5", "-o", str(under / "b.png")], "b.png")]
     for args, names in cases:
         res = r.invoke(app, args)
@@ -176,7 +175,8 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(refere
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: to every process of the group
         _, err = proc.communicate(timeout=60)
         # (-SIGINT: it came before Python set up its handler, and ended the process silently)
-        assert proc.returncode in (0, 130, -signal.SIGINT) and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert proc.returncode in (0, 130, -signal.SIGINT), err
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     # stopped while its worlds start, before the first checkpoint: it resumes
     d = tmp_path / "early"
     proc = start_cli(d, "--no-report", num_worlds=3)

@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 import pytest
+from test_evolve import events, evolve_in_process, results_of, start_cli, wait_for
 
 from dse_cli import config as cfgmod
 from dse_cli.coordinator import Coordinator
 from dse_cli.evaluate import derive_seed
 from dse_cli.records import FAULT_COUNTERS, TIMING, EvalRequest
-from test_evolve import evolve_in_process, events, results_of, start_cli, wait_for
 
 pytestmark = pytest.mark.sim
 

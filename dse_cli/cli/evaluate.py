@@ -32,6 +32,16 @@ from .app import (
     user_errors,
 )
 
+InProcessOpt = Annotated[bool, typer.Option(
+    "--in-process", help="run a fitness plug-in in this process, for a debugger and plain tracebacks; by "
+    "default it runs in a world process of its own, so that a hang (time_timeout), sys.exit() or a crash is "
+    "a FAIL with its reason")]
+
+
+TimeTimeoutOpt = Annotated[Optional[float], typer.Option(
+    help="wall-clock deadline of one evaluation (s): a plug-in still running then is stopped and the "
+    "evaluation is a FAIL [default: 120]")]
+
 
 def _render_results(prep: Any, report: Any, seed: int) -> None:
     table = Table(box=None, pad_edge=False)
@@ -51,9 +61,9 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
     out.print(table)
     for i, r in enumerate(report.results):
         if r.status == "FAIL":
-            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
-            if r.traceback:
+            if r.traceback:  # the plug-in's own traceback, then the one-line reason
                 err.print(r.traceback.rstrip(), markup=False)
+            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
     mean, std = report.mean_std()
     n = len(report.fitnesses)
     out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
@@ -85,24 +95,33 @@ def eval_genome(
                                                            "or sum [default: mean]")] = None,
     spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
                                                  "[default: the world's]")] = None,
+    in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
-    from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
+    from ..evaluate import (
+        REAL_UNSUPPORTED,
+        evaluate_genome,
+        evaluate_on_targets,
+        load_genome_file,
+        load_targets,
+        uses_plugin,
+    )
 
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
                  file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
+                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn, time_timeout=time_timeout)
     g = load_genome_file(genome, prep.template, rank)
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "
               f"{cfg.time_eval:g} s per evaluation · seed {cfg.seed}")
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
+    apart = uses_plugin(prep) and not in_process
     if targets is not None:
-        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets))
+        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart)
     else:
-        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui)
+        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)
     if trace is not None:
         out.print(f"trace written to {trace}")
@@ -110,7 +129,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=str(genome))}")
-    if not report.fitnesses:
+    if not report.fitnesses or any(r.status == "FAIL" and r.message != REAL_UNSUPPORTED for r in report.results):
         raise typer.Exit(1)
 
 
@@ -132,15 +151,16 @@ def test_fit(
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
     seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
-    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
+    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file, uses_plugin
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, fitness=fitness, file_fitness=fitness_file, file_template=template,
-                 noise=noise, num_bots=1)
+                 noise=noise, num_bots=1, time_timeout=time_timeout)
     g = load_genome_file(genome, prep.template) if genome else fixed_behaviour_genome(prep, behaviour or "forward")
     what = f"genome {genome}" if genome else f"behaviour '{behaviour or 'forward'}'"
     out.print(f"fitness {prep.fitness_source} · {what} · world {prep.world.name} · "
@@ -151,10 +171,11 @@ def test_fit(
         out.print(f"t {t:7.2f} s  {parts}")
 
     report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
-                             on_sample=sample)
+                             on_sample=sample, apart=uses_plugin(prep) and not in_process)
     r = report.results[0]
     if r.status == "FAIL":
+        if r.traceback:
+            err.print(r.traceback.rstrip(), markup=False)
         err.print(f"the fitness function failed: {r.message}", markup=False)
-        err.print(r.traceback.rstrip(), markup=False)
         raise typer.Exit(1)
     out.print("final: " + "  ".join(f"{k} {v:.3f}" for k, v in r.components.items()))
