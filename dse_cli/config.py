@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import ConfigError, closest
+from .errors import ConfigError, closest, shorten
 
 
 def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
@@ -141,8 +141,9 @@ class Config:
         path = Path(self.file_start_genome) if self.file_start_genome else template("example_genome.json")
         try:
             data: dict = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: {exc}") from None
+        except (OSError, ValueError, RecursionError) as exc:
+            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: "
+                              f"{'nested too deeply' if isinstance(exc, RecursionError) else exc}") from None
         return data
 
     def replace(self, **changes: Any) -> "Config":
@@ -159,7 +160,7 @@ def _check_type(name: str, value: Any, source: str) -> Any:
         value = float(value)
     if not isinstance(value, want) or (want is int and isinstance(value, bool)):
         raise ConfigError(f"{source}: {name}: expected {want.__name__}, got {type(value).__name__} "
-                          f"{value!r}")
+                          f"{shorten(repr(value), 80)}")
     return value
 
 
@@ -168,13 +169,13 @@ def validate(cfg: Config, source: str) -> Config:
     for name, f in FIELDS.items():
         value, m = getattr(cfg, name), f.metadata
         if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{source}: {name}: must be a finite number, got {value}")
+            raise ConfigError(f"{source}: {name}: must be a finite number, got {shorten(str(value), 80)}")
         if value is not None and m["lo"] is not None and not (m["lo"] <= value <= m["hi"]):
-            raise ConfigError(f"{source}: {name}: {value} is out of range; allowed {m['lo']:g} "
+            raise ConfigError(f"{source}: {name}: {shorten(str(value), 80)} is out of range; allowed {m['lo']:g} "
                               f"to {m['hi']:g}{' ' + m['unit'] if m['unit'] else ''}")
         if m["choices"] and value not in m["choices"]:
-            raise ConfigError(f"{source}: {name}: '{value}' is not one of {', '.join(m['choices'])}"
-                              f"{closest(value, m['choices'])}")
+            raise ConfigError(f"{source}: {name}: '{shorten(str(value), 80)}' is not one of "
+                              f"{', '.join(m['choices'])}{closest(value, m['choices'])}")
     _check_objectives(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
@@ -227,7 +228,7 @@ def from_mapping(data: Mapping[str, Any], source: str, base: Config = DEFAULTS) 
     changes: dict[str, Any] = {}
     for name, value in data.items():
         if name not in FIELDS:
-            raise ConfigError(f"{source}: unknown key '{name}'{closest(name, list(FIELDS))}; "
+            raise ConfigError(f"{source}: unknown key '{shorten(name, 80)}'{closest(name, list(FIELDS))}; "
                               "templates/config.toml lists every key")
         if name == "fitness_params":
             if not isinstance(value, dict):

@@ -72,3 +72,12 @@ def closest(name: str, known: list[str] | tuple[str, ...] | set[str]) -> str:
 
     match = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.6)
     return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def readable(message: str, limit: int = 120) -> str:
+    """A message with every echoed value longer than `limit` characters (a 10,000-character state
+    name, a 900-digit number) cut to its start and end, so that the line stays readable."""
+    import re
+
+    message = re.sub(r"\S{%d,}" % (limit + 1), lambda m: shorten(m.group(0), limit), message)
+    return shorten(message, 2000)

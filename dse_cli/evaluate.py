@@ -91,6 +91,12 @@ def prepare(cfg: Config) -> Prepared:
             if abs(x) >= world.size_m[0] / 2 or abs(y) >= world.size_m[1] / 2:
                 raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
                                   f"{world.size_m[1]} m arena of world '{world.name}'")
+        from .sim.worldspec import check_spawn
+
+        try:
+            check_spawn(poses, world.static, world.moving, lambda i: f"spawn: pose {i + 1}")
+        except DseError as exc:
+            raise ConfigError(f"{exc} (world '{world.name}')") from None
         world = dataclasses.replace(world, spawn=poses)
     if cfg.layout == "shared":
         where = "spawn" if cfg.spawn else f"world '{world.name}'"
@@ -111,7 +117,7 @@ def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
     if path.is_file() and path.suffix == ".json":
         try:
             data = json.loads(path.read_text())
-        except (ValueError, OSError):
+        except (ValueError, OSError, RecursionError):  # read as a genome below, which says what is wrong
             data = None
         if isinstance(data, dict) and isinstance(data.get("individuals"), list):
             entries = data["individuals"]
@@ -196,6 +202,8 @@ def load_targets(path: Path) -> list[dict[str, Any]]:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid JSON: nested too deeply") from None
     except (OSError, ValueError) as exc:
         raise ConfigError(f"{path}: not valid JSON: {exc}") from None
     targets = data.get("targets") if isinstance(data, dict) else data

@@ -212,7 +212,7 @@ def load_front(path: Path) -> tuple[dict[str, str], list[dict[str, Any]]]:
     hof = path / "hall_of_fame.json" if path.is_dir() else path
     try:
         data = json.loads(hof.read_text("utf-8"))
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:
         raise DseError(f"{hof}: cannot be read as a dse hall_of_fame.json ({exc}); give a run directory") from None
     if not isinstance(data, dict) or not isinstance(data.get("objectives"), dict):
         raise DseError(f"{hof}: not a multi-objective run (its hall of fame has no objectives); "
@@ -373,7 +373,7 @@ def genome_source(path: Path, tmpl: Template, rank: int = 1) -> tuple[Genome, st
 def _hall_of_fame_entry(path: Path, rank: int) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text("utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # not a hall of fame: read as a genome, which says why
         return None
     if isinstance(data, dict) and isinstance(data.get("individuals"), list):
         entry = data["individuals"][rank - 1]

@@ -37,6 +37,8 @@ def load_template(path: str | Path | None = None) -> Template:
         data = json.loads(raw)
     except FileNotFoundError:
         raise ConfigError(f"genome template {path} not found") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not a readable JSON genome template: nested too deeply") from None
     except (OSError, ValueError) as exc:
         raise ConfigError(f"{path}: not a readable JSON genome template: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != "dse-fsm-template" or data.get("version") != 1:

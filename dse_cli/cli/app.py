@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 
 from .. import __version__
-from ..errors import ConfigError, DseError, Interrupted, write_error
+from ..errors import ConfigError, DseError, Interrupted, readable, write_error
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="dse: driving swarm evolution. Evolve and evaluate FSM controllers for "
@@ -42,7 +42,8 @@ def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except DseError as exc:
-            err.print(f"{'' if isinstance(exc, Interrupted) else 'error: '}{exc}", markup=False, soft_wrap=True)
+            err.print(f"{'' if isinstance(exc, Interrupted) else 'error: '}{readable(str(exc))}", markup=False,
+                      soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             err.print("interrupted")

@@ -13,7 +13,7 @@ import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
 from ..config import read_toml
 from ..errors import ConfigError, WorldError, closest
@@ -119,6 +119,12 @@ def known_worlds(worlds_dir: str | Path | None = None) -> list[str]:
 
 
 def find_world(name: str, worlds_dir: str | Path | None = None) -> Path:
+    if worlds_dir and not Path(worlds_dir).is_dir():
+        from ..errors import shorten
+
+        what = "is a file, not a folder" if Path(worlds_dir).exists() else "does not exist"
+        raise WorldError(f"worlds_dir: {shorten(str(worlds_dir))} {what}; give the folder that holds your "
+                         "world .toml files")
     if name.endswith(".toml") or "/" in name:
         path = Path(name)
         if not path.is_file():
@@ -287,6 +293,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
     for i, (x, y, _) in enumerate(spawn):
         if abs(x) >= sx / 2 or abs(y) >= sy / 2:
             raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx} x {sy} m arena")
+    check_spawn(spawn, static, moving, lambda i: f"{path}: spawn[{i}].pose", len(walls))
     gate = None
     if "gate" in data:
         gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
@@ -297,6 +304,23 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
     raw = path.read_bytes()
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
                      step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise)
+
+
+def check_spawn(poses: Iterable[tuple[float, float, float]], static: Iterable[Shape], moving: Iterable[Moving],
+                where: Callable[[int], str], num_walls: int = 4) -> None:
+    """Refuse a spawn pose where the robot would stand inside a wall, box, cylinder or moving body."""
+    from .placement import blocked_by
+
+    static = list(static)
+    names = {id(s): f"arena wall {k + 1}" if k < num_walls else f"obstacle at ({s.x:g}, {s.y:g})"
+             for k, s in enumerate(static)}
+    names |= {id(m.shape): f"moving body '{m.name}'" for m in moving}
+    shapes = static + [m.shape for m in moving]
+    for i, pose in enumerate(poses):
+        hit = blocked_by(pose, shapes)
+        if hit is not None:
+            raise WorldError(f"{where(i)}: a robot at ({pose[0]:g}, {pose[1]:g}) would stand inside the "
+                             f"{names[id(hit)]}; move the spawn pose to free floor")
 
 
 def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:
