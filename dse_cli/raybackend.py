@@ -131,7 +131,10 @@ class RayBackend:
         self.owns_cluster = not cfg.ray_address
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
         if self.owns_cluster:  # an embedded local cluster on loopback, with room for every world
-            kwargs |= {"num_cpus": max(cfg.num_worlds, os.cpu_count() or 1), "_node_ip_address": "127.0.0.1"}
+            # address "local": always a new cluster, never one found on the machine (a user's own, or a
+            # stale /tmp/ray/ray_current_cluster left by a cluster that has gone)
+            kwargs |= {"address": "local", "num_cpus": max(cfg.num_worlds, os.cpu_count() or 1),
+                       "_node_ip_address": "127.0.0.1"}
             # Ray turns 127.0.0.1 into the machine's network address unless it is in its single-machine
             # mode (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): an embedded cluster
             # serves only this process, so keep it on loopback
