@@ -365,7 +365,8 @@ def test_loop_mode_goes_round_and_waits_at_start():
 
 def test_loop_world_file(tmp_path):
     write_world(tmp_path, "looper", HEAD + '[[moving]]\nshape = "cylinder"\nradius_m = 0.1\nheight_m = 0.2\n'
-                "path_m = [[0, 0], [1, 0], [1, 1]]\nspeed_mps = 0.5\nmode = \"loop\"\n")
+                "path_m = [[0, 0], [1, 0], [1, 1]]\nspeed_mps = 0.5\nmode = \"loop\"\n"
+                "[[spawn]]\npose = [-1.5, 0.0, 0.0]\n")  # clear of the body's start
     m = load_world("looper", worlds_dir=tmp_path).moving[0]
     assert m.loop and m.name == "moving0"
     assert m.shape.kind == "cylinder" and m.shape.r == 0.1
