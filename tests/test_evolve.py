@@ -139,7 +139,7 @@ def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
 def test_stopped_world_is_killed_at_the_deadline(long_reference, tmp_path):
     d = tmp_path / "run"
     fault_a_world(d, long_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
-                  num_generations=8, time_eval=10.0, time_timeout=1.0)
+                  num_generations=8, time_eval=10.0, time_timeout=5.0)  # healthy ones well within it, under load too
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert sum(int(r["timeouts"]) for r in rows) >= 1 and sum(int(r["restarts"]) for r in rows) >= 1
 

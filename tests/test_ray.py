@@ -152,7 +152,7 @@ def test_killed_actor_loses_nothing(local_reference, tmp_path, tag):
 
 def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_path, tag):
     fault_a_world(tmp_path / "run", local_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
-                  "--backend", "ray", "--no-report", timeout=120, time_timeout=1.0, **LONG)
+                  "--backend", "ray", "--no-report", timeout=120, time_timeout=5.0, **LONG)  # (see test_evolve)
     assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
 
 
