@@ -52,7 +52,7 @@ def write_error(path: object, exc: OSError) -> WriteError:
     """The one line for an OSError while writing `path`."""
     where = exc.filename if exc.filename is not None else path
     why = exc.strerror or type(exc).__name__
-    if isinstance(exc, (NotADirectoryError, FileExistsError)) and where != path:
+    if isinstance(exc, (NotADirectoryError, FileExistsError)):
         why = f"{why} (a file stands where a folder is needed)"
     place = "" if str(where) == str(path) else f"{shorten(str(where))}: "
     return WriteError(f"cannot write {shorten(str(path))}: {place}{why}")

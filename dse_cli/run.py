@@ -213,6 +213,9 @@ def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
     if isinstance(generation, int) and isinstance(rows, list) and not 0 <= generation == len(rows):
         raise DseError(f"{path}: generation {shorten(str(generation))} is impossible (the checkpoint holds "
                        f"{len(rows)} generation(s) of stats); it is damaged and cannot be resumed")
+    if "sha256" in state and state["sha256"] != content_hash(state):
+        raise DseError(f"{path} was changed since dse wrote it (its sha256 does not match its content); "
+                       "restore it, or start a new run")
     recorded = state.get("config_sha256")
     if recorded is not None and recorded != config_hash(cfg):
         raise DseError(f"{run_dir}/config.toml was edited since the run began (a key that changes the results "
@@ -245,7 +248,14 @@ def write_outputs(p: Plan) -> None:
     atomic_write_text(p.run_dir / "stats.csv", stats_csv(evo.rows))
     atomic_write_text(p.run_dir / "hall_of_fame.json", json.dumps(evo.hall_of_fame_json(), indent=1) + "\n")
     checkpoint = {**evo.checkpoint(), "config_sha256": config_hash(p.cfg)}
+    checkpoint["sha256"] = content_hash(checkpoint)
     atomic_write_text(p.run_dir / "checkpoint.json", json.dumps(checkpoint) + "\n")
+
+
+def content_hash(state: dict[str, Any]) -> str:
+    """SHA-256 of a checkpoint's content (all but its own "sha256"), to tell a hand-edited one."""
+    kept = {k: v for k, v in state.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
 def resume_command(run_dir: Path) -> str:

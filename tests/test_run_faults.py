@@ -216,6 +216,10 @@ def test_resume_refuses_what_it_should(reference, tmp_path):
     assert "generation -5 is impossible" in refused(d)
     (d / "checkpoint.json").write_text(json.dumps({**state, "seed": 43}))
     assert "seed 43 differs from seed 42" in refused(d)
+    edited = json.loads(json.dumps(state))
+    edited["rows"][0]["fitness_max"] = 1e6
+    (d / "checkpoint.json").write_text(json.dumps(edited))
+    assert "was changed since dse wrote it" in refused(d)
     (d / "checkpoint.json").write_text(json.dumps(state))
     cfg = (d / "config.toml").read_text()
     (d / "config.toml").write_text(cfg.replace("num_population = 6", "num_population = 12"))
