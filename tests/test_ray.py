@@ -78,6 +78,13 @@ def cluster_env() -> dict[str, str]:
     return {**os.environ, **LOOPBACK}
 
 
+def start_head(port: int, cpus: int, env: dict[str, str]) -> None:
+    res = subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", f"--num-cpus={cpus}",
+                          "--include-dashboard=false", "--disable-usage-stats"], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
 @pytest.fixture(scope="module")
 def local_reference(tmp_path_factory) -> Path:
     return evolve_in_process(tmp_path_factory.mktemp("local") / "run", **LONG)
@@ -107,9 +114,7 @@ def free_port() -> int:
 def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path, tag):
     port = free_port()
     env = cluster_env()
-    subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
-                    "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
-                   timeout=120)
+    start_head(port, 2, env)
     try:
         res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(tmp_path / "run"),
                               "--backend", "ray", "--ray-address", f"127.0.0.1:{port}", "--num-worlds", "2",
@@ -132,9 +137,7 @@ def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_pa
 def test_too_many_worlds_for_the_cluster_is_a_clear_error(tmp_path, tag):
     port = free_port()
     env = cluster_env()
-    subprocess.run([RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=1",
-                    "--include-dashboard=false", "--disable-usage-stats"], check=True, capture_output=True, env=env,
-                   timeout=120)
+    start_head(port, 1, env)
     try:
         res = subprocess.run([DSE, "evolve", "--quiet", "--run-dir", str(tmp_path / "run"), "--backend", "ray",
                               "--ray-address", f"127.0.0.1:{port}", "--num-worlds", "3"],
