@@ -19,6 +19,7 @@ import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection, wait
 from typing import Any, Callable, Iterator
 
@@ -43,15 +44,24 @@ class Job:
 
 
 @contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked while a child is spawned: the child inherits the mask through exec and unblocks
-    it only once it ignores SIGINT, so a Ctrl-C at start-up cannot print its traceback; here it stays
-    pending and arrives when the block ends, so it is not lost."""
+def _sigint_deferred() -> Iterator[list[int]]:
+    """Ctrl-C held off while a child is spawned, so that it cannot cut a spawn in half (a child left
+    reading an empty pipe prints a traceback). SIGINT is blocked, which the child inherits through
+    exec and lifts only once it ignores SIGINT; and the handler is swapped for one that only notes
+    it, since a SIGINT that arrived just before the block may already wait for its Python handler.
+    The caller raises KeyboardInterrupt for a noted one once the child is in its books."""
+    caught: list[int] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    except ValueError:  # not the main thread: the block alone
+        previous = None
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        yield caught
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT is delivered here ...
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
 
 
 class ProcessWorld:
@@ -60,13 +70,17 @@ class ProcessWorld:
     def __init__(self, ctx: Any, k: int, cfg_data: dict[str, Any]):
         from . import worldproc
 
+        # multiprocessing starts its resource tracker on the first spawn, and unblocks SIGINT when it
+        # has: start it here, so that the block below holds for the whole of every world's start
+        resource_tracker.ensure_running()
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
                                    name=f"dse-world-{k}", daemon=True)
-        with _sigint_blocked():  # Ctrl-C is the coordinator's to handle
+        with _sigint_deferred() as caught:  # Ctrl-C is the coordinator's to handle
             self.process.start()
         child.close()
         self.sentinel: Any = self.process.sentinel
+        self.interrupted = bool(caught)  # Ctrl-C came while it started: the coordinator raises it
 
     def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
         self.conn.send(("eval", batch))
@@ -145,6 +159,7 @@ class Coordinator:
         try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
             for k in range(cfg.num_worlds):
                 self.worlds.append(self._spawn(k))
+                self._deferred_interrupt(self.worlds[-1])
         except BaseException:
             self.close()
             raise
@@ -155,6 +170,13 @@ class Coordinator:
     # --- world processes -----------------------------------------------------------------------
     def _spawn(self, k: int) -> WorldHandle:
         return WorldHandle(k, self.backend.start(k, self.data))
+
+    @staticmethod
+    def _deferred_interrupt(w: WorldHandle) -> None:
+        """The Ctrl-C that came while w started, now that w is in self.worlds to be closed."""
+        if getattr(w.world, "interrupted", False):
+            w.world.interrupted = False
+            raise KeyboardInterrupt
 
     def _kill(self, w: WorldHandle) -> None:
         w.world.kill()
@@ -185,6 +207,7 @@ class Coordinator:
             job.requeued = True
             queue.appendleft(job)
         self.worlds[w.index] = self._spawn(w.index)
+        self._deferred_interrupt(self.worlds[w.index])
 
     # --- scheduling -----------------------------------------------------------------------------
     def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:

@@ -298,20 +298,17 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         p.run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise write_error(p.run_dir, exc) from None
-    lock = _lock(p.run_dir)
     evo = p.evolution
     again = resume_command(p.run_dir)
     saved = evo.generation  # generations in the checkpoint on disk
+    events: Events | None = None
+    lock = _lock(p.run_dir)
     try:
         atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
         events = Events(p.run_dir / "events.jsonl")
-    except (OSError, DseError):
-        lock.close()
-        raise
-    watch = _FailWatch(events)
-    events({"event": "resume" if p.resumed else "start", "generation": evo.generation,
-            "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
-    try:
+        watch = _FailWatch(events)
+        events({"event": "resume" if p.resumed else "start", "generation": evo.generation,
+                "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
         with Coordinator(p.cfg, on_event=watch) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
@@ -343,15 +340,17 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
         raise WriteError(f"{exc}; {kept}; free space or fix the permissions, then continue with: {again}") from None
     finally:
-        _try(events.close)
+        if events is not None:
+            _try(events.close)
         lock.close()
     return evo
 
 
-def _try(fn: Callable[..., Any], *args: Any) -> None:
+def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
     """Record what we can when the disk is failing; the error being raised matters more."""
     try:
-        fn(*args)
+        if fn is not None:
+            fn(*args)
     except (OSError, DseError):
         pass
 

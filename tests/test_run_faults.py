@@ -177,15 +177,16 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(refere
         # (-SIGINT: it came before Python set up its handler, and ended the process silently)
         assert proc.returncode in (0, 130, -signal.SIGINT), err
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    # stopped while its worlds start, before the first checkpoint: it resumes
-    d = tmp_path / "early"
-    proc = start_cli(d, "--no-report", num_worlds=3)
-    proc_group = proc.pid
-    assert wait_for(lambda: any(e["event"] == "start" for e in events(d)))
-    os.kill(proc_group, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "Traceback" not in err, err
-    assert f"dse evolve --resume {d}" in err
+    # stopped while its worlds start, before the first checkpoint (a few times: the moment varies)
+    for i in range(3):
+        d = tmp_path / f"early{i}"
+        proc = start_cli(d, "--no-report", num_worlds=3)
+        assert wait_for(lambda d=d: any(e["event"] == "start" for e in events(d)))
+        os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130 and "Traceback" not in err, err
+        assert err.strip() == f"interrupted before its first generation; continue with: dse evolve --resume {d}", err
+    # ... and it resumes
     res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d)], capture_output=True,
                          text=True, timeout=180)
     assert res.returncode == 0, res.stderr
