@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import ConfigError, closest
+from .errors import ConfigError, closest, shorten
 
 
 def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
@@ -125,6 +125,9 @@ class Config:
                                  section="evolution")
     max_attempts: int = key(3, "attempts of an evaluation whose world hung or died before it counts as "
                             "FAIL", lo=1, hi=100, section="evolution")
+    max_failed_generations: int = key(1, "stop the run (exit code 1, resumable) after this many consecutive "
+                                      "generations in which every evaluation failed; 0: never stop", lo=0,
+                                      hi=10**6, section="evolution")
     file_evolver: str = key("", "evolver plug-in (a class Evolver with start_genome() and reproduce()); "
                             "empty: ./evolver.py when present, else the built-in operators",
                             section="evolution")
@@ -149,8 +152,9 @@ class Config:
         path = Path(self.file_start_genome) if self.file_start_genome else template("example_genome.json")
         try:
             data: dict = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: {exc}") from None
+        except (OSError, ValueError, RecursionError) as exc:
+            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: "
+                              f"{'nested too deeply' if isinstance(exc, RecursionError) else exc}") from None
         return data
 
     def replace(self, **changes: Any) -> "Config":
@@ -167,7 +171,7 @@ def _check_type(name: str, value: Any, source: str) -> Any:
         value = float(value)
     if not isinstance(value, want) or (want is int and isinstance(value, bool)):
         raise ConfigError(f"{source}: {name}: expected {want.__name__}, got {type(value).__name__} "
-                          f"{value!r}")
+                          f"{shorten(repr(value), 80)}")
     return value
 
 
@@ -176,13 +180,13 @@ def validate(cfg: Config, source: str) -> Config:
     for name, f in FIELDS.items():
         value, m = getattr(cfg, name), f.metadata
         if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{source}: {name}: must be a finite number, got {value}")
+            raise ConfigError(f"{source}: {name}: must be a finite number, got {shorten(str(value), 80)}")
         if value is not None and m["lo"] is not None and not (m["lo"] <= value <= m["hi"]):
-            raise ConfigError(f"{source}: {name}: {value} is out of range; allowed {m['lo']:g} "
+            raise ConfigError(f"{source}: {name}: {shorten(str(value), 80)} is out of range; allowed {m['lo']:g} "
                               f"to {m['hi']:g}{' ' + m['unit'] if m['unit'] else ''}")
         if m["choices"] and value not in m["choices"]:
-            raise ConfigError(f"{source}: {name}: '{value}' is not one of {', '.join(m['choices'])}"
-                              f"{closest(value, m['choices'])}")
+            raise ConfigError(f"{source}: {name}: '{shorten(str(value), 80)}' is not one of "
+                              f"{', '.join(m['choices'])}{closest(value, m['choices'])}")
     _check_objectives(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
@@ -235,7 +239,7 @@ def from_mapping(data: Mapping[str, Any], source: str, base: Config = DEFAULTS) 
     changes: dict[str, Any] = {}
     for name, value in data.items():
         if name not in FIELDS:
-            raise ConfigError(f"{source}: unknown key '{name}'{closest(name, list(FIELDS))}; "
+            raise ConfigError(f"{source}: unknown key '{shorten(name, 80)}'{closest(name, list(FIELDS))}; "
                               "templates/config.toml lists every key")
         if name == "fitness_params":
             if not isinstance(value, dict):

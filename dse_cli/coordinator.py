@@ -19,6 +19,7 @@ import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection, wait
 from typing import Any, Callable, Iterator
 
@@ -39,18 +40,28 @@ class Job:
     started: float = 0.0
     requeued: bool = False
     suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
+    fault: str = ""  # what happened to its world last time
 
 
 @contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked while a child is spawned: the child inherits the mask through exec and unblocks
-    it only once it ignores SIGINT, so a Ctrl-C at start-up cannot print its traceback; here it stays
-    pending and arrives when the block ends, so it is not lost."""
+def _sigint_deferred() -> Iterator[list[int]]:
+    """Ctrl-C held off while a child is spawned, so that it cannot cut a spawn in half (a child left
+    reading an empty pipe prints a traceback). SIGINT is blocked, which the child inherits through
+    exec and lifts only once it ignores SIGINT; and the handler is swapped for one that only notes
+    it, since a SIGINT that arrived just before the block may already wait for its Python handler.
+    The caller raises KeyboardInterrupt for a noted one once the child is in its books."""
+    caught: list[int] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    except ValueError:  # not the main thread: the block alone
+        previous = None
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        yield caught
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT is delivered here ...
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
 
 
 class ProcessWorld:
@@ -59,13 +70,17 @@ class ProcessWorld:
     def __init__(self, ctx: Any, k: int, cfg_data: dict[str, Any]):
         from . import worldproc
 
+        # multiprocessing starts its resource tracker on the first spawn, and unblocks SIGINT when it
+        # has: start it here, so that the block below holds for the whole of every world's start
+        resource_tracker.ensure_running()
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
                                    name=f"dse-world-{k}", daemon=True)
-        with _sigint_blocked():  # Ctrl-C is the coordinator's to handle
+        with _sigint_deferred() as caught:  # Ctrl-C is the coordinator's to handle
             self.process.start()
         child.close()
         self.sentinel: Any = self.process.sentinel
+        self.interrupted = bool(caught)  # Ctrl-C came while it started: the coordinator raises it
 
     def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
         self.conn.send(("eval", batch))
@@ -98,6 +113,7 @@ class WorldHandle:
     started: float = field(default_factory=time.monotonic)
     busy: dict[int, Job] = field(default_factory=dict)
     last_words: str = ""  # what a Ray actor said when it died
+    gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
 
     @property
     def conn(self) -> Connection:
@@ -143,6 +159,7 @@ class Coordinator:
         try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
             for k in range(cfg.num_worlds):
                 self.worlds.append(self._spawn(k))
+                self._deferred_interrupt(self.worlds[-1])
         except BaseException:
             self.close()
             raise
@@ -153,6 +170,13 @@ class Coordinator:
     # --- world processes -----------------------------------------------------------------------
     def _spawn(self, k: int) -> WorldHandle:
         return WorldHandle(k, self.backend.start(k, self.data))
+
+    @staticmethod
+    def _deferred_interrupt(w: WorldHandle) -> None:
+        """The Ctrl-C that came while w started, now that w is in self.worlds to be closed."""
+        if getattr(w.world, "interrupted", False):
+            w.world.interrupted = False
+            raise KeyboardInterrupt
 
     def _kill(self, w: WorldHandle) -> None:
         w.world.kill()
@@ -169,8 +193,12 @@ class Coordinator:
         self.counters["restarts"] += 1
         self.on_event({"event": "restart", "world": w.index, "pid": w.pid, "reason": why})
         alone = len(w.busy) == 1
+        exitcode = getattr(getattr(w.world, "process", None), "exitcode", None)
         for slot in sorted(w.busy, reverse=True):
             job = w.busy[slot]
+            job.fault = (f"its world process died (exit code {exitcode})" if why == "died" else
+                         f"it ran past time_timeout = {self.cfg.time_timeout:g} s and its world was killed"
+                         if job.pos in culprits else f"its world {why}")
             if why == "died" and not alone:
                 job.attempts -= 1  # one of them may have killed it: each runs alone until it is known
                 job.suspect = True
@@ -179,12 +207,16 @@ class Coordinator:
             job.requeued = True
             queue.appendleft(job)
         self.worlds[w.index] = self._spawn(w.index)
+        self._deferred_interrupt(self.worlds[w.index])
 
     # --- scheduling -----------------------------------------------------------------------------
     def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:
         shared = self.cfg.layout == "shared"
+        for job in [j for j in queue if j.attempts >= self.cfg.max_attempts]:  # no world needed to give up
+            queue.remove(job)
+            results[job.pos] = self._give_up(job)
         for w in self.worlds:
-            if not w.ready:
+            if not w.ready or w.gone:
                 continue
             free = [s for s in range(self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
@@ -195,9 +227,6 @@ class Coordinator:
                 continue  # a suspect runs alone
             batch: list[tuple[int, EvalRequest]] = []
             for slot in free:
-                while queue and queue[0].attempts >= self.cfg.max_attempts:
-                    job = queue.popleft()
-                    results[job.pos] = self._give_up(job)
                 if not queue or (queue[0].suspect and (w.busy or batch)):
                     break
                 job = queue.popleft()
@@ -212,10 +241,18 @@ class Coordinator:
                 if job.suspect:
                     break
             if batch:
-                w.world.send(batch)
+                try:
+                    w.world.send(batch)
+                except (OSError, EOFError):  # it died since its last result: its sentinel tells the rest
+                    w.gone = True
+                    for slot, _ in reversed(batch):
+                        job = w.busy.pop(slot)
+                        job.attempts -= 1  # it never reached the world
+                        queue.appendleft(job)
 
     def _give_up(self, job: Job) -> EvalResult:
-        msg = f"its world hung or died {job.attempts} times (max_attempts = {self.cfg.max_attempts})"
+        msg = (f"{job.fault or 'its world hung or died'} ({job.attempts} attempt(s), max_attempts = "
+               f"{self.cfg.max_attempts})")
         self.on_event({"event": "fail", "uid": job.request.uid, "index": job.request.index, "reason": msg})
         return EvalResult(job.request.uid, job.request.index, FAIL, math.nan, message=msg, attempts=job.attempts)
 
@@ -277,20 +314,29 @@ class Coordinator:
                     w.last_words = msg[1]
                     break
         except (EOFError, OSError):  # it died mid-message: the sentinel tells the rest
-            pass
+            w.gone = True
 
     def wait_ready(self, timeout: float = START_TIMEOUT_S) -> None:
-        """Block until every world has started (for measuring start-up)."""
+        """Block until every world has started or died (for measuring start-up, and at close, so that
+        every world that starts is logged whatever the run's length)."""
         end = time.monotonic() + timeout
-        while not all(w.ready for w in self.worlds) and time.monotonic() < end:
-            for ready in wait([w.conn for w in self.worlds if not w.ready], 0.1):
-                w = next(x for x in self.worlds if x.conn is ready)
-                self._receive(w, deque(), {})
+        while time.monotonic() < end:
+            waiting = [w for w in self.worlds if not w.ready and not w.gone and not w.world.dead()]
+            if not waiting:
+                return
+            handles: dict[Any, WorldHandle] = {w.conn: w for w in waiting}
+            handles |= {w.world.sentinel: w for w in waiting if w.world.sentinel is not None}
+            for ready in wait(list(handles), min(0.5, max(0.0, end - time.monotonic()))):
+                self._receive(handles[ready], deque(), {})
 
     def pids(self) -> list[int]:
         return [w.pid for w in self.worlds]
 
-    def close(self) -> None:
+    def close(self, drain: bool = False) -> None:
+        """Stop every world; with `drain`, first wait for the worlds still starting, so that their
+        start is logged (a run ends the same way however quickly it ran)."""
+        if drain:
+            self.wait_ready()
         for w in self.worlds:
             w.world.stop()
         end = time.monotonic() + 3.0
@@ -302,5 +348,15 @@ class Coordinator:
     def __enter__(self) -> "Coordinator":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(drain=exc_type is None)
+
+
+def evaluate_apart(cfg: Config, requests: list[EvalRequest]) -> list[EvalResult]:
+    """The requests on one world process of their own, one attempt each: a plug-in that hangs past
+    time_timeout, exits or crashes its process makes a FAIL saying so, and this process goes on."""
+    co = Coordinator(cfg.replace(num_worlds=1, max_attempts=1, backend="local"))
+    try:
+        return co.evaluate(requests)
+    finally:
+        co.close()  # no drain: a world restarted after the last fault is not waited for

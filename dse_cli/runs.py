@@ -152,7 +152,7 @@ def _hall_of_fame(path: Path) -> list[Any]:
     hof = path / "hall_of_fame.json" if path.is_dir() else path
     try:
         data = json.loads(hof.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # not a hall of fame, or unreadable: the loader says why
         return []
     entries = data.get("individuals") if isinstance(data, dict) else None
     return entries if isinstance(entries, list) else []

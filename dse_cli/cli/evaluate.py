@@ -38,6 +38,16 @@ from .app import (
     user_errors,
 )
 
+InProcessOpt = Annotated[bool, typer.Option(
+    "--in-process", help="run a fitness plug-in in this process, for a debugger and plain tracebacks; by "
+    "default it runs in a world process of its own, so that a hang (time_timeout), sys.exit() or a crash is "
+    "a FAIL with its reason")]
+
+
+TimeTimeoutOpt = Annotated[Optional[float], typer.Option(
+    help="wall-clock deadline of one evaluation (s): a plug-in still running then is stopped and the "
+    "evaluation is a FAIL [default: 120]")]
+
 
 def _render_results(prep: Any, report: Any, seed: int) -> None:
     table = Table(box=None, pad_edge=False)
@@ -57,9 +67,9 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
     out.print(table)
     for i, r in enumerate(report.results):
         if r.status == "FAIL":
-            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
-            if r.traceback:
+            if r.traceback:  # the plug-in's own traceback, then the one-line reason
                 err.print(r.traceback.rstrip(), markup=False)
+            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
     mean, std = report.mean_std()
     n = len(report.fitnesses)
     out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
@@ -95,10 +105,18 @@ def eval_genome(
                                                  "[default: the world's]")] = None,
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
+    in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
-    from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
+    from ..evaluate import (
+        REAL_UNSUPPORTED,
+        evaluate_genome,
+        evaluate_on_targets,
+        load_genome_file,
+        load_targets,
+        uses_plugin,
+    )
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
@@ -108,7 +126,7 @@ def eval_genome(
                                fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
                                spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
-                               map_unknown=map_unknown, strict=strict)
+                               map_unknown=map_unknown, strict=strict, time_timeout=time_timeout)
     path, label = _genome_label(found, rank)
     g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg
@@ -117,10 +135,11 @@ def eval_genome(
               markup=False)
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
+    apart = uses_plugin(prep) and not in_process
     if targets is not None:
-        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets))
+        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart)
     else:
-        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui)
+        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)
     if trace is not None:
         out.print(f"trace written to {trace}")
@@ -128,7 +147,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses:
+    if not report.fitnesses or any(r.status == "FAIL" and r.message != REAL_UNSUPPORTED for r in report.results):
         raise typer.Exit(1)
 
 
@@ -173,9 +192,10 @@ def test_fit(
     seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
+    in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
-    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
+    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file, uses_plugin
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
@@ -186,7 +206,7 @@ def test_fit(
                                time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
                                file_template=template, noise=noise, physics=physics, models_path=models_path,
                                map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,
-                               fixed={"num_bots": 1})
+                               time_timeout=time_timeout, fixed={"num_bots": 1})
     if genome is not None and genome.is_dir():
         genome = genome / "hall_of_fame.json"
     g = (load_genome_file(genome, prep.template, runs.best_rank(genome)[0]) if genome
@@ -201,10 +221,11 @@ def test_fit(
         out.print(f"t {t:7.2f} s  {parts}")
 
     report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
-                             on_sample=sample)
+                             on_sample=sample, apart=uses_plugin(prep) and not in_process)
     r = report.results[0]
     if r.status == "FAIL":
+        if r.traceback:
+            err.print(r.traceback.rstrip(), markup=False)
         err.print(f"the fitness function failed: {r.message}", markup=False)
-        err.print(r.traceback.rstrip(), markup=False)
         raise typer.Exit(1)
     out.print("final: " + "  ".join(f"{k} {v:.3f}" for k, v in r.components.items()))
