@@ -50,6 +50,12 @@ class Config:
     swarm_aggregate: str = key("mean", "how a swarm evaluation's fitness comes from its bots'",
                                choices=("mean", "min", "sum"))
     spawn: str = key("", "spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) instead of the world file's")
+    spawn_mode: str = key("fixed", "start pose of an evaluation: fixed (the world's first spawn pose, as the "
+                          "original), spawns (one of the world's spawn poses) or random (a random free pose in "
+                          "spawn_region); drawn from the evaluation's seed; isolated layout only",
+                          choices=("fixed", "spawns", "random"))
+    spawn_region: str = key("", "region of spawn_mode random: 'x_min,x_max,y_min,y_max' (m); empty: the whole "
+                            "arena")
     noise: bool = key(True, "sensor and actuation noise as set by the world file; false turns it off")
     lidar: str = key("analytic", "lidar ray caster: analytic (fast, exact for boxes/cylinders) or "
                      "pybullet (rayTestBatch, the reference)", choices=("analytic", "pybullet"))
@@ -112,6 +118,14 @@ class Config:
                                         section="evolution", type=bool)
     size_hall_of_fame: int = key(10, "individuals kept in hall_of_fame.json", lo=1, hi=10**5,
                                  section="evolution")
+    min_evals_hall_of_fame: int | None = key(None, "valid samples an individual needs to be ranked above those "
+                                             "with fewer in the hall of fame and as a generation's best; unset: "
+                                             "num_re_eval (what one generation's re-evaluation gives), at least 1",
+                                             lo=1, hi=10**6, section="evolution", type=int)
+    num_post_eval: int = key(10, "evaluations of each hall-of-fame individual on fresh seeds at the end of "
+                             "evolve (post_eval.csv); 0: none", lo=0, hi=10**5, section="evolution")
+    post_eval_physics: str = key("", "also post-evaluate in this physics (the reality gap); empty: only the run's",
+                                 choices=("", "kinematic", "dynamic"), section="evolution")
     max_attempts: int = key(3, "attempts of an evaluation whose world hung or died before it counts as "
                             "FAIL", lo=1, hi=100, section="evolution")
     file_evolver: str = key("", "evolver plug-in (a class Evolver with start_genome() and reproduce()); "
@@ -173,6 +187,7 @@ def validate(cfg: Config, source: str) -> Config:
             raise ConfigError(f"{source}: {name}: '{value}' is not one of {', '.join(m['choices'])}"
                               f"{closest(value, m['choices'])}")
     _check_objectives(cfg, source)
+    spawn_region(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
             raise ConfigError(f"{source}: fitness_params.{pname}: expected a number, bool or string")
@@ -204,6 +219,20 @@ def _check_objectives(cfg: Config, source: str) -> None:
     if len(ref) != len(names) or not all(math.isfinite(x) for x in ref):
         raise ConfigError(f"{source}: hv_reference: '{cfg.hv_reference}' should be {len(names)} finite "
                           f"number(s) separated by commas, one per objective ({', '.join(names)})")
+
+
+def spawn_region(cfg: Config, source: str = "config") -> tuple[float, float, float, float] | None:
+    """cfg.spawn_region as (x_min, x_max, y_min, y_max) in m, or None when empty."""
+    if not cfg.spawn_region.strip():
+        return None
+    try:
+        box = [float(x) for x in cfg.spawn_region.split(",")]
+    except ValueError:
+        box = []
+    if len(box) != 4 or not all(math.isfinite(x) for x in box) or box[0] >= box[1] or box[2] >= box[3]:
+        raise ConfigError(f"{source}: spawn_region: '{cfg.spawn_region}' should be 'x_min,x_max,y_min,y_max' in m "
+                          "with x_min < x_max and y_min < y_max, e.g. -1.8,-0.3,-1.3,1.3")
+    return box[0], box[1], box[2], box[3]
 
 
 def read_toml(path: Path) -> dict[str, Any]:

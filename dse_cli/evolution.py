@@ -8,8 +8,14 @@ The loop never touches processes or physics: each generation it hands a list of 
 * Every later generation breeds ``round(ratio_offspring * num_population)`` offspring from parents
   chosen by tournament selection (size ``num_tournament``), re-evaluates ``num_re_eval`` members of the
   current population, and keeps the best ``num_population`` of population + offspring.
-* Re-evaluation rule (the original's "based on fitness and genome age"): the members with the fewest
-  evaluations come first, then the best mean fitness, then the oldest (smallest uid).
+* Clones: a child (or a generation-0 genome) whose canonical form (dse_cli.genome.canonical) equals a
+  population member's, or an earlier child's of the same generation, is not a new individual: its
+  evaluation is one more sample of that individual (``clones_merged`` in stats.csv).
+* Re-evaluation rule (the original's "based on fitness and genome age"): the ``num_re_eval`` members
+  with the highest upper confidence bound of their mean, whose bonus grows with age and shrinks with
+  samples (dse_cli.ranking.choose_re_eval).
+* The hall of fame and the best of a generation rank by evidence: fewer than
+  ``min_evals_hall_of_fame`` valid samples rank after every individual that has them.
 * Fitness of an individual is the mean of its valid samples; a failed evaluation (FAIL, NaN fitness)
   adds no sample but counts as a failure. An individual without a sample has NaN fitness, ranks worst
   and never enters the hall of fame. Ranking is a total order: valid before NaN, higher mean first,
@@ -43,7 +49,6 @@ import math
 import random
 import statistics
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -56,10 +61,14 @@ from .evaluate import derive_seed, fitness_factory
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict, operators
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import find_class, load_module
+from .genome.canonical import canonical_key
+from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
 from .records import DONE, EvalRequest, EvalResult, StatsRow
 from .template import Template
 
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 1
+__all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "rank_key"]
+
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 2
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
 COUNTERS = ("retries", "restarts", "timeouts")
 
@@ -106,45 +115,6 @@ def effective_spec(cfg: Config, tmpl: Template) -> GenomeSpec:
 def creation_count(cfg: Config, tmpl: Template) -> int:
     """Transitions of a newly created genome."""
     return cfg.num_transitions_creation if cfg.num_transitions_creation is not None else tmpl.num_transitions_creation
-
-
-@dataclass
-class Individual:
-    uid: int
-    genome: dict[str, Any]
-    birth: int
-    samples: list[float] = field(default_factory=list)
-    failures: int = 0
-    age: int = 0
-    objective_samples: list[list[float]] = field(default_factory=list)  # one vector per valid evaluation
-
-    @property
-    def fitness(self) -> float:
-        return statistics.fmean(self.samples) if self.samples else math.nan
-
-    @property
-    def objective_means(self) -> list[float]:
-        """The per-objective mean of the objective samples (empty without samples)."""
-        return [statistics.fmean(col) for col in zip(*self.objective_samples)]
-
-    @property
-    def num_evals(self) -> int:
-        return len(self.samples) + self.failures
-
-    def copy(self) -> Individual:
-        return dataclasses.replace(self, samples=list(self.samples),
-                                   objective_samples=[list(v) for v in self.objective_samples])
-
-
-def rank_key(ind: Individual) -> tuple[int, float, int]:
-    """Sort key, best first: a valid fitness before NaN, higher mean first, then older (smaller uid)."""
-    f = ind.fitness
-    return (1, 0.0, ind.uid) if math.isnan(f) else (0, -f, ind.uid)
-
-
-def re_eval_key(ind: Individual) -> tuple[int, tuple[int, float, int]]:
-    """Who is re-evaluated first: fewest evaluations, then best mean fitness, then oldest."""
-    return (ind.num_evals, rank_key(ind))
 
 
 class _Ranked:
@@ -198,6 +168,7 @@ class Evolution:
         self.population: list[Individual] = []
         self.hall_of_fame: list[Individual] = []
         self.rows: list[StatsRow] = []
+        self._keys: dict[int, str] = {}  # canonical form of each living individual's genome, by uid
         self.objectives: Objectives | None = None
         if objective_names(cfg):
             maker, source = fitness_factory(cfg, tmpl)
@@ -229,6 +200,11 @@ class Evolution:
                 "rows": [dataclasses.asdict(r) for r in self.rows]}
 
     def _restore(self, state: dict[str, Any]) -> None:
+        if isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT \
+                and isinstance(state.get("version"), int) and state["version"] < CHECKPOINT_VERSION:
+            raise DseError(f"checkpoint.json: written by an older dse (checkpoint version {state['version']}, "
+                           f"this dse writes {CHECKPOINT_VERSION}), whose re-evaluation and clone rules differ; "
+                           "a resume would not continue the same run: start a new run")
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT \
                 or state.get("version") != CHECKPOINT_VERSION:
             raise DseError(f'checkpoint.json: expected "format": "{CHECKPOINT_FORMAT}" and "version": '
@@ -297,7 +273,7 @@ class Evolution:
             return min(drawn, key=lambda ind: position[id(ind)])
         return min(drawn, key=rank_key)
 
-    def _offspring(self) -> list[Individual]:
+    def _offspring(self) -> list[dict[str, Any]]:
         cfg, spec, rng = self.cfg, self.spec, self.rng
         n_off = round(cfg.ratio_offspring * cfg.num_population)
         children: list[dict[str, Any]] = []
@@ -314,7 +290,36 @@ class Evolution:
                 if rng.random() < cfg.prob_mutation:
                     g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic)
                 children.append(genome_to_dict(operators.repair(g, spec, rng, cfg.mode_genome_repair)))
-        return [self._new(g) for g in children[:n_off]]
+        return children[:n_off]
+
+    def _key(self, ind: Individual) -> str:
+        if ind.uid not in self._keys:
+            self._keys[ind.uid] = canonical_key(genome_from_dict(ind.genome, self._loose_spec, f"individual {ind.uid}"))
+        return self._keys[ind.uid]
+
+    def _admit(self, genomes: list[dict[str, Any]]) -> tuple[list[Individual], list[Individual]]:
+        """New individuals for the genomes that are new machines, and for each clone (the same
+        canonical form as a member of the population or an earlier genome of this batch) the
+        individual whose extra sample it is."""
+        known = {self._key(i): i for i in self.population}
+        new: list[Individual] = []
+        clones: list[Individual] = []
+        for g in genomes:
+            key = canonical_key(genome_from_dict(g, self._loose_spec, "genome"))
+            if key in known:
+                clones.append(known[key])
+                continue
+            ind = self._new(g)
+            self._keys[ind.uid] = key
+            known[key] = ind
+            new.append(ind)
+        return new, clones
+
+    @property
+    def min_evals(self) -> int:
+        """min_evals_hall_of_fame, or its default."""
+        given = self.cfg.min_evals_hall_of_fame
+        return given if given is not None else default_min_evals(self.cfg.num_re_eval)
 
     # --- one generation
     def step(self, evaluator: Evaluator) -> StatsRow:
@@ -327,20 +332,26 @@ class Evolution:
             else:
                 n = creation_count(cfg, self.tmpl)
                 genomes = [genome_to_dict(operators.create(self.spec, self.rng, n)) for _ in range(cfg.num_population)]
-            offspring, re_eval = [self._new(g) for g in genomes], []
+            offspring, clones = self._admit(genomes)
+            re_eval: list[Individual] = []
         else:
-            offspring = self._offspring()
-            order = re_eval_key if self.objectives is None else (lambda i: i.num_evals)  # stable: NSGA-II order
-            re_eval = sorted(self.population, key=order)[:cfg.num_re_eval]
+            offspring, clones = self._admit(self._offspring())
+            if self.objectives is None:
+                re_eval = choose_re_eval(self.population, cfg.num_re_eval)
+            else:  # fewest evaluations first; stable: NSGA-II order
+                re_eval = sorted(self.population, key=lambda i: i.num_evals)[:cfg.num_re_eval]
         bots = cfg.num_bots if cfg.eval_mode == "swarm" else 1
-        requests = [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, 0), 0, bots) for i in offspring]
-        requests += [EvalRequest(i.uid, i.genome, derive_seed(self.seed, i.uid, i.num_evals), i.num_evals, bots)
-                     for i in re_eval]
+        pending: dict[int, int] = {}
+        requests = []
+        for ind in offspring + clones + re_eval:  # each evaluation of an individual has its own index
+            index = ind.num_evals + pending.get(ind.uid, 0)
+            pending[ind.uid] = pending.get(ind.uid, 0) + 1
+            requests.append(EvalRequest(ind.uid, ind.genome, derive_seed(self.seed, ind.uid, index), index, bots))
         results = evaluator.evaluate(requests) if requests else []
         if len(results) != len(requests) or any((r.uid, r.index) != (q.uid, q.index)
                                                 for r, q in zip(results, requests)):
             raise RuntimeError("evaluator returned results that do not match the requests in order")
-        by_uid = {i.uid: i for i in offspring + re_eval}
+        by_uid = {i.uid: i for i in offspring + clones + re_eval}
         failures = 0
         for r in results:
             ind = by_uid[r.uid]
@@ -367,7 +378,9 @@ class Evolution:
         else:
             self._update_hall_of_fame(candidates)
         self.population = survivors
-        row = self._row(len(requests), len(re_eval), failures,
+        alive = {i.uid for i in survivors}
+        self._keys = {uid: k for uid, k in self._keys.items() if uid in alive}
+        row = self._row(len(requests), len(re_eval), len(clones), failures,
                         {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS}, time.perf_counter() - t0)
         self.rows.append(row)
         self.generation += 1
@@ -376,7 +389,8 @@ class Evolution:
     def _update_hall_of_fame(self, seen: list[Individual]) -> None:
         entries = {i.uid: i for i in self.hall_of_fame}
         entries.update({i.uid: i.copy() for i in seen if not math.isnan(i.fitness)})
-        self.hall_of_fame = sorted(entries.values(), key=rank_key)[:self.cfg.size_hall_of_fame]
+        n = self.min_evals
+        self.hall_of_fame = sorted(entries.values(), key=lambda i: evidence_key(i, n))[:self.cfg.size_hall_of_fame]
 
     # --- multi-objective
     def _nsga2(self, candidates: list[Individual], k: int) -> list[Individual]:
@@ -412,11 +426,12 @@ class Evolution:
         assert self.objectives is not None
         return front_order_key(ind.objective_means, self.objectives.signs, ind.uid)
 
-    def _row(self, evaluations: int, re_evaluations: int, failures: int, counters: dict[str, int],
-             wall_s: float) -> StatsRow:
+    def _row(self, evaluations: int, re_evaluations: int, clones_merged: int, failures: int,
+             counters: dict[str, int], wall_s: float) -> StatsRow:
         values = [i.fitness for i in self.population if not math.isnan(i.fitness)]
         nan = math.nan
-        best, extra = self.population[0], {}
+        n = self.min_evals
+        best, extra = min(self.population, key=lambda i: evidence_key(i, n)), {}
         if self.objectives is not None:
             valid = [i for i in self.population if i.objective_samples]
             best = min(valid, key=self._front_key) if valid else best
@@ -424,6 +439,7 @@ class Evolution:
         return StatsRow(
             generation=self.generation, evaluations=evaluations, re_evaluations=re_evaluations, failures=failures,
             retries=counters["retries"], restarts=counters["restarts"], timeouts=counters["timeouts"],
+            clones_merged=clones_merged, distinct_genomes=len({self._key(i) for i in self.population}),
             fitness_min=min(values) if values else nan, fitness_max=max(values) if values else nan,
             fitness_mean=statistics.fmean(values) if values else nan,
             fitness_std=statistics.pstdev(values) if values else nan,

@@ -49,6 +49,8 @@ class StatsRow:
     retries: int  # evaluations re-run after their world hung or died
     restarts: int  # world processes restarted
     timeouts: int  # evaluations that missed time_timeout
+    clones_merged: int  # children that were the same machine as a member: one more sample of it instead
+    distinct_genomes: int  # distinct canonical genomes in the population after survivor selection
     fitness_min: float  # over the population after survivor selection (failed individuals left out)
     fitness_max: float
     fitness_mean: float

@@ -110,27 +110,33 @@ def test_population_size_and_requests_per_generation(tmp_path, tmpl):
     assert [r.re_evaluations for r in evo.rows] == [0, 4, 4, 4]
     assert [r.retries for r in evo.rows] == [1, 1, 1, 1]  # per-generation differences of the counters
     uids = [q.uid for c in ev.calls for q in c if q.index == 0]
-    assert uids == list(range(19))  # assigned in creation order
+    clones = sum(r.clones_merged for r in evo.rows)
+    assert uids == list(range(19 - clones))  # assigned in creation order; a clone gets no uid
     for c in ev.calls:
         for q in c:
             assert q.seed == derive_seed(7, q.uid, q.index)
             genome_from_dict(q.genome, evo.spec, "request")  # every genome is valid for the spec
 
 
-def test_re_evaluation_rule(tmp_path, tmpl):
+def test_re_evaluation_requests_follow_the_offspring(tmp_path, tmpl):
     cfg = make_cfg(tmp_path, num_population=6, num_re_eval=3, ratio_offspring=0.5)
     evo = Evolution(cfg, tmpl)
     rng = random.Random(0)
     samples = {0: [5.0, 5.0], 1: [3.0], 2: [7.0], 3: [3.0], 4: [], 5: [1.0, 1.0, 1.0]}
-    evo.population = [Individual(uid, genome_to_dict(operators.create(evo.spec, rng, 3)), 0, s,
+    evo.population = [Individual(uid, genome_to_dict(operators.create(evo.spec, rng, 3)), 0, list(s),
                                  failures=1 if uid == 4 else 0) for uid, s in samples.items()]
     evo.generation, evo.next_uid = 1, 6
     ev = FakeEvaluator()
-    evo.step(ev)
+    row = evo.step(ev)
     reqs = ev.calls[0]
-    assert [q.index for q in reqs[:3]] == [0, 0, 0] and [q.uid for q in reqs[:3]] == [6, 7, 8]
-    # fewest evaluations (1: uids 1, 2, 3, 4), then best mean (7 > 3 = 3 > NaN), then the older uid
-    assert [(q.uid, q.index) for q in reqs[3:]] == [(2, 1), (1, 1), (3, 1)]
+    n_new = 3 - row.clones_merged
+    assert [q.index for q in reqs[:n_new]] == [0] * n_new and [q.uid for q in reqs[:n_new]] == list(range(6, 6 + n_new))
+    re = reqs[-3:]
+    # the best upper confidence bounds: 7 (one sample), 5 (two), then 3 (one; uid 1 is older than 3)
+    assert [q.uid for q in re] == [2, 0, 1]
+    for uid, s in samples.items():  # a clone's sample and a re-evaluation of one individual: the next indices
+        got = [q.index for q in reqs if q.uid == uid]
+        assert got == list(range(len(s) + (uid == 4), len(s) + (uid == 4) + len(got)))
 
 
 def test_rank_key_nan_worst_then_fitness_then_age():
@@ -257,8 +263,10 @@ def test_shipped_template_evolver_runs(tmp_path, tmpl, templates_dir):
     evo = run(cfg, tmpl, 3, load_evolver(cfg), ev)
     start = json.loads((templates_dir / "example_genome.json").read_text())
     assert all(q.genome == start for q in ev.calls[0])
-    assert all(i.genome == start for i in evo.population)
-    assert len(evo.rows) == 3
+    # every child is a copy of its parent: one individual, whose samples are all of those evaluations
+    assert [i.genome for i in evo.population] == [start]
+    assert evo.population[0].num_evals == sum(len(c) for c in ev.calls)
+    assert [r.clones_merged for r in evo.rows] == [3, 2, 2] and len(evo.rows) == 3
 
 
 def test_hall_of_fame_entry_follows_a_re_evaluated_individual_that_then_dies():

@@ -21,8 +21,9 @@ from dse_cli.pareto import non_dominated
 from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
 from dse_cli.template import load_template
 
-# the files of a single-objective run, as they were before multi-objective runs existed
+# the files of a single-objective run (the multi-objective columns and keys are absent)
 SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "retries", "restarts", "timeouts",
+             "clones_merged", "distinct_genomes",
              "fitness_min", "fitness_max", "fitness_mean", "fitness_std", "fitness_median", "best_uid", "best_age",
              "best_num_evals", "wall_s", "evals_per_s"]
 SO_HOF_KEYS = ["format", "version", "individuals"]
