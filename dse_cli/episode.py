@@ -24,6 +24,7 @@ from .fitness import FitnessFunction, LaserScan, Odometry
 from .records import DONE, FAIL, PROG, REST, WAIT, EvalRequest, EvalResult
 from .sim import robot
 from .sim.world import World
+from .spawn import start_pose
 
 TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
 
@@ -50,6 +51,8 @@ class Episode:
         self.dt_cycle = cfg.time_cycle
         self.rng = np.random.default_rng(request.seed)
         x, y, th = spec.spawn[spawn % len(spec.spawn)]
+        if world.layout != "shared":  # spawn variety (spawn_mode); a shared arena keeps each bot's own pose
+            x, y, th = start_pose(spec, cfg, request.seed, (x, y, th))
         jitter = self.rng.normal(0.0, 1.0, 3)
         x += jitter[0] * self.noise.spawn_xy_m
         y += jitter[1] * self.noise.spawn_xy_m

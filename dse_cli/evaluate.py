@@ -72,7 +72,8 @@ class Prepared:
 
 
 def prepare(cfg: Config) -> Prepared:
-    """Load and check everything an evaluation needs, before any world is built."""
+    """Load and check everything an evaluation needs, before any world is built. The returned cfg is
+    resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set."""
     tmpl = load_template(cfg.file_template or None)
     world = load_world(cfg.world, cfg.worlds_dir or None)
     from .sim.worldspec import check_rates
@@ -91,7 +92,18 @@ def prepare(cfg: Config) -> Prepared:
             raise ConfigError(f"num_bots: {where} has {len(world.spawn)} spawn poses; the shared layout with "
                               f"num_bots {cfg.num_bots} needs one per bot (give them with --spawn)")
         swarm.check_overlap(world.spawn, cfg.num_bots, where)
+    from . import spawn
+
+    spawn.check(world, cfg)
+    if world.fitness and not cfg.fitness and not cfg.file_fitness:  # the world's own fitness, unless one is given
+        cfg = cfg.replace(fitness=world.fitness)
+        origin = f"world {world.name}'s default"
+    elif cfg.fitness or cfg.file_fitness:
+        origin = "flag or config"
+    else:
+        origin = "genome template's"
     make_fitness, source = fitness_factory(cfg, tmpl)
+    source = f"{source} ({origin})"
 
     def make_controller(genome: dict[str, Any]) -> Controller:
         return Controller(genome_from_dict(genome, tmpl.spec, "genome"), tmpl.behaviours)

@@ -30,7 +30,8 @@ from .records import TIMING, StatsRow
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
-RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "backend", "ray_address"}
+RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "backend", "ray_address",
+             "num_post_eval", "post_eval_physics"}
 FILES = ("config.toml", "versions.json", "stats.csv", "hall_of_fame.json", "checkpoint.json", "events.jsonl")
 
 
@@ -62,7 +63,7 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
              "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
              "behaviour_set": {"path": str(prep.template.behaviours.path),
                                "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness or prep.fitness_source.endswith(".py"):
+    if prep.cfg.file_fitness or ".py" in prep.fitness_source:
         path = prep.cfg.file_fitness or "fitness.py"
         files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
     if evolver_path:
@@ -114,6 +115,7 @@ class Plan:
     evolution: Evolution
     evolver_path: str | None
     resumed: bool
+    post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -127,6 +129,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
+    cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
     evolver = load_evolver(cfg)
     evolver_path = None
     if evolver is not None:
@@ -206,8 +209,10 @@ def write_outputs(p: Plan) -> None:
 
 
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
-            on_start: Callable[[], None] | None = None) -> Evolution:
-    """Run (or continue) the plan's evolution to num_generations on world processes."""
+            on_start: Callable[[], None] | None = None,
+            on_post_eval: Callable[[int, int], None] | None = None) -> Evolution:
+    """Run (or continue) the plan's evolution to num_generations on world processes, then post-evaluate
+    its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval)."""
     from .coordinator import Coordinator
 
     p.run_dir.mkdir(parents=True, exist_ok=True)
@@ -229,6 +234,13 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 write_outputs(p)
                 if on_generation:
                     on_generation(row, evo)
+            if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
+                from . import posteval
+
+                events({"event": "post_eval", "num_post_eval": p.cfg.num_post_eval})
+                p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
+                                                 p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
+                                                 on_progress=on_post_eval)
         events({"event": "finish", "generation": evo.generation - 1})
     except KeyboardInterrupt:
         events({"event": "stop", "generation": evo.generation, "reason": "interrupted"})

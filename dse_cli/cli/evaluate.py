@@ -85,6 +85,8 @@ def eval_genome(
                                                            "or sum [default: mean]")] = None,
     spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
                                                  "[default: the world's]")] = None,
+    spawn_mode: Annotated[Optional[str], typer.Option(help="start pose of each repeat: fixed, spawns (one of the "
+                                                      "world's) or random (a free pose) [default: fixed]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from ..evaluate import evaluate_genome, evaluate_on_targets, load_genome_file, load_targets
@@ -92,7 +94,7 @@ def eval_genome(
     prep = _load(config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                  time_limit=time_limit, num_bots=num_bots, layout=layout, fitness=fitness,
                  file_fitness=fitness_file, file_template=template, noise=noise, lidar=lidar,
-                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn)
+                 eval_mode=eval_mode, swarm_aggregate=swarm_aggregate, spawn=spawn, spawn_mode=spawn_mode)
     g = load_genome_file(genome, prep.template, rank)
     cfg = prep.cfg
     out.print(f"genome {genome} · world {prep.world.name} · fitness {prep.fitness_source} · "

@@ -57,18 +57,28 @@ def _evolve(**kw: Any) -> None:
                     f" · failures {sum(r.failures for r in evo.rows)}")
             progress.update(task, completed=evo.generation, info=info)
 
-        evo = run.execute(p, on_generation)
-    best = evo.hall_of_fame[0] if evo.hall_of_fame else None
+        post_task = None
+
+        def on_post_eval(done: int, total: int) -> None:
+            nonlocal post_task
+            if post_task is None:
+                post_task = progress.add_task("post-eval", total=total, info="hall of fame on fresh seeds")
+            progress.update(post_task, completed=done)
+
+        evo = run.execute(p, on_generation, on_post_eval=on_post_eval)
     table = Table(box=None, show_header=False, pad_edge=False)
     table.add_row("run directory", str(p.run_dir))
     table.add_row("generations", f"{evo.generation} ({len(evo.rows)} this time, {time.perf_counter() - t0:.1f} s)")
-    if best is not None:
-        table.add_row("best individual", f"uid {best.uid}: fitness {best.fitness:.3f} over {best.num_evals} "
-                      f"evaluation(s), age {best.age}")
+    for label, text in best_lines(evo, p.post_eval):
+        table.add_row(label, text)
     failures = sum(r.failures for r in evo.rows)
     table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
                   f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
-    table.add_row("look at the best", f"dse test-eval {p.run_dir}/hall_of_fame.json --rank 1 --world {cfg.world}")
+    from ..posteval import best
+
+    top = best(p.post_eval) if p.post_eval else None
+    table.add_row("look at the best", f"dse test-eval {p.run_dir}/hall_of_fame.json --rank {top['rank'] if top else 1} "
+                  f"--world {cfg.world}")
     table.add_row("plot it", f"dse plot-stats {p.run_dir} · dse plot-fsm {p.run_dir} · "
                   f"dse plot-behaviour {p.run_dir} --world {cfg.world}")
     if not no_report and evo.hall_of_fame:
@@ -78,6 +88,34 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         out.print(table)
     out.print(str(p.run_dir))
+
+
+def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, str]]:
+    """The summary's best: the best post-evaluated individual (fresh seeds, n and std, in-run mean
+    beside it, other physics after), else the hall of fame's first."""
+    from ..posteval import best
+
+    top = best(rows) if rows else None
+    if top is None:
+        if not evo.hall_of_fame:
+            return []
+        b = evo.hall_of_fame[0]
+        return [("best individual", f"uid {b.uid}: fitness {b.fitness:.3f} over {b.num_evals} evaluation(s), "
+                                    f"age {b.age} (not post-evaluated)")]
+    text = (f"uid {top['uid']} (rank {top['rank']}): fresh-seed fitness {top['fitness_post']:.3f} ± "
+            f"{top['std_post']:.3f} (n={top['num_post']}); in-run {top['fitness_run']:.3f} over "
+            f"{top['num_evals_run']} evaluation(s)")
+    if "gate_passes_post" in top:
+        text += f"; {top['gate_passes_post']:.1f} gate passes per evaluation"
+    lines = [("best individual", text)]
+    for k in top:
+        if k.startswith("fitness_post_"):
+            ph = k[len("fitness_post_"):]
+            lines.append((f"  in {ph} physics", f"{top[k]:.3f} ± {top['std_post_' + ph]:.3f} "
+                                                f"(n={top['num_post_' + ph]}), gap {top['gap_' + ph]:+.3f}"))
+    lines.append(("post-evaluation", f"{len(rows or [])} hall-of-fame individuals, {top['num_post']} fresh seeds each "
+                                     "(post_eval.csv)"))
+    return lines
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

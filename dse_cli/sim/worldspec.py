@@ -101,6 +101,7 @@ class WorldSpec:
     gate: tuple[tuple[float, float], tuple[float, float]] | None
     lidar: Lidar
     noise: Noise
+    fitness: str = ""  # the world's default fitness function (a name); empty: none
 
     def without_noise(self) -> "WorldSpec":
         import dataclasses
@@ -163,7 +164,7 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path]) 
     return merged
 
 
-TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "arena", "boxes",
+TOP_KEYS = {"format", "version", "description", "fitness", "step_s", "lidar", "noise", "arena", "boxes",
             "cylinders", "spawn", "gate", "moving"}
 
 
@@ -294,9 +295,12 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         if a == b:
             raise WorldError(f"{path}: gate: a_m and b_m must differ")
         gate = ((a[0], a[1]), (b[0], b[1]))
+    fitness = data.get("fitness", "")
+    if not isinstance(fitness, str):
+        raise WorldError(f"{path}: fitness: expected the name of a fitness function, e.g. \"gate\"")
     raw = path.read_bytes()
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise)
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, fitness)
 
 
 def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:

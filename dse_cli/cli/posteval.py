@@ -1,0 +1,74 @@
+"""`dse post-eval RUN_DIR`: the hall of fame of a finished (or stopped) run on fresh seeds."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from .app import app, out, user_errors
+
+
+@app.command("post-eval")
+@user_errors
+def post_eval_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="a run directory written by dse evolve")],
+    physics: Annotated[Optional[str], typer.Option(help="also evaluate in this physics, kinematic or dynamic "
+                                                   "(the reality gap) [default: the run's post_eval_physics]")]
+    = None,
+    repeats: Annotated[Optional[int], typer.Option(min=1, max=100000, help="fresh seeds per individual "
+                                                   "[default: the run's num_post_eval, or 10]")] = None,
+    seed: Annotated[Optional[int], typer.Option(min=0, help="seed of the fresh-seed stream (disjoint from the "
+                                                "run's seeds whatever it is) [default: the run's seed]")] = None,
+    num_worlds: Annotated[Optional[int], typer.Option(min=1, max=256, help="world processes "
+                                                      "[default: the run's]")] = None,
+) -> None:
+    """Post-evaluate a run's hall of fame on fresh seeds (post_eval.csv, hall_of_fame.json) with the
+    run's own config.toml (world, fitness, plug-ins, ...), on world processes. What is already in
+    post_eval.json is not evaluated again: a stopped post-eval resumes, a repeated one changes nothing."""
+    from .. import config as cfgmod
+    from .. import posteval
+    from ..errors import ConfigError, DseError
+    from ..evaluate import prepare
+    from ..run import _lock
+
+    if not (run_dir / "config.toml").is_file():
+        raise DseError(f"{run_dir}: no config.toml; dse post-eval needs a run directory written by dse evolve")
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
+    if num_worlds is not None:
+        cfg = cfg.replace(num_worlds=num_worlds)
+    if physics is not None and physics not in ("kinematic", "dynamic"):
+        raise ConfigError(f"--physics: '{physics}' is not one of kinematic, dynamic")
+    phs = posteval.physics_list(cfg, physics)
+    cfgmod.set_current(cfg)
+    for ph in phs:  # everything checked before any world starts
+        prepare(cfg.replace(physics=ph))
+    k = repeats or cfg.num_post_eval or 10
+    lock = _lock(run_dir)
+    try:
+        rows = posteval.on_worlds(run_dir, cfg, phs, k, seed)
+    finally:
+        lock.close()
+    table = Table(box=None, pad_edge=False)
+    for col in ("rank", "uid", "in-run", "n", "fresh seeds", "std", "n"):
+        table.add_column(col, justify="right")
+    for ph in phs[1:]:
+        table.add_column(ph, justify="right")
+        table.add_column("gap", justify="right")
+
+    def f(x: float) -> str:
+        return "FAIL" if isinstance(x, float) and math.isnan(x) else f"{x:.3f}"
+
+    for r in rows:
+        extra = [c for ph in phs[1:] for c in (f(r[f"fitness_post_{ph}"]), f(r[f"gap_{ph}"]))]
+        table.add_row(str(r["rank"]), str(r["uid"]), f(r["fitness_run"]), str(r["num_evals_run"]),
+                      f(r["fitness_post"]), f(r["std_post"]), str(r["num_post"]), *extra)
+    out.print(table)
+    top = posteval.best(rows)
+    if top is not None:
+        out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
+                  f"{f(top['std_post'])} (n={top['num_post']})")
+    out.print(f"wrote {run_dir / 'post_eval.csv'}")
