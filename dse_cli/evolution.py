@@ -59,9 +59,9 @@ from .config import Config, objective_names
 from .errors import DseError, GenomeError, PluginError
 from .evaluate import derive_seed, fitness_factory
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict, operators
+from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import find_class, load_module
-from .genome.canonical import canonical_key
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
 from .records import DONE, EvalRequest, EvalResult, StatsRow
 from .template import Template

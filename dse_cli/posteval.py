@@ -138,7 +138,7 @@ def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int, 
         evaluator = evaluator_for(ph)
         for at in range(0, len(jobs), chunk):
             part = jobs[at:at + chunk]
-            for (req, got), r in zip(part, evaluator.evaluate([q for q, _ in part])):
+            for (_, got), r in zip(part, evaluator.evaluate([q for q, _ in part])):
                 ok = r.status == DONE and not math.isnan(r.fitness)
                 got.append([float(r.fitness) if ok else None, {k: float(v) for k, v in r.components.items()}])
             store.save()

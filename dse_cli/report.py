@@ -65,12 +65,16 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
     parts = [f"<h1>dse run {html.escape(run_dir.name)}</h1>"]
     parts.append("<h2>Fitness over generations</h2>" + _img(plot_stats([run_dir], out / "stats.png")))
     if hof:
-        best = hof[0]
+        fresh = [e for e in hof if e.get("post_eval", {}).get(cfg.physics, {}).get("num_evals")]
+        best = max(fresh, key=lambda e: e["post_eval"][cfg.physics]["fitness"]) if fresh else hof[0]
         prep = prepare(cfg.replace(num_worlds=1, time_eval=time_eval or cfg.time_eval,
                                    num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
         genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank 1]")
-        title = (f"best individual: uid {best['uid']}, fitness {best['fitness']:.3f} over {best['num_evals']} "
+        title = (f"best individual: uid {best['uid']}, in-run fitness {best['fitness']:.3f} over {best['num_evals']} "
                  "evaluations")
+        if fresh:
+            pe = best["post_eval"][cfg.physics]
+            title += f"; on {pe['num_evals']} fresh seeds {pe['fitness']:.3f} ± {pe['std']:.3f}"
         parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p>")
         try:
             parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
@@ -78,10 +82,19 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
             parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
         rec = record(prep, genome, cfg.seed)
         parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']} in {cfg.world}")))
-    parts.append("<h2>Hall of fame</h2>" + _table(
-        ["rank", "uid", "fitness", "std", "evaluations", "birth", "age", "states", "transitions"],
-        [[i + 1, e["uid"], f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"], e["birth"], e["age"],
-          len(e["genome"]["states"]), len(e["genome"]["transitions"])] for i, e in enumerate(hof)]))
+    physics = [k for k in (hof[0].get("post_eval", {}) if hof else {}) if k != "seed"]
+    post_head = [h for ph in physics for h in (f"fresh seeds ({ph})", "std", "n")]
+
+    def post_cells(e: dict[str, Any]) -> list[str]:
+        pe = e.get("post_eval", {})
+        return [c for ph in physics for c in (f"{pe[ph]['fitness']:.4f}", f"{pe[ph]['std']:.4f}",
+                                              str(pe[ph]["num_evals"]))] if pe else [""] * len(post_head)
+
+    parts.append("<h2>Hall of fame</h2><p>in-run: the mean of the samples evolution saw; fresh seeds: the "
+                 "post-evaluation on seeds the run never used (post_eval.csv)</p>" + _table(
+        ["rank", "uid", "in-run fitness", "std", "evaluations", *post_head, "birth", "age", "states", "transitions"],
+        [[i + 1, e["uid"], f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"], *post_cells(e), e["birth"],
+          e["age"], len(e["genome"]["states"]), len(e["genome"]["transitions"])] for i, e in enumerate(hof)]))
     events = [e for e in _events(run_dir) if e.get("event") in ("crash", "restart", "timeout", "retry", "fail")]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
     parts.append(_table(["time", "event", "world", "uid", "detail"],

@@ -5,6 +5,7 @@
     python tools/bench.py --quick    # fewer repeats
     python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
+    python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -155,11 +156,66 @@ def bench_ray(quick: bool) -> None:
         print(f"{backend:<8} {r['eps']:>8.0f} evaluations/s scheduled")
 
 
+def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: str) -> None:
+    """`dse evolve --num-worlds 2 --world arena_gate` (its fitness: gate) with the default budget for
+    each seed; each run's best post-evaluated on 10 fresh seeds (the run's own post-evaluation), also in
+    `physics` when given. A run passes when its best passes the gate at least once per evaluation on
+    average (gate_passes_post >= 1)."""
+    import csv
+    import subprocess
+
+    dse = str(Path(sys.executable).parent / "dse")
+    n = 2 if quick else seeds
+    print(f"# dse evolve --num-worlds 2 --world arena_gate {' '.join(extra)} for seeds 1..{n}; best of each on "
+          f"10 fresh seeds{' and in ' + physics + ' physics' if physics else ''}; runs in {out}")
+    print(f"{'seed':>4} {'uid':>6} {'in-run':>8} {'n':>3} {'fresh':>8} {'std':>7} {'passes':>6} "
+          f"{'dyn':>8} {'dyn pass':>8} {'wall':>7}")
+    passed, passed_dyn, fresh = 0, 0, []
+    for seed in range(1, n + 1):
+        run_dir = out / f"gate_seed{seed}"
+        args = [dse, "evolve", "--quiet", "--no-report", "--num-worlds", "2", "--world", "arena_gate",
+                "--seed", str(seed), *extra]
+        if physics:
+            args += ["--post-eval-physics", physics]
+        t0 = time.perf_counter()
+        if (run_dir / "post_eval.csv").exists():
+            subprocess.run([dse, "post-eval", str(run_dir)] + (["--physics", physics] if physics else []),
+                           check=True, capture_output=True)
+        else:
+            subprocess.run(args + ["--run-dir", str(run_dir)], check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+        rows = list(csv.DictReader((run_dir / "post_eval.csv").open()))
+        best = max(rows, key=lambda r: (float(r["fitness_post"]), -int(r["rank"])))
+        passes = float(best.get("gate_passes_post", 0.0))
+        passed += passes >= 1.0
+        fresh.append(float(best["fitness_post"]))
+        dyn, dyn_pass = best.get(f"fitness_post_{physics}", ""), best.get(f"gate_passes_post_{physics}", "")
+        passed_dyn += bool(dyn_pass) and float(dyn_pass) >= 1.0
+        print(f"{seed:>4} {best['uid']:>6} {float(best['fitness_run']):>8.2f} {best['num_evals_run']:>3} "
+              f"{float(best['fitness_post']):>8.2f} {float(best['std_post']):>7.2f} {passes:>6.2f} "
+              f"{(f'{float(dyn):.2f}' if dyn else '-'):>8} {(f'{float(dyn_pass):.2f}' if dyn_pass else '-'):>8} "
+              f"{wall:>6.0f}s", flush=True)
+    print(f"passing the gate at least once per evaluation on average: {passed} of {n} runs"
+          + (f" ({passed_dyn} of {n} in {physics} physics)" if physics else "")
+          + f"; fresh-seed fitness of the bests: mean {statistics.fmean(fresh):.2f}, "
+            f"median {statistics.median(fresh):.2f}")
+    print(f"curves: dse plot-stats {out}/gate_seed* --aggregate -o {out}/gate.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray"])
+    ap.add_argument("what", nargs="?", default="world", choices=["world", "evolve", "ray", "gate"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    args = ap.parse_args()
+    ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
+                    "already there is only post-evaluated again)")
+    ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
+    args, extra = ap.parse_known_args()
+    if args.what == "gate":
+        bench_gate(args.quick, args.seeds, args.out, extra, args.physics)
+        return
+    if extra:
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
     {"world": bench_world, "evolve": bench_evolve, "ray": bench_ray}[args.what](args.quick)
 
 

@@ -26,8 +26,8 @@ from dse_cli.genome.fsm import Genome
 
 
 def _flatten(expr: Expr, kind: type) -> list[Expr]:
-    if isinstance(expr, kind):
-        return _flatten(expr.left, kind) + _flatten(expr.right, kind)  # type: ignore[attr-defined]
+    if isinstance(expr, (And, Or)) and isinstance(expr, kind):
+        return _flatten(expr.left, kind) + _flatten(expr.right, kind)
     return [expr]
 
 
