@@ -245,8 +245,8 @@ def test_real_multi_objective_run_is_the_same_on_two_worlds(mo_run, tmp_path):
 def test_real_single_objective_run_keeps_its_schema(tmp_path):
     d = evolve_in_process(tmp_path / "r", num_generations=1)
     assert (d / "stats.csv").read_text().splitlines()[0].split(",") == SO_HEADER
-    hof = json.loads((d / "hall_of_fame.json").read_text())
-    assert list(hof) == SO_HOF_KEYS and all(list(e) == SO_ENTRY_KEYS for e in hof["individuals"])
+    hof = json.loads((d / "hall_of_fame.json").read_text())  # the end of evolve adds the post-evaluation
+    assert list(hof) == SO_HOF_KEYS and all(list(e) == [*SO_ENTRY_KEYS, "post_eval"] for e in hof["individuals"])
 
 
 @pytest.mark.sim

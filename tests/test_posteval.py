@@ -121,3 +121,16 @@ def test_evolve_post_evaluates_and_post_eval_cli_agrees(tmp_path):
     assert all(r["num_post"] == "4" for r in table) and "gate_passes_post" in table[0]
     res = CliRunner().invoke(app, ["post-eval", str(tmp_path / "r"), "--repeats", "3"])
     assert res.exit_code == 0 and (tmp_path / "r" / "post_eval.csv").read_text() == first
+
+
+@pytest.mark.sim
+def test_the_evolve_summary_names_the_best_on_fresh_seeds(tmp_path):
+    res = CliRunner().invoke(app, ["evolve", "--run-dir", str(tmp_path / "r"), "--world", "arena_gate", "--seed", "2",
+                                   "--num-population", "4", "--num-generations", "1", "--time-eval", "2",
+                                   "--num-post-eval", "2", "--no-report"])
+    assert res.exit_code == 0, res.output
+    assert "fitness built-in 'gate' (world arena_gate's default)" in res.output
+    rows = list(csv.DictReader((tmp_path / "r" / "post_eval.csv").open()))
+    top = max(rows, key=lambda r: (float(r["fitness_post"]), -int(r["rank"])))
+    assert f"uid {top['uid']} (rank {top['rank']}): fresh-seed fitness {float(top['fitness_post']):.3f}" in res.output
+    assert "(n=2)" in res.output and f"--rank {top['rank']}" in res.output

@@ -156,6 +156,25 @@ def bench_ray(quick: bool) -> None:
         print(f"{backend:<8} {r['eps']:>8.0f} evaluations/s scheduled")
 
 
+def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]:
+    """State switches per second and the share of cycles in contact of hall-of-fame entry `rank`, from a
+    trace of one evaluation with the run's own configuration (what `dse test-eval --trace` writes)."""
+    import csv
+    import tempfile
+
+    from dse_cli.evaluate import evaluate_genome, load_genome_file
+
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), "run").replace(num_bots=1, seed=seed)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg)
+    genome = load_genome_file(run_dir / "hall_of_fame.json", prep.template, rank)
+    with tempfile.TemporaryDirectory() as tmp:
+        evaluate_genome(prep, genome, seed, trace_path=Path(tmp) / "t.csv")
+        rows = list(csv.DictReader((Path(tmp) / "t.csv").open()))
+    switches = sum(a["state"] != b["state"] for a, b in zip(rows, rows[1:]))
+    return switches / cfg.time_eval, sum(int(r["contact"]) for r in rows) / len(rows)
+
+
 def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: str) -> None:
     """`dse evolve --num-worlds 2 --world arena_gate` (its fitness: gate) with the default budget for
     each seed; each run's best post-evaluated on 10 fresh seeds (the run's own post-evaluation), also in
@@ -169,7 +188,7 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
     print(f"# dse evolve --num-worlds 2 --world arena_gate {' '.join(extra)} for seeds 1..{n}; best of each on "
           f"10 fresh seeds{' and in ' + physics + ' physics' if physics else ''}; runs in {out}")
     print(f"{'seed':>4} {'uid':>6} {'in-run':>8} {'n':>3} {'fresh':>8} {'std':>7} {'passes':>6} "
-          f"{'dyn':>8} {'dyn pass':>8} {'wall':>7}")
+          f"{'dyn':>8} {'dyn pass':>8} {'switch/s':>8} {'contact':>7} {'wall':>7}")
     passed, passed_dyn, fresh = 0, 0, []
     for seed in range(1, n + 1):
         run_dir = out / f"gate_seed{seed}"
@@ -191,10 +210,11 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
         fresh.append(float(best["fitness_post"]))
         dyn, dyn_pass = best.get(f"fitness_post_{physics}", ""), best.get(f"gate_passes_post_{physics}", "")
         passed_dyn += bool(dyn_pass) and float(dyn_pass) >= 1.0
+        switch_hz, contact = behaviour_of(run_dir, int(best["rank"]))
         print(f"{seed:>4} {best['uid']:>6} {float(best['fitness_run']):>8.2f} {best['num_evals_run']:>3} "
               f"{float(best['fitness_post']):>8.2f} {float(best['std_post']):>7.2f} {passes:>6.2f} "
               f"{(f'{float(dyn):.2f}' if dyn else '-'):>8} {(f'{float(dyn_pass):.2f}' if dyn_pass else '-'):>8} "
-              f"{wall:>6.0f}s", flush=True)
+              f"{switch_hz:>8.1f} {contact:>7.0%} {wall:>6.0f}s", flush=True)
     print(f"passing the gate at least once per evaluation on average: {passed} of {n} runs"
           + (f" ({passed_dyn} of {n} in {physics} physics)" if physics else "")
           + f"; fresh-seed fitness of the bests: mean {statistics.fmean(fresh):.2f}, "
