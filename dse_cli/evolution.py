@@ -44,24 +44,22 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import inspect
 import math
 import random
 import statistics
 import time
-from pathlib import Path
 from typing import Any, Protocol
 
 from deap import base, tools
 from deap.tools.emo import assignCrowdingDist
 
 from .config import Config, objective_names
-from .errors import DseError, GenomeError, PluginError
+from .errors import DseError
 from .evaluate import derive_seed, fitness_factory
-from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict, operators
+from .genome import GenomeSpec, genome_from_dict, genome_to_dict, operators
 from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
-from .plugins import find_class, load_module
+from .plugins import call_evolver, load_evolver
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
 from .records import DONE, EvalRequest, EvalResult, StatsRow
 from .template import Template
@@ -135,27 +133,6 @@ def _rng_from_json(data: list) -> tuple:
     return (version, tuple(internal), gauss)
 
 
-def load_evolver(cfg: Config) -> object | None:
-    """The user's Evolver: cfg.file_evolver, else ./evolver.py when present, else None (built-in operators)."""
-    if cfg.file_evolver:
-        path = Path(cfg.file_evolver)
-    elif Path("evolver.py").is_file():
-        path = Path("evolver.py")
-    else:
-        return None
-    module = load_module(path, "evolver")
-    cls = find_class(module, path, object, "Evolver", "evolver")
-    try:
-        evolver = cls()
-    except Exception as exc:
-        raise PluginError(f"{path}: Evolver(): {type(exc).__name__}: {exc}") from None
-    for method in ("start_genome", "reproduce"):
-        if not callable(getattr(evolver, method, None)):
-            raise PluginError(f"{path}: class Evolver has no method {method}(); it needs start_genome() and "
-                              "reproduce(genomes)")
-    return evolver
-
-
 class Evolution:
     def __init__(self, cfg: Config, tmpl: Template, evolver: object | None = None,
                  state: dict[str, Any] | None = None) -> None:
@@ -227,39 +204,10 @@ class Evolution:
             raise DseError(f"checkpoint.json is damaged ({what}); it cannot be resumed") from None
 
     # --- genomes
-    def _plugin_name(self, method: str) -> str:
-        try:
-            where = inspect.getfile(type(self.evolver))
-        except (TypeError, OSError):
-            where = type(self.evolver).__module__
-        return f"{where}: Evolver.{method}()"
-
-    def _plugin_genome(self, value: object, method: str) -> dict[str, Any]:
-        """A plug-in's genome (dict or Genome), validated and repaired into the spec's limits."""
-        if not isinstance(value, (dict, Genome)):
-            raise PluginError(f"{self._plugin_name(method)} returned {type(value).__name__}, not a genome "
-                              "(a genome dict or a dse_cli.genome.Genome)")
-        try:
-            g = genome_from_dict(genome_to_dict(value) if isinstance(value, Genome) else value,
-                                 self._loose_spec, "genome")
-        except GenomeError as exc:
-            raise PluginError(f"{self._plugin_name(method)} returned an invalid genome: {exc}") from None
-        return genome_to_dict(operators.repair(g, self.spec, self.rng, self.cfg.mode_genome_repair))
-
     def _call_plugin(self, method: str, *args: Any) -> dict[str, Any]:
-        assert self.evolver is not None
-        fn = getattr(self.evolver, method)
-        try:
-            if method == "reproduce" and not any(p.kind is inspect.Parameter.VAR_POSITIONAL
-                                                 for p in inspect.signature(fn).parameters.values()):
-                value = fn(list(args))
-            else:
-                value = fn(*args)
-        except DseError:
-            raise
-        except Exception as exc:
-            raise PluginError(f"{self._plugin_name(method)} raised {type(exc).__name__}: {exc}") from None
-        return self._plugin_genome(value, method)
+        """The evolver plug-in's genome, validated and repaired into the spec's limits."""
+        g = call_evolver(self.evolver, method, args, self._loose_spec)
+        return genome_to_dict(operators.repair(g, self.spec, self.rng, self.cfg.mode_genome_repair))
 
     def _new(self, genome: dict[str, Any]) -> Individual:
         ind = Individual(self.next_uid, genome, self.generation)

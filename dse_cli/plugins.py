@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import inspect
 import sys
 import traceback
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
-from .errors import PluginError, closest
+from .config import Config
+from .errors import DseError, GenomeError, PluginError, closest
+from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict
 
 
 def load_module(path: Path, kind: str) -> ModuleType:
@@ -59,3 +63,55 @@ def find_class(module: ModuleType, path: Path, base: type, name: str | None, kin
         raise PluginError(f"{path}: {what} {base.__module__}.{base.__name__}; "
                           f"{'define one' if not found else 'name one with --fitness NAME'}")
     return next(iter(found.values()))
+
+
+def load_evolver(cfg: Config) -> object | None:
+    """The user's Evolver: cfg.file_evolver, else ./evolver.py when present, else None (built-in operators)."""
+    if cfg.file_evolver:
+        path = Path(cfg.file_evolver)
+    elif Path("evolver.py").is_file():
+        path = Path("evolver.py")
+    else:
+        return None
+    module = load_module(path, "evolver")
+    cls = find_class(module, path, object, "Evolver", "evolver")
+    try:
+        evolver = cls()
+    except Exception as exc:
+        raise PluginError(f"{path}: Evolver(): {type(exc).__name__}: {exc}") from None
+    for method in ("start_genome", "reproduce"):
+        if not callable(getattr(evolver, method, None)):
+            raise PluginError(f"{path}: class Evolver has no method {method}(); it needs start_genome() and "
+                              "reproduce(genomes)")
+    return evolver
+
+
+def _evolver_name(evolver: object, method: str) -> str:
+    try:
+        where = inspect.getfile(type(evolver))
+    except (TypeError, OSError):
+        where = type(evolver).__module__
+    return f"{where}: Evolver.{method}()"
+
+
+def call_evolver(evolver: object, method: str, args: tuple[Any, ...], spec: GenomeSpec) -> Genome:
+    """Call Evolver.start_genome() or reproduce(genomes) (or reproduce(*genomes)) and validate the genome
+    it returns (a dict or a Genome) against spec; any problem is a PluginError naming file and method."""
+    fn = getattr(evolver, method)
+    try:
+        if method == "reproduce" and not any(p.kind is inspect.Parameter.VAR_POSITIONAL
+                                             for p in inspect.signature(fn).parameters.values()):
+            value = fn(list(args))
+        else:
+            value = fn(*args)
+    except DseError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{_evolver_name(evolver, method)} raised {type(exc).__name__}: {exc}") from None
+    if not isinstance(value, (dict, Genome)):
+        raise PluginError(f"{_evolver_name(evolver, method)} returned {type(value).__name__}, not a genome "
+                          "(a genome dict or a dse_cli.genome.Genome)")
+    try:
+        return genome_from_dict(genome_to_dict(value) if isinstance(value, Genome) else value, spec, "genome")
+    except GenomeError as exc:
+        raise PluginError(f"{_evolver_name(evolver, method)} returned an invalid genome: {exc}") from None

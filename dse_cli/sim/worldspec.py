@@ -300,7 +300,7 @@ def _parse(data: dict[str, Any], path: Path) -> WorldSpec:
         raise WorldError(f"{path}: fitness: expected the name of a fitness function, e.g. \"gate\"")
     raw = path.read_bytes()
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, fitness)
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, fitness=fitness)
 
 
 def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> tuple[int, int]:
