@@ -58,6 +58,12 @@ def test_unreachable_states_dead_duplicates_and_commuted_guards_are_dropped(tmpl
     extra = genome(tmpl, start, {**states, "lost": "right"},
                    trans + [("lost", "drive", "front < 1"), ("drive", "turn", "front < 0.5")])
     assert canonical_key(extra) == canonical_key(a)
+    covered = [trans[0], ("drive", "turn", "front < 0.3"), ("drive", "back", "front >= 0.5"),
+               ("drive", "back", "min < 0.2"), trans[1], trans[3]]  # after front < 0.5 and front >= 0.5: nothing
+    assert canonical_key(genome(tmpl, start, states, covered)) == canonical_key(
+        genome(tmpl, start, states, [trans[0], ("drive", "back", "front >= 0.5"), trans[1], trans[3]]))
+    open_gap = [trans[0], ("drive", "back", "front > 0.5"), trans[2], trans[1], trans[3]]  # front == 0.5 is left
+    assert "min" in canonical_key(genome(tmpl, start, states, open_gap))
     spec = tmpl.spec.__class__(**{**tmpl.spec.__dict__, "enable_long_bool": True})
 
     def long(guard):
