@@ -76,8 +76,9 @@ def prepare(cfg: Config) -> Prepared:
     resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set."""
     tmpl = load_template(cfg.file_template or None)
     world = load_world(cfg.world, cfg.worlds_dir or None)
-    from .sim.worldspec import check_rates
+    from .sim.worldspec import check_physics, check_rates
 
+    check_physics(world, cfg.physics)
     check_rates(world, cfg.time_cycle)
     if cfg.spawn:
         poses = swarm.parse_spawn(cfg.spawn)
