@@ -33,7 +33,7 @@ from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
-             "ray_address"}
+             "ray_address", "num_post_eval", "post_eval_physics"}
 FILES = ("config.toml", "versions.json", "stats.csv", "hall_of_fame.json", "checkpoint.json", "events.jsonl")
 
 
@@ -65,7 +65,7 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
              "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
              "behaviour_set": {"path": str(prep.template.behaviours.path),
                                "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness or prep.fitness_source.endswith(".py"):
+    if prep.cfg.file_fitness or ".py" in prep.fitness_source:
         path = prep.cfg.file_fitness or "fitness.py"
         files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
     if evolver_path:
@@ -121,6 +121,7 @@ class Plan:
     evolver_path: str | None
     resumed: bool
     runs_root: Path = Path("runs")
+    post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -139,6 +140,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
+    cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
     evolver = load_evolver(cfg)
     evolver_path = None
     if evolver is not None:
@@ -292,8 +294,10 @@ class _FailWatch:
 
 
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
-            on_start: Callable[[], None] | None = None) -> Evolution:
-    """Run (or continue) the plan's evolution to num_generations on world processes.
+            on_start: Callable[[], None] | None = None,
+            on_post_eval: Callable[[int, int], None] | None = None) -> Evolution:
+    """Run (or continue) the plan's evolution to num_generations on world processes, then post-evaluate
+    its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval).
 
     Ends early with EvaluationFailed (exit code 1) after max_failed_generations generations in a row
     in which every evaluation failed, with Interrupted on Ctrl-C or SIGTERM, and with WriteError when
@@ -339,6 +343,13 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                         f"{shorten(watch.reason.splitlines()[-1] if watch.reason else 'unknown', 200)}; "
                         f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
                         f"tracebacks); fix the cause, then continue with {again}")
+            if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
+                from . import posteval
+
+                events({"event": "post_eval", "num_post_eval": p.cfg.num_post_eval})
+                p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
+                                                 p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
+                                                 on_progress=on_post_eval)
         events({"event": "finish", "generation": evo.generation - 1})
     except KeyboardInterrupt:
         _try(events, {"event": "stop", "generation": evo.generation, "reason": "interrupted"})

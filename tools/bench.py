@@ -7,6 +7,7 @@
     python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
+    python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -302,11 +303,87 @@ def bench_physics(quick: bool) -> None:
           f"({FULL_EVALS} evaluations of 60 s) in dynamic physics on 2 worlds: ~{full_min:.0f} min")
 
 
+def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]:
+    """State switches per second and the share of cycles in contact of hall-of-fame entry `rank`, from a
+    trace of one evaluation with the run's own configuration (what `dse test-eval --trace` writes)."""
+    import csv
+    import tempfile
+
+    from dse_cli.evaluate import evaluate_genome, load_genome_file
+
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), "run").replace(num_bots=1, seed=seed)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg)
+    genome = load_genome_file(run_dir / "hall_of_fame.json", prep.template, rank)
+    with tempfile.TemporaryDirectory() as tmp:
+        evaluate_genome(prep, genome, seed, trace_path=Path(tmp) / "t.csv")
+        rows = list(csv.DictReader((Path(tmp) / "t.csv").open()))
+    switches = sum(a["state"] != b["state"] for a, b in zip(rows, rows[1:]))
+    return switches / cfg.time_eval, sum(int(r["contact"]) for r in rows) / len(rows)
+
+
+def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: str) -> None:
+    """`dse evolve --num-worlds 2 --world arena_gate` (its fitness: gate) with the default budget for
+    each seed; each run's best post-evaluated on 10 fresh seeds (the run's own post-evaluation), also in
+    `physics` when given. A run passes when its best passes the gate at least once per evaluation on
+    average (gate_passes_post >= 1)."""
+    import csv
+    import subprocess
+
+    dse = str(Path(sys.executable).parent / "dse")
+    n = 2 if quick else seeds
+    print(f"# dse evolve --num-worlds 2 --world arena_gate {' '.join(extra)} for seeds 1..{n}; best of each on "
+          f"10 fresh seeds{' and in ' + physics + ' physics' if physics else ''}; runs in {out}")
+    print(f"{'seed':>4} {'uid':>6} {'in-run':>8} {'n':>3} {'fresh':>8} {'std':>7} {'passes':>6} "
+          f"{'dyn':>8} {'dyn pass':>8} {'switch/s':>8} {'contact':>7} {'wall':>7}")
+    passed, passed_dyn, fresh = 0, 0, []
+    for seed in range(1, n + 1):
+        run_dir = out / f"gate_seed{seed}"
+        args = [dse, "evolve", "--quiet", "--no-report", "--num-worlds", "2", "--world", "arena_gate",
+                "--seed", str(seed), *extra]
+        if physics:
+            args += ["--post-eval-physics", physics]
+        t0 = time.perf_counter()
+        if (run_dir / "post_eval.csv").exists():
+            subprocess.run([dse, "post-eval", str(run_dir)] + (["--physics", physics] if physics else []),
+                           check=True, capture_output=True)
+        else:
+            subprocess.run(args + ["--run-dir", str(run_dir)], check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+        rows = list(csv.DictReader((run_dir / "post_eval.csv").open()))
+        best = max(rows, key=lambda r: (float(r["fitness_post"]), -int(r["rank"])))
+        passes = float(best.get("gate_passes_post", 0.0))
+        passed += passes >= 1.0
+        fresh.append(float(best["fitness_post"]))
+        dyn, dyn_pass = best.get(f"fitness_post_{physics}", ""), best.get(f"gate_passes_post_{physics}", "")
+        passed_dyn += bool(dyn_pass) and float(dyn_pass) >= 1.0
+        switch_hz, contact = behaviour_of(run_dir, int(best["rank"]))
+        print(f"{seed:>4} {best['uid']:>6} {float(best['fitness_run']):>8.2f} {best['num_evals_run']:>3} "
+              f"{float(best['fitness_post']):>8.2f} {float(best['std_post']):>7.2f} {passes:>6.2f} "
+              f"{(f'{float(dyn):.2f}' if dyn else '-'):>8} {(f'{float(dyn_pass):.2f}' if dyn_pass else '-'):>8} "
+              f"{switch_hz:>8.1f} {contact:>7.0%} {wall:>6.0f}s", flush=True)
+    print(f"passing the gate at least once per evaluation on average: {passed} of {n} runs"
+          + (f" ({passed_dyn} of {n} in {physics} physics)" if physics else "")
+          + f"; fresh-seed fitness of the bests: mean {statistics.fmean(fresh):.2f}, "
+            f"median {statistics.median(fresh):.2f}")
+    print(f"curves: dse plot-stats {out}/gate_seed* --aggregate -o {out}/gate.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="?", default="world", choices=["world", "imported", "evolve", "ray", "physics"])
+    ap.add_argument("what", nargs="?", default="world",
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    args = ap.parse_args()
+    ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
+                    "already there is only post-evaluated again)")
+    ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
+    args, extra = ap.parse_known_args()
+    if args.what == "gate":
+        bench_gate(args.quick, args.seeds, args.out, extra, args.physics)
+        return
+    if extra:
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.what == "imported":  # only the imported worlds' part of `world`
         bench_imported(3 if args.quick else 5)
         return

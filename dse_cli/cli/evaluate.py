@@ -106,6 +106,8 @@ def eval_genome(
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
+    spawn_mode: Annotated[Optional[str], typer.Option(help="start pose of each repeat: fixed, spawns (one of the "
+                                                      "world's) or random (a free pose) [default: fixed]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
@@ -126,7 +128,8 @@ def eval_genome(
                                fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
                                spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
-                               map_unknown=map_unknown, strict=strict, time_timeout=time_timeout)
+                               map_unknown=map_unknown, strict=strict, time_timeout=time_timeout,
+                               spawn_mode=spawn_mode)
     path, label = _genome_label(found, rank)
     g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg

@@ -158,6 +158,7 @@ class WorldSpec:
     lidar: Lidar
     noise: Noise
     motor: Motor = Motor()
+    fitness: str = ""  # the world's default fitness function (a name); empty: none
     meshes: tuple[Mesh, ...] = ()
     center_m: tuple[float, float] = (0.0, 0.0)  # the arena's centre; (0, 0) for dse worlds
     parts: tuple[str, ...] = ()  # where the geometry came from, one line per source
@@ -247,7 +248,7 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path],
     return merged, imported
 
 
-TOP_KEYS = {"format", "version", "description", "step_s", "lidar", "noise", "motor", "arena", "boxes",
+TOP_KEYS = {"format", "version", "description", "fitness", "step_s", "lidar", "noise", "motor", "arena", "boxes",
             "cylinders", "spawn", "gate", "moving"}
 
 
@@ -395,8 +396,12 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
                  "parts": imported.parts + (f"{path}: {'the arena, ' if own_arena else ''}"
                                             f"{len(static) - len(imported.static)} shape(s), spawn, gate and "
                                             "settings over the base",)}
+    fitness = data.get("fitness", "")
+    if not isinstance(fitness, str):
+        raise WorldError(f"{path}: fitness: expected the name of a fitness function, e.g. \"gate\"")
     return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, motor, **extra)
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, motor,
+                     fitness=fitness, **extra)
 
 
 def check_spawn(poses: Iterable[tuple[float, float, float]], static: Iterable[Shape], moving: Iterable[Moving],
