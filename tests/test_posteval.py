@@ -134,3 +134,15 @@ def test_the_evolve_summary_names_the_best_on_fresh_seeds(tmp_path):
     top = max(rows, key=lambda r: (float(r["fitness_post"]), -int(r["rank"])))
     assert f"uid {top['uid']} (rank {top['rank']}): fresh-seed fitness {float(top['fitness_post']):.3f}" in res.output
     assert "(n=2)" in res.output and f"--rank {top['rank']}" in res.output
+
+
+def test_bare_post_eval_takes_the_latest_run_or_says_what_it_looked_for(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["post-eval"])
+    assert res.exit_code == 2 and "nothing to use" in res.output and "Traceback" not in res.output
+    (tmp_path / "runs" / "r1").mkdir(parents=True)
+    (tmp_path / "runs" / "r1" / "events.jsonl").write_text('{"time": "2026-12-12T00:00:00", "event": "start"}\n')
+    (tmp_path / "runs" / "r1" / "config.toml").write_text(cfgmod.to_toml(cfgmod.DEFAULTS.replace(seed=1)))
+    (tmp_path / "runs" / "latest").symlink_to("r1")
+    res = CliRunner().invoke(app, ["post-eval"])
+    assert "post-eval: using the latest run runs/r1" in res.output, res.output

@@ -15,7 +15,8 @@ from .app import app, out, user_errors
 @app.command("post-eval")
 @user_errors
 def post_eval_cmd(
-    run_dir: Annotated[Path, typer.Argument(help="a run directory written by dse evolve")],
+    run_dir: Annotated[Optional[Path], typer.Argument(help="a run directory written by dse evolve "
+                                                      "[default: the latest run]", show_default=False)] = None,
     physics: Annotated[Optional[str], typer.Option(help="also evaluate in this physics, kinematic or dynamic "
                                                    "(the reality gap) [default: the run's post_eval_physics]")]
     = None,
@@ -33,8 +34,13 @@ def post_eval_cmd(
     from .. import posteval
     from ..errors import ConfigError, DseError
     from ..evaluate import prepare
+    from .. import runs
     from ..run import _lock
 
+    found = runs.resolve(run_dir, "post-eval")
+    if found.how:
+        out.print(f"post-eval: using {found.how}", markup=False)
+    run_dir = found.run_dir or found.path
     if not (run_dir / "config.toml").is_file():
         raise DseError(f"{run_dir}: no config.toml; dse post-eval needs a run directory written by dse evolve")
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
