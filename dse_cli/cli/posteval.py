@@ -31,10 +31,9 @@ def post_eval_cmd(
     run's own config.toml (world, fitness, plug-ins, ...), on world processes. What is already in
     post_eval.json is not evaluated again: a stopped post-eval resumes, a repeated one changes nothing."""
     from .. import config as cfgmod
-    from .. import posteval
+    from .. import posteval, runs
     from ..errors import ConfigError, DseError
     from ..evaluate import prepare
-    from .. import runs
     from ..run import _lock
 
     found = runs.resolve(run_dir, "post-eval")
