@@ -236,5 +236,8 @@ def test_resume_refuses_what_it_should(reference, tmp_path):
 
 
 def test_time_eval_and_time_limit_that_disagree_are_refused():
-    res = CliRunner().invoke(app, ["test-eval", "--time-eval", "1", "--time-limit", "5"])
+    from dse_cli.resources import template
+
+    res = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--time-eval", "1",
+                                   "--time-limit", "5"])
     assert res.exit_code == 2 and "give one of them" in one_line(res)
