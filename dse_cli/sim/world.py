@@ -198,13 +198,18 @@ class World:
         gain_left, gain_right = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         x, y, th = s.x, s.y, s.th
         ox, oy, oth = s.odom
-        bv = bw = 0.0
         executed, contact = 0, False
         s.robot_contact = False
+        # the common case, wheels already at the speed they are commanded: the motor has nothing to do
+        steady = motor.left == motor.target_left == cmd_left and motor.right == motor.target_right == cmd_right
+        if steady:
+            motor.steps += self.n_sub
+        bv, bw = robot.body_speeds(cmd_left * gain_left, cmd_right * gain_right) if steady else (0.0, 0.0)
         for _ in range(self.n_sub):
             s.steps += 1
-            left, right = motor.step(cmd_left, cmd_right)
-            bv, bw = robot.body_speeds(left * gain_left, right * gain_right)
+            if not steady:
+                left, right = motor.step(cmd_left, cmd_right)
+                bv, bw = robot.body_speeds(left * gain_left, right * gain_right)
             if bv or bw:
                 ox, oy, oth = robot.arc(ox, oy, oth, bv, bw, dt)
             travel = ((abs(bv) + abs(bw) * robot.BOUND_RADIUS_M) + self.approach) * dt
