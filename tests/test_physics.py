@@ -118,16 +118,7 @@ def test_kinematic_wheels_turn_while_the_base_stalls_at_a_wall():
 def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
     """Open-loop commands in free space, 20 s: measured up to 1.0 cm / 0.9° after 10 s and 1.9 cm / 1.5°
     after 20 s (tools/bench.py physics); the bounds leave room for PyBullet's cylinder contact."""
-    from dse_cli.sim.dynamic import DynamicWorld
-    from dse_cli.sim.world import World
-
-    spec = fidelity.free_space()
-    cmds = fidelity.commands(kind, 2000, seed)
-    runs = []
-    for cls in (World, DynamicWorld):
-        w = cls(spec, 1)
-        runs.append(fidelity.trajectory(w, cmds, 500))
-        w.close()
+    runs = fidelity.both_models(fidelity.free_space(), fidelity.commands(kind, 2000, seed), 500)
     err = fidelity.errors(*runs)  # at 5, 10, 15, 20 s
     assert err[1][0] < 0.05 and math.degrees(err[1][1]) < 5, err
     assert err[3][0] < 0.10 and math.degrees(err[3][1]) < 10, err

@@ -270,7 +270,6 @@ def bench_physics(quick: bool) -> None:
     import math
 
     from dse_cli.sim import fidelity
-    from dse_cli.sim.dynamic import DynamicWorld
 
     spec = fidelity.free_space()
     seeds = range(1, 4 if quick else 11)
@@ -280,13 +279,7 @@ def bench_physics(quick: bool) -> None:
     for kind in ("scripted", "chatter", "random"):
         worst = [(0.0, 0.0)] * 3
         for seed in (seeds if kind == "random" else [0]):
-            cmds = fidelity.commands(kind, 2000, seed)
-            runs = []
-            for cls in (World, DynamicWorld):
-                w = cls(spec, 1)
-                runs.append(fidelity.trajectory(w, cmds, 500))
-                w.close()
-            err = fidelity.errors(*runs)
+            err = fidelity.errors(*fidelity.both_models(spec, fidelity.commands(kind, 2000, seed), 500))
             worst = [(max(a, e[0]), max(b, e[1])) for (a, b), e in zip(worst, (err[0], err[1], err[3]))]
         print(f"{kind:<10} {len(seeds) if kind == 'random' else 1:>3} "
               + " ".join(f"{d * 100:>7.1f} cm {math.degrees(h):>5.1f} deg" for d, h in worst))

@@ -64,3 +64,17 @@ def errors(a: Sequence[tuple[float, float, float]], b: Sequence[tuple[float, flo
     """(position error m, heading error rad) between two trajectories, pose by pose."""
     return [(math.hypot(p[0] - q[0], p[1] - q[1]), abs((p[2] - q[2] + math.pi) % (2 * math.pi) - math.pi))
             for p, q in zip(a, b)]
+
+
+def both_models(spec: WorldSpec, cmds: Sequence[Command], every: int) -> list[list[tuple[float, float, float]]]:
+    """The trajectories of `cmds` (pose every `every` cycles) in the kinematic and the dynamic model."""
+    from .dynamic import DynamicWorld
+
+    out = []
+    for cls in (World, DynamicWorld):
+        world = cls(spec, 1)
+        try:
+            out.append(trajectory(world, cmds, every))
+        finally:
+            world.close()
+    return out
