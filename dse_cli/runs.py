@@ -137,12 +137,13 @@ def resolve(arg: Path | None, command: str, *, genome_file: Path | None = None, 
 
 
 def post_eval_fitness(entry: Any) -> float | None:
-    """The fresh-seed (post-evaluation) mean fitness of a hall-of-fame entry, when it has one:
-    entry["post_eval"] = {"fitness_mean" (or "mean" or "fitness"): number, ...}."""
+    """The fresh-seed (post-evaluation) mean fitness of a hall-of-fame entry, when it has one, in the
+    run's own physics: entry["post_eval"] = {"seed": S, PHYSICS: {"fitness": mean, ...}, ...}, the run's
+    physics first (dse_cli.posteval writes it so)."""
     post = entry.get("post_eval") if isinstance(entry, dict) else None
     if isinstance(post, dict):
-        for k in ("fitness_mean", "mean", "fitness"):
-            v = post.get(k)
+        for part in post.values():
+            v = part.get("fitness") if isinstance(part, dict) else None
             if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
                 return float(v)
     return None

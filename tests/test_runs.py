@@ -62,8 +62,9 @@ def fake_run(root: Path, name: str, generations_done: int, planned: int, events:
     d.mkdir(parents=True)
     (d / "config.toml").write_text(f'world = "arena_gate"\nfitness = "gate"\nnum_generations = {planned - 1}\n')
     (d / "stats.csv").write_text("generation\n" + "".join(f"{g}\n" for g in range(generations_done)))
-    entries = [{"fitness": 10.0 - i, **({"post_eval": {"fitness_mean": p}} if p is not None else {})}
-               for i, p in enumerate(post_eval or [None, None])]
+    post = [{"post_eval": {"seed": 1, "kinematic": {"fitness": p, "std": 0.0}}} if p is not None else {}
+            for p in (post_eval or [None, None])]  # the shape dse_cli.posteval writes
+    entries = [{"fitness": 10.0 - i, **extra} for i, extra in enumerate(post)]
     (d / "hall_of_fame.json").write_text(json.dumps({"individuals": entries}))
     if checkpoint:
         (d / "checkpoint.json").write_text("{}")
