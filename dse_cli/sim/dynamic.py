@@ -134,8 +134,8 @@ class DynamicWorld(World):
         self._move_arena(g)
 
     def _robot(self, c: BulletClient, i: int, x: float, y: float, th: float) -> int:
-        # the caster ball is part of the base's shape: a frictionless link of its own, 5 g under 40 % of
-        # the robot's weight, leaves PyBullet's solver badly conditioned (the wheels then slip)
+        # the caster ball is part of the base's collision shape, frictionless like the base's box: one
+        # link fewer to simulate than a ball on a fixed joint
         base = c.createCollisionShapeArray([p.GEOM_BOX, p.GEOM_SPHERE], halfExtents=[list(BASE_BOX_HALF_M), [0, 0, 0]],
                                            radii=[0.0, CASTER_RADIUS_M],
                                            collisionFramePositions=[list(BASE_BOX_CENTRE_M), list(CASTER_AT_M)])
