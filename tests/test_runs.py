@@ -191,7 +191,8 @@ def test_bare_tools_use_the_latest_run(workdir, tmp_path):
     run = only_run(workdir)
     assert os.readlink(workdir / "runs" / "latest") == run.name
     res = dse(workdir, "plot-fsm", "-o", str(tmp_path / "fsm.dot"))
-    assert first_line(res) == f"plot-fsm: using the latest run runs/{run.name}, best"
+    # evolve post-evaluated its hall of fame, so the best is the best on fresh seeds
+    assert first_line(res).startswith(f"plot-fsm: using the latest run runs/{run.name}, best post-evaluated (rank ")
     assert "digraph" in (tmp_path / "fsm.dot").read_text()
     res = dse(workdir, "plot-stats")
     assert first_line(res) == f"plot-stats: using the latest run runs/{run.name}"
@@ -200,7 +201,8 @@ def test_bare_tools_use_the_latest_run(workdir, tmp_path):
     assert first_line(res) == f"report: using the latest run runs/{run.name}" and (run / "report/index.html").is_file()
     res = dse(workdir, "plot-behaviour", "--time-eval", "1", "-o", str(tmp_path / "b.png"))
     line = first_line(res)
-    assert line.startswith(f"plot-behaviour: the latest run runs/{run.name} · best · settings of runs/{run.name}/")
+    assert line.startswith(f"plot-behaviour: the latest run runs/{run.name} · best post-evaluated (rank ")
+    assert f"· settings of runs/{run.name}/" in line
     assert "world arena_gate" in line and (tmp_path / "b.png").is_file()
 
 
@@ -275,7 +277,7 @@ def test_latest_follows_a_second_run_and_a_resume_and_survives_a_deleted_run(wor
     res = dse(d, "evolve", "--quiet", "--no-report", "--resume", f"runs/{first.name}", "--num-generations", "3")
     assert res.exit_code == 0, res.output
     assert os.readlink(d / "runs" / "latest") == first.name
-    assert runs_table(d)[f"{first.name} (latest)"][-3] == "4/4"
+    assert runs_table(d)[f"{first.name} (latest)"][4] == "4/4"
     shutil.rmtree(d / "runs" / first.name)
     res = dse(d, "plot-stats", "-o", str(tmp_path / "s.png"))
     assert first_line(res).startswith(f"plot-stats: using the newest run runs/{second.name} (runs/latest points at")
