@@ -109,7 +109,7 @@ class Episode:
                 break
         b = self.ctrl.behaviour_of[self.state]
         v, w = (0.0, 0.0) if self.blocked[b] else self.cmd[b]
-        _, contact = self.world.drive(self.slot, v, w, self.slip[k] if self.slip is not None else None)
+        contact = self.world.drive(self.slot, v, w, self.slip[k] if self.slip is not None else None)
         self.k = k = k + 1
         ff.time_s = k * self.dt_cycle
         ff.pose = self.world.pose(self.slot)
@@ -169,14 +169,13 @@ def failure(request: EvalRequest, exc: BaseException, wall0: float) -> EvalResul
     A plug-in calling sys.exit() is one too: it ends its evaluation, never the process."""
     from .errors import shorten
 
-    if isinstance(exc, SystemExit):
-        return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
-                          f"the plug-in called sys.exit({shorten(repr(exc.code), 60)})", plugin_traceback(exc))
     if isinstance(exc, BadValue):
-        return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
-                          str(exc))
-    return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0,
-                      shorten(f"{type(exc).__name__}: {exc}", 300), plugin_traceback(exc))
+        message, tb = str(exc), ""
+    elif isinstance(exc, SystemExit):
+        message, tb = f"the plug-in called sys.exit({shorten(repr(exc.code), 60)})", plugin_traceback(exc)
+    else:
+        message, tb = shorten(f"{type(exc).__name__}: {exc}", 300), plugin_traceback(exc)
+    return EvalResult(request.uid, request.index, FAIL, math.nan, {}, 0.0, time.perf_counter() - wall0, message, tb)
 
 
 def plugin_traceback(exc: BaseException) -> str:

@@ -200,7 +200,7 @@ def test_dynamic_robot_does_not_pass_a_wall():
     world.reset_slot(0, 1.7, 0.0, 0.0)
     contact = False
     for _ in range(400):
-        contact = world.drive(0, 0.2, 0.0)[1] or contact
+        contact = world.drive(0, 0.2, 0.0) or contact
     x, _, _ = world.pose(0)
     world.close()
     assert contact and 1.9 < x + 0.038 < 2.01

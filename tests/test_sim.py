@@ -187,7 +187,7 @@ def test_robot_never_passes_through_a_wall(name):
                 v, w = 0.0, 2.84
             elif k % 400 == int(rng.integers(1, 100)) or k % 400 == 100:
                 v, w = float(rng.choice([0.22, -0.22])), float(rng.choice([0.0, 0.0, 0.5, -0.5]))
-            _, contact = world.drive(0, v, w)
+            contact = world.drive(0, v, w)
             contacts += contact
             x, y, th = world.pose(0)
             for px, py in footprint_points(x, y, th):
@@ -278,7 +278,7 @@ def test_moving_box_is_seen_and_hits_a_standing_robot():
         world.reset_slot(0, 0.8, 0.0, math.pi)  # on the box's path, facing the box's start
         seen = hit = False
         for k in range(3000):
-            _, contact = world.drive(0, 0.0, 0.0)
+            contact = world.drive(0, 0.0, 0.0)
             hit = hit or contact
             if k % 20 == 0:
                 r = world.scan(0, 0.0, None)

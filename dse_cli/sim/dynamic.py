@@ -202,16 +202,16 @@ class DynamicWorld(World):
             g.client.resetBasePositionAndOrientation(body, (mx - m.shape.x, my - m.shape.y, 0.0), (0.0, 0.0, 0.0, 1.0))
 
     # --- stepping --------------------------------------------------------------------------------
-    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> tuple[int, bool]:
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> bool:
         """Set slot i's command for this control cycle; the group's physics runs once all its present
-        robots have set theirs. Returns (physics steps, contact within CONTACT_TOL_M at the cycle's end)."""
+        robots have set theirs. Returns contact (within CONTACT_TOL_M at the cycle's end)."""
         g = self.group_of[i]
         left, right = robot.wheel_speeds(v, w)
         self.commands[i] = (left, right, *((1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)))
         g.pending.add(i)
         if g.pending >= self._present(g):
             self._step(g)
-        return self.n_sub, self.contacts[i]
+        return self.contacts[i]
 
     def _step(self, g: Group) -> None:
         c, dt, r = g.client, self.dt, robot.WHEEL_RADIUS_M

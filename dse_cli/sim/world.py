@@ -183,7 +183,7 @@ class World:
                     s.robot_d = min(s.robot_d, pt[8])
         return d
 
-    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> tuple[int, bool]:
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> bool:
         """Drive slot i with the command (v m/s, w rad/s) for one control cycle.
 
         The wheels follow the command through the slot's Motor, each with its relative speed error
@@ -191,14 +191,13 @@ class World:
         step, and the encoders integrate them. A step that would bring the robot within KEEP_OUT_M
         of an obstacle, and closer than it was, is not executed: the base stalls while its wheels
         slip and keep turning, as a real robot's do against a wall, so odometry still counts them.
-        Returns (physics steps executed, contact): contact is True when the robot came within
-        CONTACT_TOL_M of anything."""
+        Returns contact: True when the robot came within CONTACT_TOL_M of anything."""
         s, dt, motor = self.slots[i], self.dt, self.slots[i].motor
         cmd_left, cmd_right = robot.wheel_speeds(v, w)
         gain_left, gain_right = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         x, y, th = s.x, s.y, s.th
         ox, oy, oth = s.odom
-        executed, contact = 0, False
+        contact = False
         s.robot_contact = False
         # the common case, wheels already at the speed they are commanded: the motor has nothing to do
         steady = motor.left == motor.target_left == cmd_left and motor.right == motor.target_right == cmd_right
@@ -228,12 +227,11 @@ class World:
                             continue
                 s.budget = d
             x, y, th = nx, ny, nth
-            executed += 1
         s.x, s.y, s.th = x, y, th
         s.odom, s.speeds = (ox, oy, oth), (bv, bw)
         if self.sync_bodies:  # other robots query this body, or the GUI shows it
             self._place(s, x, y, th)
-        return executed, contact
+        return contact
 
     def nearest_robot(self, i: int) -> float:
         """Distance (m, axle to axle) to the nearest other robot in a shared arena; inf when alone."""
