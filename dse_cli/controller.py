@@ -24,6 +24,7 @@ import numpy as np
 
 from .behaviours import BehaviourSet
 from .genome import Genome, compile_guard
+from .genome.expr import guard_program
 
 VARIABLES = ("front", "back", "left", "right", "min", "time_state")
 UNITS = {"front": "m", "back": "m", "left": "m", "right": "m", "min": "m", "time_state": "s"}
@@ -38,11 +39,12 @@ def sector_bounds(num_rays: int) -> tuple[int, np.ndarray]:
 
 
 def sector_minima(ranges: np.ndarray, range_min: float, range_max: float) -> list[float]:
-    """[front, back, left, right, min] from a finished scan."""
-    r = np.where(ranges == 0.0, range_min, np.minimum(ranges, range_max))
-    shift, splits = sector_bounds(len(r))
-    front, left, back, right = np.minimum.reduceat(np.roll(r, shift), splits).tolist()
-    return [front, back, left, right, min(front, left, back, right)]
+    """[front, back, left, right, min] from a finished scan (the compiled cycle's own function)."""
+    from .cycle import sector_minima as compiled
+
+    out = np.empty(6)
+    compiled(np.asarray(ranges, dtype=float), range_min, range_max, out)
+    return out[:5].tolist()
 
 
 class Controller:
@@ -56,6 +58,10 @@ class Controller:
         self.behaviour_of = [behaviours.names.index(s.behaviour) for s in genome.states]
         self.start = index[genome.start]
         trans: list[list[tuple[Callable[[Sequence[float]], bool], int]]] = [[] for _ in names]
+        progs: list[list[tuple[list[tuple[int, int, float]], int]]] = [[] for _ in names]
         for t in genome.transitions:
             trans[index[t.src]].append((compile_guard(t.guard, INDEX), index[t.dst]))
+            progs[index[t.src]].append((guard_program(t.guard, INDEX), index[t.dst]))
         self.transitions = [tuple(ts) for ts in trans]
+        # the same, as the compiled cycle runs them: per state, its transitions' (postfix guard, target)
+        self.programs = progs

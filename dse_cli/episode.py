@@ -16,12 +16,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import cycle as C
 from . import swarm
 from .behaviours import BehaviourSet
 from .config import Config
-from .controller import TIME_STATE, VARIABLES, Controller, sector_minima
-from .fitness import FitnessFunction, LaserScan, Odometry
+from .controller import VARIABLES, Controller
+from .fitness import GATE_HYSTERESIS_M, Driver, FitnessFunction, Gate, LaserScan, Odometry
 from .records import DONE, FAIL, PROG, REST, WAIT, EvalRequest, EvalResult
+from .sim import kinematic as K
 from .sim import robot
 from .sim.world import World
 from .spawn import start_pose
@@ -39,15 +41,96 @@ class Setup:
     make_fitness: Callable[[], FitnessFunction]
 
 
+class Batch:
+    """The arrays of the compiled control cycle (dse_cli/cycle.py) for all slots of one world."""
+
+    NOISE_ROWS = 512  # scans of lidar noise drawn at a time (the seed's stream is the same in any chunks)
+
+    def __init__(self, world: World, setup: Setup):
+        cfg, spec, lid = setup.cfg, world.spec, world.spec.lidar
+        nb, nr = world.num_bots, lid.num_rays
+        self.world, self.n_cycles = world, max(1, round(cfg.time_eval / cfg.time_cycle))
+        noise = spec.noise if cfg.noise else spec.without_noise().noise
+        self.lidar_sigma = noise.lidar_range_m
+        st = world.state
+        c = np.zeros(C.NC)
+        c[C.C_DT], c[C.C_RMIN], c[C.C_RMAX] = cfg.time_cycle, lid.range_min_m, lid.range_max_m
+        c[C.C_LIDAR_X], c[C.C_SCAN_EVERY], c[C.C_NCYC] = robot.LIDAR_OFFSET_M[0], world.scan_every, self.n_cycles
+        c[C.C_KINEMATIC] = world.compiled_drive
+        c[C.C_PY_SCAN] = world.lidar_kind == "pybullet" or world.caster.sparse or bool(spec.moving) \
+            or world.layout == "shared" or not world.compiled_drive
+        c[C.C_HYST] = GATE_HYSTERESIS_M
+        behaviours = setup.behaviours.behaviours
+        med = max(b.num_obstacle_med for b in behaviours)
+        b_idx = np.zeros((len(behaviours), med), dtype=np.int64)
+        for j, b in enumerate(behaviours):
+            b_idx[j, :b.num_obstacle_med] = b.indices(nr)
+        caster = world.caster
+        self.fixed = (np.array([robot.clamp_command(b.vel_linear, b.vel_angular) for b in behaviours], dtype=float),
+                      np.array([b.dist_obstacle for b in behaviours]), b_idx,
+                      np.array([b.num_obstacle_med for b in behaviours], dtype=np.int64),
+                      caster.ca, caster.sa, caster._static, caster._circles, np.empty(nr), np.empty(nr))
+        self.c = c
+        self.ef, self.ei = np.zeros((nb, C.NEF)), np.zeros((nb, C.NEI), dtype=np.int64)
+        self.vars, self.raw, self.ranges = np.zeros((nb, 6)), np.zeros((nb, nr)), np.zeros((nb, nr))
+        self.blocked = np.zeros((nb, len(behaviours)), dtype=np.bool_)
+        self.slip = np.zeros((nb, self.n_cycles if noise.wheel_slip > 0 else 0, 2))
+        rows = min(self.NOISE_ROWS, -(-self.n_cycles // world.scan_every)) if self.lidar_sigma > 0 else 0
+        self.noise = np.zeros((nb, rows, nr))
+        self.world_arrays = (st.f, st.n, st.m, st.p)
+        self._genome_arrays(1, 1, 1)
+        # the compiled code is loaded (or, the first time after an install, compiled) now, not in the
+        # first evaluation, whose time_timeout would count it
+        self.advance(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), 1)
+
+    def _genome_arrays(self, states: int, transitions: int, instructions: int) -> None:
+        nb = self.world.num_bots
+        self.beh_of = np.zeros((nb, states), dtype=np.int64)
+        self.t_start = np.zeros((nb, states + 1), dtype=np.int64)
+        self.t_dst = np.zeros((nb, transitions), dtype=np.int64)
+        self.p_start = np.zeros((nb, transitions + 1), dtype=np.int64)
+        self.prog = np.zeros((nb, instructions, 3))
+        self.stack = np.zeros(instructions + 1, dtype=np.int64)
+
+    def load_genome(self, i: int, ctrl: Controller) -> None:
+        """Slot i's rows of the genome tables (grown, keeping the other slots', when it needs more room)."""
+        flat = [(prog, dst) for state in ctrl.programs for prog, dst in state]
+        size = (len(ctrl.behaviour_of), max(1, len(flat)), max(1, sum(len(p) for p, _ in flat)))
+        if any(need > have for need, have in zip(size, (self.beh_of.shape[1], self.t_dst.shape[1],
+                                                         self.prog.shape[1]))):
+            old = (self.beh_of, self.t_start, self.t_dst, self.p_start, self.prog)
+            self._genome_arrays(*(max(a, b) for a, b in zip(size, (o.shape[1] for o in (old[0], old[2], old[4])))))
+            for new, o in zip((self.beh_of, self.t_start, self.t_dst, self.p_start, self.prog), old):
+                new[:, :o.shape[1]] = o
+                if new is self.t_start or new is self.p_start:  # CSR ends stay at the last entry
+                    new[:, o.shape[1]:] = o[:, -1:]
+        self.beh_of[i, :len(ctrl.behaviour_of)] = ctrl.behaviour_of
+        pos = t = 0
+        for s, state in enumerate(ctrl.programs):
+            self.t_start[i, s] = t
+            for prog, dst in state:
+                self.t_dst[i, t], self.p_start[i, t] = dst, pos
+                self.prog[i, pos:pos + len(prog)] = prog
+                pos += len(prog)
+                t += 1
+        self.t_start[i, len(ctrl.programs):] = t
+        self.p_start[i, t:] = pos
+
+    def advance(self, order: np.ndarray, cur: np.ndarray, max_steps: int) -> tuple[int, int]:
+        return C.advance(order, cur, max_steps, self.c, *self.world_arrays, self.ef, self.ei, self.vars, self.raw,
+                         self.ranges, self.blocked, self.slip, self.noise, self.beh_of, self.t_start, self.t_dst,
+                         self.p_start, self.prog, *self.fixed, self.stack)
+
+
 class Episode:
-    def __init__(self, world: World, slot: int, request: EvalRequest, setup: Setup, spawn: int = 0,
+    def __init__(self, world: World, slot: int, request: EvalRequest, setup: Setup, batch: Batch, spawn: int = 0,
                  trace: list[list[Any]] | None = None, history_every_s: float = 0.0,
                  on_sample: Callable[[float, dict[str, float]], None] | None = None):
         cfg, spec = setup.cfg, world.spec
-        self.world, self.slot, self.request, self.trace = world, slot, request, trace
+        self.world, self.slot, self.request, self.trace, self.batch = world, slot, request, trace, batch
         self.noise = spec.noise if cfg.noise else spec.without_noise().noise
         self.ctrl = setup.make_controller(request.genome)
-        self.n_cycles = max(1, round(cfg.time_eval / cfg.time_cycle))
+        self.n_cycles = batch.n_cycles
         self.dt_cycle = cfg.time_cycle
         self.rng = np.random.default_rng(request.seed)
         x, y, th = spec.spawn[spawn % len(spec.spawn)]
@@ -58,18 +141,8 @@ class Episode:
         y += jitter[1] * self.noise.spawn_xy_m
         th += jitter[2] * self.noise.spawn_yaw_rad
         world.reset_slot(slot, x, y, th)
-        self.slip = (self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2)).tolist()
-                     if self.noise.wheel_slip > 0 else None)
-        self.behaviours = setup.behaviours.behaviours
-        self.obstacle_idx = [b.indices(spec.lidar.num_rays) for b in self.behaviours]
-        self.blocked = [False] * len(self.behaviours)
-        self.cmd = [robot.clamp_command(b.vel_linear, b.vel_angular) for b in self.behaviours]
-        self.vars = [spec.lidar.range_max_m] * 5 + [0.0]
-        self.state, self.k, self.k_enter = self.ctrl.start, 0, 0
-        self.odom_msg = Odometry()
-        lid = spec.lidar
-        self.scan_msg = LaserScan(np.zeros(lid.num_rays), 0.0, 2 * math.pi * (1 - 1 / lid.num_rays),
-                                  2 * math.pi / lid.num_rays, lid.range_min_m, lid.range_max_m, 1 / lid.rate_hz)
+        if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
+            batch.slip[slot] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
         self.ff = ff = setup.make_fitness()
         ff.world = spec
         period = ff.params.get("time_cycle", cfg.time_cycle)
@@ -84,54 +157,94 @@ class Episode:
         self.shared = ff.shared = world.layout == "shared"
         ff.reset()
         ff.running = True
+        kinds: dict[type, int] = {Driver: C.F_DRIVER, Gate: C.F_GATE}  # exactly these: a subclass is a plug-in
+        self.kind = kinds.get(type(ff), C.F_PLUGIN)
+        if self.kind == C.F_PLUGIN:
+            lid = spec.lidar
+            self.odom_msg = Odometry()
+            self.scan_msg = LaserScan(np.zeros(lid.num_rays), 0.0, 2 * math.pi * (1 - 1 / lid.num_rays),
+                                      2 * math.pi / lid.num_rays, lid.range_min_m, lid.range_max_m, 1 / lid.rate_hz)
         self.history: list[tuple[float, dict[str, float]]] = []
         self.on_sample = on_sample
         self.history_every = round(history_every_s / cfg.time_cycle) if history_every_s > 0 else 0
+        self._load(batch, spec, cfg)
         self.wall0 = time.perf_counter()
 
-    def _scan(self) -> None:
-        w, lid = self.world, self.world.spec.lidar
-        r = w.scan(self.slot, self.noise.lidar_range_m, self.rng)
-        self.vars[:5] = sector_minima(r, lid.range_min_m, lid.range_max_m)
-        self.blocked = [b.sees_obstacle(r, idx) for b, idx in zip(self.behaviours, self.obstacle_idx)]
-        self.scan_msg.ranges = r
-        self.ff.scan_handler(self.scan_msg)
+    def _load(self, batch: Batch, spec: Any, cfg: Config) -> None:
+        i, ff = self.slot, self.ff
+        batch.load_genome(i, self.ctrl)
+        e, n = batch.ef[i], batch.ei[i]
+        e[:], n[:] = 0.0, 0
+        batch.vars[i] = [spec.lidar.range_max_m] * 5 + [0.0]
+        batch.blocked[i] = False
+        n[C.STATE], n[C.FIT_EVERY], n[C.FKIND], n[C.SHARED] = self.ctrl.start, self.fit_every, self.kind, self.shared
+        n[C.HIST] = self.history_every
+        n[C.STEPMODE] = self.kind == C.F_PLUGIN or self.trace is not None or self.world.gui
+        n[C.NOISE_POS] = batch.noise.shape[1]  # none drawn yet
+        if self.kind != C.F_PLUGIN:
+            e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
+        if self.kind == C.F_GATE:
+            e[C.VGB], e[C.TGB] = ff.params["val_gate_bonus"], ff.params["time_gate_bonus"]
+            if spec.gate is not None:
+                (ax, ay), (bx, by) = spec.gate
+                e[C.GAX], e[C.GAY], e[C.GBX], e[C.GBY] = ax, ay, bx, by
+                e[C.GLEN], n[C.HASGATE] = math.hypot(bx - ax, by - ay), 1
 
-    def cycle(self) -> bool:
-        """One control cycle; True when the episode is over."""
-        k, ff, x = self.k, self.ff, self.vars
-        if k % self.world.scan_every == 0:
-            self._scan()
-        x[TIME_STATE] = (k - self.k_enter) * self.dt_cycle
-        for guard, dst in self.ctrl.transitions[self.state]:
-            if guard(x):
-                self.state, self.k_enter, x[TIME_STATE] = dst, k, 0.0
-                break
-        b = self.ctrl.behaviour_of[self.state]
-        v, w = (0.0, 0.0) if self.blocked[b] else self.cmd[b]
-        contact = self.world.drive(self.slot, v, w, self.slip[k] if self.slip is not None else None)
-        self.k = k = k + 1
-        ff.time_s = k * self.dt_cycle
-        ff.pose = self.world.pose(self.slot)
-        ff.contact = ff.contact or contact
-        if self.shared:
-            ff.nearest_robot_m = self.world.nearest_robot(self.slot)
-            ff.robot_contact = ff.robot_contact or self.world.slots[self.slot].robot_contact
-        self.odom_msg.set(*self.world.odometry(self.slot))
-        ff.odom_handler(self.odom_msg)
-        if k % self.fit_every == 0:
-            ff.fitness_updater()
-            ff.contact = ff.robot_contact = False
+    @property
+    def k(self) -> int:
+        return int(self.batch.ei[self.slot, C.KK])
+
+    def draw_noise(self) -> None:
+        b, i = self.batch, self.slot
+        b.noise[i] = self.rng.normal(0.0, b.lidar_sigma, b.noise.shape[1:])
+        b.ei[i, C.NOISE_POS] = 0
+
+    def _sync_fitness(self) -> None:
+        """A built-in fitness object's state from the compiled cycle's (for components() and objectives())."""
+        ff: Any = self.ff
+        e, n = self.batch.ef[self.slot], self.batch.ei[self.slot]
+        ff.time_s, ff.pose = self.k * self.dt_cycle, self.world.pose(self.slot)
+        ff.fitness, ff.distance, ff.t_collision = float(e[C.FIT]), float(e[C.DIST]), float(e[C.TCOL])
+        ff.t_robot_collision = float(e[C.TRCOL])
+        if isinstance(ff, Gate):
+            ff.gate_bonus, ff.gate_passes = float(e[C.GBONUS]), int(n[C.GPASSES])
+
+    def post(self) -> None:
+        """The Python side of a cycle: a plug-in's handlers with its ROS-shaped messages, the trace row,
+        the history sample, the GUI."""
+        b, i, ff, k = self.batch, self.slot, self.ff, self.k
+        contact = bool(self.world.state.n[i, K.CONTACT])
+        if self.kind == C.F_PLUGIN:
+            if b.ei[i, C.SCANNED]:  # as at scan time: before this cycle's pose and contact are set
+                self.scan_msg.ranges = b.ranges[i].copy()
+                ff.scan_handler(self.scan_msg)
+            ff.time_s = k * self.dt_cycle
+            ff.pose = self.world.pose(i)
+            ff.contact = ff.contact or contact
+            if self.shared:
+                ff.nearest_robot_m = self.world.nearest_robot(i)
+                ff.robot_contact = ff.robot_contact or self.world.slots[i].robot_contact
+            self.odom_msg.set(*self.world.odometry(i))
+            ff.odom_handler(self.odom_msg)
+            if k % self.fit_every == 0:
+                ff.fitness_updater()
+                ff.contact = ff.robot_contact = False
+        else:
+            self._sync_fitness()
+        if self.world.gui:
+            self.world.end_drive(i)
         if self.trace is not None:
-            self.trace.append([self.slot, round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[self.state],
-                               self.ctrl.behaviour_names[self.state], *x, int(contact), float(ff.fitness)])
+            state = int(b.ei[i, C.STATE])
+            self.trace.append([i, round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[state],
+                               self.ctrl.behaviour_names[state], *b.vars[i].tolist(), int(contact), float(ff.fitness)])
         if self.history_every and k % self.history_every == 0:
             self.history.append((ff.time_s, dict(ff.components())))
             if self.on_sample is not None:
                 self.on_sample(*self.history[-1])
-        return k >= self.n_cycles
 
     def result(self) -> EvalResult:
+        if self.kind != C.F_PLUGIN:
+            self._sync_fitness()
         self.ff.running = False
         fitness = number(self.ff.fitness, "self.fitness")
         comps = {k: number(v, f"components()[{k!r}]") for k, v in self.ff.components().items()}
@@ -210,6 +323,8 @@ class Runner:
         self.finished: list[tuple[int, EvalResult]] = []
         self.swarms: dict[int, tuple[EvalRequest, list[int], dict[int, EvalResult]]] = {}  # by leading slot
         self.member_of: dict[int, int] = {}  # slot -> leading slot of its swarm
+        self.batch = Batch(world, setup)
+        self.cur = np.zeros(1, dtype=np.int64)  # the compiled loop's place in the current world step
         for slot in range(world.num_bots):
             self.status(slot, WAIT)
 
@@ -257,7 +372,7 @@ class Runner:
         self.status(slot, REST)
         shared = self.world.layout == "shared"
         try:
-            self.active[slot] = Episode(self.world, slot, req, self.setup, slot if shared else 0, trace,
+            self.active[slot] = Episode(self.world, slot, req, self.setup, self.batch, slot if shared else 0, trace,
                                         req.history_every_s or self.history_every_s, self.on_sample)
         except DseError:
             raise
@@ -266,26 +381,62 @@ class Runner:
             return
         self.status(slot, PROG)
 
-    def step(self) -> list[tuple[int, EvalResult]]:
-        """One control cycle of every busy slot; returns (slot, result) of those that ended."""
+    def step(self, max_steps: int = 1000) -> list[tuple[int, EvalResult]]:
+        """Control cycles of every busy slot, all slots one cycle at a time, until an episode ends (or
+        max_steps cycles); returns (slot, result) of those that ended."""
         from .errors import DseError
 
         deadline = self.setup.cfg.time_timeout
-        ended: list[tuple[int, EvalResult]] = []  # finished after the cycle: all bots saw the same arena
+        world, batch = self.world, self.batch
+        failed: dict[int, EvalResult] = {}
+        if self.active:
+            order = np.fromiter(self.active, dtype=np.int64)
+            if batch.ei[order, C.STEPMODE].any():  # Python runs every cycle anyway: check its deadline as often
+                max_steps = 1
+            self.cur[0] = 0
+            while True:
+                code, i = batch.advance(order, self.cur, max_steps)
+                if code == C.STEP_END:
+                    break
+                ep = self.active[i]
+                try:
+                    if code in (K.NEED_Q1, K.NEED_Q2):
+                        world.serve(i, code)
+                    elif code == C.NEED_NOISE:
+                        ep.draw_noise()
+                    elif code == C.NEED_SCAN:
+                        if world.layout == "shared":
+                            world.sync_others(i)
+                        batch.raw[i] = world.scan_raw(i)
+                        batch.ei[i, C.PH] = C.PH_SCANNED
+                    elif code == C.NEED_DRIVE:
+                        k = ep.k
+                        slip = batch.slip[i, k].tolist() if batch.slip.shape[1] else None
+                        v, w = float(batch.ef[i, C.E_V]), float(batch.ef[i, C.E_W])
+                        world.state.n[i, K.CONTACT] = world.drive(i, v, w, slip)
+                        batch.ei[i, C.PH] = C.PH_DRIVEN
+                    else:
+                        ep.post()
+                except DseError:
+                    raise
+                except (Exception, SystemExit) as exc:
+                    failed[i] = failure(ep.request, exc, ep.wall0)
+                    batch.ei[i, C.DONE], batch.ei[i, C.PH] = 1, C.PH_POSTWAIT  # it ends with this world step
+        ended: list[tuple[int, EvalResult]] = []  # finished after the step: all bots saw the same arena
+        now = time.perf_counter()
         for slot, ep in list(self.active.items()):
-            try:
-                done = ep.cycle()
-                if done:
+            if slot in failed:
+                ended.append((slot, failed[slot]))
+            elif batch.ei[slot, C.DONE]:
+                try:
                     ended.append((slot, ep.result()))
-                    continue
-            except DseError:
-                raise
-            except (Exception, SystemExit) as exc:
-                ended.append((slot, failure(ep.request, exc, ep.wall0)))
-                continue
-            if time.perf_counter() - ep.wall0 > deadline:
+                except DseError:
+                    raise
+                except (Exception, SystemExit) as exc:
+                    ended.append((slot, failure(ep.request, exc, ep.wall0)))
+            elif now - ep.wall0 > deadline:
                 ended.append((slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
-                                               time_sim_s=ep.k * ep.dt_cycle, wall_s=time.perf_counter() - ep.wall0,
+                                               time_sim_s=ep.k * ep.dt_cycle, wall_s=now - ep.wall0,
                                                message=f"missed the deadline time_timeout = {deadline:g} s")))
         for slot, result in ended:
             if slot in self.active:  # not already ended with a failing swarm sibling
@@ -314,7 +465,7 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
                 pos, req = queue.pop(0)
                 position[slot] = pos
                 runner.start(slot, req, traces.setdefault(pos, []) if traces is not None else None)
-        for slot, result in runner.step():
+        for slot, result in runner.step(1 if time_factor > 0 else 1000):
             results[position[slot]] = result
         if time_factor > 0:
             sim_t += setup.cfg.time_cycle

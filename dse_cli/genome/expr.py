@@ -301,6 +301,21 @@ def compile_guard(expr: Expr, index: Mapping[str, int]) -> Callable[[Sequence[fl
     return lambda x: left(x) or right(x)
 
 
+GUARD_OPS = ("<", "<=", ">", ">=", "not", "and", "or")  # instruction codes of guard_program: their index
+
+
+def guard_program(expr: Expr, index: Mapping[str, int]) -> list[tuple[int, int, float]]:
+    """``expr`` as a postfix program of (op, variable index, constant) for the compiled control cycle
+    (dse_cli/cycle.py guard): comparisons push, not/and/or pop. Same checks as compile_guard."""
+    if isinstance(expr, Compare):
+        compile_guard(expr, index)  # the same error for an unknown variable or operator
+        return [(GUARD_OPS.index(expr.op), index[expr.var], float(expr.value))]
+    if isinstance(expr, Not):
+        return guard_program(expr.operand, index) + [(GUARD_OPS.index("not"), 0, 0.0)]
+    word = "and" if isinstance(expr, And) else "or"
+    return guard_program(expr.left, index) + guard_program(expr.right, index) + [(GUARD_OPS.index(word), 0, 0.0)]
+
+
 def comparisons(expr: Expr) -> list[Compare]:
     """The comparisons in ``expr``, left to right."""
     if isinstance(expr, Compare):

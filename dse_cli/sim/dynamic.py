@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from ..errors import ConfigError
 from . import quiet_stdout, robot
 from .lidar import AnalyticCaster, pybullet_cast
-from .world import CONTACT_TOL_M, MAX_RAY_SLOTS, QUERY_MARGIN_M, Slot, World
+from .world import CONTACT_TOL_M, MAX_RAY_SLOTS, QUERY_MARGIN_M, State, World
 from .worldspec import WorldSpec
 
 with quiet_stdout():
@@ -81,6 +81,8 @@ class Group:
 class DynamicWorld(World):
     """The World interface (reset_slot, drive, pose, odometry, scan, remove) over PyBullet dynamics."""
 
+    compiled_drive = False  # the control cycle pauses for drive() every cycle
+
     def __init__(self, spec: WorldSpec, num_bots: int = 1, layout: str = "isolated", time_cycle: float = 0.01,
                  lidar: str = "analytic", gui: bool = False):
         from .worldspec import check_physics, check_rates
@@ -98,8 +100,8 @@ class DynamicWorld(World):
         self.groups = [Group(c, list(range(num_bots)) if shared else [k]) for k, c in enumerate(clients)]
         self.group_of = [self.groups[0 if shared else i] for i in range(num_bots)]
         self.client = clients[0]
-        self.slots = [Slot(-1, [], robot.Motor(spec.motor.accel_mps2, spec.motor.rate_hz, self.dt))
-                      for _ in range(num_bots)]
+        self.state = State(num_bots, spec, self.dt, self.n_sub)
+        self.slots = [self.state.slot(i, -1, [], spec, self.dt) for i in range(num_bots)]
         self.commands: list[tuple[float, float, float, float]] = [(0.0, 0.0, 1.0, 1.0)] * num_bots
         self.contacts = [False] * num_bots
         self.sent: list[tuple[float, float] | None] = [None] * num_bots  # wheel set-points last sent (rad/s)
@@ -109,6 +111,8 @@ class DynamicWorld(World):
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
         for g in self.groups:
             self._rebuild(g)
+        robot.arc(0.0, 0.0, 0.0, 0.0, 0.0, self.dt), robot.body_speeds(0.0, 0.0)  # load the compiled code now
+        robot.Motor(1.0, 1.0, self.dt).step(0.0, 0.0)
 
     # --- building ------------------------------------------------------------------------------
     def _rebuild(self, g: Group) -> None:

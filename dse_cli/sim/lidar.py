@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .kinematic import jit
 from .meshes import slice_segments
 from .worldspec import Lidar, Mesh, Shape
 
@@ -88,6 +89,7 @@ class AnalyticCaster:
             self.boxes, self.circles = [], []
         self._cells: dict[tuple[str, int, int], tuple[np.ndarray, ...]] = {}
         self._static = self._box_arrays(self.boxes)
+        self._circles = np.array(self.circles, dtype=float).reshape(-1, 3)
 
     def _candidates(self, key: str, items: tuple[np.ndarray, ...], ox: float, oy: float) -> tuple[np.ndarray, ...]:
         """The indices and `items` arrays (centre x, y, radius, facing nx, ny, c) of the items that can
@@ -143,42 +145,67 @@ class AnalyticCaster:
             np.minimum.at(best, k, np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf))
 
     @staticmethod
-    def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, ...]:
+    def _box_arrays(boxes: Sequence[Box]) -> np.ndarray:
+        """Boxes as rows (centre x, y, cos yaw, sin yaw, half x, half y), what cast_dense takes."""
         b = np.array(boxes, dtype=float).reshape(-1, 5)
-        return (b[:, 0:1], b[:, 1:2], np.cos(b[:, 2:3]), np.sin(b[:, 2:3]), b[:, 3:4], b[:, 4:5])
+        return np.column_stack([b[:, 0], b[:, 1], np.cos(b[:, 2]), np.sin(b[:, 2]), b[:, 3], b[:, 4]])
 
     def cast(self, ox: float, oy: float, th: float, boxes: Sequence[Box] = (),
              circles: Sequence[Circle] = ()) -> np.ndarray:
-        ct, st = math.cos(th), math.sin(th)
-        dx = self.ca * ct - self.sa * st  # world-frame ray directions
-        dy = self.sa * ct + self.ca * st
+        dx, dy = np.empty(self.ca.shape), np.empty(self.ca.shape)
         best = np.full(dx.shape, np.inf)
-        arrays = [self._static] if self.boxes else []
-        if boxes:
-            arrays.append(self._box_arrays(boxes))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for cx, cy, c, s, hx, hy in arrays:
-                px, py = ox - cx, oy - cy
-                lx, ly = c * px + s * py, c * py - s * px  # origin in each box's frame
-                ix, iy = 1.0 / (c * dx + s * dy), 1.0 / (c * dy - s * dx)
-                t1, t2 = (-hx - lx) * ix, (hx - lx) * ix
-                t3, t4 = (-hy - ly) * iy, (hy - ly) * iy
-                tn = np.maximum(np.minimum(t1, t2), np.minimum(t3, t4))
-                tf = np.minimum(np.maximum(t1, t2), np.maximum(t3, t4))
-                t = np.where((tn <= tf) & (tf >= 0), np.maximum(tn, 0.0), np.inf)
-                np.minimum(best, t.min(axis=0), out=best)
-            for qx, qy, r in list(self.circles) + list(circles):
-                mx, my = ox - qx, oy - qy
-                proj = mx * dx + my * dy
-                cc = mx * mx + my * my - r * r
-                disc = proj * proj - cc
-                t = -proj - np.sqrt(disc)
-                t = np.where(disc >= 0, np.where(cc <= 0, 0.0, np.where(t >= 0, t, np.inf)), np.inf)
-                np.minimum(best, t, out=best)
-            if self.sparse:
+        ray_directions(self.ca, self.sa, th, dx, dy)
+        cast_dense(ox, oy, dx, dy, self._static, self._circles, best)
+        if boxes or circles:
+            cast_dense(ox, oy, dx, dy, self._box_arrays(boxes), np.array(circles, dtype=float).reshape(-1, 3), best)
+        if self.sparse:
+            with np.errstate(divide="ignore", invalid="ignore"):
                 self._cast_sparse(ox, oy, th, dx, dy, best)
         best[best > self.range_max] = np.inf
         return best
+
+
+@jit
+def ray_directions(ca: np.ndarray, sa: np.ndarray, th: float, dx: np.ndarray, dy: np.ndarray) -> None:
+    """World-frame ray directions of a sensor heading th (ca, sa: cos, sin of the rays' own angles)."""
+    ct, st = math.cos(th), math.sin(th)
+    for j in range(ca.shape[0]):
+        dx[j] = ca[j] * ct - sa[j] * st
+        dy[j] = sa[j] * ct + ca[j] * st
+
+
+@jit
+def cast_dense(ox: float, oy: float, dx: np.ndarray, dy: np.ndarray, boxes: np.ndarray, circles: np.ndarray,
+               best: np.ndarray) -> None:
+    """Lower best (per ray) to the distance of the first hit on each box (slab method; rows from
+    _box_arrays) and circle (rows x, y, r), every ray against every shape. A ray parallel to a box's
+    side gives 0 · inf = NaN in the slab arithmetic: such a slab is missed, as IEEE min/max make it."""
+    for b in range(boxes.shape[0]):
+        cx, cy, c, s, hx, hy = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3], boxes[b, 4], boxes[b, 5]
+        px, py = ox - cx, oy - cy
+        lx, ly = c * px + s * py, c * py - s * px  # origin in the box's frame
+        for j in range(dx.shape[0]):
+            ix, iy = 1.0 / (c * dx[j] + s * dy[j]), 1.0 / (c * dy[j] - s * dx[j])
+            t1, t2 = (-hx - lx) * ix, (hx - lx) * ix
+            t3, t4 = (-hy - ly) * iy, (hy - ly) * iy
+            if math.isnan(t1) or math.isnan(t2) or math.isnan(t3) or math.isnan(t4):
+                continue
+            tn = max(min(t1, t2), min(t3, t4))
+            tf = min(max(t1, t2), max(t3, t4))
+            if tn <= tf and tf >= 0:
+                t = tn if tn > 0.0 else 0.0
+                if t < best[j]:
+                    best[j] = t
+    for q in range(circles.shape[0]):
+        mx, my, r = ox - circles[q, 0], oy - circles[q, 1], circles[q, 2]
+        cc = mx * mx + my * my - r * r
+        for j in range(dx.shape[0]):
+            proj = mx * dx[j] + my * dy[j]
+            disc = proj * proj - cc
+            if disc >= 0:
+                t = 0.0 if cc <= 0 else -proj - math.sqrt(disc)
+                if t >= 0 and t < best[j]:
+                    best[j] = t
 
 
 def pybullet_cast(client, ox: float, oy: float, z: float, th: float, lidar: Lidar, mask: int) -> np.ndarray:
@@ -192,7 +219,15 @@ def pybullet_cast(client, ox: float, oy: float, z: float, th: float, lidar: Lida
 
 def finish(raw: np.ndarray, lidar: Lidar, sigma: float, rng: np.random.Generator | None) -> np.ndarray:
     """Noise on valid returns, then the LDS convention: too close -> 0.0, nothing in range -> inf."""
-    r = raw + rng.normal(0.0, sigma, raw.shape) if sigma > 0 and rng is not None else raw.copy()
-    r[r < lidar.range_min_m] = 0.0
-    r[r > lidar.range_max_m] = np.inf
-    return r
+    out = np.empty(raw.shape)
+    noise = rng.normal(0.0, sigma, raw.shape) if sigma > 0 and rng is not None else raw[:0]
+    finish_into(raw, noise, lidar.range_min_m, lidar.range_max_m, out)
+    return out
+
+
+@jit
+def finish_into(raw: np.ndarray, noise: np.ndarray, range_min: float, range_max: float, out: np.ndarray) -> None:
+    """finish() into out; noise: one value per ray, or none."""
+    for j in range(raw.shape[0]):
+        r = raw[j] + noise[j] if noise.shape[0] else raw[j]
+        out[j] = 0.0 if r < range_min else (np.inf if r > range_max else r)

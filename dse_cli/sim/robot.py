@@ -21,6 +21,7 @@ Motor figures and where they come from (defaults of a world file's ``[motor]`` t
 from __future__ import annotations
 
 import math
+from typing import Any
 
 # the simulation's version, recorded in every run's versions.json: a resume with another is refused.
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2)
@@ -41,61 +42,9 @@ BOUND_RADIUS_M = math.hypot(-BODY_OFFSET_X_M + HALF[0], HALF[1])
 MAX_POINT_SPEED_MPS = MAX_LINEAR_MPS + MAX_ANGULAR_RPS * BOUND_RADIUS_M
 
 
-class Motor:
-    """The two wheel motors: actual rim speeds (m/s) that follow the commanded ones.
-
-    The command is sampled whenever the motor clock ticks (rate_hz, from the start of the episode)
-    and held until the next tick; each physics step every wheel's speed moves towards the held
-    command by at most accel_mps2 × dt. A command that reverses every control cycle thus mostly
-    cancels out, as on a real TurtleBot3, instead of moving the robot at full speed on the spot."""
-
-    __slots__ = ("dv", "ticks_per_step", "left", "right", "target_left", "target_right", "steps")
-
-    def __init__(self, accel_mps2: float, rate_hz: float, dt: float):
-        self.dv = accel_mps2 * dt
-        self.ticks_per_step = rate_hz * dt
-        self.reset()
-
-    def reset(self) -> None:
-        self.left = self.right = self.target_left = self.target_right = 0.0
-        self.steps = 0
-
-    def step(self, left: float, right: float) -> tuple[float, float]:
-        """One physics step with commanded rim speeds (left, right): the wheels' speeds during it."""
-        n = self.steps
-        if n == 0 or int(n * self.ticks_per_step) != int((n - 1) * self.ticks_per_step):
-            self.target_left, self.target_right = left, right
-        self.steps = n + 1
-        dv = self.dv
-        self.left = min(self.left + dv, self.target_left) if self.target_left > self.left else \
-            max(self.left - dv, self.target_left)
-        self.right = min(self.right + dv, self.target_right) if self.target_right > self.right else \
-            max(self.right - dv, self.target_right)
-        return self.left, self.right
-
-
 def clamp_command(v: float, w: float) -> tuple[float, float]:
     """Clamp a (linear m/s, angular rad/s) command to the burger's limits."""
     return (max(-MAX_LINEAR_MPS, min(MAX_LINEAR_MPS, v)), max(-MAX_ANGULAR_RPS, min(MAX_ANGULAR_RPS, w)))
-
-
-def wheel_speeds(v: float, w: float) -> tuple[float, float]:
-    """Left and right wheel rim speeds (m/s) for a body command."""
-    half = WHEEL_SEPARATION_M / 2
-    return v - w * half, v + w * half
-
-
-def body_speeds(left: float, right: float) -> tuple[float, float]:
-    return (left + right) / 2, (right - left) / WHEEL_SEPARATION_M
-
-
-def arc(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
-    """The pose after driving (v, w) for dt seconds from (x, y, th): the exact arc."""
-    if abs(w) < 1e-12:
-        return x + v * dt * math.cos(th), y + v * dt * math.sin(th), th
-    th2 = th + w * dt
-    r = v / w
-    return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), th2
 
 
 def footprint_box(x: float, y: float, th: float) -> tuple[float, float, float, float, float]:
@@ -114,3 +63,14 @@ def create_body(client, collision_group: int, mask: int, rgba=(0.2, 0.2, 0.2, 1.
     body = client.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
     client.setCollisionFilterGroupMask(body, -1, collision_group, mask)
     return body
+
+
+def __getattr__(name: str) -> Any:
+    """Motor, arc, body_speeds and wheel_speeds are those of kinematic.py (compiled) (which reads the
+    constants above, so it is imported after them)."""
+    if name in ("Motor", "arc", "body_speeds", "wheel_speeds"):
+        return getattr(kinematic, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+from . import kinematic  # noqa: E402  (it reads the constants above)

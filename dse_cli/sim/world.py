@@ -13,15 +13,16 @@ All coordinates are the arena frame for every slot, so no slot's arithmetic diff
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 
 from ..errors import ConfigError
+from . import kinematic as K
 from . import quiet_stdout, robot
 from .bodies import quat as _quat
 from .bodies import static_body
+from .kinematic import CONTACT_TOL_M, KEEP_OUT_M  # noqa: F401  (part of this module's interface)
 from .lidar import AnalyticCaster, Box, Circle, finish, pybullet_cast
 from .worldspec import Mesh, Shape, WorldSpec
 
@@ -30,10 +31,6 @@ with quiet_stdout():  # pybullet prints its build time on import
     from pybullet_utils.bullet_client import BulletClient
 
 QUERY_MARGIN_M = 0.1  # contact queries look this far; beyond it a robot is "clear by at least this"
-CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
-# a step that ends closer than this and closer than before is not taken: PyBullet's box-box
-# distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
-KEEP_OUT_M = 0.001
 ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
 # PyBullet reports distances to triangle meshes this much short of the true ones (their collision
 # margin; measured, tests/test_imported_worlds.py): added back, a mesh wall stops a robot where a box does
@@ -41,25 +38,61 @@ MESH_MARGIN_M = 0.001
 MAX_RAY_SLOTS = 29  # slot i's bodies carry group bit 1 + i for the pybullet lidar
 
 
-@dataclass
-class Slot:
-    """The kinematic state of one robot slot."""
+def _column(table: str, col: int, kind: type):
+    return property(lambda s: kind(getattr(s, table)[col]),
+                    lambda s, value: getattr(s, table).__setitem__(col, value))
 
-    body: int
-    movers: list[int]  # PyBullet bodies of the moving bodies this slot sees
-    motor: robot.Motor
-    x: float = 0.0
-    y: float = 0.0
-    th: float = 0.0
-    steps: int = 0  # physics steps since the slot's episode started
-    budget: float = 0.0  # lower bound of the distance to the nearest obstacle (m)
-    present: bool = False  # in the arena (between reset_slot and remove)
-    queries: list[int] = field(default_factory=list)
-    robots: frozenset[int] = frozenset()  # the bodies among the queries that are other robots
-    robot_d: float = QUERY_MARGIN_M  # distance to the nearest other robot at the last query
-    robot_contact: bool = False  # touched another robot during the last drive
-    odom: tuple[float, float, float] = (0.0, 0.0, 0.0)  # wheel-encoder odometry, from (0, 0, 0) at reset
-    speeds: tuple[float, float] = (0.0, 0.0)  # body speeds (m/s, rad/s) the wheels turned at last
+
+class Slot:
+    """The kinematic state of one robot slot: a view of row i of its world's state arrays (kinematic.py's
+    columns), so the compiled drive, the contact queries and the lidar share the same numbers."""
+
+    x, y, th = (_column("f", c, float) for c in (K.X, K.Y, K.TH))
+    budget = _column("f", K.BUDGET, float)  # lower bound of the distance to the nearest obstacle (m)
+    robot_d = _column("f", K.ROBOT_D, float)  # distance to the nearest other robot at the last query
+    steps = _column("n", K.STEPS, int)  # physics steps since the slot's episode started
+    present = _column("n", K.PRESENT, bool)  # in the arena (between reset_slot and remove)
+    robot_contact = _column("n", K.RCONTACT, bool)  # touched another robot during the last drive
+
+    def __init__(self, body: int, movers: list[int], motor: K.Motor, f: np.ndarray, n: np.ndarray):
+        self.body, self.movers, self.motor, self.f, self.n = body, movers, motor, f, n
+        self.queries: list[int] = []
+        self.robots: frozenset[int] = frozenset()  # the bodies among the queries that are other robots
+        self.robot_d = QUERY_MARGIN_M
+
+    @property
+    def odom(self) -> tuple[float, float, float]:
+        """Wheel-encoder odometry, from (0, 0, 0) at reset."""
+        return float(self.f[K.OX]), float(self.f[K.OY]), float(self.f[K.OTH])
+
+    @odom.setter
+    def odom(self, value: tuple[float, float, float]) -> None:
+        self.f[K.OX], self.f[K.OY], self.f[K.OTH] = value
+
+    @property
+    def speeds(self) -> tuple[float, float]:
+        """Body speeds (m/s, rad/s) the wheels turned at last."""
+        return float(self.f[K.BV]), float(self.f[K.BW])
+
+    @speeds.setter
+    def speeds(self, value: tuple[float, float]) -> None:
+        self.f[K.BV], self.f[K.BW] = value
+
+
+class State:
+    """The state arrays of a world's slots (rows) and its parameters, as the compiled code takes them."""
+
+    def __init__(self, num_bots: int, spec: WorldSpec, dt: float, n_sub: int):
+        self.f = np.zeros((num_bots, K.NWF))
+        self.n = np.zeros((num_bots, K.NWI), dtype=np.int64)
+        self.m = np.zeros((num_bots, K.NWM))
+        self.p = np.zeros(K.NWP)
+        self.p[K.P_DT], self.p[K.P_NSUB] = dt, n_sub
+        self.p[K.P_DV], self.p[K.P_TPS] = spec.motor.accel_mps2 * dt, spec.motor.rate_hz * dt
+
+    def slot(self, i: int, body: int, movers: list[int], spec: WorldSpec, dt: float) -> Slot:
+        motor = K.Motor(spec.motor.accel_mps2, spec.motor.rate_hz, dt, self.m[i])
+        return Slot(body, movers, motor, self.f[i], self.n[i])
 
 
 def build_world(spec: WorldSpec, cfg, gui: bool = False) -> "World":
@@ -72,6 +105,8 @@ def build_world(spec: WorldSpec, cfg, gui: bool = False) -> "World":
 
 
 class World:
+    compiled_drive = True  # the control cycle drives it in compiled code (kinematic.drive_run)
+
     def __init__(self, spec: WorldSpec, num_bots: int = 1, layout: str = "isolated", time_cycle: float = 0.01,
                  lidar: str = "analytic", gui: bool = False):
         from .worldspec import check_rates
@@ -90,18 +125,19 @@ class World:
         self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0), meshes=spec.meshes)
         c.setCollisionFilterGroupMask(self.walls, -1, 1, -1)
         shared_movers = [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving] if shared else []
+        self.state = State(num_bots, spec, self.dt, self.n_sub)
         self.slots: list[Slot] = []
         for i in range(num_bots):
             group = (1 << (1 + i)) if shared else ROBOT_GROUP
             movers = shared_movers or [self._compound([m.shape], (0.8, 0.4, 0.2, 1.0)) for m in spec.moving]
             for m in movers:
                 c.setCollisionFilterGroupMask(m, -1, 1 if shared else 1 << (1 + i), -1)
-            motor = robot.Motor(spec.motor.accel_mps2, spec.motor.rate_hz, self.dt)
-            self.slots.append(Slot(robot.create_body(c, group, -1), movers, motor))
+            self.slots.append(self.state.slot(i, robot.create_body(c, group, -1), movers, spec, self.dt))
         self._update_queries()
         # how fast an obstacle may approach a standing robot: moving bodies, and other robots
         self.approach = max([m.speed_mps for m in spec.moving] + ([robot.MAX_POINT_SPEED_MPS]
                                                                  if shared and num_bots > 1 else [0.0]))
+        self.state.p[K.P_APPROACH] = self.approach
         self.sync_bodies = gui or (shared and num_bots > 1)
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
@@ -191,47 +227,38 @@ class World:
         step, and the encoders integrate them. A step that would bring the robot within KEEP_OUT_M
         of an obstacle, and closer than it was, is not executed: the base stalls while its wheels
         slip and keep turning, as a real robot's do against a wall, so odometry still counts them.
-        Returns contact: True when the robot came within CONTACT_TOL_M of anything."""
-        s, dt, motor = self.slots[i], self.dt, self.slots[i].motor
-        cmd_left, cmd_right = robot.wheel_speeds(v, w)
-        gain_left, gain_right = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
-        x, y, th = s.x, s.y, s.th
-        ox, oy, oth = s.odom
-        contact = False
-        s.robot_contact = False
-        # the common case, wheels already at the speed they are commanded: the motor has nothing to do
-        steady = motor.left == motor.target_left == cmd_left and motor.right == motor.target_right == cmd_right
-        if steady:
-            motor.steps += self.n_sub
-        bv, bw = robot.body_speeds(cmd_left * gain_left, cmd_right * gain_right) if steady else (0.0, 0.0)
-        for _ in range(self.n_sub):
-            s.steps += 1
-            if not steady:
-                left, right = motor.step(cmd_left, cmd_right)
-                bv, bw = robot.body_speeds(left * gain_left, right * gain_right)
-            if bv or bw:
-                ox, oy, oth = robot.arc(ox, oy, oth, bv, bw, dt)
-            travel = ((abs(bv) + abs(bw) * robot.BOUND_RADIUS_M) + self.approach) * dt
-            s.budget -= travel
-            nx, ny, nth = robot.arc(x, y, th, bv, bw, dt) if bv or bw else (x, y, th)
-            if s.budget <= CONTACT_TOL_M:
-                t = s.steps * self.dt
-                d = self.clearance(i, nx, ny, nth, t)
-                if d <= CONTACT_TOL_M:
-                    contact = True
-                    s.robot_contact = s.robot_contact or s.robot_d <= CONTACT_TOL_M
-                    if d < KEEP_OUT_M:
-                        before = self.clearance(i, x, y, th, t)
-                        if d < before:  # closer still: the wheels slip, the base stalls
-                            s.budget = before
-                            continue
-                s.budget = d
-            x, y, th = nx, ny, nth
-        s.x, s.y, s.th = x, y, th
-        s.odom, s.speeds = (ox, oy, oth), (bv, bw)
+        Returns contact: True when the robot came within CONTACT_TOL_M of anything.
+
+        The steps are kinematic.drive_run (compiled); this method answers its contact queries. An
+        episode runs the same code for all slots at once (dse_cli/cycle.py)."""
+        st = self.state
+        gains = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
+        K.drive_begin(st.f, st.n, st.m, st.p, i, v, w, *gains)
+        while code := K.drive_run(st.f, st.n, st.m, st.p, i):
+            self.serve(i, code)
+        self.end_drive(i)
+        return bool(st.n[i, K.CONTACT])
+
+    def end_drive(self, i: int) -> None:
         if self.sync_bodies:  # other robots query this body, or the GUI shows it
-            self._place(s, x, y, th)
-        return contact
+            s = self.slots[i]
+            self._place(s, s.x, s.y, s.th)
+
+    def sync_others(self, i: int) -> None:
+        """The other robots' bodies where they are now (a shared arena's queries and pybullet scans)."""
+        for j, o in enumerate(self.slots):
+            if j != i and o.present:
+                self._place(o, o.x, o.y, o.th)
+
+    def serve(self, i: int, code: int) -> None:
+        """Answer slot i's contact query (kinematic.NEED_Q1 / NEED_Q2) with PyBullet."""
+        f = self.state.f[i]
+        if self.layout == "shared":
+            self.sync_others(i)
+        if code == K.NEED_Q1:
+            f[K.QD] = self.clearance(i, f[K.NX], f[K.NY], f[K.NTH], f[K.QT])
+        else:
+            f[K.QB] = self.clearance(i, f[K.X], f[K.Y], f[K.TH], f[K.QT])
 
     def nearest_robot(self, i: int) -> float:
         """Distance (m, axle to axle) to the nearest other robot in a shared arena; inf when alone."""

@@ -1,0 +1,264 @@
+"""The control cycle of every robot of a world, compiled: lidar, FSM guards, behaviours, the drive and
+the built-in fitness terms (dse_cli/episode.py sets it up and serves its pauses).
+
+One call of `advance` runs world steps (every active slot one control cycle, in the order the
+episodes started, as the Python loop did) until an episode ends, `max_steps` steps are done, or a
+slot needs Python: a contact query (PyBullet), a scan the compiled caster cannot make (the
+pybullet lidar, moving bodies, other robots, sparse worlds), the dynamic model's drive, or the
+per-cycle work of a fitness plug-in, a trace, the GUI or a history sample. It then returns
+(pause code, slot); served, the next call goes on exactly where it stopped, so a slot's arithmetic
+and the order of everything that another slot could see are those of one cycle at a time.
+
+Arrays (rows: slots): `ef`/`ei` episode state (columns below), `vars_` the guard variables, `raw` /
+`ranges` the last scan before / after `finish`, `blocked` each behaviour's obstacle stop, `slip`
+(slot, cycle, wheel) and `noise` (slot, scan, ray) drawn from the evaluation's seed at its start.
+The genome: `beh_of` (state -> behaviour), `t_start` (state -> its first transition; CSR), `t_dst`,
+`p_start` (transition -> its first guard instruction) and `prog` (op, variable, constant): a
+guard is a postfix program of comparisons and not/and/or.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .sim import kinematic as K
+from .sim.kinematic import inline, jit
+from .sim.lidar import cast_dense, finish_into, ray_directions
+
+# episode float columns
+E_V, E_W, DIST, TCOL, TRCOL, FIT, LASTX, LASTY, GBONUS, TLAST, PREVX, PREVY, PREVS, \
+    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN = range(22)
+NEF = 22
+# episode int columns
+PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSCAN, CACC, RCACC, LIDCOL, \
+    HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS = range(23)
+NEI = 23
+# world constants (c[...])
+C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST = range(9)
+NC = 9
+# fitness kinds
+F_PLUGIN, F_DRIVER, F_GATE = 0, 1, 2
+# guard instructions
+OP_LT, OP_LE, OP_GT, OP_GE, OP_NOT, OP_AND, OP_OR = range(7)
+# phases of a slot's cycle
+PH_START, PH_SCANWAIT, PH_SCANNED, PH_DRIVEWAIT, PH_DRIVE, PH_DRIVEN, PH_POSTWAIT = range(7)
+# pause codes (K.NEED_Q1, K.NEED_Q2 are 1 and 2)
+STEP_END, NEED_SCAN, NEED_DRIVE, NEED_POST, NEED_NOISE = 0, 3, 4, 5, 6
+TIME_STATE = 5
+
+
+@inline
+def guard(prog: np.ndarray, lo: int, hi: int, x: np.ndarray, stack: np.ndarray) -> bool:
+    """Evaluate the postfix guard prog[lo:hi] on the variables x."""
+    top = 0
+    for p in range(lo, hi):
+        op = int(prog[p, 0])
+        if op <= OP_GE:
+            v, c = x[int(prog[p, 1])], prog[p, 2]
+            stack[top] = (v < c) if op == OP_LT else (v <= c) if op == OP_LE else (v > c) if op == OP_GT else (v >= c)
+            top += 1
+        elif op == OP_NOT:
+            stack[top - 1] = not stack[top - 1]
+        else:
+            top -= 1
+            stack[top - 1] = (stack[top - 1] and stack[top]) if op == OP_AND else (stack[top - 1] or stack[top])
+    return bool(stack[0])
+
+
+@jit
+def sector_minima(r: np.ndarray, range_min: float, range_max: float, out: np.ndarray) -> None:
+    """out[:5] = [front, back, left, right, min] of a finished scan (a too-close 0.0 reads range_min,
+    no return range_max): np.minimum.reduceat over the scan rolled by num_rays // 8."""
+    n = r.shape[0]
+    q = n // 8
+    got = np.empty(4)
+    for s in range(4):
+        start = 2 * q * s
+        end = 2 * q * (s + 1) if s < 3 else n
+        if start >= end:
+            end = start + 1
+        m = math.inf
+        for j in range(start, end):
+            v = r[(j - q) % n]
+            v = range_min if v == 0.0 else (range_max if v > range_max else v)
+            if j == start or v < m:
+                m = v
+        got[s] = m
+    front, left, back, right = got[0], got[1], got[2], got[3]
+    out[0], out[1], out[2], out[3] = front, back, left, right
+    out[4] = min(min(min(front, left), back), right)
+
+
+@jit
+def median_below(r: np.ndarray, idx: np.ndarray, count: int, dist: float) -> bool:
+    """np.median(r[idx[:count]]) < dist (Behaviour.sees_obstacle)."""
+    buf = np.empty(count)
+    for a in range(count):
+        v = r[idx[a]]
+        b = a
+        while b > 0 and buf[b - 1] > v:
+            buf[b] = buf[b - 1]
+            b -= 1
+        buf[b] = v
+    mid = count // 2
+    med = buf[mid] if count % 2 else (buf[mid - 1] + buf[mid]) / 2
+    return med < dist
+
+
+@inline
+def _scan_done(i, c, ef, ei, vars_, raw, ranges, blocked, noise, b_dist, b_idx, b_nmed) -> None:
+    """finish the raw scan, then the guard variables, the obstacle stops and the lidar collision."""
+    r = ranges[i]
+    if noise.shape[1]:
+        finish_into(raw[i], noise[i, ei[i, NOISE_POS]], c[C_RMIN], c[C_RMAX], r)
+        ei[i, NOISE_POS] += 1
+    else:
+        finish_into(raw[i], raw[i, :0], c[C_RMIN], c[C_RMAX], r)
+    ei[i, NSCAN] += 1
+    ei[i, SCANNED] = 1
+    sector_minima(r, c[C_RMIN], c[C_RMAX], vars_[i])
+    for b in range(b_dist.shape[0]):
+        blocked[i, b] = b_dist[b] > 0 and median_below(r, b_idx[b], b_nmed[b], b_dist[b])
+    if ei[i, FKIND] != F_PLUGIN:
+        hit = False
+        for j in range(r.shape[0]):
+            if r[j] > 0.0 and r[j] <= ef[i, DIST_COLLISION]:
+                hit = True
+                break
+        ei[i, LIDCOL] = hit
+
+
+@inline
+def _fitness(i, c, ef, ei, wf, wi, k) -> None:
+    """The built-in fitnesses' odom_handler and fitness_updater (fitness.Driver, fitness.Gate)."""
+    e, n = ef[i], ei[i]
+    time_s = k * c[C_DT]
+    n[CACC] = n[CACC] or wi[i, K.CONTACT]
+    if n[SHARED]:
+        n[RCACC] = n[RCACC] or wi[i, K.RCONTACT]
+    ox, oy = wf[i, K.OX], wf[i, K.OY]
+    if n[HASLAST]:
+        e[DIST] += K.hypot(ox - e[LASTX], oy - e[LASTY])
+    e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
+    if n[FKIND] == F_GATE and n[HASGATE]:
+        ax, ay, bx, by, length = e[GAX], e[GAY], e[GBX], e[GBY], e[GLEN]
+        x, y = wf[i, K.X], wf[i, K.Y]
+        s = ((bx - ax) * (y - ay) - (by - ay) * (x - ax)) / length  # signed distance to the gate line
+        if n[HASPREV] and (s > 0) != (e[PREVS] > 0):  # crossed the line: where?
+            px, py, ps = e[PREVX], e[PREVY], e[PREVS]
+            f = ps / (ps - s) if ps != s else 0.0
+            cx, cy = px + (x - px) * f, py + (y - py) * f
+            u = ((cx - ax) * (bx - ax) + (cy - ay) * (by - ay)) / (length * length)
+            n[GTHROUGH] = 0.0 <= u and u <= 1.0
+        e[PREVX], e[PREVY], e[PREVS], n[HASPREV] = x, y, s, 1
+        if abs(s) > c[C_HYST]:
+            side = 1 if s > 0 else -1
+            if n[GSIDE] != 0 and side != n[GSIDE] and n[GTHROUGH]:
+                left = 1.0 - (time_s - e[TLAST]) / e[TGB]
+                e[GBONUS] += e[VGB] * (left if left > 0.0 else 0.0)
+                n[GPASSES] += 1
+                e[TLAST] = time_s
+            n[GSIDE] = side
+    if k % n[FIT_EVERY] == 0:
+        if n[LIDCOL] or n[CACC]:
+            e[TCOL] += e[TC_FIT]
+        if n[RCACC]:
+            e[TRCOL] += e[TC_FIT]
+        e[FIT] = e[DIST] - e[TCOL]
+        if n[FKIND] == F_GATE:
+            e[FIT] += e[GBONUS]
+        n[CACC] = n[RCACC] = 0
+
+
+@inline
+def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start, t_dst,
+          p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack) -> int:
+    """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
+    pause code; called again after the pause is served, it goes on."""
+    n = ei[i]
+    ph = n[PH]
+    k = n[KK]
+    if ph == PH_POSTWAIT:
+        n[PH] = PH_START
+        return STEP_END
+    if ph == PH_START:
+        n[SCANNED] = 0
+        if k % int(c[C_SCAN_EVERY]) == 0:
+            if c[C_PY_SCAN]:
+                n[PH] = PH_SCANWAIT
+                return NEED_SCAN
+            th = wf[i, K.TH]
+            ox, oy = wf[i, K.X] + c[C_LIDAR_X] * math.cos(th), wf[i, K.Y] + c[C_LIDAR_X] * math.sin(th)
+            best = raw[i]
+            best[:] = math.inf
+            ray_directions(ca, sa, th, dx, dy)
+            cast_dense(ox, oy, dx, dy, s_box, s_circ, best)
+            for j in range(best.shape[0]):
+                if best[j] > c[C_RMAX]:
+                    best[j] = math.inf
+            ph = PH_SCANNED
+    if ph == PH_SCANNED:
+        if noise.shape[1] and ei[i, NOISE_POS] == noise.shape[1]:  # the next rows of noise, from the seed
+            n[PH] = PH_SCANNED
+            return NEED_NOISE
+        _scan_done(i, c, ef, ei, vars_, raw, ranges, blocked, noise, b_dist, b_idx, b_nmed)
+    if ph <= PH_SCANNED:  # the guards of the current state, in order; the first true one fires
+        xv = vars_[i]
+        xv[TIME_STATE] = (k - n[KENTER]) * c[C_DT]
+        st = n[STATE]
+        for t in range(t_start[i, st], t_start[i, st + 1]):
+            if guard(prog[i], p_start[i, t], p_start[i, t + 1], xv, stack):
+                n[STATE], n[KENTER], xv[TIME_STATE] = t_dst[i, t], k, 0.0
+                break
+        b = beh_of[i, n[STATE]]
+        n[BEH] = b
+        v, w = (0.0, 0.0) if blocked[i, b] else (b_cmd[b, 0], b_cmd[b, 1])
+        ef[i, E_V], ef[i, E_W] = v, w
+        gl, gr = (1.0 + slip[i, k, 0], 1.0 + slip[i, k, 1]) if slip.shape[1] else (1.0, 1.0)
+        if not c[C_KINEMATIC]:
+            n[PH] = PH_DRIVEWAIT
+            return NEED_DRIVE
+        K.drive_begin(wf, wi, wm, wp, i, v, w, gl, gr)
+        ph = PH_DRIVE
+    if ph == PH_DRIVE:
+        code = K.drive_run(wf, wi, wm, wp, i)
+        if code:
+            n[PH] = PH_DRIVE
+            return code
+    k += 1
+    n[KK] = k
+    if n[FKIND] != F_PLUGIN:
+        _fitness(i, c, ef, ei, wf, wi, k)
+    if k >= int(c[C_NCYC]):
+        n[DONE] = 1
+    if n[STEPMODE] or (n[HIST] and k % n[HIST] == 0):
+        n[PH] = PH_POSTWAIT
+        return NEED_POST
+    n[PH] = PH_START
+    return STEP_END
+
+
+@jit
+def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of,
+            t_start, t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack):
+    """World steps of the slots in `order` from cursor cur[0] (see the module's docstring):
+    (pause code, slot), or (STEP_END, -1) after a whole step in which an episode ended, or after
+    max_steps steps."""
+    steps = 0
+    while True:
+        while cur[0] < order.shape[0]:
+            i = order[cur[0]]
+            code = cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start,
+                         t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack)
+            if code != STEP_END:
+                return code, i
+            cur[0] += 1
+        cur[0] = 0
+        steps += 1
+        ended = False
+        for a in range(order.shape[0]):
+            ended = ended or ei[order[a], DONE] != 0
+        if ended or steps >= max_steps:
+            return STEP_END, -1

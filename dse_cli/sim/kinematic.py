@@ -1,0 +1,249 @@
+"""The kinematic physics, compiled: wheel motors, exact arcs and the stall rule of one control cycle.
+
+Why Numba and not NumPy across robots: a cycle is 2 physics steps of a few scalar operations per
+robot, with branches (motor ticks, stalls, contact queries) that differ from robot to robot; as
+array operations over 4–8 robots every one of them would cost a NumPy call (~1 µs) for a few
+nanoseconds of arithmetic, slower than the plain Python it replaces. Compiled scalar code runs a
+robot's whole 60-s episode in about a millisecond. No ``fastmath``: every operation is the IEEE
+operation the Python code did, in the same order, so the results are today's bit for bit (Numba
+calls the same libm ``sin``/``cos``; ``hypot`` below is CPython's own algorithm, which differs from
+libm's in the last bit of ~1 in 10^4 calls).
+
+The state of a world's robots lives in arrays (one row per slot; columns below) that the World's
+Python side (`Slot`, `Motor`) views, so PyBullet's contact queries, the lidar and the dynamic model
+read and write the same numbers. A cycle that needs a contact query (the robot is within
+CONTACT_TOL_M of what its clearance budget guarantees) pauses: `drive_run` returns NEED_Q1 or
+NEED_Q2 with the pose to ask about, the World answers with PyBullet's ``getClosestPoints``, and
+`drive_run` resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .robot import BOUND_RADIUS_M, WHEEL_SEPARATION_M
+
+CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
+# a step that ends closer than this and closer than before is not taken: PyBullet's box-box
+# distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
+KEEP_OUT_M = 0.001
+
+# world float columns (WF[slot, ...])
+X, Y, TH, OX, OY, OTH, BV, BW, BUDGET, ROBOT_D, NX, NY, NTH, QT, QD, QB, CL, CR, GL, GR = range(20)
+NWF = 20
+# world int columns (WI[slot, ...])
+STEPS, SUB, QPH, STEADY, CONTACT, RCONTACT, PRESENT = range(7)
+NWI = 7
+# motor state (WM[slot, ...]): actual and held rim speeds, motor clock
+ML, MR, MTL, MTR, MSTEPS = range(5)
+NWM = 5
+# world parameters (WP[...])
+P_DT, P_NSUB, P_APPROACH, P_DV, P_TPS = range(5)
+NWP = 5
+# pause codes
+NEED_Q1, NEED_Q2 = 1, 2
+
+# no fastmath: bit-identical to the Python arithmetic; float division by zero gives inf or NaN, as NumPy
+jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# the per-cycle functions are inlined into the loop that calls them: a call of a compiled function
+# with array arguments costs their reference counting, more than the arithmetic of a cycle
+inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+T27 = 134217729.0  # 2**27 + 1, Dekker's split
+
+
+@jit
+def hypot(a: float, b: float) -> float:
+    """math.hypot of CPython 3.11 (Modules/mathmodule.c, vector_norm), operation for operation."""
+    a, b = abs(a), abs(b)
+    mx = b if b > a else a
+    if math.isinf(a) or math.isinf(b):
+        return math.inf
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    if mx == 0.0:
+        return mx
+    _, e = math.frexp(mx)
+    if e < -1023:  # subnormal: never a distance in metres here
+        return math.sqrt(a * a + b * b)
+    scale = math.ldexp(1.0, -e)
+    csum, frac1, frac2, frac3 = 1.0, 0.0, 0.0, 0.0
+    for x in (a, b):
+        x *= scale
+        t = x * T27
+        hi = t - (t - x)
+        lo = x - hi
+        x = hi * hi
+        old = csum
+        csum += x
+        frac1 += (old - csum) + x
+        x = 2.0 * hi * lo
+        old = csum
+        csum += x
+        frac2 += (old - csum) + x
+        frac3 += lo * lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2 + frac3))
+    t = h * T27
+    hi = t - (t - h)
+    lo = h - hi
+    x = -hi * hi
+    old = csum
+    csum += x
+    frac1 += (old - csum) + x
+    x = -2.0 * hi * lo
+    old = csum
+    csum += x
+    frac2 += (old - csum) + x
+    x = -lo * lo
+    old = csum
+    csum += x
+    frac3 += (old - csum) + x
+    x = csum - 1.0 + (frac1 + frac2 + frac3)
+    return (h + x / (2.0 * h)) / scale
+
+
+@jit
+def arc(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
+    """The pose after driving (v, w) for dt seconds from (x, y, th): the exact arc."""
+    if abs(w) < 1e-12:
+        return x + v * dt * math.cos(th), y + v * dt * math.sin(th), th
+    th2 = th + w * dt
+    r = v / w
+    return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), th2
+
+
+@jit
+def wheel_speeds(v: float, w: float) -> tuple[float, float]:
+    half = WHEEL_SEPARATION_M / 2
+    return v - w * half, v + w * half
+
+
+@jit
+def body_speeds(left: float, right: float) -> tuple[float, float]:
+    return (left + right) / 2, (right - left) / WHEEL_SEPARATION_M
+
+
+@jit
+def _toward(speed: float, target: float, dv: float) -> float:
+    """Python's min(speed + dv, target) if target > speed else max(speed - dv, target)."""
+    if target > speed:
+        a = speed + dv
+        return target if target < a else a
+    a = speed - dv
+    return target if target > a else a
+
+
+@jit
+def motor_step(m: np.ndarray, left: float, right: float, dv: float, tps: float) -> tuple[float, float]:
+    """One physics step of the motors in row `m` (ML … MSTEPS) with commanded rim speeds: the wheels'
+    speeds during it (robot.Motor.step)."""
+    n = m[MSTEPS]
+    if n == 0 or int(n * tps) != int((n - 1) * tps):
+        m[MTL], m[MTR] = left, right
+    m[MSTEPS] = n + 1
+    m[ML] = _toward(m[ML], m[MTL], dv)
+    m[MR] = _toward(m[MR], m[MTR], dv)
+    return m[ML], m[MR]
+
+
+@inline
+def drive_begin(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i: int, v: float, w: float,
+                gain_left: float, gain_right: float) -> None:
+    """Start slot i's cycle with the command (v m/s, w rad/s) and wheel gains 1 + slip."""
+    cl, cr = wheel_speeds(v, w)
+    wf[i, CL], wf[i, CR], wf[i, GL], wf[i, GR] = cl, cr, gain_left, gain_right
+    wi[i, CONTACT] = wi[i, RCONTACT] = wi[i, SUB] = wi[i, QPH] = 0
+    m = wm[i]
+    # the common case, wheels already at the speed they are commanded: the motor has nothing to do
+    steady = m[ML] == m[MTL] and m[MTL] == cl and m[MR] == m[MTR] and m[MTR] == cr
+    wi[i, STEADY] = steady
+    if steady:
+        m[MSTEPS] += wp[P_NSUB]
+        wf[i, BV], wf[i, BW] = body_speeds(cl * gain_left, cr * gain_right)
+    else:
+        wf[i, BV], wf[i, BW] = 0.0, 0.0
+
+
+@inline
+def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i: int) -> int:
+    """The physics steps of slot i's cycle (World.drive's rule): 0 when done, or NEED_Q1 / NEED_Q2 when
+    a contact query must be answered first (wf[i, QD] with the clearance of (NX, NY, NTH) at time
+    QT, or wf[i, QB] with that of (X, Y, TH)); called again, it goes on from there."""
+    f, n = wf[i], wi[i]
+    dt, n_sub, approach = wp[P_DT], int(wp[P_NSUB]), wp[P_APPROACH]
+    while n[SUB] < n_sub:
+        if n[QPH] == 0:
+            n[STEPS] += 1
+            bv, bw = f[BV], f[BW]
+            if not n[STEADY]:
+                left, right = motor_step(wm[i], f[CL], f[CR], wp[P_DV], wp[P_TPS])
+                bv, bw = body_speeds(left * f[GL], right * f[GR])
+                f[BV], f[BW] = bv, bw
+            moving = bv != 0.0 or bw != 0.0
+            if moving:
+                f[OX], f[OY], f[OTH] = arc(f[OX], f[OY], f[OTH], bv, bw, dt)
+            travel = ((abs(bv) + abs(bw) * BOUND_RADIUS_M) + approach) * dt
+            f[BUDGET] -= travel
+            if moving:
+                f[NX], f[NY], f[NTH] = arc(f[X], f[Y], f[TH], bv, bw, dt)
+            else:
+                f[NX], f[NY], f[NTH] = f[X], f[Y], f[TH]
+            if f[BUDGET] <= CONTACT_TOL_M:
+                f[QT] = n[STEPS] * dt
+                n[QPH] = 1
+                return NEED_Q1
+        elif n[QPH] == 1:  # answered: f[QD] is the clearance of the new pose
+            d = f[QD]
+            if d <= CONTACT_TOL_M:
+                n[CONTACT] = 1
+                n[RCONTACT] = n[RCONTACT] or f[ROBOT_D] <= CONTACT_TOL_M
+                if d < KEEP_OUT_M:
+                    n[QPH] = 2
+                    return NEED_Q2
+            f[BUDGET] = d
+        else:  # answered: f[QB] is the clearance where the robot stands
+            if f[QD] < f[QB]:  # closer still: the wheels slip, the base stalls
+                f[BUDGET] = f[QB]
+                n[QPH] = 0
+                n[SUB] += 1
+                continue
+            f[BUDGET] = f[QD]
+        f[X], f[Y], f[TH] = f[NX], f[NY], f[NTH]
+        n[QPH] = 0
+        n[SUB] += 1
+    return 0
+
+
+class Motor:
+    """The two wheel motors: actual rim speeds (m/s) that follow the commanded ones.
+
+    The command is sampled whenever the motor clock ticks (rate_hz, from the start of the episode)
+    and held until the next tick; each physics step every wheel's speed moves towards the held
+    command by at most accel_mps2 × dt. A command that reverses every control cycle thus mostly
+    cancels out, as on a real TurtleBot3, instead of moving the robot at full speed on the spot.
+
+    Its state is a row of a world's motor array (`state`, columns ML … MSTEPS), which the
+    compiled drive updates in place; the step itself is motor_step."""
+
+    __slots__ = ("dv", "ticks_per_step", "state")
+
+    def __init__(self, accel_mps2: float, rate_hz: float, dt: float, state: np.ndarray | None = None):
+        self.dv = accel_mps2 * dt
+        self.ticks_per_step = rate_hz * dt
+        self.state = np.zeros(NWM) if state is None else state
+        self.reset()
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+
+    left = property(lambda self: float(self.state[ML]))
+    right = property(lambda self: float(self.state[MR]))
+    target_left = property(lambda self: float(self.state[MTL]))
+    target_right = property(lambda self: float(self.state[MTR]))
+    steps = property(lambda self: int(self.state[MSTEPS]))
+
+    def step(self, left: float, right: float) -> tuple[float, float]:
+        """One physics step with commanded rim speeds (left, right): the wheels' speeds during it."""
+        return motor_step(self.state, left, right, self.dv, self.ticks_per_step)
