@@ -81,7 +81,7 @@ def sector_minima(r: np.ndarray, range_min: float, range_max: float, out: np.nda
             end = start + 1
         m = math.inf
         for j in range(start, end):
-            v = r[(j - q) % n]
+            v = r[j - q if j >= q else j - q + n]  # (j - q) % n
             v = range_min if v == 0.0 else (range_max if v > range_max else v)
             if j == start or v < m:
                 m = v

@@ -170,50 +170,58 @@ def drive_begin(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, 
 def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i: int) -> int:
     """The physics steps of slot i's cycle (World.drive's rule): 0 when done, or NEED_Q1 / NEED_Q2 when
     a contact query must be answered first (wf[i, QD] with the clearance of (NX, NY, NTH) at time
-    QT, or wf[i, QB] with that of (X, Y, TH)); called again, it goes on from there."""
+    QT, or wf[i, QB] with that of (X, Y, TH)); called again, it goes on from there. The state is
+    kept in local variables between pauses (the compiler cannot keep array elements in registers)."""
     f, n = wf[i], wi[i]
     dt, n_sub, approach = wp[P_DT], int(wp[P_NSUB]), wp[P_APPROACH]
-    while n[SUB] < n_sub:
-        if n[QPH] == 0:
-            n[STEPS] += 1
-            bv, bw = f[BV], f[BW]
-            if not n[STEADY]:
+    x, y, th, ox, oy, oth = f[X], f[Y], f[TH], f[OX], f[OY], f[OTH]
+    bv, bw, budget, nx, ny, nth = f[BV], f[BW], f[BUDGET], f[NX], f[NY], f[NTH]
+    sub, qph, steps, steady = n[SUB], n[QPH], n[STEPS], n[STEADY]
+    code = 0
+    while sub < n_sub:
+        if qph == 0:
+            steps += 1
+            if not steady:
                 left, right = motor_step(wm[i], f[CL], f[CR], wp[P_DV], wp[P_TPS])
                 bv, bw = body_speeds(left * f[GL], right * f[GR])
-                f[BV], f[BW] = bv, bw
             moving = bv != 0.0 or bw != 0.0
             if moving:
-                f[OX], f[OY], f[OTH] = arc(f[OX], f[OY], f[OTH], bv, bw, dt)
+                ox, oy, oth = arc(ox, oy, oth, bv, bw, dt)
             travel = ((abs(bv) + abs(bw) * BOUND_RADIUS_M) + approach) * dt
-            f[BUDGET] -= travel
+            budget -= travel
             if moving:
-                f[NX], f[NY], f[NTH] = arc(f[X], f[Y], f[TH], bv, bw, dt)
+                nx, ny, nth = arc(x, y, th, bv, bw, dt)
             else:
-                f[NX], f[NY], f[NTH] = f[X], f[Y], f[TH]
-            if f[BUDGET] <= CONTACT_TOL_M:
-                f[QT] = n[STEPS] * dt
-                n[QPH] = 1
-                return NEED_Q1
-        elif n[QPH] == 1:  # answered: f[QD] is the clearance of the new pose
+                nx, ny, nth = x, y, th
+            if budget <= CONTACT_TOL_M:
+                f[QT] = steps * dt
+                qph = 1
+                code = NEED_Q1
+                break
+        elif qph == 1:  # answered: f[QD] is the clearance of the new pose
             d = f[QD]
             if d <= CONTACT_TOL_M:
                 n[CONTACT] = 1
                 n[RCONTACT] = n[RCONTACT] or f[ROBOT_D] <= CONTACT_TOL_M
                 if d < KEEP_OUT_M:
-                    n[QPH] = 2
-                    return NEED_Q2
-            f[BUDGET] = d
+                    qph = 2
+                    code = NEED_Q2
+                    break
+            budget = d
         else:  # answered: f[QB] is the clearance where the robot stands
             if f[QD] < f[QB]:  # closer still: the wheels slip, the base stalls
-                f[BUDGET] = f[QB]
-                n[QPH] = 0
-                n[SUB] += 1
+                budget = f[QB]
+                qph = 0
+                sub += 1
                 continue
-            f[BUDGET] = f[QD]
-        f[X], f[Y], f[TH] = f[NX], f[NY], f[NTH]
-        n[QPH] = 0
-        n[SUB] += 1
-    return 0
+            budget = f[QD]
+        x, y, th = nx, ny, nth
+        qph = 0
+        sub += 1
+    f[X], f[Y], f[TH], f[OX], f[OY], f[OTH] = x, y, th, ox, oy, oth
+    f[BV], f[BW], f[BUDGET], f[NX], f[NY], f[NTH] = bv, bw, budget, nx, ny, nth
+    n[SUB], n[QPH], n[STEPS] = sub, qph, steps
+    return code
 
 
 class Motor:
