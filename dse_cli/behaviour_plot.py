@@ -177,11 +177,16 @@ def plot_behaviour(rec: Recording, output: Path, title: str | None = None) -> Pa
             st = rec.column(b, "state")
             seen.update(st)
             start = 0
-            for k in range(1, len(rows) + 1):  # one line per run of rows in the same state
+            runs: dict[str, tuple[list[float], list[float]]] = {}  # per state its runs of rows, NaN between
+            for k in range(1, len(rows) + 1):
                 if k == len(rows) or st[k] != st[start]:
                     lo = max(0, start - 1)
-                    ax.plot(xs[lo:k], ys[lo:k], ls=ls, color=colours[st[start]], lw=2, zorder=3)
+                    px, py = runs.setdefault(st[start], ([], []))
+                    px += [*xs[lo:k], math.nan]
+                    py += [*ys[lo:k], math.nan]
                     start = k
+            for s, (px, py) in runs.items():  # one line per state: a genome that switches often draws fast
+                ax.plot(px, py, ls=ls, color=colours[s], lw=2, zorder=3)
             idx = list(range(0, len(rows), step))
             yaw = rec.column(b, "yaw_rad")
             ax.quiver([xs[i] for i in idx], [ys[i] for i in idx], [0.15 * math.cos(yaw[i]) for i in idx],
