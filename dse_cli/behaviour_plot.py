@@ -181,12 +181,12 @@ def plot_behaviour(rec: Recording, output: Path, title: str | None = None) -> Pa
             for k in range(1, len(rows) + 1):
                 if k == len(rows) or st[k] != st[start]:
                     lo = max(0, start - 1)
-                    px, py = runs.setdefault(st[start], ([], []))
-                    px += [*xs[lo:k], math.nan]
-                    py += [*ys[lo:k], math.nan]
+                    run_x, run_y = runs.setdefault(st[start], ([], []))
+                    run_x += [*xs[lo:k], math.nan]
+                    run_y += [*ys[lo:k], math.nan]
                     start = k
-            for s, (px, py) in runs.items():  # one line per state: a genome that switches often draws fast
-                ax.plot(px, py, ls=ls, color=colours[s], lw=2, zorder=3)
+            for s, (run_x, run_y) in runs.items():  # one line per state: a genome that switches often draws fast
+                ax.plot(run_x, run_y, ls=ls, color=colours[s], lw=2, zorder=3)
             idx = list(range(0, len(rows), step))
             yaw = rec.column(b, "yaw_rad")
             ax.quiver([xs[i] for i in idx], [ys[i] for i in idx], [0.15 * math.cos(yaw[i]) for i in idx],
