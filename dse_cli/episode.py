@@ -132,6 +132,7 @@ class Episode:
         self.ctrl = setup.make_controller(request.genome)
         self.n_cycles = batch.n_cycles
         self.dt_cycle = cfg.time_cycle
+        self.needs_objectives = bool(cfg.objectives)
         self.rng = np.random.default_rng(request.seed)
         x, y, th = spec.spawn[spawn % len(spec.spawn)]
         if world.layout != "shared":  # spawn variety (spawn_mode); a shared arena keeps each bot's own pose
@@ -143,7 +144,8 @@ class Episode:
         world.reset_slot(slot, x, y, th)
         if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
             batch.slip[slot] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
-        self.ff = ff = setup.make_fitness()
+        make = setup.make_fitness  # the built-ins are made for this configuration, a plug-in reads the view
+        self.ff = ff = make(cfg=cfg) if make in (Driver, Gate) else make()
         ff.world = spec
         period = ff.params.get("time_cycle", cfg.time_cycle)
         every = period / cfg.time_cycle
@@ -251,9 +253,7 @@ class Episode:
         try:
             objectives = {k: float(v) for k, v in self.ff.objectives().items()}
         except Exception as exc:  # a plug-in's bug: a FAIL only where the run needs the objectives
-            from .config import current
-
-            if current().objectives:
+            if self.needs_objectives:
                 return failure(self.request, exc, self.wall0)
             objectives = {}
         return EvalResult(self.request.uid, self.request.index, DONE, fitness, comps,

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import config
+from .config import Config, config
 
 
 class Vector3:
@@ -117,8 +117,11 @@ class FitnessFunction:
 
     OBJECTIVES: dict[str, str] = {}  # name -> "max" or "min", for multi-objective runs
 
-    def __init__(self, name: str = "fitness") -> None:
+    def __init__(self, name: str = "fitness", cfg: Config | None = None) -> None:
         self.name = name
+        # the configuration it was made for (dse passes it to the built-ins); a plug-in made without one
+        # reads the documented view `from dse_cli.config import config`, set once per world process
+        self.cfg: Any = cfg if cfg is not None else config
         self.params: dict[str, Any] = {}
         self.fitness = 0.0
         self.running = False
@@ -132,7 +135,7 @@ class FitnessFunction:
 
     def declare_parameter(self, name: str, default: Any) -> Parameter:
         """The value of [fitness_params] `name` in the configuration, else `default`."""
-        value = config.fitness_params.get(name, default)
+        value = self.cfg.fitness_params.get(name, default)
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if default is not None and type(value) is not type(default):
@@ -173,10 +176,10 @@ class Driver(FitnessFunction):
 
     OBJECTIVES = {"distance": "max", "collision_time": "min"}
 
-    def __init__(self, name: str = "driver") -> None:
-        super().__init__(name)
-        self.params["time_cycle"] = config.time_cycle
-        self.params["dist_collision"] = config.dist_collision
+    def __init__(self, name: str = "driver", cfg: Config | None = None) -> None:
+        super().__init__(name, cfg)
+        self.params["time_cycle"] = self.cfg.time_cycle
+        self.params["dist_collision"] = self.cfg.dist_collision
         self.reset()
 
     def reset(self) -> None:
@@ -219,10 +222,10 @@ class Gate(Driver):
 
     OBJECTIVES = {**Driver.OBJECTIVES, "gate_passes": "max"}
 
-    def __init__(self, name: str = "gate") -> None:
-        super().__init__(name)
-        self.params["val_gate_bonus"] = config.val_gate_bonus
-        self.params["time_gate_bonus"] = config.time_gate_bonus
+    def __init__(self, name: str = "gate", cfg: Config | None = None) -> None:
+        super().__init__(name, cfg)
+        self.params["val_gate_bonus"] = self.cfg.val_gate_bonus
+        self.params["time_gate_bonus"] = self.cfg.time_gate_bonus
 
     def reset(self) -> None:
         super().reset()
