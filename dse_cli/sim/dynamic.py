@@ -252,6 +252,9 @@ class DynamicWorld(World):
                         s.robot_contact = self.contacts[i] = True
                         s.robot_d = min(s.robot_d, min(pt[8] for pt in pts))
 
+    def sync_others(self, i: int) -> None:
+        """Nothing to do: the robots' bodies are where the physics put them."""
+
     # --- sensing ---------------------------------------------------------------------------------
     def scan_raw(self, i: int, kind: str | None = None):
         if (kind or self.lidar_kind) != "pybullet":

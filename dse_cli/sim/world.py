@@ -120,6 +120,9 @@ class World:
             self.client = BulletClient(p.GUI if gui else p.DIRECT)
         self.gui = gui
         c = self.client
+        # the client's methods bound once: BulletClient makes a new partial at every attribute access,
+        # and a robot pushing a wall asks for its clearance every physics step
+        self._reset_pose, self._closest_points = c.resetBasePositionAndOrientation, c.getClosestPoints
         shared = layout == "shared"
         self._mesh_link: dict[int, int] = {}  # body -> its triangle-mesh link
         self.walls = self._compound(spec.static, (0.6, 0.6, 0.65, 1.0), meshes=spec.meshes)
@@ -196,13 +199,12 @@ class World:
         return (*s.odom, *s.speeds)
 
     def _place(self, s: Slot, x: float, y: float, th: float) -> None:
-        self.client.resetBasePositionAndOrientation(s.body, (x, y, 0.0), _quat(th))
+        self._reset_pose(s.body, (x, y, 0.0), _quat(th))
 
     def _place_movers(self, s: Slot, t: float) -> None:
         for body, m in zip(s.movers, self.spec.moving):
             mx, my = m.pose_at(t)
-            self.client.resetBasePositionAndOrientation(body, (mx - m.shape.x, my - m.shape.y, 0.0),
-                                                        (0.0, 0.0, 0.0, 1.0))
+            self._reset_pose(body, (mx - m.shape.x, my - m.shape.y, 0.0), (0.0, 0.0, 0.0, 1.0))
 
     def clearance(self, i: int, x: float, y: float, th: float, t: float) -> float:
         """Distance from the robot at (x, y, th) to the nearest obstacle at time t, capped at
@@ -211,12 +213,14 @@ class World:
         self._place(s, x, y, th)
         if s.movers:
             self._place_movers(s, t)
-        d = s.robot_d = QUERY_MARGIN_M
+        d = robot_d = QUERY_MARGIN_M
         for body in s.queries:
-            for pt in self.client.getClosestPoints(s.body, body, QUERY_MARGIN_M):
-                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] == self._mesh_link.get(body) else 0.0))
+            mesh = self._mesh_link.get(body)
+            for pt in self._closest_points(s.body, body, QUERY_MARGIN_M):
+                d = min(d, pt[8] + (MESH_MARGIN_M if pt[4] == mesh else 0.0))
                 if body in s.robots:
-                    s.robot_d = min(s.robot_d, pt[8])
+                    robot_d = min(robot_d, pt[8])
+        s.robot_d = robot_d
         return d
 
     def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> bool:
