@@ -17,10 +17,12 @@ waits, and grow with whatever else runs.
 
 from __future__ import annotations
 
+import json
 import random
 import resource
 import tempfile
 import time
+from datetime import datetime
 from pathlib import Path
 
 from dse_cli import config as cfgmod
@@ -63,7 +65,8 @@ def cpu_per_eval(genomes: str, rounds: int, n: int = 40, fitness_file: str = "")
 
 def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     """The default evolve run as run.execute does it (world start-up, generations, post-evaluation),
-    then its report; wall seconds of each part and the coordinator's CPU seconds."""
+    then its report; wall seconds of each part (start-up: until every world said it is ready, from
+    events.jsonl) and the coordinator's CPU seconds."""
     from dse_cli import run
     from dse_cli.report import write_report
 
@@ -86,8 +89,13 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
         def on_post_eval(done: int, total: int) -> None:
             marks.setdefault("post", time.perf_counter())
 
+        epoch0 = time.time() - (time.perf_counter() - t0)
         run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval)
         t_end = time.perf_counter()
+        events = [json.loads(line) for line in (p.run_dir / "events.jsonl").read_text().splitlines()]
+        ready_at = [datetime.fromisoformat(e["time"]).timestamp() - epoch0
+                    for e in events if e["event"] == "world_start"]
+        marks["ready"] = t0 + max(ready_at, default=marks.get("ready", t0) - t0)  # every world ready
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         write_report(p.run_dir)
         t_report = time.perf_counter() - t_end
