@@ -119,6 +119,12 @@ class Config:
     mode_genome_repair: str = key("random", "how over-limit genomes are repaired: random or levels "
                                   "(remove transitions of the states furthest from the start first)",
                                   choices=("random", "levels"), section="evolution")
+    mode_clone: str = key("mutate", "a child that is the same machine as a member (or an earlier child) is: mutate "
+                          "(mutated again until it is a new machine, up to num_clone_mutations times, then a "
+                          "sample) or sample (at once one more sample of that member)",
+                          choices=("mutate", "sample"), section="evolution")
+    num_clone_mutations: int = key(20, "mutations mode_clone = mutate tries on a clone before it counts as a sample",
+                                   lo=1, hi=10**4, section="evolution")
     num_transitions_creation: int | None = key(None, "transitions of a new genome; unset: the genome "
                                                "template's (4)", lo=0, hi=1000, section="evolution", type=int)
     max_transitions: int | None = key(None, "maximum transitions of a genome; unset: the template's (10)",

@@ -56,7 +56,7 @@ from deap.tools.emo import assignCrowdingDist
 from .config import Config, objective_names
 from .errors import DseError
 from .evaluate import derive_seed, fitness_factory
-from .genome import GenomeSpec, genome_from_dict, genome_to_dict, operators
+from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict, operators
 from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import call_evolver, load_evolver
@@ -66,7 +66,7 @@ from .template import Template
 
 __all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "rank_key"]
 
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 2
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 3
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
 COUNTERS = ("retries", "restarts", "timeouts")
 
@@ -225,6 +225,7 @@ class Evolution:
         cfg, spec, rng = self.cfg, self.spec, self.rng
         n_off = round(cfg.ratio_offspring * cfg.num_population)
         children: list[dict[str, Any]] = []
+        seen = {self._key(i) for i in self.population}
         while len(children) < n_off:
             a, b = self._tournament(), self._tournament()
             if self.evolver is not None:
@@ -237,8 +238,25 @@ class Evolution:
             for g in (g1, g2):
                 if rng.random() < cfg.prob_mutation:
                     g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic)
-                children.append(genome_to_dict(operators.repair(g, spec, rng, cfg.mode_genome_repair)))
+                g = operators.repair(g, spec, rng, cfg.mode_genome_repair)
+                if cfg.mode_clone == "mutate":
+                    g = self._unclone(g, seen)
+                children.append(genome_to_dict(g))
         return children[:n_off]
+
+    def _unclone(self, g: Genome, seen: set[str]) -> Genome:
+        """mode_clone = mutate: a child that is the same machine as a member or an earlier child is
+        mutated again (each time from the last try) until it is a new machine, at most
+        num_clone_mutations times; `seen` gains its canonical form."""
+        key = canonical_key(g)
+        for _ in range(self.cfg.num_clone_mutations):
+            if key not in seen:
+                break
+            g = operators.repair(operators.mutate(g, self.spec, self.rng, self.cfg.ratio_mutation_atomic),
+                                 self.spec, self.rng, self.cfg.mode_genome_repair)
+            key = canonical_key(g)
+        seen.add(key)
+        return g
 
     def _key(self, ind: Individual) -> str:
         if ind.uid not in self._keys:

@@ -175,8 +175,12 @@ def test_hall_of_fame_sorted_and_sized(tmp_path, tmpl):
     assert data["format"] == "dse-hall-of-fame" and data["version"] == 1
     hof = data["individuals"]
     assert len(hof) == 5
-    assert [e["fitness"] for e in hof] == sorted((e["fitness"] for e in hof), reverse=True)
-    assert hof[0]["fitness"] >= evo.population[0].fitness
+    evidenced = [len(e["samples"]) >= evo.min_evals for e in hof]
+    assert evidenced == sorted(evidenced, reverse=True)  # the well-sampled first, each group by fitness
+    for group in (True, False):
+        f = [e["fitness"] for e, ev in zip(hof, evidenced) if ev is group]
+        assert f == sorted(f, reverse=True)
+    assert all(hof[0]["fitness"] >= i.fitness for i in evo.population if len(i.samples) >= evo.min_evals)
     e = hof[0]
     assert set(e) == {"uid", "birth", "age", "fitness", "std", "num_evals", "samples", "failures", "genome"}
     assert e["num_evals"] == len(e["samples"]) + e["failures"]

@@ -113,7 +113,7 @@ def test_a_clone_is_one_more_sample_of_the_existing_individual(tmpl):
 
 def test_clones_are_merged_in_a_run_and_counted(tmpl):
     ev = Scripted()
-    evo = Evolution(cfg_of(num_generations=8), tmpl)
+    evo = Evolution(cfg_of(num_generations=8, mode_clone="sample"), tmpl)
     while not evo.done:
         evo.step(ev)
     assert sum(r.clones_merged for r in evo.rows) > 0  # the original's operators copy 56 % of children
@@ -160,3 +160,19 @@ def test_a_newborn_with_one_lucky_sample_does_not_outrank_an_elite_with_ten(tmpl
     evo.population = [Individual(0, g, 0, [10.0] * 10, age=30)]
     evo._update_hall_of_fame([evo.population[0], Individual(40, g, 29, [20.0])])
     assert [e["uid"] for e in evo.hall_of_fame_json()["individuals"]] == [0, 40]  # listed, ranked after
+
+
+def test_mode_clone_mutate_turns_clones_into_new_machines(tmpl):
+    """With the original's operator probabilities most children are copies; mode_clone = mutate mutates
+    them again until they are new machines, so (nearly) every child is a new individual."""
+    merged, newborn = {}, {}
+    for mode in ("sample", "mutate"):
+        evo = Evolution(cfg_of(num_generations=8, mode_clone=mode), tmpl)
+        while not evo.done:
+            evo.step(Scripted())
+        merged[mode] = sum(r.clones_merged for r in evo.rows[1:])
+        newborn[mode] = evo.next_uid
+    offspring = 8 * round(0.5 * 10)
+    assert merged["sample"] > offspring / 3
+    assert merged["mutate"] <= offspring / 20 and newborn["mutate"] >= 10 + offspring * 0.95
+    assert newborn["mutate"] > newborn["sample"]
