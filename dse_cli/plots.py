@@ -102,7 +102,7 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
     """Plot best and mean fitness over generations of one or more runs (stats.csv files or run directories).
 
     With `aggregate` the runs are summarised: mean across runs of the best and of the mean fitness per
-    generation (the generations all runs have) with a 95 % confidence band."""
+    generation (the generations all runs have) with a t-based 95 % confidence band of that mean."""
     fmt = _format(output, STATS_FORMATS)
     inputs = [Path(p) for p in inputs]
     if not inputs:
@@ -128,7 +128,7 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
     ax = axes[0]
     if aggregate:
         _draw_aggregate(ax, frames)
-        ax.set_title(f"fitness over generations: mean of {len(frames)} runs (95 % confidence band)")
+        ax.set_title(f"fitness over generations: mean of {len(frames)} runs (t-based 95 % confidence band)")
     elif len(frames) == 1:
         df = frames[0]
         gen = df["generation"]
@@ -173,8 +173,12 @@ def stats_objectives(frames: list[pd.DataFrame]) -> list[str]:
 
 
 def aggregate_stats(frames: list[pd.DataFrame]) -> pd.DataFrame:
-    """Per generation common to all runs: mean, and 95 % half-width, across runs of fitness_max and fitness_mean."""
+    """Per generation common to all runs: mean across runs of fitness_max and fitness_mean, and the
+    half-width of its t-based 95 % confidence interval, t_{0.975, n-1} s / sqrt(n) (s: the sample
+    standard deviation of the n runs; with 2 to 5 runs t is 12.7 to 2.78, where 1.96 would make the
+    band 1.4 to 6.5 times too narrow); 0 with one run."""
     import pandas as pd
+    from scipy import stats
 
     common = set(frames[0]["generation"])
     for df in frames[1:]:
@@ -188,7 +192,8 @@ def aggregate_stats(frames: list[pd.DataFrame]) -> pd.DataFrame:
                           axis=1)
         n = table.count(axis=1)
         result[column] = table.mean(axis=1)
-        result[column + "_ci"] = (1.96 * table.std(axis=1, ddof=1) / n.pow(0.5)).fillna(0.0)
+        t = stats.t.ppf(0.975, (n - 1).clip(lower=1))
+        result[column + "_ci"] = (t * table.std(axis=1, ddof=1) / n.pow(0.5)).fillna(0.0)
     return result
 
 
@@ -199,7 +204,7 @@ def _draw_aggregate(ax: Any, frames: list[pd.DataFrame]) -> None:
         mean, half = agg[column], agg[column + "_ci"]
         ax.plot(gen, mean, color=colour, label=f"{label} (mean of {len(frames)} runs)")
         ax.fill_between(gen, mean - half, mean + half, color=colour, alpha=0.25, linewidth=0,
-                        label=f"{label} 95 % CI")
+                        label=f"{label}: t-based 95 % CI of the mean")
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ FILES = {
     "evolver.py": "evolver.py",
     "fitness.py": "fitness.py",
     "rr.toml": "rr.toml",
+    "study.toml": "study.toml",
     "test_candidate.json": "example_genome.json",
 }
 

@@ -218,9 +218,19 @@ def test_aggregate_stats_exact(tmp_path):
     assert list(agg["generation"]) == [0, 1]
     assert list(agg["fitness_max"]) == [2.0, 3.0]
     assert list(agg["fitness_mean"]) == [1.0, 1.5]
-    # two runs differing by 2: sd = sqrt(2), half-width = 1.96 * sqrt(2) / sqrt(2)
-    assert agg["fitness_max_ci"].tolist() == pytest.approx([1.96, 1.96])
-    assert agg["fitness_mean_ci"].tolist() == pytest.approx([1.96 * math.sqrt(0.5) / math.sqrt(2)] * 2)
+    # two runs differing by 2: sd = sqrt(2), half-width = t_{0.975, 1} * sqrt(2) / sqrt(2), t_{0.975, 1} = 12.7062
+    t1 = 12.706204736174705
+    assert agg["fitness_max_ci"].tolist() == pytest.approx([t1, t1])
+    assert agg["fitness_mean_ci"].tolist() == pytest.approx([t1 * math.sqrt(0.5) / math.sqrt(2)] * 2)
+
+
+def test_aggregate_band_is_t_based_for_five_runs(tmp_path):
+    # fitness_max 1..5 in generation 0: mean 3, s = sqrt(2.5), t_{0.975, 4} = 2.776445105
+    frames = [plots.load_stats(write_stats(tmp_path / f"{k}.csv", [(0, float(k), 0.5, 0.1)])) for k in range(1, 6)]
+    agg = plots.aggregate_stats(frames)
+    assert agg["fitness_max"].tolist() == [3.0]
+    assert agg["fitness_max_ci"].tolist() == pytest.approx([2.776445105 * math.sqrt(2.5) / math.sqrt(5)])
+    assert agg["fitness_mean_ci"].tolist() == [0.0]
 
 
 def test_load_stats_sorts_and_keeps_last_duplicate(tmp_path):
