@@ -118,9 +118,45 @@ def load(path: Path) -> Spec:
                 **times)
 
 
+MAX_RUNS = 100_000
+
+
+def _grid(where: str, grid: Any, wildcards: dict[str, Wildcard]) -> list[list[dict[str, Any]]]:
+    """The cartesian product of a grid table ({ options = { seed = [1, 2], fitness = ["gate", "driver"] },
+    input = ["a.json", "b.json"] }) as variations, the last list varying fastest."""
+    import itertools
+
+    hint = 'e.g. grid = { options = { seed = [1, 2, 3], fitness = ["gate", "driver"] } }'
+    grid = _table(grid, where, tuple(wildcards), hint)
+    axes: list[tuple[str, str | None, list[Any]]] = []  # (wildcard, option or None, values)
+    for name, value in grid.items():
+        items = _table(value, f"{where}.{name}", tuple(value) if isinstance(value, dict) else (), hint).items() \
+            if wildcards[name].options else [(None, value)]
+        for opt, values in items:
+            key = f"{where}.{name}" + (f".{opt}" if opt else "")
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"{key}: expected a non-empty list of values to combine; {hint}")
+            for v in values:
+                _check_value(f"{where}.{name}", wildcards[name], {opt: v} if opt else v)
+            axes.append((name, opt, values))
+    size = math.prod(len(v) for *_, v in axes)
+    if size > MAX_RUNS:
+        raise ConfigError(f"{where}: {size} combinations is more than {MAX_RUNS}; split the grid")
+    out = []
+    for combo in itertools.product(*(v for *_, v in axes)):
+        entry: dict[str, Any] = {}
+        for (name, opt, _), v in zip(axes, combo):
+            if opt is None:
+                entry[name] = v
+            else:
+                entry.setdefault(name, {})[opt] = v
+        out.append([entry])
+    return out
+
+
 def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> RunBlock:
     where = f"{path}: runs[{i}]"
-    run = _table(run, where, ("cmds", "variations"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
+    run = _table(run, where, ("cmds", "variations", "grid"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
     cmds = run.get("cmds")
     if not isinstance(cmds, list) or not cmds:
         what = "missing" if cmds is None else "expected a non-empty list of commands"
@@ -134,9 +170,14 @@ def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> 
                           "leave it out for one run of the commands as written")
     used = {w.name for w in wildcards.values() if not w.options and any(w.card in a for c in cmds for a in c)}
     for j, variation in enumerate(variations):
-        vw = f"{where}.variations[{j}]"
         if not isinstance(variation, list):
-            raise ConfigError(f"{vw}: expected a list of tables, e.g. [ {{ options = {{ world = \"arena_gate\" }} }} ]")
+            raise ConfigError(f"{where}.variations[{j}]: expected a list of tables, e.g. "
+                              "[ { options = { world = \"arena_gate\" } } ]")
+    if "grid" in run:  # every variation with every combination of the grid (a grid alone: variations [[]])
+        grid = _grid(f"{where}.grid", run["grid"], wildcards)
+        variations = [v + g for v in variations for g in grid]
+    for j, variation in enumerate(variations):
+        vw = f"{where}.variations[{j}]"
         for k, entry in enumerate(variation):
             _table(entry, f"{vw}[{k}]", tuple(wildcards), 'e.g. { options = { world = "arena_gate" } }')
             for name, value in entry.items():
@@ -256,6 +297,22 @@ def stop_groups(procs: list[subprocess.Popen], wait_kill: float) -> None:
         p.wait()
 
 
+def run_dir_of(cmd: list[str], log: Path) -> str | None:
+    """The dse run directory a command wrote: its --run-dir DIR or --resume DIR, else the last line of
+    its log when that names a run directory (dse evolve prints it last); None when it wrote none."""
+    for i, arg in enumerate(cmd):
+        if arg.startswith("--run-dir="):
+            return arg.split("=", 1)[1]
+        if arg in ("--run-dir", "--resume") and i + 1 < len(cmd) and not cmd[i + 1].startswith("-"):
+            return cmd[i + 1]
+    try:
+        lines = log.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return None
+    last = lines[-1].strip() if len(lines) > 1 else ""
+    return last if last and (Path(last) / "config.toml").is_file() else None
+
+
 def _execute(spec: Spec, run: Run, dir_logs: Path, stop: threading.Event, echo: Callable[[str], None]) -> dict:
     logs = [dir_logs / f"{run.name}_cmd{i}.log" for i in range(len(run.cmds))]
     entry: dict[str, Any] = {"index": run.index, "name": run.name, "cmds": run.cmds, "logs": [str(p) for p in logs],
@@ -293,7 +350,7 @@ def _execute(spec: Spec, run: Run, dir_logs: Path, stop: threading.Event, echo: 
     entry["exit_codes"][:len(procs)] = [p.returncode for p in procs]
     status = "failed" if error else "interrupted" if last is None else "ok" if last == 0 else "failed"
     entry.update(pids=[p.pid for p in procs], end=end, duration=round(end - entry["start"], 3), status=status,
-                 error=error)
+                 error=error, run_dirs=[run_dir_of(c, log) for c, log in zip(run.cmds, logs)])
     echo(f"{run.name}: {status} after {entry['duration']:.1f} s (exit codes {entry['exit_codes']})"
          + (f": {error}" if error else ""))
     return entry

@@ -127,7 +127,8 @@ def execute(study: Study, directory: Path, jobs: list[Job], parallel: int = 1, b
         elif backend == "ray" and todo:
             from .studyray import run_on_ray
 
-            run_on_ray(todo, directory / "logs", study.base.get("ray_address", ""), echo)
+            run_on_ray(todo, directory / "logs", study.conditions[0].cfg.ray_address, max(c.cfg.num_worlds for c in study.conditions),
+                       echo)
         elif todo:
             spec = runrepeat.Spec(study.path, time_poll_procs=0.2, time_sleep_runs=0.0, time_wait_cmd=0.0,
                                   time_wait_kill=10.0, wildcards={}, runs=[])

@@ -135,7 +135,24 @@ def test_shipped_template_expands_to_dse_commands():
     assert [(r.name, r.cmds) for r in runrepeat.expand(spec)] == [
         ("run000_world-arena_gate_num_population-60",
          [["dse", "evolve", "--quiet", "--world", "arena_gate", "--num-population", "60"]]),
-        ("run001_world-arena_empty", [["dse", "evolve", "--quiet", "--world", "arena_empty"]])]
+        ("run001_world-arena_empty", [["dse", "evolve", "--quiet", "--world", "arena_empty"]]),
+        *[(f"run{2 + 3 * i + k:03d}_fitness-{f}_seed-{k + 1}",
+           [["dse", "evolve", "--quiet", "--world", "arena_gate", "--fitness", f, "--seed", str(k + 1)]])
+          for i, f in enumerate(("gate", "driver")) for k in range(3)]]
+
+
+def test_grid_is_the_cartesian_product_of_its_lists_times_the_variations(tmp_path):
+    path = write_rr(tmp_path, """
+[[runs]]
+cmds = [["run", "[INPUT]", "[OPTIONS]"]]
+variations = [[ { options = { world = "a" } } ], [ { options = { world = "b" } } ]]
+grid = { options = { seed = [1, 2], noise = [false] }, input = ["x.json", "y.json"] }
+""")
+    runs = runrepeat.expand(runrepeat.load(path))
+    assert [r.cmds[0] for r in runs] == [
+        ["run", inp, "--world", w, "--seed", str(seed), "--no-noise"]
+        for w in ("a", "b") for seed in (1, 2) for inp in ("x.json", "y.json")]
+    assert runs[0].name == "run000_world-a_seed-1_noise-false_input-x.json"
 
 
 BAD = [
@@ -165,6 +182,13 @@ BAD = [
      "runs[0].variations[0][0].input: expected a string or number"),
     ('[[runs]]\ncmds = [["a", "[INPUT]"]]\nvariations = [[{ options = { a = 1 } }]]',
      "runs[0].variations[0]: the commands use [INPUT] but no input is given"),
+    ('[[runs]]\ncmds = [["a"]]\ngrid = { options = { seed = [] } }',
+     "runs[0].grid.options.seed: expected a non-empty list of values to combine"),
+    ('[[runs]]\ncmds = [["a"]]\ngrid = { option = { seed = [1] } }',
+     "runs[0].grid: unknown key 'option' (did you mean 'options'?)"),
+    ('[[runs]]\ncmds = [["a"]]\ngrid = { options = { seed = [[1]] } }',
+     "runs[0].grid.options.seed: expected a string, number or boolean"),
+    ('[[runs]]\ncmds = [["a"]]\ngrid = { options = [1] }', "runs[0].grid.options: expected a table"),
 ]
 
 
@@ -199,6 +223,19 @@ def test_commands_all_exit_0_logs_and_summary(tmp_path):
     assert "first here" in (logs / "run000_cmd0.log").read_text()
     assert "to err" in (logs / "run000_cmd1.log").read_text() and "last here" in (logs / "run000_cmd1.log").read_text()
     assert json.loads((logs / "summary.json").read_text()) == [entry]
+
+
+def test_summary_records_each_commands_run_directory(tmp_path):
+    run = tmp_path / "printed_run"
+    run.mkdir()
+    (run / "config.toml").write_text("")
+    given = f"[{toml_str(PY)}, \"-c\", \"pass\", \"--run-dir\", \"runs/given\"]"
+    printed = cmd(f"print('evolving'); print({str(run)!r})")
+    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{given}, {printed}]\n[[runs]]\ncmds = [{cmd('print(1)')}]\n")
+    first, second = go(path)
+    assert first["run_dirs"] == ["runs/given", str(run)] and first["exit_codes"] == [0, 0]
+    assert second["run_dirs"] == [None]
+    assert json.loads((tmp_path / "logs" / "summary.json").read_text())[0]["run_dirs"] == first["run_dirs"]
 
 
 def test_last_command_exit_kills_the_others_and_their_grandchildren(tmp_path):
