@@ -5,8 +5,11 @@ one table, and the Vargha–Delaney A12 effect size.
 
 A12 of (a, b) is the probability that a value drawn from a beats one drawn from b, ties counting
 half: U_a / (n_a n_b), where U_a is scipy's U statistic of the first sample. 0.5 is no effect;
-Vargha and Delaney's (2000) magnitudes: |A12 - 0.5| < 0.06 negligible, < 0.14 small, < 0.21
-medium, else large (A12 >= 0.56, 0.64, 0.71 and their mirror images).
+Vargha and Delaney's (2000) magnitudes, of max(A12, 1 - A12): >= 0.71 large, >= 0.64 medium,
+>= 0.56 small, else negligible.
+
+The p-value is scipy's default method: exact for small samples without ties (both n <= 8), else the
+normal approximation with continuity and tie corrections.
 """
 
 from __future__ import annotations
@@ -100,8 +103,8 @@ def a12(a: list[float], b: list[float]) -> float:
 def magnitude(value: float) -> str:
     if math.isnan(value):
         return ""
-    d = abs(value - 0.5)
-    return "negligible" if d < 0.06 else "small" if d < 0.14 else "medium" if d < 0.21 else "large"
+    a = round(max(value, 1 - value), 9)
+    return "large" if a >= 0.71 else "medium" if a >= 0.64 else "small" if a >= 0.56 else "negligible"
 
 
 def pairwise(groups: dict[str, list[float]]) -> list[Pair]:
