@@ -104,7 +104,8 @@ def test_init_scaffolds_and_never_overwrites(tmp_path, monkeypatch):
     d = tmp_path / "work"
     res = dse("init", str(d))
     assert res.exit_code == 0, res.output
-    for name in ("config.toml", "fsm_template.json", "evolver.py", "fitness.py", "rr.toml", "test_candidate.json"):
+    for name in ("config.toml", "fsm_template.json", "evolver.py", "fitness.py", "rr.toml", "study.toml",
+                 "test_candidate.json"):
         assert (d / name).is_file(), name
     (d / "fitness.py").write_text("# mine\n")
     res = dse("init", str(d))
@@ -118,6 +119,8 @@ def test_init_scaffolds_and_never_overwrites(tmp_path, monkeypatch):
     assert "MyFitnessFunction from fitness.py" in res.output
     res = dse("runrepeat", "--dry-run", cwd=d, monkeypatch=monkeypatch)
     assert res.exit_code == 0 and "dse evolve" in res.output
+    res = dse("study", "--dry-run", cwd=d, monkeypatch=monkeypatch)
+    assert res.exit_code == 0 and "40 runs: 40 to run" in res.output, res.output
 
 
 def test_runrepeat_runs_and_reports(tmp_path, monkeypatch):

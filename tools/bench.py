@@ -8,6 +8,7 @@
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
+    python tools/bench.py study      # dse study, 2 conditions x 5 seeds, short budget; projects 2 x 20 at the default
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -362,16 +363,78 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
     print(f"curves: dse plot-stats {out}/gate_seed* --aggregate -o {out}/gate.png")
 
 
+STUDY = """[study]
+name = "bench"
+seeds = {{ start = 1, count = {seeds} }}
+post_eval = {{ repeats = {repeats}, physics = ["kinematic"] }}
+[base]
+world = "arena_gate"
+num_worlds = 1
+num_generations = {gens}
+num_population = {pop}
+time_eval = {time_eval}
+[[conditions]]
+name = "gate"
+fitness = "gate"
+[[conditions]]
+name = "driver"
+fitness = "driver"
+"""
+
+
+def bench_study(quick: bool, seeds: int, out: Path, parallel: int) -> None:
+    """A 2-condition study with a short budget, through `dse study`: its wall time, the simulated
+    seconds it evaluated per wall second, and the projected wall time of a 2 x 20 study at the
+    default budget (1,830 evaluations of 60 s per run, and 10 x 10 post-evaluations of 60 s)."""
+    import csv
+    import subprocess
+
+    gens, pop, time_eval, repeats = (2, 6, 5.0, 3) if quick else (5, 10, 10.0, 5)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "study.toml"
+    path.write_text(STUDY.format(seeds=seeds, repeats=repeats, gens=gens, pop=pop, time_eval=time_eval))
+    cmd = [sys.executable, "-m", "dse_cli.cli", "study", str(path), "--dir", str(out / "study"), "--parallel",
+           str(parallel)]
+    print(f"# {' '.join(cmd)}")
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    with (out / "study" / "results.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    evals = sum(int(r["num_evaluations"]) for r in rows)
+    hof = min(10, pop)  # size_hall_of_fame (10) of the default config
+    post = len(rows) * hof * repeats
+    sim_s = (evals + post) * time_eval
+    run_wall = [float(r["wall_s"]) for r in rows]
+    per_run_overhead = max(0.0, wall * parallel / len(rows) - statistics.fmean(run_wall))
+    default_sim = 40 * (FULL_EVALS + 10 * 10) * 60.0
+    rate = sim_s / (sum(run_wall) / parallel)  # simulated s per wall s, with `parallel` runs at once
+    projected = default_sim / rate + 40 * per_run_overhead / parallel
+    print(f"2 x {seeds} study, {gens} generations, population {pop}, time_eval {time_eval:g} s, "
+          f"{repeats} fresh seeds: {len(rows)} runs, {evals} evaluations + {post} post-evaluations "
+          f"({sim_s:.0f} simulated s)")
+    print(f"wall time {wall:.1f} s ({parallel} runs at once); inside the runs {statistics.fmean(run_wall):.1f} s "
+          f"per run, so {rate:.0f} simulated s per wall s; {per_run_overhead:.1f} s per run outside them "
+          "(process start, analysis)")
+    print(f"projected 2 x 20 study at the default budget ({40 * (FULL_EVALS + 100)} evaluations of 60 s): "
+          f"{projected / 3600:.1f} h with --parallel {parallel} and num_worlds 1 on this machine")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="?", default="world",
-                    choices=["world", "imported", "evolve", "ray", "physics", "gate"])
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
                     "already there is only post-evaluated again)")
     ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
+    ap.add_argument("--parallel", type=int, default=2, help="study: runs at once")
     args, extra = ap.parse_known_args()
+    if args.what == "study":
+        bench_study(args.quick, 5 if args.seeds == 10 else args.seeds, Path("runs/bench_study")
+                    if args.out == Path("runs/bench_gate") else args.out, args.parallel)
+        return
     if args.what == "gate":
         bench_gate(args.quick, args.seeds, args.out, extra, args.physics)
         return
