@@ -19,7 +19,7 @@ import shlex
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from . import config as cfgmod
 from . import runs as runsmod
@@ -127,8 +127,8 @@ def execute(study: Study, directory: Path, jobs: list[Job], parallel: int = 1, b
         elif backend == "ray" and todo:
             from .studyray import run_on_ray
 
-            run_on_ray(todo, directory / "logs", study.conditions[0].cfg.ray_address, max(c.cfg.num_worlds for c in study.conditions),
-                       echo)
+            run_on_ray(todo, directory / "logs", study.conditions[0].cfg.ray_address,
+                       max(c.cfg.num_worlds for c in study.conditions), echo)
         elif todo:
             spec = runrepeat.Spec(study.path, time_poll_procs=0.2, time_sleep_runs=0.0, time_wait_cmd=0.0,
                                   time_wait_kill=10.0, wildcards={}, runs=[])
@@ -181,13 +181,3 @@ def jobs_of(study: Study, directory: Path) -> list[Job]:
     return [Job(c.name, s, rd, directory / "conditions" / f"{c.name}.toml",
                 "finished" if (rd / "config.toml").is_file() and runsmod.info(rd).status == "finished" else "missing")
             for s in study.seeds for c in study.conditions for rd in [run_dir(directory, c.name, s)]]
-
-
-def summary_entries(directory: Path) -> dict[str, Any]:
-    """logs/summary.json by run name (empty when the runs never went through runrepeat)."""
-    import json
-
-    try:
-        return {e["name"]: e for e in json.loads((Path(directory) / "logs" / "summary.json").read_text())}
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}

@@ -191,7 +191,8 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
         prep = prepare(cfg.replace(num_worlds=1, num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
         genome = genome_from_dict(entry["genome"], prep.template.spec, f"{rd}/hall_of_fame.json[rank {top['rank']}]")
         caption = (f"{c.name}: {rd.name}, uid {top['uid']} (rank {top['rank']}): fresh-seed fitness "
-                   f"{_f(top[f'fitness_post_{ph}'])} ± {_f(top[f'std_post_{ph}'])} ({ph}), in-run {_f(top['fitness_run'])}")
+                   f"{_f(top[f'fitness_post_{ph}'])} ± {_f(top[f'std_post_{ph}'])} ({ph}), "
+                   f"in-run {_f(top['fitness_run'])}")
         pics = []
         try:
             pics.append(plot_fsm(genome, out / f"best_{c.name}_fsm.png", title=f"{c.name}: uid {top['uid']}"))

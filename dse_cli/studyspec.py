@@ -16,7 +16,7 @@ from .errors import ConfigError, DseError, closest, shorten
 TOP_KEYS = ("study", "base", "conditions")
 STUDY_KEYS = ("name", "seeds", "post_eval")
 SEEDS_KEYS = ("start", "count")
-POST_EVAL_KEYS = ("repeats", "physics", "seed")
+POST_EVAL_KEYS = ("repeats", "physics")
 PHYSICS = ("kinematic", "dynamic")
 # keys the study itself sets in every run's configuration
 CONTROLLED = {"seed": "[study] seeds", "num_post_eval": "[study] post_eval.repeats",
@@ -36,7 +36,6 @@ class Condition:
 class PostEval:
     repeats: int
     physics: tuple[str, ...]  # the physics reported, in order (the first one is the study's statistic)
-    seed: int | None  # of the fresh-seed stream; None: each run's own seed
 
 
 @dataclass(frozen=True)
@@ -108,10 +107,7 @@ def _post_eval(value: Any, where: str) -> PostEval:
         if ph not in PHYSICS:
             raise ConfigError(f"{where}.physics: '{shorten(str(ph), 60)}' is not one of "
                               f"{', '.join(PHYSICS)}{closest(str(ph), PHYSICS)}")
-    seed = data.get("seed")
-    if seed is not None:
-        _int(seed, f"{where}.seed", 0, "seed = 12345 (or leave it out: each run's own seed)")
-    return PostEval(repeats, tuple(physics), seed)
+    return PostEval(repeats, tuple(physics))
 
 
 def _overrides(data: dict[str, Any], where: str) -> dict[str, Any]:
@@ -119,7 +115,8 @@ def _overrides(data: dict[str, Any], where: str) -> dict[str, Any]:
         if k in CONTROLLED:
             raise ConfigError(f"{where}: {k} is set by the study ({CONTROLLED[k]}); remove it here")
         if k not in cfgmod.FIELDS:
-            raise ConfigError(f"{where}: unknown config key '{shorten(str(k), 80)}'{closest(str(k), cfgmod.FIELDS)}; "
+            hint = closest(str(k), list(cfgmod.FIELDS))
+            raise ConfigError(f"{where}: unknown config key '{shorten(str(k), 80)}'{hint}; "
                               "a condition overrides config keys (templates/config.toml lists every key)")
     return data
 
