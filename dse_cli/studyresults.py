@@ -1,7 +1,8 @@
 """results.csv of a study: one row per run, read from its run directory (the truth).
 
 Columns: condition, seed, run_dir, status (finished, interrupted, failed, running, missing),
-num_generations (done), num_evaluations (the budget spent: stats.csv's evaluations summed), the
+generations_done (stats.csv rows: generation 0 and num_generations more when finished),
+num_evaluations (the budget spent: stats.csv's evaluations summed), the
 run's final best (the hall-of-fame entry with the best fresh-seed mean in the study's first
 physics; ties: the better rank) as rank, uid and fitness_run (its in-run mean), per physics P of
 the study fitness_post_P, std_post_P (population std), median_post_P and num_post_P, and the mean of
@@ -74,7 +75,7 @@ def run_row(study: Study, job: Job) -> dict[str, Any]:
         return row | {"status": "missing"}
     info = runsmod.info(rd)
     gens, evals = _stats(rd)
-    row |= {"status": info.status, "num_generations": gens, "num_evaluations": evals}
+    row |= {"status": info.status, "generations_done": gens, "num_evaluations": evals}
     try:
         entries = json.loads((rd / "hall_of_fame.json").read_text())["individuals"]
     except (OSError, ValueError, KeyError, TypeError):

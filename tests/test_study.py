@@ -324,7 +324,7 @@ fitness = "driver"
     assert sorted((r["condition"], r["seed"]) for r in rows) == [("driver", "1"), ("driver", "2"), ("gate", "1"),
                                                                  ("gate", "2")]
     for r in rows:
-        assert r["status"] == "finished" and r["num_generations"] == "2" and int(r["num_evaluations"]) > 0
+        assert r["status"] == "finished" and r["generations_done"] == "2" and int(r["num_evaluations"]) > 0
         assert r["num_post_kinematic"] == "2" and r["num_post_dynamic"] == "2" and float(r["wall_s"]) > 0
     gate = [r for r in rows if r["condition"] == "gate"]
     assert all("gate_passes_post_kinematic" in r and r["gate_passes_post_kinematic"] != "" for r in gate)
