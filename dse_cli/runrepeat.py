@@ -72,7 +72,8 @@ class Run:
 # --- loading and validation
 
 
-def _table(value: Any, where: str, known: tuple[str, ...], hint: str) -> dict[str, Any]:
+def table(value: Any, where: str, known: tuple[str, ...], hint: str) -> dict[str, Any]:
+    """`value` as a table whose keys are all `known`; else a ConfigError naming `where` and the key."""
     if not isinstance(value, dict):
         raise ConfigError(f"{where}: expected a table; {hint}")
     for k in value:
@@ -84,8 +85,8 @@ def _table(value: Any, where: str, known: tuple[str, ...], hint: str) -> dict[st
 def load(path: Path) -> Spec:
     """Read and check an rr.toml; every error names the key and the fix."""
     path = Path(path)
-    data = _table(read_toml(path), f"{path}", ("parameters", "runs"), "see templates/rr.toml")
-    params = _table(data.get("parameters", {}), f"{path}: parameters", (*TIMES, "wildcards"),
+    data = table(read_toml(path), f"{path}", ("parameters", "runs"), "see templates/rr.toml")
+    params = table(data.get("parameters", {}), f"{path}: parameters", (*TIMES, "wildcards"),
                     "e.g. [parameters] time_wait_cmd = 5.0")
     times: dict[str, float] = {}
     for name, default in TIMES.items():
@@ -103,7 +104,7 @@ def load(path: Path) -> Spec:
     for name in [*DEFAULT_WILDCARDS, *(n for n in declared if n not in DEFAULT_WILDCARDS)]:
         where = f"{path}: parameters.wildcards.{name}"
         hint = f'e.g. {name} = {{ card = "[{name.upper()}]" }}'
-        entry = {**DEFAULT_WILDCARDS.get(name, {}), **_table(declared.get(name, {}), where, WILDCARD_KEYS, hint)}
+        entry = {**DEFAULT_WILDCARDS.get(name, {}), **table(declared.get(name, {}), where, WILDCARD_KEYS, hint)}
         for k, v in entry.items():
             if not isinstance(v, str):
                 raise ConfigError(f"{where}.{k}: expected a string, e.g. {k} = {DEFAULT_WILDCARDS['options'][k]!r}")
@@ -127,10 +128,10 @@ def _grid(where: str, grid: Any, wildcards: dict[str, Wildcard]) -> list[list[di
     import itertools
 
     hint = 'e.g. grid = { options = { seed = [1, 2, 3], fitness = ["gate", "driver"] } }'
-    grid = _table(grid, where, tuple(wildcards), hint)
+    grid = table(grid, where, tuple(wildcards), hint)
     axes: list[tuple[str, str | None, list[Any]]] = []  # (wildcard, option or None, values)
     for name, value in grid.items():
-        items = _table(value, f"{where}.{name}", tuple(value) if isinstance(value, dict) else (), hint).items() \
+        items = table(value, f"{where}.{name}", tuple(value) if isinstance(value, dict) else (), hint).items() \
             if wildcards[name].options else [(None, value)]
         for opt, values in items:
             key = f"{where}.{name}" + (f".{opt}" if opt else "")
@@ -156,7 +157,7 @@ def _grid(where: str, grid: Any, wildcards: dict[str, Wildcard]) -> list[list[di
 
 def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> RunBlock:
     where = f"{path}: runs[{i}]"
-    run = _table(run, where, ("cmds", "variations", "grid"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
+    run = table(run, where, ("cmds", "variations", "grid"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
     cmds = run.get("cmds")
     if not isinstance(cmds, list) or not cmds:
         what = "missing" if cmds is None else "expected a non-empty list of commands"
@@ -179,7 +180,7 @@ def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> 
     for j, variation in enumerate(variations):
         vw = f"{where}.variations[{j}]"
         for k, entry in enumerate(variation):
-            _table(entry, f"{vw}[{k}]", tuple(wildcards), 'e.g. { options = { world = "arena_gate" } }')
+            table(entry, f"{vw}[{k}]", tuple(wildcards), 'e.g. { options = { world = "arena_gate" } }')
             for name, value in entry.items():
                 _check_value(f"{vw}[{k}].{name}", wildcards[name], value)
         missing = sorted(used - {n for e in variation for n in e})

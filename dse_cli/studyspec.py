@@ -12,6 +12,7 @@ from typing import Any
 from . import config as cfgmod
 from .config import Config
 from .errors import ConfigError, DseError, closest, shorten
+from .runrepeat import table
 
 TOP_KEYS = ("study", "base", "conditions")
 STUDY_KEYS = ("name", "seeds", "post_eval")
@@ -50,13 +51,7 @@ class Study:
 
 
 def _table(value: Any, where: str, known: tuple[str, ...], example: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a table, e.g. {example}")
-    for k in value:
-        if k not in known:
-            raise ConfigError(f"{where}: unknown key '{shorten(str(k), 80)}'{closest(str(k), known)}; known: "
-                              f"{', '.join(known)} (templates/study.toml documents every key)")
-    return value
+    return table(value, where, known, f"e.g. {example} (templates/study.toml documents every key)")
 
 
 def _int(value: Any, where: str, lo: int, example: str) -> int:
