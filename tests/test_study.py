@@ -16,8 +16,8 @@ from typer.testing import CliRunner
 from dse_cli import config as cfgmod
 from dse_cli import run, study, studyreport
 from dse_cli.cli import app
-from dse_cli.errors import DseError, Interrupted
-from dse_cli.records import DONE, EvalResult
+from dse_cli.errors import DseError, EvaluationFailed, Interrupted
+from dse_cli.records import DONE, FAIL, EvalResult
 from dse_cli.resources import template
 from dse_cli.studyspec import load
 
@@ -126,11 +126,15 @@ class FakeCoordinator:
     def __init__(self, cfg, on_event=None, **kw):
         self.offset = float(cfg.fitness_params.get("offset", 0.0))
         self.stream = int(cfg.fitness_params.get("stream", 0))
+        self.fail = bool(cfg.fitness_params.get("fail", False))
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
 
     def evaluate(self, requests):
         out = []
         for r in requests:
+            if self.fail:
+                out.append(EvalResult(r.uid, r.index, FAIL, message="injected"))
+                continue
             u = random.Random(f"{self.stream}/{r.seed}").random()  # independent streams per condition
             out.append(EvalResult(r.uid, r.index, DONE, self.offset + u, components={"distance": u}))
         return out
@@ -187,7 +191,7 @@ def in_process(launched: list, stop_after: int | None = None, interrupt_run: str
 
         try:
             run.execute(p, on_generation)
-        except Interrupted:
+        except (Interrupted, EvaluationFailed):
             pass
 
     return launch
@@ -272,6 +276,19 @@ def test_resume_of_a_half_finished_study_runs_only_what_is_left_and_gives_the_sa
     more: list = []
     run_study(fake_study(fake, "[1, 2, 3]"), half, more, resume=True)
     assert [n for n, _ in more] == ["a_seed3", "b_seed3", "c_seed3"] and len(results(half)) == 9
+
+
+def test_a_condition_whose_runs_fail_is_reported_and_left_out(fake):
+    text = fake_study(fake, "[1, 2]").read_text().replace("offset = 1.0, stream = 3", "fail = true")
+    directory = fake / "out"
+    run_study(write(fake, text, "failing.toml"), directory, [])
+    rows = results(directory)
+    assert [r["status"] for r in rows if r["condition"] == "c"] == ["failed", "failed"]
+    assert all(r["status"] == "finished" for r in rows if r["condition"] != "c")
+    assert all(r["fitness_post_kinematic"] == "" for r in rows if r["condition"] == "c")
+    assert "| c | 0 |" in (directory / "summary.md").read_text()
+    spec = load(directory / "study.toml")
+    assert [j.state for j in study.plan(spec, directory, resume=True) if j.condition == "c"] == ["resume", "resume"]
 
 
 def test_a_changed_condition_is_refused_on_resume(fake):

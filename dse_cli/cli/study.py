@@ -36,7 +36,7 @@ def study_cmd(
     import signal
 
     from .. import study as st
-    from ..errors import ConfigError
+    from ..errors import ConfigError, DseError
     from ..studyreport import analyse as analyse_dir
     from ..studyspec import load
 
@@ -64,8 +64,12 @@ def study_cmd(
     st.execute(spec, directory, jobs, parallel, backend, echo=lambda s: out.print(s, markup=False),
                orphans=backend == "local" and become_subreaper())
     jobs = st.jobs_of(spec, directory)
-    _report(analyse_dir(spec, directory, jobs), directory)
     unfinished = [j.name for j in jobs if j.state != "finished"]
+    try:
+        _report(analyse_dir(spec, directory, jobs), directory)
+    except DseError:
+        if not unfinished:
+            raise
     if unfinished:
         err.print(f"error: {len(unfinished)} run(s) did not finish ({', '.join(unfinished[:5])}"
                   f"{', ...' if len(unfinished) > 5 else ''}); their logs are in {directory / 'logs'}; the analysis "
