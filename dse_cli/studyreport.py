@@ -74,22 +74,31 @@ def _tex(text: str) -> str:
     return text
 
 
+def _tn(x: float, p: bool = False) -> str:
+    """A number for LaTeX math mode: 1.2e-05 as 1.2 \\times 10^{-5}."""
+    text = _p(x) if p else _f(x)
+    if "e" in text:
+        m, e = text.split("e")
+        text = f"{m} \\times 10^{{{int(e)}}}"
+    return "\\mbox{--}" if text == "–" else text
+
+
 def latex(study: Study, tabs: dict[str, Any]) -> str:
     """One booktabs table per physics: the summaries, then the pairwise tests."""
-    out = [f"% dse study {study.name}: {_intro(study)}".replace("%", "\\%").replace("\\% dse", "% dse", 1)]
+    out = [f"% dse study {study.name}: {_intro(study)}"]
     for ph, (summaries, pairs) in tabs.items():
         out += ["\\begin{table}[ht]", "\\centering",
                 f"\\caption{{Post-evaluation fitness ({ph} physics) of {_tex(study.name)}}}",
                 "\\begin{tabular}{lrrrr}", "\\toprule",
                 "condition & $n$ & median & IQR & mean $\\pm$ 95\\,\\% CI (t) \\\\", "\\midrule"]
-        out += [f"{_tex(s.condition)} & {s.n} & {_f(s.median)} & {_f(s.iqr)} & ${_f(s.mean)} \\pm {_f(s.ci)}$ \\\\"
-                for s in summaries]
+        out += [f"{_tex(s.condition)} & {s.n} & ${_tn(s.median)}$ & ${_tn(s.iqr)}$ & "
+                f"${_tn(s.mean)} \\pm {_tn(s.ci)}$ \\\\" for s in summaries]
         out += ["\\bottomrule", "\\end{tabular}"]
         if pairs:
             out += ["\\par\\medskip", "\\begin{tabular}{llrrrr}", "\\toprule",
                     "$a$ & $b$ & $U$ & $p$ & $p_\\mathrm{Holm}$ & $A_{12}$ \\\\", "\\midrule"]
-            out += [f"{_tex(q.a)} & {_tex(q.b)} & {_f(q.u)} & {_p(q.p)} & "
-                    f"{_p(q.p_holm)}{'$^*$' if q.significant else ''} & {_f(q.a12)} \\\\" for q in pairs]
+            out += [f"{_tex(q.a)} & {_tex(q.b)} & ${_tn(q.u)}$ & ${_tn(q.p, True)}$ & "
+                    f"${_tn(q.p_holm, True)}{'^*' if q.significant else ''}$ & ${_tn(q.a12)}$ \\\\" for q in pairs]
             out += ["\\bottomrule", "\\end{tabular}"]
         out += ["\\end{table}", ""]
     return "\n".join(out)

@@ -239,7 +239,7 @@ def test_fake_study_finds_the_difference_it_should_and_not_the_one_it_should_not
     md = (directory / "summary.md").read_text()
     assert "| c | 6 |" in md and "| a | c |" in md and " * |" in md
     tex = (directory / "summary.tex").read_text()
-    assert "\\begin{tabular}" in tex and "\\toprule" in tex and "$^*$" in tex
+    assert "\\begin{tabular}" in tex and "\\toprule" in tex and "^*$" in tex and "& $0$ \\\\" in tex  # A12 of a over c
     page = (directory / "report" / "index.html").read_text()
     assert page.count("data:image/png;base64,") == 2 and "results.csv" in page
     assert (directory / "figures" / "post_eval_boxplot.png").stat().st_size > 5000
