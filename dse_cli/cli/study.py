@@ -13,8 +13,9 @@ from .app import app, err, out, user_errors
 @app.command("study")
 @user_errors
 def study_cmd(
-    file: Annotated[Optional[Path], typer.Argument(help="the study file (templates/study.toml documents it) "
-                                                   "[default: ./study.toml]", show_default=False)] = None,
+    file: Annotated[Optional[Path], typer.Argument(
+        metavar="STUDY.TOML", help="the study file (templates/study.toml documents it) [default: ./study.toml]",
+        show_default=False)] = None,
     dir: Annotated[Optional[Path], typer.Option("--dir", help="the study directory [default: studies/<name>]")]
     = None,
     parallel: Annotated[int, typer.Option(min=1, max=1024, help="runs at once (each uses its num_worlds world "
@@ -25,7 +26,7 @@ def study_cmd(
     resume: Annotated[bool, typer.Option("--resume", help="continue a stopped study in DIR: finished runs are "
                                          "kept, stopped ones resumed, missing ones (e.g. new seeds) started")]
     = False,
-    dry_run: Annotated[bool, typer.Option(help="check the study file and print every run and its command; "
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="check the study file and print every run and its command; "
                                           "run and write nothing")] = False,
     analyse: Annotated[Optional[Path], typer.Option("--analyse", metavar="DIR", help="only redo the analysis of "
                                                     "the study in DIR from its runs (no run is started)")] = None,
