@@ -30,6 +30,16 @@ size_hall_of_fame = 3
 """
 
 
+GATE_VS_DRIVER = """
+[[conditions]]
+name = "gate"
+fitness = "gate"
+[[conditions]]
+name = "driver"
+fitness = "driver"
+"""
+
+
 def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
     path = tmp_path / name
     path.write_text(text)
@@ -325,13 +335,7 @@ post_eval = {{ repeats = 2, physics = ["kinematic", "dynamic"] }}
 [base]
 world = "arena_gate"
 {TINY.replace("num_generations = 3", "num_generations = 1").replace("num_population = 6", "num_population = 4")}
-[[conditions]]
-name = "gate"
-fitness = "gate"
-[[conditions]]
-name = "driver"
-fitness = "driver"
-""")
+{GATE_VS_DRIVER}""")
     dse = [sys.executable, "-m", "dse_cli.cli", "study", str(path), "--dir", "out", "--parallel", "2"]
     res = subprocess.run(dse, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stdout + res.stderr

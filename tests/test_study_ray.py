@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from test_ray import cluster_env, tag  # noqa: F401  (tag: the fixture that ends this test's clusters)
+from test_study import GATE_VS_DRIVER
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim]
 
@@ -25,13 +26,7 @@ num_population = 4
 num_re_eval = 1
 time_eval = 1.0
 size_hall_of_fame = 2
-[[conditions]]
-name = "gate"
-fitness = "gate"
-[[conditions]]
-name = "driver"
-fitness = "driver"
-"""
+""" + GATE_VS_DRIVER
 
 
 def results(path: Path) -> list[dict[str, str]]:
