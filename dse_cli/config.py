@@ -90,8 +90,8 @@ class Config:
     # --- fitness
     fitness: str = key("", "fitness function: driver, gate, or a class of the fitness plug-in; empty: "
                        "the genome template's (driver in the shipped one)", section="fitness")
-    file_fitness: str = key("", "fitness plug-in file; empty: ./fitness.py when the fitness is not "
-                            "built in", section="fitness")
+    file_fitness: str = key("", "fitness plug-in file; empty: ./fitness.py when present (named here when a "
+                            "run starts) unless fitness names a built-in", section="fitness")
     val_penalty: float = key(0.1, "base penalty, passed to plug-ins (unused by driver and gate, "
                              "as in the original)", lo=0.0, hi=1e6, section="fitness")
     dist_collision: float = key(0.2, "a valid lidar return at or below this counts as a collision",
@@ -143,7 +143,8 @@ class Config:
                                       "generations in which every evaluation failed; 0: never stop", lo=0,
                                       hi=10**6, section="evolution")
     file_evolver: str = key("", "evolver plug-in (a class Evolver with start_genome() and reproduce()); "
-                            "empty: ./evolver.py when present, else the built-in operators",
+                            "empty: ./evolver.py when present (named here when a run starts), else the built-in "
+                            "operators",
                             section="evolution")
     file_start_genome: str = key("", "the genome config.start_genome returns to an evolver plug-in; "
                                  "empty: templates/example_genome.json", section="evolution")

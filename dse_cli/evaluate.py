@@ -51,11 +51,9 @@ def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFu
     if path is None and name in BUILTINS:
         return BUILTINS[name], f"built-in '{name}'"
     if path is None:
-        path = Path("fitness.py")
-        if not path.is_file():
-            raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
-                              f"(built-in: {', '.join(BUILTINS)}) and there is no ./fitness.py plug-in; "
-                              "give --fitness-file PATH")
+        raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
+                          f"(built-in: {', '.join(BUILTINS)}) and there is no fitness plug-in; give "
+                          "--fitness-file PATH, or put a fitness.py in the working directory")
     module = load_module(path, "fitness")
     cls = find_class(module, path, FitnessFunction, name if cfg.fitness else None, "fitness")
     if not issubclass(cls, FitnessFunction):
@@ -78,9 +76,18 @@ class Prepared:
     fitness_source: str
 
 
-def prepare(cfg: Config) -> Prepared:
+def discover(cfg: Config) -> tuple[Config, dict[str, str]]:
+    """cfg with the working directory's evolver.py / fitness.py named (plugins.discover's rule)."""
+    from .plugins import discover as find
+
+    return find(cfg, BUILTINS)
+
+
+def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
     """Load and check everything an evaluation needs, before any world is built. The returned cfg is
-    resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set."""
+    resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set.
+    `origins` says where keys came from (for the fitness source: "--fitness-file", "./fitness.py, found
+    in the working directory", ...)."""
     tmpl = load_template(cfg.file_template or None)
     world = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
     from .sim.worldspec import check_physics, check_rates
@@ -113,7 +120,7 @@ def prepare(cfg: Config) -> Prepared:
         cfg = cfg.replace(fitness=world.fitness)
         origin = f"world {world.name}'s default"
     elif cfg.fitness or cfg.file_fitness:
-        origin = "flag or config"
+        origin = (origins or {}).get("file_fitness") or (origins or {}).get("fitness") or "flag or config"
     else:
         origin = "genome template's"
     make_fitness, source = fitness_factory(cfg, tmpl)

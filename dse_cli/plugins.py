@@ -1,4 +1,13 @@
-"""Loading a user's plug-in file (fitness.py, evolver.py) from a path, with clear errors.
+"""Finding and loading a user's plug-in files (evolver.py, fitness.py), with clear errors.
+
+One rule for both plug-ins (`discover`): a plug-in is the file its key names (file_evolver /
+--evolver-file, file_fitness / --fitness-file); when the key is empty, the working directory's
+./evolver.py or ./fitness.py is used when it is there, as in the original. The only way to keep a
+present ./fitness.py out is to choose a built-in fitness by name (fitness = "driver" or "gate"); a
+present ./evolver.py is kept out by removing (or renaming) it. The rule is applied once, when a run
+starts or a command runs without a run directory, and the files found are named in the resolved
+configuration (absolute paths), so a run's config.toml says which plug-ins it used and a resume or a
+tool given the run never picks up another folder's files.
 
 A plug-in is code the user chose to run: it is imported as a module from its file, and any
 problem (missing file, syntax error, an exception while importing, no suitable class) becomes a
@@ -14,11 +23,42 @@ import sys
 import traceback
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Iterable
 
 from .config import Config
 from .errors import DseError, GenomeError, PluginError, closest
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict
+
+# the plug-in keys and the working-directory file each falls back to
+WORKING_DIR = {"file_evolver": "evolver.py", "file_fitness": "fitness.py"}
+
+
+def discover(cfg: Config, builtin_fitnesses: Iterable[str], cwd: Path | None = None) -> tuple[Config, dict[str, str]]:
+    """`cfg` with the plug-ins of the working directory named (see the module's rule), and what was
+    found: {key: "found in the working directory"}."""
+    cwd = cwd or Path.cwd()
+    found: dict[str, str] = {}
+    for key, name in WORKING_DIR.items():
+        if getattr(cfg, key) or not (cwd / name).is_file():
+            continue
+        if key == "file_fitness" and cfg.fitness in set(builtin_fitnesses):
+            continue  # a built-in chosen by name wins over ./fitness.py
+        found[key] = str((cwd / name).resolve())
+    origins = {k: f"./{WORKING_DIR[k]}, found in the working directory" for k in found}
+    return (cfg.replace(**found) if found else cfg), origins
+
+
+def describe(cfg: Config, fitness_source: str, origins: dict[str, str]) -> list[str]:
+    """The plug-ins (and custom files) a run uses, each with where it came from, for header lines:
+    the fitness always, the evolver and the template when they are the user's."""
+    parts = [f"fitness {fitness_source}"]
+    if cfg.file_evolver:
+        parts.append(f"evolver Evolver from {cfg.file_evolver} ({origins.get('file_evolver', 'the config file')})")
+    if cfg.file_template:
+        parts.append(f"template {cfg.file_template} ({origins.get('file_template', 'the config file')})")
+    if cfg.file_evolver and cfg.file_start_genome:
+        parts.append(f"start genome {cfg.file_start_genome} ({origins.get('file_start_genome', 'the config file')})")
+    return parts
 
 
 def load_module(path: Path, kind: str) -> ModuleType:
@@ -66,13 +106,10 @@ def find_class(module: ModuleType, path: Path, base: type, name: str | None, kin
 
 
 def load_evolver(cfg: Config) -> object | None:
-    """The user's Evolver: cfg.file_evolver, else ./evolver.py when present, else None (built-in operators)."""
-    if cfg.file_evolver:
-        path = Path(cfg.file_evolver)
-    elif Path("evolver.py").is_file():
-        path = Path("evolver.py")
-    else:
+    """The user's Evolver from cfg.file_evolver (see `discover` for ./evolver.py), else None (built-in operators)."""
+    if not cfg.file_evolver:
         return None
+    path = Path(cfg.file_evolver)
     module = load_module(path, "evolver")
     cls = find_class(module, path, object, "Evolver", "evolver")
     try:

@@ -25,8 +25,9 @@ from . import __version__, runs
 from . import config as cfgmod
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
-from .evaluate import Prepared, fresh_seed, prepare
-from .evolution import Evolution, load_evolver
+from .evaluate import Prepared, discover, fresh_seed, prepare
+from .evolution import Evolution
+from .plugins import describe, load_evolver
 from .records import TIMING, StatsRow
 from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
@@ -65,8 +66,8 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
              "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
              "behaviour_set": {"path": str(prep.template.behaviours.path),
                                "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness or ".py" in prep.fitness_source:
-        path = prep.cfg.file_fitness or "fitness.py"
+    if prep.cfg.file_fitness:
+        path = prep.cfg.file_fitness
         files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
     if evolver_path:
         files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": _sha(evolver_path)}
@@ -122,6 +123,7 @@ class Plan:
     resumed: bool
     runs_root: Path = Path("runs")
     post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
+    plugins: list[str] = dataclasses.field(default_factory=list)  # for the header: each plug-in and its origin
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -132,19 +134,19 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
                               "(a run cannot move), or start a new run there without --resume")
         cfg = _resume_config(resume, given or {})
         run_dir = resume
+        origins = {k: f"{resume}/config.toml" for k in PATH_KEYS}
     else:
         if run_dir is not None and Path(run_dir).exists() and not Path(run_dir).is_dir():
             raise WriteError(f"--run-dir {shorten(str(run_dir))} is a file, not a folder; choose another --run-dir")
-        cfg = _absolute_paths(cfg)
+        cfg, found = discover(_absolute_paths(cfg))
+        origins = {**{k: "--" + k.replace("_", "-") for k, v in (given or {}).items() if v is not None}, **found}
         if cfg.seed < 0:
             cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)
-    prep = prepare(cfg)
+    prep = prepare(cfg, origins)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
     evolver = load_evolver(cfg)
-    evolver_path = None
-    if evolver is not None:
-        evolver_path = cfg.file_evolver or "evolver.py"
+    evolver_path = cfg.file_evolver or None
     state = None
     if resume is not None:
         _check_unchanged(resume, prep, evolver_path)
@@ -162,23 +164,17 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{resume}/{exc}") from None
         raise
     assert run_dir is not None
-    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root)
+    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
+                plugins=describe(cfg, prep.fitness_source, origins))
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
 
 
 def _absolute_paths(cfg: Config) -> Config:
-    """Every path of the run made absolute, and the plug-ins found in the working directory named, so
-    that a resume from another directory runs the same code on the same files."""
+    """Every path of the run made absolute (the plug-ins found in the working directory are named by
+    `discover`), so that a resume from another directory runs the same code on the same files."""
     changes = {k: str(Path(getattr(cfg, k)).resolve()) for k in PATH_KEYS if getattr(cfg, k)}
-    if not cfg.file_evolver and Path("evolver.py").is_file():
-        changes["file_evolver"] = str(Path("evolver.py").resolve())
-    from .fitness import BUILTINS
-
-    fitness_builtin = not cfg.fitness or cfg.fitness in BUILTINS
-    if not cfg.file_fitness and not fitness_builtin and Path("fitness.py").is_file():
-        changes["file_fitness"] = str(Path("fitness.py").resolve())
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -395,6 +391,6 @@ def dry_run(p: Plan) -> str:
     t0 = time.perf_counter()
     world = build_world(p.prep.world, p.cfg)
     world.close()
-    return (f"dry run: configuration, template, world '{p.prep.world.name}', fitness {p.prep.fitness_source} "
-            f"and plug-ins are valid; one world with {p.cfg.num_bots} bot(s) built in "
-            f"{(time.perf_counter() - t0) * 1e3:.0f} ms; would write to {p.run_dir}")
+    return (f"dry run: configuration, world '{p.prep.world.name}', {', '.join(p.plugins)} are valid; one world "
+            f"with {p.cfg.num_bots} bot(s) built in {(time.perf_counter() - t0) * 1e3:.0f} ms; would write to "
+            f"{p.run_dir}")

@@ -111,11 +111,11 @@ def test_init_scaffolds_and_never_overwrites(tmp_path, monkeypatch):
     assert res.exit_code == 0 and (d / "fitness.py").read_text() == "# mine\n" and "kept" in res.output
     res = dse("init", str(d), "--force")
     assert "MyFitnessFunction" in (d / "fitness.py").read_text()
+    assert "mutation and crossover" in " ".join(res.output.split())  # init says what its evolver does
     # the scaffolded directory works as it stands: config, local template, fitness plug-in, test_candidate.json
-    res = dse("test-eval", "--time-eval", "2", "--seed", "1", "--fitness", "MyFitnessFunction", cwd=d,
-              monkeypatch=monkeypatch)
+    res = dse("test-eval", "--time-eval", "2", "--seed", "1", cwd=d, monkeypatch=monkeypatch)
     assert res.exit_code == 0, res.output
-    assert "MyFitnessFunction from fitness.py" in res.output
+    assert "MyFitnessFunction from" in res.output and "found in the working directory" in " ".join(res.output.split())
     res = dse("runrepeat", "--dry-run", cwd=d, monkeypatch=monkeypatch)
     assert res.exit_code == 0 and "dse evolve" in res.output
 

@@ -251,10 +251,14 @@ def test_plugin_without_reproduce_or_failing_init(tmp_path):
 
 
 def test_load_evolver_default_location(in_tmp):
+    from dse_cli.evaluate import discover
+
     assert load_evolver(make_cfg(in_tmp)) is None
     (in_tmp / "evolver.py").write_text("class Evolver:\n    def start_genome(self):\n        return {}\n\n"
                                        "    def reproduce(self, genomes):\n        return genomes[0]\n")
-    assert type(load_evolver(make_cfg(in_tmp))).__name__ == "Evolver"
+    assert load_evolver(make_cfg(in_tmp)) is None  # only what the configuration names is loaded ...
+    cfg, found = discover(make_cfg(in_tmp))  # ... and ./evolver.py is named by the one discovery rule
+    assert type(load_evolver(cfg)).__name__ == "Evolver" and "file_evolver" in found
 
 
 def test_shipped_template_evolver_runs(tmp_path, tmpl, templates_dir):
@@ -262,11 +266,12 @@ def test_shipped_template_evolver_runs(tmp_path, tmpl, templates_dir):
     ev = FakeEvaluator()
     evo = run(cfg, tmpl, 3, load_evolver(cfg), ev)
     start = json.loads((templates_dir / "example_genome.json").read_text())
-    assert all(q.genome == start for q in ev.calls[0])
-    # every child is a copy of its parent: one individual, whose samples are all of those evaluations
-    assert [i.genome for i in evo.population] == [start]
-    assert evo.population[0].num_evals == sum(len(c) for c in ev.calls)
-    assert [r.clones_merged for r in evo.rows] == [3, 2, 2] and len(evo.rows) == 3
+    # the scaffolded evolver evolves: generation 0 is varied, and so are the children
+    assert len({json.dumps(q.genome, sort_keys=True) for q in ev.calls[0]}) > 1
+    assert all(q.genome != start for q in ev.calls[0])
+    assert len(evo.rows) == 3 and sum(r.distinct_genomes for r in evo.rows) > 3
+    again = run(cfg, tmpl, 3, load_evolver(cfg), FakeEvaluator())  # the run's rng: reproducible
+    assert [i.genome for i in again.population] == [i.genome for i in evo.population]
 
 
 def test_hall_of_fame_entry_follows_a_re_evaluated_individual_that_then_dies():
@@ -304,7 +309,7 @@ def test_an_evolver_plugin_draws_from_the_runs_rng(tmp_path, monkeypatch):
         "        return genomes[self.rng.randrange(len(genomes))]\n")
 
     def starts(seed):
-        cfg = cfgmod.load(None, {"seed": seed, "num_population": 8}, cwd=tmp_path)
+        cfg = cfgmod.load(None, {"seed": seed, "num_population": 8, "file_evolver": "evolver.py"}, cwd=tmp_path)
         evo = Evolution(cfg, load_template(), load_evolver(cfg))
         return [evo._call_plugin("start_genome")["start"] for _ in range(8)]
 

@@ -252,12 +252,14 @@ def test_evolver_plugin_drives_creation_and_variation(tmp_path, monkeypatch):
     from dse_cli.resources import template
 
     monkeypatch.chdir(tmp_path)
-    shutil.copy(template("evolver.py"), tmp_path / "evolver.py")
+    shutil.copy(template("evolver.py"), tmp_path / "evolver.py")  # what dse init scaffolds
     d = evolve_in_process(tmp_path / "run", num_generations=1)
     hof = json.loads((d / "hall_of_fame.json").read_text())["individuals"]
     start = json.loads(template("example_genome.json").read_text())
-    assert all(e["genome"]["states"] == start["states"] for e in hof)  # the example only copies its start genome
+    genomes = {json.dumps(e["genome"], sort_keys=True) for e in hof}
+    assert len(genomes) > 1 and json.dumps(start, sort_keys=True) not in genomes  # it evolves: varied genomes
     assert "evolver_plugin" in json.loads((d / "versions.json").read_text())["files"]
+    assert str(tmp_path / "evolver.py") in (d / "config.toml").read_text()  # the config names what it used
 
 
 def test_a_world_that_cannot_start_ends_the_run_with_one_line(tmp_path, monkeypatch):

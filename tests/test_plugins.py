@@ -13,7 +13,7 @@ import pytest
 from dse_cli import config as cfgmod
 from dse_cli.behaviours import Behaviour, load_behaviour_set
 from dse_cli.errors import ConfigError, PluginError
-from dse_cli.evaluate import fitness_factory
+from dse_cli.evaluate import discover, fitness_factory
 from dse_cli.fitness import BUILTINS, Driver, FitnessFunction, Gate, LaserScan
 from dse_cli.template import load_template
 
@@ -105,8 +105,43 @@ def test_template_fitness_reads_fitness_params(tmpl, templates_dir):
 
 def test_default_plugin_is_cwd_fitness_py(tmpl, in_tmp, templates_dir):
     shutil.copy(templates_dir / "fitness.py", in_tmp / "fitness.py")
-    cls, source = factory(tmpl, fitness="MyFitnessFunction")
-    assert cls.__name__ == "MyFitnessFunction" and source == "MyFitnessFunction from fitness.py"
+    cfg, found = discover(cfgmod.load(None, {"fitness": "MyFitnessFunction"}))
+    cls, source = fitness_factory(cfg, tmpl)
+    where = str((in_tmp / "fitness.py").resolve())
+    assert cls.__name__ == "MyFitnessFunction" and source == f"MyFitnessFunction from {where}"
+    assert found == {"file_fitness": "./fitness.py, found in the working directory"}
+
+
+def test_one_rule_finds_both_plugins_in_the_working_directory(tmpl, in_tmp, templates_dir):
+    """./evolver.py and ./fitness.py are used alike when their key is empty; a key naming another file
+    wins, and so does a built-in fitness chosen by name; nothing is found where there is nothing."""
+    assert discover(cfgmod.load(None, {})) == (cfgmod.load(None, {}), {})
+    for name in ("evolver.py", "fitness.py"):
+        shutil.copy(templates_dir / name, in_tmp / name)
+    cfg, found = discover(cfgmod.load(None, {}))
+    assert cfg.file_evolver == str(in_tmp.resolve() / "evolver.py")
+    assert cfg.file_fitness == str(in_tmp.resolve() / "fitness.py")
+    assert set(found) == {"file_evolver", "file_fitness"}
+    assert fitness_factory(cfg, tmpl)[0].__name__ == "MyFitnessFunction"  # its one class, no name needed
+    cfg, found = discover(cfgmod.load(None, {"fitness": "gate", "file_evolver": str(templates_dir / "evolver.py")}))
+    assert found == {} and cfg.file_fitness == "" and cfg.file_evolver == str(templates_dir / "evolver.py")
+    assert fitness_factory(cfg, tmpl)[0] is Gate
+
+
+def test_the_evolve_header_names_every_plugin_and_its_origin(in_tmp):
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    assert CliRunner().invoke(app, ["init", "."]).exit_code == 0
+    res = CliRunner().invoke(app, ["evolve", "--dry-run", "--file-start-genome", "test_candidate.json"])
+    assert res.exit_code == 0, res.output
+    text = " ".join(res.output.split())
+    here = str(in_tmp.resolve())
+    assert f"fitness MyFitnessFunction from {here}/fitness.py (./fitness.py, found in the working directory)" in text
+    assert f"evolver Evolver from {here}/evolver.py (./evolver.py, found in the working directory)" in text
+    assert f"template {here}/fsm_template.json (the config file)" in text
+    assert f"start genome {here}/test_candidate.json (--file-start-genome)" in text
 
 
 # --- built-ins -------------------------------------------------------------------------------------------

@@ -99,15 +99,21 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
     evaluation needs (Prepared); flags that are None were not given."""
     from .. import config as cfgmod
-    from ..evaluate import fresh_seed, prepare
+    from ..evaluate import discover, fresh_seed, prepare
 
-    cfg = cfgmod.load(config, _flag_values(flags))
+    given = _flag_values(flags)
+    cfg, found = discover(cfgmod.load(config, given))
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
-        cfgmod.set_current(cfg)
-    prep = prepare(cfg)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg, {**flag_origins(given), **found})
     print_world_warnings(prep.world)
     return prep
+
+
+def flag_origins(given: dict[str, Any]) -> dict[str, str]:
+    """Where each key given on the command line came from: its flag."""
+    return {k: "--" + k.replace("_", "-") for k, v in given.items() if v is not None}
 
 
 def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:

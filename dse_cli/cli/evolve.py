@@ -53,7 +53,7 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         print_world_warnings(p.prep.world)
         out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
-                  f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
+                  f"{' · '.join(p.plugins)} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")
     t0 = time.perf_counter()
     first = p.evolution.generation

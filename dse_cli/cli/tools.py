@@ -223,8 +223,11 @@ def init_cmd(
 
     for path, action in init_dir(directory, force):
         out.print(f"{action:<40} {path}", markup=False)
-    out.print("evolver.py replaces the built-in operators while it is in the working directory; delete it "
-              "to evolve with them. fitness.py is used with --fitness MyFitnessFunction.")
+    out.print("In this folder dse evolve, test-eval and test-fit use evolver.py (an example evolver: mutation "
+              "and crossover with dse's operators, in place of the built-in ones) and fitness.py (the "
+              "original's example fitness: +1 per cycle without a collision, in place of the template's or "
+              "world's built-in), and say so on their first line. Delete or rename evolver.py for the "
+              "built-in operators; give --fitness driver (or gate) for a built-in fitness.", markup=False)
 
 
 @app.command("report")
