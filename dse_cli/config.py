@@ -152,7 +152,8 @@ class Config:
                           "distance,collision_time), survivor selection by NSGA-II; empty: the single fitness",
                           section="evolution")
     hv_reference: str = key("", "reference point of the hypervolume: comma-separated numbers, one per objective, "
-                            "in their units; empty: 0 for max objectives, time_eval for collision_time",
+                            "in their units; empty: one unit worse than any feasible value (-1 for max objectives, "
+                            "time_eval + 1 for collision_time)",
                             section="evolution")
     fitness_params: dict = key({}, "parameters for plug-ins' declare_parameter(name, default)",
                                section="fitness_params")

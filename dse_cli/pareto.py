@@ -1,9 +1,15 @@
-"""Pareto dominance and hypervolume (pure Python), and the objectives of a multi-objective run.
+"""Pareto dominance and hypervolume, and the objectives of a multi-objective run.
 
 Points are sequences of objective values in their own units; ``directions`` says per objective
-whether it is maximised ("max") or minimised ("min"). The hypervolume is exact (the HSO slicing
-recursion: slice along the last objective, recurse on the rest), fine for the fronts of a run
-(tens of points, 2 to 5 objectives).
+whether it is maximised ("max") or minimised ("min"). ``hypervolume`` is moocore's (exact, and fast
+in any dimension); ``hypervolume_exact`` is a plain pure-Python version of the same (the HSO slicing
+recursion: slice along the last objective, recurse on the rest), kept as the tests' oracle.
+
+The default hypervolume reference point (``default_reference``) is one unit worse than the worst
+value an evaluation can give in each objective, so every feasible point strictly dominates it and
+adds to the hypervolume: -1 for a maximised objective (they are counts and distances, >= 0:
+distance, gate_passes), time_eval + 1 s for collision_time. A minimised objective of a plug-in has
+no known worst value: give hv_reference.
 """
 
 from __future__ import annotations
@@ -48,16 +54,36 @@ def non_dominated(points: Sequence[Sequence[float]], directions: Sequence[str]) 
 def hypervolume(points: Sequence[Sequence[float]], reference: Sequence[float],
                 directions: Sequence[str] | None = None) -> float:
     """The volume dominated by the points and bounded by the reference point (all objectives maximised
-    unless `directions` says otherwise). Points not strictly better than the reference in every
-    objective add nothing."""
+    unless `directions` says otherwise), by moocore. Points not strictly better than the reference in
+    every objective add nothing."""
+    d = len(reference)
+    signs = _signs(directions if directions is not None else ["max"] * d, d)
+    _check_lengths(points, d)
+    kept = [p for p in points if all(s * (x - r) > 0 for s, x, r in zip(signs, p, reference))]
+    if not kept:
+        return 0.0
+    import moocore
+
+    return float(moocore.hypervolume([list(map(float, p)) for p in kept], ref=[float(r) for r in reference],
+                                     maximise=[s > 0 for s in signs]))
+
+
+def _check_lengths(points: Sequence[Sequence[float]], d: int) -> None:
+    for p in points:
+        if len(p) != d:
+            raise ValueError(f"point {list(p)} has {len(p)} values; the reference has {d}")
+
+
+def hypervolume_exact(points: Sequence[Sequence[float]], reference: Sequence[float],
+                      directions: Sequence[str] | None = None) -> float:
+    """hypervolume in pure Python (the HSO recursion): the tests' oracle for moocore's."""
     if not points:
         return 0.0
     d = len(reference)
     signs = _signs(directions if directions is not None else ["max"] * d, d)
+    _check_lengths(points, d)
     shifted = []
     for p in points:
-        if len(p) != d:
-            raise ValueError(f"point {list(p)} has {len(p)} values; the reference has {d}")
         q = tuple(s * (x - r) for s, x, r in zip(signs, p, reference))
         if all(v > 0 for v in q):
             shifted.append(q)
@@ -93,12 +119,14 @@ class Objectives:
 
 
 def default_reference(name: str, direction: str, cfg: Config) -> float:
-    """0 for a max objective, time_eval for collision_time; anything else needs hv_reference."""
+    """One unit worse than the worst feasible value (see the module's rule): -1 for a max objective,
+    time_eval + 1 for collision_time; another min objective needs hv_reference."""
     if direction == "max":
-        return 0.0
+        return -1.0
     if name == "collision_time":
-        return cfg.time_eval
-    raise ValueError(f"no default hypervolume reference for the min objective '{name}'")
+        return cfg.time_eval + 1.0
+    raise ValueError(f"no default hypervolume reference for the min objective '{name}' (its worst value is "
+                     "not known)")
 
 
 def resolve_objectives(cfg: Config, declared: dict[str, str], source: str) -> Objectives | None:

@@ -40,6 +40,22 @@ def _events(run_dir: Path) -> list[dict[str, Any]]:
     return out
 
 
+def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
+    """The objectives (direction, hypervolume reference) and the picture of the Pareto front."""
+    from .plots import plot_front
+
+    hof = json.loads((run_dir / "hall_of_fame.json").read_text())
+    ref = hof.get("hv_reference") or []
+    rows = [[n, "maximised" if d == "max" else "minimised", ref[k] if k < len(ref) else ""]
+            for k, (n, d) in enumerate(objectives.items())]
+    text = (f"<h2>Objectives and the Pareto front</h2><p>{len(hof['individuals'])} individuals on the front "
+            "(the hall of fame below); stats.csv's hypervolume is measured against the reference point</p>"
+            + _table(["objective", "direction", "hypervolume reference"], rows))
+    if 2 <= len(objectives) <= 3:
+        text += _img(plot_front(run_dir, out / "front.png"))
+    return text
+
+
 def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
     """Write RUN_DIR/report/index.html and its pictures; returns the HTML path."""
     from .behaviour_plot import plot_behaviour, record
@@ -64,6 +80,9 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
                        "--resume") from None
     parts = [f"<h1>dse run {html.escape(run_dir.name)}</h1>"]
     parts.append("<h2>Fitness over generations</h2>" + _img(plot_stats([run_dir], out / "stats.png")))
+    objectives = json.loads((run_dir / "hall_of_fame.json").read_text()).get("objectives")
+    if isinstance(objectives, dict) and objectives and hof:
+        parts.append(_front_section(run_dir, out, objectives))
     if hof:
         fresh = [e for e in hof if e.get("post_eval", {}).get(cfg.physics, {}).get("num_evals")]
         best = max(fresh, key=lambda e: e["post_eval"][cfg.physics]["fitness"]) if fresh else hof[0]
@@ -90,11 +109,19 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
         return [c for ph in physics for c in (f"{pe[ph]['fitness']:.4f}", f"{pe[ph]['std']:.4f}",
                                               str(pe[ph]["num_evals"]))] if pe else [""] * len(post_head)
 
+    names = list(objectives) if isinstance(objectives, dict) else []
+
+    def objective_cells(e: dict[str, Any]) -> list[str]:
+        return [f"{e.get('objectives', {}).get(n, float('nan')):.4f}" for n in names]
+
     parts.append("<h2>Hall of fame</h2><p>in-run: the mean of the samples evolution saw; fresh seeds: the "
-                 "post-evaluation on seeds the run never used (post_eval.csv)</p>" + _table(
-        ["rank", "uid", "in-run fitness", "std", "evaluations", *post_head, "birth", "age", "states", "transitions"],
-        [[i + 1, e["uid"], f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"], *post_cells(e), e["birth"],
-          e["age"], len(e["genome"]["states"]), len(e["genome"]["transitions"])] for i, e in enumerate(hof)]))
+                 "post-evaluation on seeds the run never used (post_eval.csv)"
+                 f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>" + _table(
+        ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, "birth", "age", "states",
+         "transitions"],
+        [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
+          *post_cells(e), e["birth"], e["age"], len(e["genome"]["states"]), len(e["genome"]["transitions"])]
+         for i, e in enumerate(hof)]))
     events = [e for e in _events(run_dir) if e.get("event") in ("crash", "restart", "timeout", "retry", "fail")]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
     parts.append(_table(["time", "event", "world", "uid", "detail"],

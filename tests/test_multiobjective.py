@@ -161,7 +161,7 @@ def test_multi_objective_files(tmpl):
     header = run.stats_csv(evo.rows).splitlines()[0].split(",")
     assert header == SO_HEADER[:-2] + MO_EXTRA + SO_HEADER[-2:]
     hof = evo.hall_of_fame_json()
-    assert hof["objectives"] == {"distance": "max", "collision_time": "min"} and hof["hv_reference"] == [0.0, 1.0]
+    assert hof["objectives"] == {"distance": "max", "collision_time": "min"} and hof["hv_reference"] == [-1.0, 2.0]
     assert all(list(e) == SO_ENTRY_KEYS[:-1] + ["objectives", "objective_samples", "genome"]
                for e in hof["individuals"])
 
@@ -286,3 +286,33 @@ def test_episode_fills_the_objectives(tmp_path):
     r = evaluate_genome(prep, load_genome(template("example_genome.json"), prep.template.spec), 1).results[0]
     assert r.objectives == {"distance": r.components["distance"], "collision_time": r.components["t_collision"],
                             "gate_passes": r.components["gate_passes"]}
+
+
+def test_the_progress_line_shows_the_objectives_not_a_scalar_best(tmpl):
+    from dse_cli.cli.evolve import progress_scores
+
+    evo = evolve(make_cfg(num_generations=2), tmpl)
+    row = evo.rows[-1]
+    text = progress_scores(row, evo.objectives)
+    assert not text.startswith("best") and "fitness" not in text
+    assert f"distance max {row.extra['distance_max']:.3f}" in text
+    assert f"collision_time min {row.extra['collision_time_min']:.3f}" in text
+    assert f"hypervolume {row.extra['hypervolume']:.3f}" in text and row.extra["hypervolume"] > 0
+    single = Evolution(cfgmod.load(None, {"seed": 1, "num_population": 4}, cwd=Path("/nonexistent")), tmpl)
+    assert progress_scores(single.step(FrontEvaluator()), None).startswith("best ")
+
+
+@pytest.mark.sim
+def test_the_report_shows_the_objectives_and_the_front(mo_run, tmp_path):
+    import shutil
+
+    from dse_cli.report import write_report
+
+    d = tmp_path / "r"
+    shutil.copytree(mo_run, d)
+    page = write_report(d, time_eval=1.0).read_text()
+    assert "Objectives and the Pareto front" in page and "hypervolume reference" in page
+    assert "<td>distance</td><td>maximised</td><td>-1.0</td>" in page
+    assert "<td>collision_time</td><td>minimised</td><td>4.0</td>" in page  # time_eval 3 s + 1
+    assert "<th>distance</th><th>collision_time</th>" in page  # the hall of fame lists each entry's objectives
+    png_ok(d / "report" / "front.png")

@@ -1,4 +1,5 @@
-"""dse_cli.pareto: dominance, the exact hypervolume (against hand-computed values) and the run's objectives."""
+"""dse_cli.pareto: dominance, the hypervolume (moocore's, against hand-computed values and the exact
+pure-Python oracle) and the run's objectives."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from dse_cli.pareto import (
     front_indices,
     front_order_key,
     hypervolume,
+    hypervolume_exact,
     non_dominated,
     objective_columns,
     resolve_objectives,
@@ -82,7 +84,34 @@ def test_hypervolume_equals_inclusion_exclusion(d):
     rng = random.Random(d)
     for _ in range(20):
         points = [tuple(rng.uniform(-0.2, 1.0) for _ in range(d)) for _ in range(rng.randint(1, 7))]
-        assert hypervolume(points, (0.0,) * d) == pytest.approx(inclusion_exclusion(points, (0.0,) * d), abs=1e-12)
+        expected = inclusion_exclusion(points, (0.0,) * d)
+        assert hypervolume_exact(points, (0.0,) * d) == pytest.approx(expected, abs=1e-12)
+        assert hypervolume(points, (0.0,) * d) == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize("d", [2, 3, 4, 5])
+def test_moocore_hypervolume_equals_the_exact_oracle(d):
+    """moocore's hypervolume against the pure-Python one, on larger fronts, mixed directions, ties,
+    duplicates and points beyond the reference."""
+    rng = random.Random(100 + d)
+    for _ in range(15):
+        directions = tuple(rng.choice(("max", "min")) for _ in range(d))
+        ref = tuple(rng.uniform(-1, 1) for _ in range(d))
+        points = [tuple(round(rng.uniform(-2, 2), 1) for _ in range(d)) for _ in range(rng.randint(0, 25))]
+        points += points[:2]
+        assert hypervolume(points, ref, directions) == pytest.approx(hypervolume_exact(points, ref, directions),
+                                                                     rel=1e-12, abs=1e-12)
+
+
+def test_default_reference_is_strictly_dominated_by_every_feasible_point():
+    """The issue's case: a maximised objective that stays at 0 (gate_passes) and the worst collision
+    time still give a hypervolume above 0 against the default reference point."""
+    declared = {"distance": "max", "collision_time": "min", "gate_passes": "max"}
+    obj = resolve_objectives(cfg(objectives="gate_passes,collision_time,distance", time_eval=20.0), declared, "x")
+    assert obj is not None and obj.reference == (-1.0, 21.0, -1.0)
+    worst = [(0.0, 20.0, 0.0)]  # no gate passed, in collision all the time, never moved
+    assert hypervolume(worst, obj.reference, obj.directions) == pytest.approx(1.0)
+    assert hypervolume([(0.0, 5.0, 1.5)], obj.reference, obj.directions) == pytest.approx(1 * 16 * 2.5)
 
 
 def test_front_order_and_objective_columns():
@@ -96,7 +125,8 @@ def test_front_order_and_objective_columns():
     assert list(cols) == ["distance_min", "distance_max", "distance_mean", "collision_time_min",
                           "collision_time_max", "collision_time_mean", "hypervolume"]
     assert cols["distance_mean"] == 2.0 and cols["collision_time_max"] == 4.0
-    assert cols["hypervolume"] == pytest.approx(1 * 3 + 2 * 1)  # boxes 1x3 and 3x1 against (0, 5)
+    # against the default (-1, 6): boxes 2x4 and 4x2 overlapping in 2x2
+    assert cols["hypervolume"] == pytest.approx(8 + 8 - 4)
 
 
 def test_resolve_objectives_names_directions_and_reference():
@@ -105,7 +135,7 @@ def test_resolve_objectives_names_directions_and_reference():
     obj = resolve_objectives(cfg(objectives="gate_passes, collision_time", time_eval=7.0), declared, "x")
     assert obj is not None
     assert obj.names == ("gate_passes", "collision_time") and obj.directions == ("max", "min")
-    assert obj.reference == (0.0, 7.0) and obj.signs == (1.0, -1.0)
+    assert obj.reference == (-1.0, 8.0) and obj.signs == (1.0, -1.0)
     obj = resolve_objectives(cfg(objectives="distance,collision_time", hv_reference="-1, 30"), declared, "x")
     assert obj is not None and obj.reference == (-1.0, 30.0)
     with pytest.raises(ConfigError) as exc:

@@ -61,7 +61,7 @@ def _evolve(**kw: Any) -> None:
         task = progress.add_task("generation", total=total, completed=p.evolution.generation, info="starting worlds")
 
         def on_generation(row: Any, evo: Any) -> None:
-            info = (f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)} · {row.evals_per_s:.1f} evals/s"
+            info = (f"{progress_scores(row, evo.objectives)} · {row.evals_per_s:.1f} evals/s"
                     f" · failures {sum(r.failures for r in evo.rows)}")
             progress.update(task, completed=evo.generation, info=info)
 
@@ -80,6 +80,11 @@ def _evolve(**kw: Any) -> None:
                   f"{time.perf_counter() - t0:.1f} s)")
     for label, text in best_lines(evo, p.post_eval):
         table.add_row(label, text)
+    if evo.objectives is not None and evo.rows:
+        obj = evo.objectives
+        table.add_row("Pareto front", f"{len(evo.hall_of_fame)} individuals (hall_of_fame.json) · "
+                      f"{progress_scores(evo.rows[-1], obj)} against reference "
+                      f"({', '.join(f'{r:g}' for r in obj.reference)}) · dse plot-front {p.run_dir}")
     failures = sum(r.failures for r in evo.rows)
     table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
                   f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
@@ -96,6 +101,16 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         out.print(table)
     out.print(str(p.run_dir))
+
+
+def progress_scores(row: Any, objectives: Any) -> str:
+    """The progress line's scores: best and mean fitness, or for a multi-objective run each objective's
+    best in the population (max of a maximised one, min of a minimised one) and the hypervolume."""
+    if objectives is None:
+        return f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)}"
+    best = [f"{n} {'max' if d == 'max' else 'min'} {_fmt(row.extra[f'{n}_{d}'])}"
+            for n, d in zip(objectives.names, objectives.directions)]
+    return f"{' · '.join(best)} · hypervolume {_fmt(row.extra['hypervolume'])}"
 
 
 def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Optional[int]) -> Optional[Path]:
