@@ -53,6 +53,11 @@ def load_template(path: str | Path | None = None) -> Template:
             raise ConfigError(f"{path}: {k}: expected a whole number from {lo} to {hi}, got {v!r}")
         return v
 
+    if not isinstance(data.get("behaviour_set", "basic_4"), str):
+        known = sorted(q.stem for q in template("behaviours").glob("*.toml"))
+        raise ConfigError(f"{path}: behaviour_set: expected the name of a behaviour set (known: "
+                          f"{', '.join(known)}) or the path of a .toml file, got "
+                          f"{data['behaviour_set']!r}")
     try:
         bset = load_behaviour_set(str(data.get("behaviour_set", "basic_4")), relative_to=path.parent)
     except ConfigError as exc:

@@ -311,3 +311,25 @@ def test_reachable_states() -> None:
     g2 = genome_from_dict(data(states=states, start="e", transitions=transitions), SPEC, "g")
     assert reachable_states(g2) == {"e"}
     assert reachable_states(genome_from_dict(EXAMPLE, SPEC, "g")) == {"drive", "turn"}
+
+
+@pytest.mark.parametrize("value", [..., 4, "basic_6"])
+def test_a_missing_or_bad_behaviour_set_says_what_is_valid(value):
+    msg = error_of(data(behaviour_set=value))
+    assert msg.startswith("genome.json: behaviour_set: ")
+    assert 'the valid value is "basic_4", the behaviour set of the genome template' in msg
+    assert "behaviours: forward, backward, left, right" in msg and "\n" not in msg
+
+
+def test_a_template_whose_behaviour_set_is_not_a_name_lists_the_known_sets(tmp_path):
+    from dse_cli.errors import ConfigError
+    from dse_cli.resources import template
+    from dse_cli.template import load_template
+
+    data = json.loads(template("fsm_template.json").read_text())
+    for value, words in ((5, "expected the name of a behaviour set (known: basic_4) or the path of a .toml file"),
+                         ("basic_5", "did you mean 'basic_4'?); known: basic_4")):
+        (tmp_path / "t.json").write_text(json.dumps({**data, "behaviour_set": value}))
+        with pytest.raises(ConfigError) as info:
+            load_template(tmp_path / "t.json")
+        assert "t.json: behaviour_set: " in str(info.value) and words in str(info.value)

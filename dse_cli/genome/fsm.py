@@ -152,13 +152,22 @@ def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:
         raise check.fail(
             "version", f"format version {version} is not supported (this dse reads version {VERSION})"
         )
+    valid_set = (
+        f'the valid value is "{spec.behaviour_set}", the behaviour set of the genome template '
+        f"(behaviours: {', '.join(spec.behaviours)})"
+    )
+    if "behaviour_set" not in data:
+        raise check.fail("behaviour_set", f'missing key; {valid_set}: add "behaviour_set": "{spec.behaviour_set}"')
+    if not isinstance(data["behaviour_set"], str):
+        raise check.fail("behaviour_set", f"expected a string, got {_show(data['behaviour_set'])}; {valid_set}")
     top = check.obj(data, "", TOP_KEYS, TOP_KEYS[:-1])
 
-    behaviour_set = check.string(top["behaviour_set"], "behaviour_set")
+    behaviour_set = top["behaviour_set"]
     if behaviour_set != spec.behaviour_set:
         raise check.fail(
             "behaviour_set",
-            f"the genome uses behaviour set '{behaviour_set}' but the template uses '{spec.behaviour_set}'",
+            f"the genome uses behaviour set '{behaviour_set}' but the template uses '{spec.behaviour_set}'; "
+            f"{valid_set}, or give a template of '{behaviour_set}' with --template FILE",
         )
 
     raw_states = top["states"]
