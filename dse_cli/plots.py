@@ -15,8 +15,10 @@ import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from . import picture
 from .errors import DseError
 from .genome import Genome, reachable_states
+from .picture import Look
 from .storage import atomic_write_bytes, atomic_write_text
 
 if TYPE_CHECKING:
@@ -60,14 +62,6 @@ def _stats_path(path: Path) -> Path:
     return path
 
 
-def _run_name(path: Path) -> str:
-    if path.is_dir():
-        return path.resolve().name
-    if path.stem == "stats" and path.resolve().parent.name:
-        return path.resolve().parent.name
-    return path.stem
-
-
 def load_stats(path: Path) -> pd.DataFrame:
     """The rows of a stats.csv (or a run directory's), one per generation, sorted by generation."""
     import pandas as pd
@@ -92,17 +86,27 @@ def load_stats(path: Path) -> pd.DataFrame:
     return df.drop_duplicates("generation", keep="last").sort_values("generation").reset_index(drop=True)
 
 
-def _render_figure(fig: Any, output: Path, fmt: str) -> None:
+def _render_figure(fig: Any, output: Path, fmt: str, dpi: int = 100) -> None:
     buf = io.BytesIO()
-    fig.savefig(buf, format=fmt, dpi=100)
+    fig.savefig(buf, format=fmt, dpi=dpi)
     atomic_write_bytes(output, buf.getvalue())
 
 
-def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels: list[str] | None = None) -> Path:
+def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels: list[str] | None = None,
+               look: Look = Look()) -> Path:
     """Plot best and mean fitness over generations of one or more runs (stats.csv files or run directories).
 
     With `aggregate` the runs are summarised: mean across runs of the best and of the mean fitness per
-    generation (the generations all runs have) with a 95 % confidence band."""
+    generation (the generations all runs have) with a 95 % confidence band. The title names the runs'
+    world, fitness and seeds (from their config.toml); several runs are told apart in the legend by
+    the settings that differ between them (picture.short_labels)."""
+    import matplotlib
+
+    with matplotlib.rc_context(picture.style()):
+        return _plot_stats(inputs, output, aggregate, labels, look)
+
+
+def _plot_stats(inputs: list[Path], output: Path, aggregate: bool, labels: list[str] | None, look: Look) -> Path:
     fmt = _format(output, STATS_FORMATS)
     inputs = [Path(p) for p in inputs]
     if not inputs:
@@ -113,7 +117,8 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
         raise DseError("aggregate needs at least 2 runs to compute a confidence band; give more inputs "
                        "or plot without aggregation")
     frames = [load_stats(p) for p in inputs]
-    names = list(labels) if labels is not None else [_run_name(p) for p in inputs]
+    infos = [picture.run_info(p) for p in inputs]
+    names = list(labels) if labels is not None else picture.short_labels(infos)
 
     import matplotlib
 
@@ -123,7 +128,7 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
 
     objectives = [] if aggregate else stats_objectives(frames)
     panels = 1 + len(objectives) + (1 if objectives else 0)
-    fig = Figure(figsize=(8, 5) if panels == 1 else (8, 2.6 * panels + 1))
+    fig = Figure(figsize=look.figsize((8, 5) if panels == 1 else (8, 2.6 * panels + 1)))
     axes = [fig.add_subplot(panels, 1, k + 1) for k in range(panels)]
     ax = axes[0]
     if aggregate:
@@ -136,14 +141,16 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
         ax.plot(gen, df["fitness_mean"], color="C1", label="mean")
         ax.fill_between(gen, df["fitness_mean"] - df["fitness_std"], df["fitness_mean"] + df["fitness_std"],
                         color="C1", alpha=0.25, linewidth=0, label="mean ± std")
-        ax.set_title(f"fitness over generations: {names[0]}")
+        ax.set_title(picture.title(infos, "fitness over generations"))
     else:
         for i, (df, name) in enumerate(zip(frames, names)):
             colour = f"C{i % 10}"
-            ax.plot(df["generation"], df["fitness_max"], color=colour, linestyle="-", label=f"{name} best")
-            ax.plot(df["generation"], df["fitness_mean"], color=colour, linestyle="--", label=f"{name} mean")
-        ax.set_title(f"fitness over generations: {len(frames)} runs (best solid, mean dashed)")
-    ax.set_ylabel("fitness")
+            ax.plot(df["generation"], df["fitness_max"], color=colour, linestyle="-", label=f"{name}")
+            ax.plot(df["generation"], df["fitness_mean"], color=colour, linestyle="--")
+        ax.set_title(picture.title(infos, "fitness over generations") + "\n(best solid, mean dashed)")
+    if aggregate:
+        fig.suptitle(picture.title(infos, "runs"))
+    ax.set_ylabel(picture.fitness_label(picture.join_values([i.fitness for i in infos if i.fitness])))
     for a, name in zip(axes[1:], objectives + ["hypervolume"]):
         for i, (df, run_name) in enumerate(zip(frames, names)):
             colour, label = f"C{i % 10}", (f"{run_name} " if len(frames) > 1 else "")
@@ -153,14 +160,14 @@ def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels
             a.plot(df["generation"], df[f"{name}_mean"], color=colour, label=f"{label}mean")
             a.fill_between(df["generation"], df[f"{name}_min"], df[f"{name}_max"], color=colour, alpha=0.2,
                            linewidth=0, label=f"{label}min to max")
-        a.set_ylabel(name)
+        a.set_ylabel(picture.hypervolume_label(objectives) if name == "hypervolume" else picture.with_unit(name))
     for a in axes:
         a.xaxis.set_major_locator(MaxNLocator(integer=True))
         a.grid(True, alpha=0.4)
-        a.legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("generation")
+        a.legend(loc="best")
+    axes[-1].set_xlabel("generation (0 = the initial population)")
     fig.tight_layout()
-    _render_figure(fig, output, fmt)
+    _render_figure(fig, output, fmt, look.dpi)
     return output
 
 
@@ -223,9 +230,16 @@ def load_front(path: Path) -> tuple[dict[str, str], list[dict[str, Any]]]:
     return data["objectives"], individuals
 
 
-def plot_front(path: Path, output: Path, objectives: list[str] | None = None) -> Path:
+def plot_front(path: Path, output: Path, objectives: list[str] | None = None, look: Look = Look()) -> Path:
     """The front of hall_of_fame.json: 2 objectives as a scatter with the front's staircase, 3 as
     pairwise panels; each point is labelled with its rank K (for test-eval --rank K)."""
+    import matplotlib
+
+    with matplotlib.rc_context(picture.style()):
+        return _plot_front(path, output, objectives, look)
+
+
+def _plot_front(path: Path, output: Path, objectives: list[str] | None, look: Look) -> Path:
     from .pareto import non_dominated
 
     fmt = _format(output, STATS_FORMATS)
@@ -250,7 +264,7 @@ def plot_front(path: Path, output: Path, objectives: list[str] | None = None) ->
 
     pairs = [(names[0], names[1])] if len(names) == 2 else [(names[0], names[1]), (names[0], names[2]),
                                                             (names[1], names[2])]
-    fig = Figure(figsize=(7, 6) if len(pairs) == 1 else (15, 5))
+    fig = Figure(figsize=look.figsize((7, 6) if len(pairs) == 1 else (15, 5)))
     for k, (a, b) in enumerate(pairs):
         ax = fig.add_subplot(1, len(pairs), k + 1)
         xs, ys = values[a], values[b]
@@ -266,14 +280,13 @@ def plot_front(path: Path, output: Path, objectives: list[str] | None = None) ->
             if i + 1 < len(pts):
                 corners.append((p[0], pts[i + 1][1]))
         ax.plot([c[0] for c in corners], [c[1] for c in corners], color="C1", zorder=2, label="front")
-        ax.set_xlabel(f"{a} ({directions[a]})")
-        ax.set_ylabel(f"{b} ({directions[b]})")
+        ax.set_xlabel(picture.objective_label(a, directions[a]))
+        ax.set_ylabel(picture.objective_label(b, directions[b]))
         ax.grid(True, alpha=0.4)
-    path = Path(path)
-    where = _run_name(path if path.is_dir() else path.parent)
-    fig.suptitle(f"Pareto front of {where}: {len(individuals)} individuals (label = --rank)")
+    info = picture.run_info(Path(path))
+    fig.suptitle(picture.title([info], "Pareto front") + f"\n{len(individuals)} individuals (label = --rank)")
     fig.tight_layout()
-    _render_figure(fig, output, fmt)
+    _render_figure(fig, output, fmt, look.dpi)
     return output
 
 
@@ -317,10 +330,14 @@ def fsm_dot(genome: Genome, title: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_fsm(genome: Genome, output: Path, title: str | None = None) -> Path:
-    """Draw a genome to .png, .svg, .pdf (with Graphviz `dot`) or write its .dot source."""
+def plot_fsm(genome: Genome, output: Path, title: str | None = None, look: Look | None = None) -> Path:
+    """Draw a genome to .png, .svg, .pdf (with Graphviz `dot`) or write its .dot source; `look` sets
+    the resolution (dpi) and the largest size (inches, kept in proportion)."""
     fmt = _format(output, FSM_FORMATS)
     source = fsm_dot(genome, title)
+    if look is not None:
+        size = f', size="{look.size_in[0]:g},{look.size_in[1]:g}!"' if look.size_in else ""
+        source = source.replace("  rankdir=LR;", f"  rankdir=LR;\n  graph [dpi={look.dpi}{size}];", 1)
     if fmt == "dot":
         atomic_write_text(output, source)
         return output
@@ -355,7 +372,7 @@ def genome_source(path: Path, tmpl: Template, rank: int = 1) -> tuple[Genome, st
         if not hof.is_file():
             raise DseError(f"{path}: no hall_of_fame.json in this directory; give a dse run directory, "
                            "a hall_of_fame.json or a genome JSON file")
-        label = f"{path.resolve().name}/{hof.name}"
+        label = f"{picture.STAMP.sub('', path.resolve().name) or path.resolve().name}/{hof.name}"  # no timestamp
         path = hof
     genome = load_genome_file(path, tmpl, rank)
     entry = _hall_of_fame_entry(path, rank)

@@ -100,7 +100,7 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
         except MissingDotError as exc:
             parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
         rec = record(prep, genome, cfg.seed)
-        parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']} in {cfg.world}")))
+        parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']}")))
     physics = [k for k in (hof[0].get("post_eval", {}) if hof else {}) if k != "seed"]
     post_head = [h for ph in physics for h in (f"fresh seeds ({ph})", "std", "n")]
 

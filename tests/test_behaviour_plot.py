@@ -97,9 +97,8 @@ def test_plot_png_gate(gate: bp.Recording, tmp_path: Path) -> None:
 def test_plot_png_door_and_shared(door: bp.Recording, shared: bp.Recording, tmp_path: Path) -> None:
     _png(door, tmp_path / "door.png")
     img = _png(shared, tmp_path / "shared.png")
-    colours = bp.state_colours(shared)
-    for s in set(shared.column(0, "state")) | set(shared.column(1, "state")):
-        assert _has_colour(img, colours[s]), s
+    for b, rgb in enumerate(bp.bot_colours(shared)):  # several bots: each in its own colour
+        assert _has_colour(img, rgb), b
 
 
 def test_plot_svg_has_text(door: bp.Recording, shared: bp.Recording, tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ..errors import DseError
+from ..picture import look
 from .app import (
     ConfigOpt,
     PhysicsOpt,
@@ -26,6 +27,10 @@ InputsArg = Annotated[Optional[list[Path]], typer.Argument(help="stats.csv files
                                                            "[default: the latest run]", show_default=False)]
 OutputOpt = Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format "
                                                    "follows the extension")]
+DpiOpt = Annotated[Optional[int], typer.Option(help="resolution of PNG and GIF pictures, dots per inch (a slide: "
+                                               "100-150, print: 300) [default: 100]", show_default=False)]
+SizeOpt = Annotated[Optional[str], typer.Option(help="picture size WIDTHxHEIGHT in inches, e.g. 8x5 (pixels = "
+                                                "inches x --dpi) [default: the picture's own]", show_default=False)]
 
 
 def _one_input(arg: Optional[Path], opt: Optional[Path], what: str) -> Optional[Path]:
@@ -49,6 +54,7 @@ def plot_stats_cmd(
     output: OutputOpt = None,
     aggregate: Annotated[bool, typer.Option(help="the mean across runs with a 95 % confidence band, "
                                             "instead of one line per run")] = False,
+    dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
     """Plot best, mean and mean ± std of fitness over generations from stats.csv files; for a
     multi-objective run also each objective (mean, min to max) and the hypervolume, one panel each."""
@@ -61,7 +67,7 @@ def plot_stats_cmd(
         _using("plot-stats", found)
         paths = [found.path]
     target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
-    out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate)}")
+    out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate, look=look(dpi, size))}")
 
 
 @app.command("plot-front")
@@ -73,6 +79,7 @@ def plot_front_cmd(
     output: OutputOpt = None,
     objectives: Annotated[Optional[str], typer.Option(help="2 or 3 of the run's objectives, comma-separated "
                                                       "[default: the run's]")] = None,
+    dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
     """Draw the Pareto front of a multi-objective run (hall_of_fame.json): 2 objectives as a scatter with
     the front line, 3 as pairwise panels; each point is labelled with its rank K for test-eval --rank K."""
@@ -84,7 +91,7 @@ def plot_front_cmd(
     run_dir = found.path
     names = [n.strip() for n in objectives.split(",")] if objectives else None
     target = output or (run_dir / "front.png" if run_dir.is_dir() else run_dir.with_name("front.png"))
-    out.print(f"wrote {plot_front(run_dir, target, names)}")
+    out.print(f"wrote {plot_front(run_dir, target, names, look(dpi, size))}")
 
 
 @app.command("plot-fsm")
@@ -97,6 +104,7 @@ def plot_fsm_cmd(
     output: OutputOpt = None, rank: RankOpt = None,
     template: Annotated[Optional[Path], typer.Option(help="genome template [default: the run's, else the "
                                                      "shipped one]")] = None,
+    dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
     """Draw an FSM genome with Graphviz (PNG, SVG, PDF, or .dot which needs no binary).
 
@@ -119,7 +127,8 @@ def plot_fsm_cmd(
         out.print(", ".join(head), markup=False)
     g, title = genome_source(path, load_template(template), r)
     target = output or (path / "best_fsm.png" if path.is_dir() else path.with_suffix(".png"))
-    out.print(f"wrote {plot_fsm(g, target, title=title)}")
+    given = look(dpi, size) if dpi is not None or size is not None else None
+    out.print(f"wrote {plot_fsm(g, target, title=title, look=given)}")
 
 
 def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str], worlds_dir: Optional[str],
@@ -158,7 +167,9 @@ def plot_behaviour_cmd(
     eval_mode: Annotated[Optional[str], typer.Option(help="swarm: the genome on all --num-bots bots of one "
                                                      "shared arena (the same as --layout shared)")] = None,
     animate: Annotated[Optional[Path], typer.Option(help="also write an animation of the run (.gif)")] = None,
-    physics: PhysicsOpt = None,
+    physics: PhysicsOpt = None, dpi: DpiOpt = None, size: SizeOpt = None,
+    fps: Annotated[int, typer.Option(min=1, max=100, help="frames per second of the --animate GIF")] = 20,
+    speed: Annotated[float, typer.Option(min=0.01, help="simulated seconds per second of the --animate GIF")] = 10.0,
 ) -> None:
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions."""
@@ -166,10 +177,12 @@ def plot_behaviour_cmd(
 
     rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
                                   eval_mode, physics)
+    from ..behaviour_plot import GIF_DPI
+
     target = output or Path("behaviour.png")
-    out.print(f"wrote {plot_behaviour(rec, target, title=title)}")
+    out.print(f"wrote {plot_behaviour(rec, target, title=title, look=look(dpi, size))}")
     if animate is not None:
-        out.print(f"wrote {animate_behaviour(rec, animate)}")
+        out.print(f"wrote {animate_behaviour(rec, animate, fps=fps, speed=speed, look=look(dpi or GIF_DPI, size))}")
 
 
 @app.command("runrepeat")
