@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from . import picture
+from .assembly import Prepared
 from .episode import TRACE_HEADER
 from .errors import DseError, EvaluationFailed
-from .evaluate import Prepared, derive_seed
 from .genome import Genome, genome_to_dict
 from .picture import Look
 from .records import FAIL, EvalRequest
+from .seeds import derive_seed
 from .sim import robot
 from .sim.worldspec import Shape, WorldSpec
 from .storage import atomic_write_bytes

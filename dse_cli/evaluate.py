@@ -1,4 +1,5 @@
-"""Evaluating genomes and fitness functions outside evolution: what eval-genome and test-fit run."""
+"""Evaluating genomes and fitness functions outside evolution: what eval-genome and test-fit run
+(the parts they run on are assembled by dse_cli.assembly)."""
 
 from __future__ import annotations
 
@@ -11,125 +12,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from . import swarm
+from .assembly import Prepared, prepare
 from .behaviours import Behaviour
-from .config import Config
-from .controller import Controller
-from .episode import TRACE_HEADER, Setup, run_on_world
-from .errors import ConfigError, DseError, GenomeError, PluginError, closest
-from .fitness import BUILTINS, FitnessFunction
+from .episode import TRACE_HEADER, run_on_world
+from .errors import ConfigError, GenomeError
 from .genome import Genome, genome_from_dict, genome_to_dict, load_genome
-from .plugins import find_class, load_module
 from .records import FAIL, EvalRequest, EvalResult
-from .sim.worldspec import ImportOptions, WorldSpec, load_world
+from .seeds import derive_seed
 from .storage import atomic_write_text, csv_text
-from .template import Template, load_template
+from .template import Template
 
 REAL_UNSUPPORTED = "real robots are not supported yet"
-
-
-def uses_plugin(prep: Prepared) -> bool:
-    """Whether the fitness is a user's plug-in (code that may hang or end its process)."""
-    return not prep.fitness_source.startswith("built-in")
-
-
-def fresh_seed() -> int:
-    return int.from_bytes(os.urandom(4), "little")
-
-
-def derive_seed(run_seed: int, uid: int, index: int) -> int:
-    """The seed of evaluation `index` of individual `uid` in a run with `run_seed`."""
-    import numpy as np
-
-    return int(np.random.SeedSequence([run_seed, uid, index]).generate_state(1, np.uint64)[0] >> 1)
-
-
-def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFunction], str]:
-    """A zero-argument maker of the configured fitness function, and where it comes from."""
-    name = cfg.fitness or tmpl.fitness
-    path = Path(cfg.file_fitness) if cfg.file_fitness else None
-    if path is None and name in BUILTINS:
-        return BUILTINS[name], f"built-in '{name}'"
-    if path is None:
-        raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
-                          f"(built-in: {', '.join(BUILTINS)}) and there is no fitness plug-in; give "
-                          "--fitness-file PATH, or put a fitness.py in the working directory")
-    module = load_module(path, "fitness")
-    cls = find_class(module, path, FitnessFunction, name if cfg.fitness else None, "fitness")
-    if not issubclass(cls, FitnessFunction):
-        raise PluginError(f"{path}: class {cls.__name__} does not derive from dse_cli.fitness.FitnessFunction")
-    try:
-        cls()
-    except DseError:
-        raise
-    except Exception as exc:
-        raise PluginError(f"{path}: {cls.__name__}() raised {type(exc).__name__}: {exc}") from None
-    return cls, f"{cls.__name__} from {path}"
-
-
-@dataclass
-class Prepared:
-    cfg: Config
-    template: Template
-    world: WorldSpec
-    setup: Setup
-    fitness_source: str
-
-
-def discover(cfg: Config) -> tuple[Config, dict[str, str]]:
-    """cfg with the working directory's evolver.py / fitness.py named (plugins.discover's rule)."""
-    from .plugins import discover as find
-
-    return find(cfg, BUILTINS)
-
-
-def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
-    """Load and check everything an evaluation needs, before any world is built. The returned cfg is
-    resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set.
-    `origins` says where keys came from (for the fitness source: "--fitness-file", "./fitness.py, found
-    in the working directory", ...)."""
-    tmpl = load_template(cfg.file_template or None)
-    world = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
-    from .sim.worldspec import check_physics, check_rates
-
-    check_physics(world, cfg.physics)
-    check_rates(world, cfg.time_cycle)
-    if cfg.spawn:
-        poses = swarm.parse_spawn(cfg.spawn)
-        for i, (x, y, _) in enumerate(poses):
-            if not world.contains(x, y):
-                raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
-                                  f"{world.size_m[1]} m arena of world '{world.name}'")
-        from .sim.worldspec import check_spawn
-
-        try:
-            check_spawn(poses, world.static, world.moving, lambda i: f"spawn: pose {i + 1}")
-        except DseError as exc:
-            raise ConfigError(f"{exc} (world '{world.name}')") from None
-        world = dataclasses.replace(world, spawn=poses)
-    if cfg.layout == "shared":
-        where = "spawn" if cfg.spawn else f"world '{world.name}'"
-        if cfg.num_bots > len(world.spawn):
-            raise ConfigError(f"num_bots: {where} has {len(world.spawn)} spawn poses; the shared layout with "
-                              f"num_bots {cfg.num_bots} needs one per bot (give them with --spawn)")
-        swarm.check_overlap(world.spawn, cfg.num_bots, where)
-    from . import spawn
-
-    spawn.check(world, cfg)
-    if world.fitness and not cfg.fitness and not cfg.file_fitness:  # the world's own fitness, unless one is given
-        cfg = cfg.replace(fitness=world.fitness)
-        origin = f"world {world.name}'s default"
-    elif cfg.fitness or cfg.file_fitness:
-        origin = (origins or {}).get("file_fitness") or (origins or {}).get("fitness") or "flag or config"
-    else:
-        origin = "genome template's"
-    make_fitness, source = fitness_factory(cfg, tmpl)
-    source = f"{source} ({origin})"
-
-    def make_controller(genome: dict[str, Any]) -> Controller:
-        return Controller(genome_from_dict(genome, tmpl.spec, "genome"), tmpl.behaviours)
-
-    return Prepared(cfg, tmpl, world, Setup(cfg, tmpl.behaviours, make_controller, make_fitness), source)
 
 
 def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
@@ -240,7 +133,6 @@ def load_targets(path: Path) -> list[dict[str, Any]]:
 def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]],
                         apart: bool = False) -> EvalReport:
     """One evaluation per target; a real robot answers FAIL (not supported yet, as in the original)."""
-    import dataclasses
 
     report = EvalReport([], [], [])
     for i, t in enumerate(targets):

@@ -55,13 +55,13 @@ from deap.tools.emo import assignCrowdingDist
 
 from .config import Config, objective_names
 from .errors import DseError
-from .evaluate import derive_seed, fitness_factory
 from .genome import GenomeSpec, genome_from_dict, genome_to_dict, operators
 from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
-from .plugins import call_evolver, load_evolver
+from .plugins import call_evolver, fitness_factory, load_evolver
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
 from .records import DONE, EvalRequest, EvalResult, StatsRow
+from .seeds import derive_seed
 from .template import Template
 
 __all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "rank_key"]
@@ -135,7 +135,9 @@ def _rng_from_json(data: list) -> tuple:
 
 class Evolution:
     def __init__(self, cfg: Config, tmpl: Template, evolver: object | None = None,
-                 state: dict[str, Any] | None = None) -> None:
+                 state: dict[str, Any] | None = None, fitness: tuple[Any, str] | None = None) -> None:
+        """`fitness`: the run's fitness maker and its source, as assembly.prepare loaded it (so a plug-in
+        is loaded once); None: chosen here from cfg (plugins.fitness_factory)."""
         self.cfg, self.tmpl, self.evolver = cfg, tmpl, evolver
         self.spec = effective_spec(cfg, tmpl)
         # plug-in genomes are parsed against this, then repaired into the real limits
@@ -148,7 +150,7 @@ class Evolution:
         self._keys: dict[int, str] = {}  # canonical form of each living individual's genome, by uid
         self.objectives: Objectives | None = None
         if objective_names(cfg):
-            maker, source = fitness_factory(cfg, tmpl)
+            maker, source = fitness if fitness is not None else fitness_factory(cfg, tmpl)
             self.objectives = resolve_objectives(cfg, dict(getattr(maker, "OBJECTIVES", {})), source)
         if state is None:
             if cfg.seed < 0:

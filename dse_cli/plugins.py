@@ -1,4 +1,5 @@
-"""Finding and loading a user's plug-in files (evolver.py, fitness.py), with clear errors.
+"""Finding and loading a user's plug-in files (evolver.py, fitness.py) and choosing the fitness
+(a built-in or a plug-in class: fitness_factory), with clear errors.
 
 One rule for both plug-ins (`discover`): a plug-in is the file its key names (file_evolver /
 --evolver-file, file_fitness / --fitness-file); when the key is empty, the working directory's
@@ -23,17 +24,22 @@ import sys
 import traceback
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 from .config import Config
-from .errors import DseError, GenomeError, PluginError, closest
+from .errors import ConfigError, DseError, GenomeError, PluginError, closest
+from .fitness import BUILTINS, FitnessFunction
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict
+
+if TYPE_CHECKING:
+    from .template import Template
 
 # the plug-in keys and the working-directory file each falls back to
 WORKING_DIR = {"file_evolver": "evolver.py", "file_fitness": "fitness.py"}
 
 
-def discover(cfg: Config, builtin_fitnesses: Iterable[str], cwd: Path | None = None) -> tuple[Config, dict[str, str]]:
+def discover(cfg: Config, builtin_fitnesses: Iterable[str] = tuple(BUILTINS),
+             cwd: Path | None = None) -> tuple[Config, dict[str, str]]:
     """`cfg` with the plug-ins of the working directory named (see the module's rule), and what was
     found: {key: "found in the working directory"}."""
     cwd = cwd or Path.cwd()
@@ -152,3 +158,27 @@ def call_evolver(evolver: object, method: str, args: tuple[Any, ...], spec: Geno
         return genome_from_dict(genome_to_dict(value) if isinstance(value, Genome) else value, spec, "genome")
     except GenomeError as exc:
         raise PluginError(f"{_evolver_name(evolver, method)} returned an invalid genome: {exc}") from None
+
+
+def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFunction], str]:
+    """A zero-argument maker of the configured fitness function (a built-in, or the class of the
+    plug-in cfg.file_fitness names, imported and instantiated once to check it), and where it comes from."""
+    name = cfg.fitness or tmpl.fitness
+    path = Path(cfg.file_fitness) if cfg.file_fitness else None
+    if path is None and name in BUILTINS:
+        return BUILTINS[name], f"built-in '{name}'"
+    if path is None:
+        raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
+                          f"(built-in: {', '.join(BUILTINS)}) and there is no fitness plug-in; give "
+                          "--fitness-file PATH, or put a fitness.py in the working directory")
+    module = load_module(path, "fitness")
+    cls = find_class(module, path, FitnessFunction, name if cfg.fitness else None, "fitness")
+    if not issubclass(cls, FitnessFunction):
+        raise PluginError(f"{path}: class {cls.__name__} does not derive from dse_cli.fitness.FitnessFunction")
+    try:
+        cls()
+    except DseError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{path}: {cls.__name__}() raised {type(exc).__name__}: {exc}") from None
+    return cls, f"{cls.__name__} from {path}"

@@ -29,8 +29,8 @@ from typing import Any, Callable, Protocol
 
 from .config import Config
 from .errors import DseError
-from .evaluate import derive_seed
 from .records import DONE, EvalRequest, EvalResult
+from .seeds import derive_seed
 from .storage import atomic_write_text, csv_text
 
 FORMAT, VERSION = "dse-post-eval", 1

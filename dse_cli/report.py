@@ -58,8 +58,8 @@ def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
 
 def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
     """Write RUN_DIR/report/index.html and its pictures; returns the HTML path."""
+    from .assembly import prepare
     from .behaviour_plot import plot_behaviour, record
-    from .evaluate import prepare
     from .genome import genome_from_dict
     from .plots import MissingDotError, plot_fsm, plot_stats
 

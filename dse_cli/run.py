@@ -23,12 +23,13 @@ from typing import Any, Callable
 
 from . import __version__, runs
 from . import config as cfgmod
+from .assembly import Prepared, discover, prepare
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
-from .evaluate import Prepared, discover, fresh_seed, prepare
 from .evolution import Evolution
 from .plugins import describe, load_evolver
 from .records import TIMING, StatsRow
+from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
 
@@ -158,7 +159,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, or choose "
                            "another --run-dir")
     try:
-        evolution = Evolution(cfg, prep.template, evolver, state)
+        evolution = Evolution(cfg, prep.template, evolver, state, (prep.setup.make_fitness, prep.fitness_source))
     except DseError as exc:
         if resume is not None and str(exc).startswith("checkpoint"):
             raise DseError(f"{resume}/{exc}") from None

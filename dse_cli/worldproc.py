@@ -32,8 +32,8 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     """The configuration loaded in this process, and a Runner over a new world built from it: what a
     world process and a Ray world actor both start with."""
     from . import config as cfgmod
+    from .assembly import prepare
     from .episode import Runner
-    from .evaluate import prepare
     from .sim.world import build_world
 
     cfg = cfgmod.from_mapping(cfg_data, source)

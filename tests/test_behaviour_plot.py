@@ -9,8 +9,8 @@ import pytest
 
 from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
+from dse_cli.assembly import prepare
 from dse_cli.errors import DseError
-from dse_cli.evaluate import prepare
 from dse_cli.genome import load_genome
 from dse_cli.resources import template
 

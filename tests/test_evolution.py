@@ -13,10 +13,10 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli.errors import PluginError
-from dse_cli.evaluate import derive_seed
 from dse_cli.evolution import Evolution, Individual, creation_count, effective_spec, load_evolver, rank_key
 from dse_cli.genome import genome_from_dict, genome_to_dict, operators
 from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
+from dse_cli.seeds import derive_seed
 from dse_cli.template import load_template
 
 
@@ -251,7 +251,7 @@ def test_plugin_without_reproduce_or_failing_init(tmp_path):
 
 
 def test_load_evolver_default_location(in_tmp):
-    from dse_cli.evaluate import discover
+    from dse_cli.plugins import discover
 
     assert load_evolver(make_cfg(in_tmp)) is None
     (in_tmp / "evolver.py").write_text("class Evolver:\n    def start_genome(self):\n        return {}\n\n"

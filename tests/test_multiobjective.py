@@ -277,7 +277,8 @@ def test_plot_front_and_plot_stats_of_a_real_run(mo_run, tmp_path):
 
 @pytest.mark.sim
 def test_episode_fills_the_objectives(tmp_path):
-    from dse_cli.evaluate import evaluate_genome, prepare
+    from dse_cli.assembly import prepare
+    from dse_cli.evaluate import evaluate_genome
     from dse_cli.genome import load_genome
     from dse_cli.resources import template
 

@@ -13,8 +13,8 @@ import pytest
 from dse_cli import config as cfgmod
 from dse_cli.behaviours import Behaviour, load_behaviour_set
 from dse_cli.errors import ConfigError, PluginError
-from dse_cli.evaluate import discover, fitness_factory
 from dse_cli.fitness import BUILTINS, Driver, FitnessFunction, Gate, LaserScan
+from dse_cli.plugins import discover, fitness_factory
 from dse_cli.template import load_template
 
 pytestmark = pytest.mark.usefixtures("in_tmp")
@@ -498,3 +498,21 @@ def test_template_non_finite_bounds_rejected(tmp_path):
     path = tmp_path / "t.json"
     path.write_text('{"format": "dse-fsm-template", "version": 1, "variables": {"front": [NaN, 1.0]}}')
     assert "variables.front" in bad_template(path)
+
+
+def test_a_run_loads_its_fitness_plugin_once(in_tmp):
+    """assembly.prepare loads and checks the plug-in; the EA is given that class, not a second load."""
+    import sys
+
+    from dse_cli import run
+
+    path = plugin(in_tmp, IMPORT + "made = []\n\nclass Counted(FitnessFunction):\n"
+                  "    OBJECTIVES = {'steps': 'max', 'idle': 'min'}\n\n"
+                  "    def __init__(self):\n        super().__init__('counted')\n        made.append(1)\n")
+    cfg = cfgmod.load(None, {"file_fitness": str(path), "objectives": "steps,idle", "hv_reference": "0,1",
+                             "num_population": 2, "seed": 1})
+    p = run.plan(cfg, in_tmp / "r")
+    module = next(m for n, m in sys.modules.items() if n.startswith("dse_plugin_fitness_") and
+                  getattr(m, "__file__", "") == str(path))
+    assert module.made == [1]  # instantiated once, to check it, in this process
+    assert p.evolution.objectives is not None and p.evolution.objectives.names == ("steps", "idle")

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.evaluate import evaluate_genome, fixed_behaviour_genome, prepare
+from dse_cli.assembly import prepare
+from dse_cli.evaluate import evaluate_genome, fixed_behaviour_genome
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.resources import template
 from dse_cli.sim import robot

@@ -11,9 +11,10 @@ from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
 from dse_cli import swarm
+from dse_cli.assembly import prepare
 from dse_cli.cli import app
 from dse_cli.errors import ConfigError
-from dse_cli.evaluate import evaluate_genome, prepare
+from dse_cli.evaluate import evaluate_genome
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.records import DONE, FAIL, EvalRequest, EvalResult
 from dse_cli.resources import template

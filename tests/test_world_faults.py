@@ -14,8 +14,8 @@ from test_evolve import events, evolve_in_process, results_of, start_cli, wait_f
 
 from dse_cli import config as cfgmod
 from dse_cli.coordinator import Coordinator
-from dse_cli.evaluate import derive_seed
 from dse_cli.records import FAULT_COUNTERS, TIMING, EvalRequest
+from dse_cli.seeds import derive_seed
 
 pytestmark = pytest.mark.sim
 

@@ -25,11 +25,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dse_cli import config as cfgmod  # noqa: E402
+from dse_cli.assembly import prepare  # noqa: E402
 from dse_cli.episode import run_on_world  # noqa: E402
-from dse_cli.evaluate import derive_seed, prepare  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
 from dse_cli.records import EvalRequest  # noqa: E402
 from dse_cli.resources import template  # noqa: E402
+from dse_cli.seeds import derive_seed  # noqa: E402
 from dse_cli.sim.world import World  # noqa: E402
 
 

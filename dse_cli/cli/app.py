@@ -99,7 +99,8 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
     evaluation needs (Prepared); flags that are None were not given."""
     from .. import config as cfgmod
-    from ..evaluate import discover, fresh_seed, prepare
+    from ..assembly import discover, prepare
+    from ..seeds import fresh_seed
 
     given = _flag_values(flags)
     cfg, found = discover(cfgmod.load(config, given))
@@ -141,7 +142,8 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
         return _load(config, **flags, **(fixed or {})), ""
     from .. import config as cfgmod
     from .. import runs
-    from ..evaluate import fresh_seed, prepare
+    from ..assembly import prepare
+    from ..seeds import fresh_seed
 
     given = _flag_values(flags)
     cfg, note = runs.settings(run_dir, given, config, fixed)

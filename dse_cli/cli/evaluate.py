@@ -111,13 +111,13 @@ def eval_genome(
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
+    from ..assembly import uses_plugin
     from ..evaluate import (
         REAL_UNSUPPORTED,
         evaluate_genome,
         evaluate_on_targets,
         load_genome_file,
         load_targets,
-        uses_plugin,
     )
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
@@ -198,7 +198,8 @@ def test_fit(
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
-    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file, uses_plugin
+    from ..assembly import uses_plugin
+    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")

@@ -32,8 +32,8 @@ def post_eval_cmd(
     post_eval.json is not evaluated again: a stopped post-eval resumes, a repeated one changes nothing."""
     from .. import config as cfgmod
     from .. import posteval, runs
+    from ..assembly import prepare
     from ..errors import ConfigError, DseError
-    from ..evaluate import prepare
     from ..run import _lock
 
     found = runs.resolve(run_dir, "post-eval")

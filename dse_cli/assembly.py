@@ -1,0 +1,88 @@
+"""The assembly of a run's parts: the configuration resolved into everything an evaluation needs
+(genome template, world, fitness, controller maker: `Prepared`), checked before any world is built.
+Evolution, world processes, eval-genome, test-fit, post-evaluation and the plots all start here."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from . import swarm
+from .config import Config
+from .controller import Controller
+from .episode import Setup
+from .errors import ConfigError, DseError
+from .genome import genome_from_dict
+from .plugins import discover, fitness_factory
+
+__all__ = ["Prepared", "discover", "prepare", "uses_plugin"]
+from .sim.worldspec import ImportOptions, WorldSpec, load_world
+from .template import Template, load_template
+
+
+def uses_plugin(prep: Prepared) -> bool:
+    """Whether the fitness is a user's plug-in (code that may hang or end its process)."""
+    return not prep.fitness_source.startswith("built-in")
+
+
+@dataclass
+class Prepared:
+    """A run's parts, loaded and checked (see prepare)."""
+
+    cfg: Config
+    template: Template
+    world: WorldSpec
+    setup: Setup
+    fitness_source: str
+
+
+def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
+    """Load and check everything an evaluation needs, before any world is built. The returned cfg is
+    resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set.
+    `origins` says where keys came from (for the fitness source: "--fitness-file", "./fitness.py, found
+    in the working directory", ...)."""
+    tmpl = load_template(cfg.file_template or None)
+    world = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
+    from .sim.worldspec import check_physics, check_rates
+
+    check_physics(world, cfg.physics)
+    check_rates(world, cfg.time_cycle)
+    if cfg.spawn:
+        poses = swarm.parse_spawn(cfg.spawn)
+        for i, (x, y, _) in enumerate(poses):
+            if not world.contains(x, y):
+                raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
+                                  f"{world.size_m[1]} m arena of world '{world.name}'")
+        from .sim.worldspec import check_spawn
+
+        try:
+            check_spawn(poses, world.static, world.moving, lambda i: f"spawn: pose {i + 1}")
+        except DseError as exc:
+            raise ConfigError(f"{exc} (world '{world.name}')") from None
+        world = dataclasses.replace(world, spawn=poses)
+    if cfg.layout == "shared":
+        where = "spawn" if cfg.spawn else f"world '{world.name}'"
+        if cfg.num_bots > len(world.spawn):
+            raise ConfigError(f"num_bots: {where} has {len(world.spawn)} spawn poses; the shared layout with "
+                              f"num_bots {cfg.num_bots} needs one per bot (give them with --spawn)")
+        swarm.check_overlap(world.spawn, cfg.num_bots, where)
+    from . import spawn
+
+    spawn.check(world, cfg)
+    if world.fitness and not cfg.fitness and not cfg.file_fitness:  # the world's own fitness, unless one is given
+        cfg = cfg.replace(fitness=world.fitness)
+        origin = f"world {world.name}'s default"
+    elif cfg.fitness or cfg.file_fitness:
+        origin = (origins or {}).get("file_fitness") or (origins or {}).get("fitness") or "flag or config"
+    else:
+        origin = "genome template's"
+    make_fitness, source = fitness_factory(cfg, tmpl)
+    source = f"{source} ({origin})"
+
+    def make_controller(genome: dict[str, Any]) -> Controller:
+        return Controller(genome_from_dict(genome, tmpl.spec, "genome"), tmpl.behaviours)
+
+    return Prepared(cfg, tmpl, world, Setup(cfg, tmpl.behaviours, make_controller, make_fitness), source)
+
+
