@@ -20,6 +20,7 @@ pytestmark = pytest.mark.usefixtures("in_tmp")
 
 GENOME = str(template("example_genome.json"))
 FITNESS_PY = str(template("fitness.py"))
+TEMPLATE = str(template("fsm_template.json"))
 MEAN_RE = re.compile(r"fitness mean ± std: (-?\d+\.\d{3}|FAIL) ± (\d+\.\d{3}|FAIL) \(n=(\d+), run seed (\d+)\)")
 
 
@@ -392,3 +393,25 @@ def test_hall_of_fame_rank(in_tmp):
 def test_hall_of_fame_entry_not_an_object(in_tmp):
     (in_tmp / "hof.json").write_text(json.dumps({"individuals": [1]}))
     assert "hof.json" in user_error("eval-genome", "hof.json", "--time-eval", "1")
+
+
+def test_one_flag_per_key_with_the_old_names_as_declared_aliases(tmp_path):
+    """--file-fitness/--fitness-file and --file-template/--template are one option (named after the
+    key) in every command, not two parameters merged later."""
+    import typer
+
+    group = typer.main.get_command(app)
+    for name in ("evolve", "eval-genome", "test-eval", "test-fit"):
+        params = {p.name: p for p in group.commands[name].params}  # type: ignore[attr-defined]
+        assert "fitness_file" not in params and "template" not in params, name
+        assert {"--file-fitness", "--fitness-file"} <= set(params["file_fitness"].opts), name
+        assert {"--file-template", "--template"} <= set(params["file_template"].opts), name
+    assert {"--file-template", "--template"} <= set(
+        next(p for p in group.commands["plot-fsm"].params if p.name == "template").opts)  # type: ignore[attr-defined]
+    outs = []
+    for flags in (["--file-fitness", FITNESS_PY, "--file-template", TEMPLATE],
+                  ["--fitness-file", FITNESS_PY, "--template", TEMPLATE]):
+        res = CliRunner().invoke(app, ["test-eval", GENOME, "--time-eval", "1", "--seed", "3", *flags])
+        assert res.exit_code == 0, res.output
+        outs.append(res.output)
+    assert outs[0] == outs[1]

@@ -72,9 +72,21 @@ LayoutOpt = Annotated[Optional[str], typer.Option(help="isolated (each bot its o
                                                   "[default: isolated]")]
 FitnessOpt = Annotated[Optional[str], typer.Option(help="fitness: driver, gate, or a plug-in class name "
                                                    "[default: the template's, driver]")]
-FitnessFileOpt = Annotated[Optional[Path], typer.Option(help="fitness plug-in file (a FitnessFunction "
-                                                        "subclass)")]
-TemplateOpt = Annotated[Optional[Path], typer.Option("--template", help="genome template "
+# One flag per configuration key (--file-fitness is file_fitness); the names the original and earlier dse
+# gave them are declared aliases of the same option, never a second parameter.
+ALIASES = {"file_fitness": ("--fitness-file",), "file_template": ("--template", "--template-file"),
+           "file_evolver": ("--evolver-file",), "file_start_genome": ("--start-genome-file",),
+           "file_targets": ("--targets-file",)}
+
+
+def flags_of(key: str) -> tuple[str, ...]:
+    """The flag of a configuration key and its declared aliases."""
+    return ("--" + key.replace("_", "-"), *ALIASES.get(key, ()))
+
+
+FitnessFileOpt = Annotated[Optional[Path], typer.Option(*flags_of("file_fitness"), help="fitness plug-in file "
+                                                        "(a FitnessFunction subclass)")]
+TemplateOpt = Annotated[Optional[Path], typer.Option(*flags_of("file_template"), help="genome template "
                                                      "[default: templates/fsm_template.json]")]
 NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="sensor and actuation noise "
                                                   "as the world sets it [default: on]")]

@@ -95,7 +95,7 @@ def eval_genome(
     targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
     = None,
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
-    fitness_file: FitnessFileOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    file_fitness: FitnessFileOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None,
     lidar: LidarOpt = None, physics: PhysicsOpt = None,
     eval_mode: Annotated[Optional[str], typer.Option(help="individual, or swarm: the genome drives all "
                                                      "--num-bots bots of one shared arena at once")] = None,
@@ -125,7 +125,7 @@ def eval_genome(
                          genome_first=True)
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
                                time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
-                               fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
+                               fitness=fitness, file_fitness=file_fitness, file_template=file_template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
                                spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
                                map_unknown=map_unknown, strict=strict, time_timeout=time_timeout,
@@ -180,7 +180,7 @@ app.command("test-eval", help="Evaluate a genome in a world and print its fitnes
 @app.command("test-fit")
 @user_errors
 def test_fit(
-    config: ConfigOpt = None, fitness: FitnessOpt = None, fitness_file: FitnessFileOpt = None,
+    config: ConfigOpt = None, fitness: FitnessOpt = None, file_fitness: FitnessFileOpt = None,
     world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     behaviour: Annotated[Optional[str], typer.Option(help="run this behaviour of the set all the time "
                                                      "[default: forward]")] = None,
@@ -192,7 +192,7 @@ def test_fit(
                                                "original's RTF); 0 = as fast as possible")] = 0.0,
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
-    seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
+    seed: SeedOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
@@ -207,8 +207,8 @@ def test_fit(
 
     run = runs.run_of(genome) if genome else None
     prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                               time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
-                               file_template=template, noise=noise, physics=physics, models_path=models_path,
+                               time_limit=time_limit, fitness=fitness, file_fitness=file_fitness,
+                               file_template=file_template, noise=noise, physics=physics, models_path=models_path,
                                map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,
                                time_timeout=time_timeout, fixed={"num_bots": 1})
     if genome is not None and genome.is_dir():

@@ -12,7 +12,7 @@ from rich.table import Table
 
 from ..config import DEFAULTS
 from ..errors import ConfigError, DseError
-from .app import ConfigOpt, _fmt, app, join_models_path, out, print_world_warnings, user_errors
+from .app import ConfigOpt, _fmt, app, flags_of, join_models_path, out, print_world_warnings, user_errors
 
 
 def _evolve(**kw: Any) -> None:
@@ -188,9 +188,7 @@ def _evolve_signature() -> inspect.Signature:
         default = getattr(DEFAULTS, name)
         shown = "the template's" if default is None else default
         help_ = f"{m['help']}{' [' + m['unit'] + ']' if m['unit'] else ''} [default: {shown}]"
-        decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
-        if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
-            decl += ("--" + name[5:].replace("_", "-") + "-file",)
+        decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else flags_of(name)
         repeat = {"metavar": "DIR"} if name == "models_path" else {}  # a repeatable flag
         typ = list[str] if repeat else m["type"]
         ann = Annotated[Optional[typ], typer.Option(*decl, help=help_, show_default=False, **repeat)]  # type: ignore

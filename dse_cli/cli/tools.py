@@ -19,6 +19,7 @@ from .app import (
     WorldsDirOpt,
     _load_run,
     app,
+    flags_of,
     out,
     user_errors,
 )
@@ -102,8 +103,8 @@ def plot_fsm_cmd(
                                                      show_default=False)] = None,
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="as the original's tool")] = None,
     output: OutputOpt = None, rank: RankOpt = None,
-    template: Annotated[Optional[Path], typer.Option(help="genome template [default: the run's, else the "
-                                                     "shipped one]")] = None,
+    template: Annotated[Optional[Path], typer.Option(*flags_of("file_template"), help="genome template "
+                                                     "[default: the run's, else the shipped one]")] = None,
     dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
     """Draw an FSM genome with Graphviz (PNG, SVG, PDF, or .dot which needs no binary).
