@@ -25,7 +25,7 @@ from typing import Any, Callable, Iterator
 
 from .config import Config
 from .errors import DseError
-from .records import FAIL, EvalRequest, EvalResult
+from .records import FAIL, EvalRequest, EvalResult, Event
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
 GRACE_S = 2.0  # the world process's own deadline check gets this long before the process is killed
@@ -191,7 +191,7 @@ class Coordinator:
                                + (f": {w.last_words}" if w.last_words else
                                   f" (exit code {getattr(getattr(w.world, 'process', None), 'exitcode', None)})"))
         self.counters["restarts"] += 1
-        self.on_event({"event": "restart", "world": w.index, "pid": w.pid, "reason": why})
+        self.on_event({"event": Event.RESTART, "world": w.index, "pid": w.pid, "reason": why})
         alone = len(w.busy) == 1
         exitcode = getattr(getattr(w.world, "process", None), "exitcode", None)
         for slot in sorted(w.busy, reverse=True):
@@ -232,7 +232,7 @@ class Coordinator:
                 job = queue.popleft()
                 if job.requeued:
                     self.counters["retries"] += 1
-                    self.on_event({"event": "retry", "uid": job.request.uid, "index": job.request.index,
+                    self.on_event({"event": Event.RETRY, "uid": job.request.uid, "index": job.request.index,
                                    "attempt": job.attempts + 1, "world": w.index})
                 job.attempts += 1
                 job.started = time.monotonic()
@@ -253,7 +253,7 @@ class Coordinator:
     def _give_up(self, job: Job) -> EvalResult:
         msg = (f"{job.fault or 'its world hung or died'} ({job.attempts} attempt(s), max_attempts = "
                f"{self.cfg.max_attempts})")
-        self.on_event({"event": "fail", "uid": job.request.uid, "index": job.request.index, "reason": msg})
+        self.on_event({"event": Event.FAIL, "uid": job.request.uid, "index": job.request.index, "reason": msg})
         return EvalResult(job.request.uid, job.request.index, FAIL, math.nan, message=msg, attempts=job.attempts)
 
     def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
@@ -275,7 +275,7 @@ class Coordinator:
                     continue  # already restarted in this round
                 self._receive(w, queue, results)  # results it sent before dying still count
                 if w.world.dead() and self.worlds[w.index] is w:
-                    self.on_event({"event": "crash", "world": w.index, "pid": w.pid,
+                    self.on_event({"event": Event.CRASH, "world": w.index, "pid": w.pid,
                                    "exitcode": getattr(getattr(w.world, "process", None), "exitcode", None)})
                     self._restart(w, "died", queue, set())
             now = time.monotonic()
@@ -285,7 +285,7 @@ class Coordinator:
                     self.counters["timeouts"] += len(late)
                     for job in w.busy.values():
                         if job.pos in late:
-                            self.on_event({"event": "timeout", "uid": job.request.uid, "index": job.request.index,
+                            self.on_event({"event": Event.TIMEOUT, "uid": job.request.uid, "index": job.request.index,
                                            "world": w.index, "pid": w.pid, "deadline_s": deadline})
                     self._restart(w, "hung", queue, late)
                 elif not w.ready and now - w.started > START_TIMEOUT_S:
@@ -299,14 +299,14 @@ class Coordinator:
                 if msg[0] == "ready":
                     w.ready, w.pid = True, msg[1]
                     self.failed_starts[w.index] = 0
-                    self.on_event({"event": "world_start", "world": w.index, "pid": w.pid})
+                    self.on_event({"event": Event.WORLD_START, "world": w.index, "pid": w.pid})
                 elif msg[0] == "result":
                     job = w.busy.pop(msg[1])
                     job.suspect = False
                     result = dataclasses.replace(msg[2], attempts=job.attempts)
                     results[job.pos] = result
                     if result.status == FAIL:
-                        self.on_event({"event": "fail", "uid": result.uid, "index": result.index,
+                        self.on_event({"event": Event.FAIL, "uid": result.uid, "index": result.index,
                                        "reason": result.message, "traceback": result.traceback})
                 elif msg[0] == "error":
                     raise DseError(f"world process {w.index}: {msg[1]}")

@@ -4,10 +4,42 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
-# the original's evaluation status codes
-WAIT, PROG, DONE, FAIL, REST = "WAIT", "PROG", "DONE", "FAIL", "REST"
+
+class Status(StrEnum):
+    """An evaluation's status: the original's codes. A result is DONE or FAIL; WAIT, PROG and REST are
+    what the episode goes through (idle, running, resetting)."""
+
+    WAIT = "WAIT"
+    PROG = "PROG"
+    DONE = "DONE"
+    FAIL = "FAIL"
+    REST = "REST"
+
+
+WAIT, PROG, DONE, FAIL, REST = Status.WAIT, Status.PROG, Status.DONE, Status.FAIL, Status.REST
+
+
+class Event(StrEnum):
+    """The "event" of an events.jsonl line: the run's life, the worlds', and the evaluations' faults."""
+
+    START = "start"  # a run began
+    RESUME = "resume"  # a run was continued
+    WORLD_START = "world_start"  # a world process is ready
+    RETRY = "retry"  # an evaluation runs again after its world hung or died (stats.csv: retries)
+    TIMEOUT = "timeout"  # an evaluation missed its deadline; its world is killed (stats.csv: timeouts)
+    CRASH = "crash"  # a world process died
+    RESTART = "restart"  # a world process was started again (stats.csv: restarts)
+    FAIL = "fail"  # an evaluation ended with Status.FAIL (stats.csv: failures)
+    STOP = "stop"  # a run stopped early (interrupted, failed generations, a write error)
+    FINISH = "finish"  # a run reached num_generations
+    POST_EVAL = "post_eval"  # the hall of fame's post-evaluation began
+
+
+# the stats.csv column that counts each fault event
+COUNTED = {Event.FAIL: "failures", Event.RETRY: "retries", Event.RESTART: "restarts", Event.TIMEOUT: "timeouts"}
 
 
 @dataclass(frozen=True)
@@ -26,7 +58,7 @@ class EvalRequest:
 class EvalResult:
     uid: int
     index: int
-    status: str  # DONE or FAIL
+    status: Status  # DONE or FAIL
     fitness: float = math.nan
     components: dict[str, float] = field(default_factory=dict)
     time_sim_s: float = 0.0
@@ -68,4 +100,4 @@ class StatsRow:
 
 TIMING = ("wall_s", "evals_per_s")
 # what a faulted run may count differently from an unfaulted one with the same seed
-FAULT_COUNTERS = ("retries", "restarts", "timeouts")
+FAULT_COUNTERS = tuple(COUNTED[e] for e in (Event.RETRY, Event.RESTART, Event.TIMEOUT))

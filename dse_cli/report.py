@@ -12,6 +12,7 @@ from typing import Any
 
 from . import config as cfgmod
 from .errors import DseError
+from .records import COUNTED, Event
 from .storage import atomic_write_text
 
 
@@ -122,7 +123,7 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
         [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
           *post_cells(e), e["birth"], e["age"], len(e["genome"]["states"]), len(e["genome"]["transitions"])]
          for i, e in enumerate(hof)]))
-    events = [e for e in _events(run_dir) if e.get("event") in ("crash", "restart", "timeout", "retry", "fail")]
+    events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
     parts.append(_table(["time", "event", "world", "uid", "detail"],
                         [[e.get("time", ""), e["event"], e.get("world", ""), e.get("uid", ""),

@@ -28,7 +28,7 @@ from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
 from .plugins import describe, load_evolver
-from .records import TIMING, StatsRow
+from .records import TIMING, Event, StatsRow
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
@@ -285,7 +285,7 @@ class _FailWatch:
         self.events, self.reason = events, ""
 
     def __call__(self, event: dict[str, Any]) -> None:
-        if event["event"] == "fail":
+        if event["event"] == Event.FAIL:
             self.reason = str(event.get("reason", ""))
         self.events(event)
 
@@ -315,7 +315,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
         events = Events(p.run_dir / "events.jsonl")
         watch = _FailWatch(events)
-        events({"event": "resume" if p.resumed else "start", "generation": evo.generation,
+        events({"event": Event.RESUME if p.resumed else "start", "generation": evo.generation,
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
         if runs.in_runs(p.run_dir, p.runs_root):  # runs/latest: what the tools take when given no run
             runs.set_latest(p.run_dir, p.runs_root)
@@ -333,7 +333,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                     on_generation(row, evo)
                 failed = failed_generations(evo.rows)
                 if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
-                    events({"event": "stop", "generation": evo.generation, "reason": "failed generations"})
+                    events({"event": Event.STOP, "generation": evo.generation, "reason": "failed generations"})
                     raise EvaluationFailed(
                         f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
                         f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
@@ -343,17 +343,17 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
                 from . import posteval
 
-                events({"event": "post_eval", "num_post_eval": p.cfg.num_post_eval})
+                events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
                                                  p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
                                                  on_progress=on_post_eval)
-        events({"event": "finish", "generation": evo.generation - 1})
+        events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
-        _try(events, {"event": "stop", "generation": evo.generation, "reason": "interrupted"})
+        _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": "interrupted"})
         done = f"after generation {saved - 1}" if saved else "before its first generation"
         raise Interrupted(f"interrupted {done}; continue with: {again}") from None
     except WriteError as exc:
-        _try(events, {"event": "stop", "generation": evo.generation, "reason": str(exc)})
+        _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": str(exc)})
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
         raise WriteError(f"{exc}; {kept}; free space or fix the permissions, then continue with: {again}") from None
     finally:

@@ -20,6 +20,7 @@ from typing import Any, Mapping
 from . import config as cfgmod
 from .config import Config
 from .errors import DseError
+from .records import Event
 
 RUNS = Path("runs")
 LATEST = "latest"
@@ -269,9 +270,9 @@ def status(run_dir: Path, cfg: Config | None, done: int) -> str:
         return "running"
     if cfg is not None and done >= cfg.num_generations + 1:
         return "finished"
-    stops = [e for e in _events(run_dir) if e.get("event") in ("start", "resume", "stop", "finish")]
+    stops = [e for e in _events(run_dir) if e.get("event") in (Event.START, Event.RESUME, Event.STOP, Event.FINISH)]
     last = stops[-1] if stops else {}
-    if last.get("event") == "stop" and last.get("reason") not in (None, "interrupted"):
+    if last.get("event") == Event.STOP and last.get("reason") not in (None, "interrupted"):
         return "failed"
     if not (run_dir / "checkpoint.json").is_file():
         return "failed"

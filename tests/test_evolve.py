@@ -103,6 +103,10 @@ def test_run_directory_contents(reference):
     assert cfg.seed == 42 and cfg.num_population == 6
     hof = json.loads((reference / "hall_of_fame.json").read_text())
     assert hof["individuals"] and all(e["samples"] for e in hof["individuals"])
+    from dse_cli.records import Event
+
+    kinds = [e["event"] for e in events(reference)]
+    assert set(kinds) <= set(Event) and kinds[0] == Event.START and Event.FINISH in kinds  # one vocabulary
 
 
 @pytest.mark.parametrize("worlds,bots", [(2, 1), (2, 3), (4, 2)])

@@ -5,6 +5,7 @@ EA (evolution.py) imports pybullet, and importing dse_cli.evolution loads no phy
 from __future__ import annotations
 
 import ast
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -92,3 +93,23 @@ def test_importing_the_ea_loads_no_physics():
             "print([m for m in ('pybullet', 'dse_cli.episode', 'dse_cli.sim.world') if m in sys.modules])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stdout + res.stderr
+
+
+def test_statuses_and_events_are_one_vocabulary():
+    """Every event and status the code writes is a member of records.Event / records.Status (StrEnums
+    whose values are what the files hold); no module spells one as a bare string."""
+    import json
+    import re
+
+    from dse_cli.records import COUNTED, FAULT_COUNTERS, Event, StatsRow, Status
+
+    words = "|".join([*(s.value for s in Status), *(e.value for e in Event)])
+    literal = re.compile(rf"""["']event["']\s*:\s*["']|status\s*==\s*["']({words})["']"""
+                         r"""|["']event["']\)\s*(==|in)\s*\(?["']""")
+    spelled = [f"{name}:{n + 1}" for name, path in MODULES.items()
+               for n, line in enumerate(path.read_text().splitlines()) if literal.search(line)]
+    assert spelled == []
+    assert [s.value for s in Status] == ["WAIT", "PROG", "DONE", "FAIL", "REST"]  # the original's codes
+    assert json.dumps({"event": Event.FAIL, "status": Status.DONE}) == '{"event": "fail", "status": "DONE"}'
+    assert set(COUNTED.values()) <= {f.name for f in dataclasses.fields(StatsRow)}
+    assert set(FAULT_COUNTERS) < set(COUNTED.values())

@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from ..errors import DseError
+from ..records import Status
 from .app import (
     ConfigOpt,
     FitnessFileOpt,
@@ -66,7 +67,7 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     out.print(table)
     for i, r in enumerate(report.results):
-        if r.status == "FAIL":
+        if r.status == Status.FAIL:
             if r.traceback:  # the plug-in's own traceback, then the one-line reason
                 err.print(r.traceback.rstrip(), markup=False)
             err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
@@ -150,7 +151,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses or any(r.status == "FAIL" and r.message != REAL_UNSUPPORTED for r in report.results):
+    if not report.fitnesses or any(r.status == Status.FAIL and r.message != REAL_UNSUPPORTED for r in report.results):
         raise typer.Exit(1)
 
 
@@ -227,7 +228,7 @@ def test_fit(
     report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
                              on_sample=sample, apart=uses_plugin(prep) and not in_process)
     r = report.results[0]
-    if r.status == "FAIL":
+    if r.status == Status.FAIL:
         if r.traceback:
             err.print(r.traceback.rstrip(), markup=False)
         err.print(f"the fitness function failed: {r.message}", markup=False)
