@@ -11,7 +11,6 @@ import io
 import json
 import math
 import shutil
-import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -294,69 +293,76 @@ def _plot_front(path: Path, output: Path, objectives: list[str] | None, look: Lo
 # FSM graphs
 
 
-def _quote(text: str) -> str:
-    """A DOT double-quoted string (backslashes and quotes escaped, newlines as \\n)."""
-    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-    return f'"{escaped}"'
+def _escape(text: str) -> str:
+    """Text for a DOT label: backslashes kept as backslashes and newlines as \\n (graphviz quotes the rest)."""
+    return text.replace("\\", "\\\\").replace("\n", "\\n")
 
 
-def fsm_dot(genome: Genome, title: str | None = None) -> str:
-    """The Graphviz DOT source of a genome: one node per state, edges numbered in the order they are checked."""
-    reachable = reachable_states(genome)
-    lines = ["digraph fsm {", "  rankdir=LR;", '  fontname="Helvetica";']
+def fsm_graph(genome: Genome, title: str | None = None, look: Look | None = None) -> Any:
+    """The genome as a graphviz.Digraph: one node per state, edges numbered in the order they are
+    checked, the start state doubled with an arrow into it, unreachable states and their edges grey
+    and dashed; `look` sets the resolution (dpi) and the largest size (inches, kept in proportion)."""
+    import graphviz
+
+    graph: dict[str, str] = {"rankdir": "LR", "fontname": "Helvetica"}
     if title:
-        lines.append(f"  label={_quote(title)};")
-        lines.append("  labelloc=t;")
-    lines.append('  node [shape=ellipse, fontname="Helvetica"];')
-    lines.append('  edge [fontname="Helvetica", fontsize=10];')
-    lines.append('  __start [shape=point, width=0.12, label=""];')
+        graph.update(label=_escape(title), labelloc="t")
+    if look is not None:
+        graph["dpi"] = str(look.dpi)
+        if look.size_in:
+            graph["size"] = f"{look.size_in[0]:g},{look.size_in[1]:g}!"
+    g = graphviz.Digraph("fsm", graph_attr=graph, node_attr={"shape": "ellipse", "fontname": "Helvetica"},
+                         edge_attr={"fontname": "Helvetica", "fontsize": "10"})
+    reachable = reachable_states(genome)
+    grey = {"color": "gray", "fontcolor": "gray", "style": "dashed"}
+    g.node("__start", shape="point", width="0.12", label="")
     for state in genome.states:
-        label = f"{state.name}\n{state.behaviour}"
-        attrs = [f"label={_quote(label)}"]
-        if state.name == genome.start:
-            attrs.append("peripheries=2, style=bold")
-        elif state.name not in reachable:
-            attrs.append("color=gray, fontcolor=gray, style=dashed")
-        lines.append(f"  {_quote(state.name)} [{', '.join(attrs)}];")
-    lines.append(f"  __start -> {_quote(genome.start)};")
+        extra = ({"peripheries": "2", "style": "bold"} if state.name == genome.start
+                 else grey if state.name not in reachable else {})
+        g.node(state.name, label=_escape(f"{state.name}\n{state.behaviour}"), **extra)
+    g.edge("__start", genome.start)
     order: dict[str, int] = {}
     for t in genome.transitions:
         order[t.src] = order.get(t.src, 0) + 1
-        attrs = [f"label={_quote(f'{order[t.src]}: {t.guard_text}')}"]
-        if t.src not in reachable:
-            attrs.append("color=gray, fontcolor=gray, style=dashed")
-        lines.append(f"  {_quote(t.src)} -> {_quote(t.dst)} [{', '.join(attrs)}];")
-    lines.append("}")
-    return "\n".join(lines) + "\n"
+        g.edge(t.src, t.dst, label=_escape(f"{order[t.src]}: {t.guard_text}"),
+               **(grey if t.src not in reachable else {}))
+    return g
+
+
+def fsm_dot(genome: Genome, title: str | None = None, look: Look | None = None) -> str:
+    """The Graphviz DOT source of a genome (fsm_graph's)."""
+    return str(fsm_graph(genome, title, look).source)
 
 
 def plot_fsm(genome: Genome, output: Path, title: str | None = None, look: Look | None = None) -> Path:
-    """Draw a genome to .png, .svg, .pdf (with Graphviz `dot`) or write its .dot source; `look` sets
-    the resolution (dpi) and the largest size (inches, kept in proportion)."""
+    """Draw a genome to .png, .svg, .pdf (rendered by the Graphviz `dot` program through the graphviz
+    package) or write its .dot source."""
+    import graphviz
+
     fmt = _format(output, FSM_FORMATS)
-    source = fsm_dot(genome, title)
-    if look is not None:
-        size = f', size="{look.size_in[0]:g},{look.size_in[1]:g}!"' if look.size_in else ""
-        source = source.replace("  rankdir=LR;", f"  rankdir=LR;\n  graph [dpi={look.dpi}{size}];", 1)
+    g = fsm_graph(genome, title, look)
     if fmt == "dot":
-        atomic_write_text(output, source)
+        atomic_write_text(output, g.source)
         return output
-    dot = shutil.which("dot")
-    if dot is None:
+    if shutil.which("dot") is None:
         dot_path = output.with_suffix(".dot")
-        atomic_write_text(dot_path, source)
+        atomic_write_text(dot_path, g.source)
         raise MissingDotError(f"{output}: the Graphviz program 'dot' is not on the PATH; wrote the graph source "
                               f"to {dot_path} instead; {INSTALL_HINT}, or render it elsewhere with "
                               f"dot -T{fmt} {dot_path} -o {output}")
     try:
-        res = subprocess.run([dot, f"-T{fmt}"], input=source.encode("utf-8"), capture_output=True, timeout=120)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        raise DseError(f"{output}: running {dot} failed: {exc}") from None
-    if res.returncode != 0 or not res.stdout:
-        detail = res.stderr.decode("utf-8", "replace").strip().splitlines()
-        raise DseError(f"{output}: {dot} -T{fmt} failed (exit {res.returncode}): "
-                       f"{detail[0] if detail else 'no output'}")
-    atomic_write_bytes(output, res.stdout)
+        data = g.pipe(format=fmt)
+    except graphviz.ExecutableNotFound:
+        raise MissingDotError(f"{output}: the Graphviz program 'dot' cannot be run; {INSTALL_HINT}") from None
+    except graphviz.CalledProcessError as exc:
+        detail = (exc.stderr or b"").decode("utf-8", "replace").strip().splitlines()
+        raise DseError(f"{output}: dot -T{fmt} failed (exit {exc.returncode}): "
+                       f"{detail[0] if detail else 'no output'}") from None
+    except OSError as exc:
+        raise DseError(f"{output}: running dot failed: {exc}") from None
+    if not data:
+        raise DseError(f"{output}: dot -T{fmt} gave no output")
+    atomic_write_bytes(output, data)
     return output
 
 

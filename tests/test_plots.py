@@ -19,45 +19,45 @@ from dse_cli.template import load_template
 HEADER = ("generation,evaluations,re_evaluations,failures,retries,restarts,timeouts,fitness_min,fitness_max,"
           "fitness_mean,fitness_std,fitness_median,best_uid,best_age,best_num_evals,wall_s,evals_per_s")
 
-EXAMPLE_DOT = r"""digraph fsm {
-  rankdir=LR;
-  fontname="Helvetica";
-  node [shape=ellipse, fontname="Helvetica"];
-  edge [fontname="Helvetica", fontsize=10];
-  __start [shape=point, width=0.12, label=""];
-  "cruise" [label="cruise\nforward", peripheries=2, style=bold];
-  "turn_left" [label="turn_left\nleft"];
-  "turn_right" [label="turn_right\nright"];
-  "reverse" [label="reverse\nbackward"];
-  __start -> "cruise";
-  "cruise" -> "reverse" [label="1: front < 0.2"];
-  "cruise" -> "turn_left" [label="2: front < 0.45"];
-  "cruise" -> "turn_right" [label="3: left < 0.18"];
-  "turn_left" -> "cruise" [label="1: front > 0.8"];
-  "turn_left" -> "cruise" [label="2: time_state > 4.0"];
-  "turn_right" -> "cruise" [label="1: time_state > 0.6"];
-  "reverse" -> "turn_left" [label="1: time_state > 0.8"];
-}
-"""
 
-HAND_DOT = r"""digraph fsm {
-  rankdir=LR;
-  fontname="Helvetica";
-  label="my \"best\" C:\\fsm";
-  labelloc=t;
-  node [shape=ellipse, fontname="Helvetica"];
-  edge [fontname="Helvetica", fontsize=10];
-  __start [shape=point, width=0.12, label=""];
-  "go_ahead" [label="go_ahead\nforward", peripheries=2, style=bold];
-  "back_off" [label="back_off\nbackward"];
-  "lost_state_2" [label="lost_state_2\nleft", color=gray, fontcolor=gray, style=dashed];
-  __start -> "go_ahead";
-  "go_ahead" -> "back_off" [label="1: front < 0.3"];
-  "back_off" -> "go_ahead" [label="1: time_state > 1.5"];
-  "lost_state_2" -> "go_ahead" [label="1: left < 0.5", color=gray, fontcolor=gray, style=dashed];
-  "go_ahead" -> "go_ahead" [label="2: time_state > 9.0"];
-}
-"""
+def dot(*lines: str) -> str:
+    """DOT source as the graphviz package writes it: one tab-indented statement per line."""
+    return "digraph fsm {\n" + "".join(f"\t{line}\n" for line in lines) + "}\n"
+
+
+EXAMPLE_DOT = dot(
+    "graph [fontname=Helvetica rankdir=LR]",
+    "node [fontname=Helvetica shape=ellipse]",
+    "edge [fontname=Helvetica fontsize=10]",
+    '__start [label="" shape=point width=0.12]',
+    r'cruise [label="cruise\nforward" peripheries=2 style=bold]',
+    r'turn_left [label="turn_left\nleft"]',
+    r'turn_right [label="turn_right\nright"]',
+    r'reverse [label="reverse\nbackward"]',
+    "__start -> cruise",
+    'cruise -> reverse [label="1: front < 0.2"]',
+    'cruise -> turn_left [label="2: front < 0.45"]',
+    'cruise -> turn_right [label="3: left < 0.18"]',
+    'turn_left -> cruise [label="1: front > 0.8"]',
+    'turn_left -> cruise [label="2: time_state > 4.0"]',
+    'turn_right -> cruise [label="1: time_state > 0.6"]',
+    'reverse -> turn_left [label="1: time_state > 0.8"]',
+)
+
+HAND_DOT = dot(
+    r'graph [fontname=Helvetica label="my \"best\" C:\\fsm" labelloc=t rankdir=LR]',
+    "node [fontname=Helvetica shape=ellipse]",
+    "edge [fontname=Helvetica fontsize=10]",
+    '__start [label="" shape=point width=0.12]',
+    r'go_ahead [label="go_ahead\nforward" peripheries=2 style=bold]',
+    r'back_off [label="back_off\nbackward"]',
+    r'lost_state_2 [label="lost_state_2\nleft" color=gray fontcolor=gray style=dashed]',
+    "__start -> go_ahead",
+    'go_ahead -> back_off [label="1: front < 0.3"]',
+    'back_off -> go_ahead [label="1: time_state > 1.5"]',
+    'lost_state_2 -> go_ahead [label="1: left < 0.5" color=gray fontcolor=gray style=dashed]',
+    'go_ahead -> go_ahead [label="2: time_state > 9.0"]',
+)
 
 
 @pytest.fixture(scope="module")
@@ -131,12 +131,25 @@ def test_fsm_dot_golden_hand_built(hand_built):
 
 def test_fsm_dot_marks_start_greys_unreachable_and_numbers_edges_per_source(hand_built):
     text = plots.fsm_dot(hand_built)
-    assert '__start -> "go_ahead";' in text
-    assert '"go_ahead" [label="go_ahead\\nforward", peripheries=2, style=bold];' in text
+    assert "\t__start -> go_ahead\n" in text
+    assert '\tgo_ahead [label="go_ahead\\nforward" peripheries=2 style=bold]\n' in text
     unreachable = [line for line in text.splitlines() if "color=gray" in line]
-    assert len(unreachable) == 2 and all('"lost_state_2"' in line for line in unreachable)
-    assert '"go_ahead" -> "go_ahead" [label="2: time_state > 9.0"];' in text
+    assert len(unreachable) == 2 and all("lost_state_2" in line for line in unreachable)
+    assert '\tgo_ahead -> go_ahead [label="2: time_state > 9.0"]\n' in text
     assert plots.fsm_dot(hand_built) == text
+
+
+def test_fsm_graph_is_a_graphviz_digraph_that_quotes_keywords(tmpl, tmp_path):
+    import graphviz
+
+    g = genome_from_dict({"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "node",
+                          "states": {"node": {"behaviour": "forward"}, "edge": {"behaviour": "left"}},
+                          "transitions": [{"from": "node", "to": "edge", "guard": "front < 0.3"}]}, tmpl.spec, "kw")
+    graph = plots.fsm_graph(g, look=plots.Look(72, (3.0, 2.0)))
+    assert isinstance(graph, graphviz.Digraph)
+    assert '\t"node" -> "edge" [label="1: front < 0.3"]\n' in graph.source  # DOT keywords as names: quoted
+    assert 'dpi=72' in graph.source and 'size="3,2!"' in graph.source
+    assert_png(plots.plot_fsm(g, tmp_path / "kw.png"))
 
 
 # --- plot_fsm ------------------------------------------------------------------------------------------------
