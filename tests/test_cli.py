@@ -413,5 +413,5 @@ def test_one_flag_per_key_with_the_old_names_as_declared_aliases(tmp_path):
                   ["--fitness-file", FITNESS_PY, "--template", TEMPLATE]):
         res = CliRunner().invoke(app, ["test-eval", GENOME, "--time-eval", "1", "--seed", "3", *flags])
         assert res.exit_code == 0, res.output
-        outs.append(res.output)
+        outs.append((res.output.splitlines()[0], MEAN_RE.search(res.output).groups()))  # not the timing columns
     assert outs[0] == outs[1]
