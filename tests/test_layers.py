@@ -18,15 +18,17 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("base", {"errors", "records", "resources", "storage", "proctree", "ranking", "seeds"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
-                "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture"}),
+                "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture",
+                "studystats"}),
     ("evolution", {"evolution"}),
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.rosmap", "sim.meshes",
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
                             "sim.fidelity", "sim.worldcheck", "spawn", "swarm", "episode"}),
     ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
+    ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
     ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
-                  "cli.tools", "cli.world"}),
+                  "cli.tools", "cli.world", "cli.study"}),
 ]
 LAYER = {m: k for k, (_, mods) in enumerate(LAYERS) for m in mods}
 
