@@ -255,7 +255,8 @@ def test_evolve_points_at_test_eval_of_the_run(tmp_path):
     res = dse(tmp_path, "evolve", *SHORT[:-1], "--seed", "2", "--world", "arena_gate", "--run-dir", "elsewhere")
     assert res.exit_code == 0, res.output
     look = next(line for line in res.stdout.splitlines() if line.startswith("look at the best"))
-    assert look.split(None, 4)[-1].strip() == "dse test-eval elsewhere --rank 1"
+    rank, _ = runs.best_rank(tmp_path / "elsewhere")  # the post-evaluated best
+    assert look.split(None, 4)[-1].strip() == f"dse test-eval elsewhere --rank {rank}"
     assert not (tmp_path / "runs").exists()  # a --run-dir outside runs/ leaves runs/latest alone
 
 
