@@ -1,0 +1,171 @@
+"""The ROS 2 Humble messages dse speaks, as Cyclone DDS IDL types.
+
+ROS 2 (rmw_cyclonedds_cpp, rmw_fastrtps_cpp) puts message ``pkg/msg/Name`` on the wire as the DDS type
+``pkg::msg::dds_::Name_``: a ``final`` struct in plain CDR (XCDR1, encapsulation ``00 01 00 00``
+little-endian), its fields in the order of the .msg file. A topic ``/ns/scan`` is the DDS topic
+``rt/ns/scan``. Field names and types follow the Humble .msg files (sensor_msgs/LaserScan,
+nav_msgs/Odometry, geometry_msgs/Twist and TwistStamped, std_msgs/Header, String and Empty,
+builtin_interfaces/Time, rosgraph_msgs/Clock); tests/test_ros2_wire.py checks every byte against
+the independent encoder of the ``rosbags`` library, both ways.
+
+A fitness plug-in's ``scan_handler(msg)`` and ``odom_handler(msg)`` receive these very messages on a
+ros2 target: ``msg.ranges`` (a numpy array there, as in simulation), ``msg.pose.pose.position`` and
+``msg.twist.twist`` are where ROS puts them.
+"""
+
+# no `from __future__ import annotations`: cyclonedds reads the field types at run time
+import math
+from dataclasses import dataclass, field
+
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.annotations import final
+from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32
+
+
+def dds_name(ros_type: str) -> str:
+    """'sensor_msgs/msg/LaserScan' -> 'sensor_msgs::msg::dds_::LaserScan_'."""
+    pkg, kind, name = ros_type.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
+@final
+@dataclass
+class Time(IdlStruct, typename=dds_name("builtin_interfaces/msg/Time")):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+
+    @classmethod
+    def of(cls, t_s: float) -> "Time":
+        sec = math.floor(t_s)
+        return cls(int(sec), min(999_999_999, int(round((t_s - sec) * 1e9))))
+
+    def seconds(self) -> float:
+        return self.sec + self.nanosec * 1e-9
+
+
+@final
+@dataclass
+class Header(IdlStruct, typename=dds_name("std_msgs/msg/Header")):
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@final
+@dataclass
+class String(IdlStruct, typename=dds_name("std_msgs/msg/String")):
+    data: str = ""
+
+
+@final
+@dataclass
+class Empty(IdlStruct, typename=dds_name("std_msgs/msg/Empty")):
+    structure_needs_at_least_one_member: uint8 = 0  # what ROS 2's IDL gives an empty message
+
+
+@final
+@dataclass
+class Clock(IdlStruct, typename=dds_name("rosgraph_msgs/msg/Clock")):
+    clock: Time = field(default_factory=Time)
+
+
+@final
+@dataclass
+class Vector3(IdlStruct, typename=dds_name("geometry_msgs/msg/Vector3")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@final
+@dataclass
+class Point(IdlStruct, typename=dds_name("geometry_msgs/msg/Point")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@final
+@dataclass
+class Quaternion(IdlStruct, typename=dds_name("geometry_msgs/msg/Quaternion")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@final
+@dataclass
+class Pose(IdlStruct, typename=dds_name("geometry_msgs/msg/Pose")):
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@final
+@dataclass
+class PoseWithCovariance(IdlStruct, typename=dds_name("geometry_msgs/msg/PoseWithCovariance")):
+    pose: Pose = field(default_factory=Pose)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)  # type: ignore
+
+
+@final
+@dataclass
+class Twist(IdlStruct, typename=dds_name("geometry_msgs/msg/Twist")):
+    linear: Vector3 = field(default_factory=Vector3)
+    angular: Vector3 = field(default_factory=Vector3)
+
+
+@final
+@dataclass
+class TwistStamped(IdlStruct, typename=dds_name("geometry_msgs/msg/TwistStamped")):
+    header: Header = field(default_factory=Header)
+    twist: Twist = field(default_factory=Twist)
+
+
+@final
+@dataclass
+class TwistWithCovariance(IdlStruct, typename=dds_name("geometry_msgs/msg/TwistWithCovariance")):
+    twist: Twist = field(default_factory=Twist)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)  # type: ignore
+
+
+@final
+@dataclass
+class Odometry(IdlStruct, typename=dds_name("nav_msgs/msg/Odometry")):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+    twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+
+@final
+@dataclass
+class LaserScan(IdlStruct, typename=dds_name("sensor_msgs/msg/LaserScan")):
+    header: Header = field(default_factory=Header)
+    angle_min: float32 = 0.0
+    angle_max: float32 = 0.0
+    angle_increment: float32 = 0.0
+    time_increment: float32 = 0.0
+    scan_time: float32 = 0.0
+    range_min: float32 = 0.0
+    range_max: float32 = 0.0
+    ranges: sequence[float32] = field(default_factory=list)  # type: ignore
+    intensities: sequence[float32] = field(default_factory=list)  # type: ignore
+
+
+# the ROS 2 name of each type (for bags and messages)
+ROS_TYPES: dict[type, str] = {
+    Time: "builtin_interfaces/msg/Time", Header: "std_msgs/msg/Header", String: "std_msgs/msg/String",
+    Empty: "std_msgs/msg/Empty", Clock: "rosgraph_msgs/msg/Clock", Vector3: "geometry_msgs/msg/Vector3",
+    Point: "geometry_msgs/msg/Point", Quaternion: "geometry_msgs/msg/Quaternion", Pose: "geometry_msgs/msg/Pose",
+    PoseWithCovariance: "geometry_msgs/msg/PoseWithCovariance", Twist: "geometry_msgs/msg/Twist",
+    TwistStamped: "geometry_msgs/msg/TwistStamped", TwistWithCovariance: "geometry_msgs/msg/TwistWithCovariance",
+    Odometry: "nav_msgs/msg/Odometry", LaserScan: "sensor_msgs/msg/LaserScan",
+}
+
+
+def yaw_of(q: Quaternion) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def twist(v: float, w: float) -> Twist:
+    return Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, w))

@@ -1,0 +1,110 @@
+"""The `ros2` entries of eval_targets.json, checked before anything moves (this module imports no DDS).
+
+    {"name": "tb3_0", "type": "ros2", "namespace": "/tb3_0", "domain_id": 30, "network": "lan",
+     "interface": "wlan0", "cmd_vel": "twist", "reset": "manual"}
+
+The original's ``"type": "real"`` is a ros2 target with every default: namespace "/" (topics /scan,
+/odom, /cmd_vel, as a single TurtleBot3 or its Gazebo twin publishes them), domain 0, loopback.
+A ``ros2`` entry names its namespace ("/" for none), so that a robot is never driven by accident.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from ..errors import ConfigError, closest
+
+NETWORKS = ("loopback", "lan")
+QOS_KINDS = ("best_effort", "reliable")
+CMD_VEL = ("twist", "twist_stamped")
+RESETS = ("manual", "drive_back", "none")
+MAX_DOMAIN_ID = 232  # the highest DDS domain id whose UDP ports fit; ROS 2 suggests 0-101
+NAMESPACE = re.compile(r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")
+KEYS = ("name", "type", "namespace", "domain_id", "network", "interface", "cmd_vel", "reset", "scan_qos",
+        "odom_qos", "cmd_vel_qos", "world", "discovery_timeout_s", "watchdog_s")
+
+
+@dataclass(frozen=True)
+class Ros2Target:
+    name: str
+    namespace: str = "/"
+    domain_id: int = 0
+    network: str = "loopback"
+    interface: str = ""
+    cmd_vel: str = "twist"
+    reset: str = "manual"
+    scan_qos: str = "best_effort"  # the LDS driver's sensor-data QoS; a best-effort reader also matches reliable
+    odom_qos: str = "best_effort"
+    cmd_vel_qos: str = "reliable"  # turtlebot3_node and Gazebo read cmd_vel reliable
+    world: str = ""  # the arena a fitness may read (a gate), when the robot stands in one dse knows
+    discovery_timeout_s: float = 10.0
+    watchdog_s: float = 1.0  # no scan (or odom) for this long: FAIL "lidar silent"
+
+    def label(self) -> str:
+        via = "loopback" if self.network == "loopback" else f"lan on {self.interface}"
+        return f"{self.name} (ROS 2 {self.namespace}, domain {self.domain_id}, {via})"
+
+
+def is_ros2(entry: dict[str, Any]) -> bool:
+    return entry.get("type") in ("ros2", "real")
+
+
+def parse(entry: dict[str, Any], where: str) -> Ros2Target:
+    """A checked Ros2Target from one entry (`where` = 'FILE: targets[i]'), or a one-line ConfigError."""
+    from dataclasses import fields
+
+    unknown = [k for k in entry if k not in KEYS]
+    if unknown:
+        raise ConfigError(f"{where}: unknown key '{unknown[0]}'{closest(unknown[0], list(KEYS))}; "
+                          f"a ros2 target takes: {', '.join(KEYS)}")
+    values: dict[str, Any] = {}
+    if entry["type"] == "ros2" and "namespace" not in entry:
+        raise ConfigError(f"{where}: a ros2 target needs its \"namespace\" (e.g. \"/tb3_0\", or \"/\" for a "
+                          "robot whose topics are /scan, /odom and /cmd_vel)")
+    types = {f.name: f.type for f in fields(Ros2Target)}
+    for k, v in entry.items():
+        if k == "type":
+            continue
+        want = types[k]
+        if want == "int" and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ConfigError(f"{where}.{k}: expected a whole number, got {v!r}")
+        if want == "float" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ConfigError(f"{where}.{k}: expected a number of seconds, got {v!r}")
+        if want == "str" and not isinstance(v, str):
+            raise ConfigError(f"{where}.{k}: expected a string, got {v!r}")
+        values[k] = float(v) if want == "float" else v
+    t = Ros2Target(**values)
+    if not NAMESPACE.match(t.namespace):
+        raise ConfigError(f"{where}.namespace: '{t.namespace}' is not a ROS 2 namespace; write it like "
+                          "\"/tb3_0\" (letters, digits, _ and /, starting with /)")
+    if not 0 <= t.domain_id <= MAX_DOMAIN_ID:
+        raise ConfigError(f"{where}.domain_id: {t.domain_id} is out of range 0-{MAX_DOMAIN_ID} (ROS 2 suggests "
+                          "0-101; use the robot's ROS_DOMAIN_ID)")
+    for key, allowed in (("network", NETWORKS), ("cmd_vel", CMD_VEL), ("reset", RESETS), ("scan_qos", QOS_KINDS),
+                         ("odom_qos", QOS_KINDS), ("cmd_vel_qos", QOS_KINDS)):
+        v = getattr(t, key)
+        if v not in allowed:
+            raise ConfigError(f"{where}.{key}: '{v}' is not one of {', '.join(allowed)}{closest(v, allowed)}")
+    if t.network == "lan":
+        if not t.interface:
+            raise ConfigError(f"{where}.interface: network \"lan\" needs the network interface that reaches the "
+                              "robot (e.g. \"wlan0\"; see `ip link`)")
+        check_interface(t.interface, f"{where}.interface")
+    elif t.interface not in ("", "lo"):
+        raise ConfigError(f"{where}.interface: the loopback network uses only lo; for '{t.interface}' set "
+                          "\"network\": \"lan\"")
+    for key, lo in (("discovery_timeout_s", 0.1), ("watchdog_s", 0.05)):
+        if not lo <= getattr(t, key) <= 3600:
+            raise ConfigError(f"{where}.{key}: {getattr(t, key):g} is out of range {lo:g}-3600 s")
+    return t
+
+
+def check_interface(interface: str, where: str) -> None:
+    import socket
+
+    known = [name for _, name in socket.if_nameindex()]
+    if interface not in known:
+        raise ConfigError(f"{where}: network interface '{interface}' does not exist on this machine; it has "
+                          f"{', '.join(known)} (see `ip link`)")

@@ -1,0 +1,184 @@
+"""Cyclone DDS for dse: one participant per robot link, the network profiles, QoS and ROS 2 names.
+
+Network profiles (a Cyclone DDS XML configuration handed to this process's domain, never through the
+environment):
+
+- ``loopback``: only the ``lo`` interface, no multicast, the one peer 127.0.0.1, so discovery and
+  data never leave the machine (the tests, the benchmarks, a Gazebo on this machine).
+- ``lan``: the network interface the user names (``wlan0``, ``eth0``) with multicast discovery, as a
+  TurtleBot3 and a ROS 2 workstation on one network do by default.
+
+The domain id is always passed in (``ROS_DOMAIN_ID`` is not read: a robot's domain is part of its
+target entry). QoS follows the TurtleBot3: its LDS driver publishes ``scan`` best-effort (sensor
+data), ``turtlebot3_node`` publishes ``odom`` and reads ``cmd_vel`` reliable (Gazebo's diff-drive
+too). A best-effort reader matches either kind of writer; a best-effort writer does not match a
+reliable reader, which is what `wait_matched` reports as a QoS mismatch.
+
+Writes happen from the caller's own loop (never from listener callbacks).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from cyclonedds.core import DDSException, DDSStatus, Policy, Qos, WaitSet
+from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.pub import DataWriter, Publisher
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+from ..errors import ConfigError, DseError
+from .targets import MAX_DOMAIN_ID, NETWORKS, check_interface
+
+# Cyclone DDS's numbers of the QoS policies a mismatch names (dds_qos_policy_id_t)
+POLICY_NAMES = {2: "durability", 4: "deadline", 5: "latency budget", 6: "ownership", 8: "liveliness",
+                10: "partition", 11: "reliability", 12: "destination order", 23: "data representation"}
+
+
+class Ros2Error(DseError):
+    """A robot link that cannot be made: nobody on a topic, a QoS mismatch, an interface that is down."""
+
+
+def cyclone_config(network: str, interface: str = "") -> str:
+    """The Cyclone DDS XML of a network profile."""
+    if network == "loopback":
+        general = ("<Interfaces><NetworkInterface name=\"lo\"/></Interfaces>"
+                   "<AllowMulticast>false</AllowMulticast>")
+        discovery = ("<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>60</MaxAutoParticipantIndex>"
+                     "<Peers><Peer address=\"127.0.0.1\"/></Peers>")
+    elif network == "lan":
+        general = f"<Interfaces><NetworkInterface name=\"{interface}\"/></Interfaces>"
+        discovery = ""
+    else:
+        raise ConfigError(f"network: '{network}' is not a network profile; use one of {', '.join(NETWORKS)}")
+    return ("<CycloneDDS xmlns=\"https://cdds.io/config\"><Domain Id=\"any\">"
+            f"<General>{general}</General><Discovery>{discovery}</Discovery>"
+            "<Tracing><Verbosity>severe</Verbosity></Tracing></Domain></CycloneDDS>")
+
+
+def topic_name(namespace: str, name: str) -> str:
+    """The DDS topic of ROS 2 topic `name` under `namespace` ('/tb3_0', 'scan' -> 'rt/tb3_0/scan');
+    a name starting with '/' is global ('/clock' -> 'rt/clock')."""
+    if name.startswith("/"):
+        return "rt" + name
+    ns = namespace.strip("/")
+    return f"rt/{ns}/{name}" if ns else f"rt/{name}"
+
+
+def qos(kind: str, depth: int = 10) -> Qos:
+    rel = Policy.Reliability.BestEffort if kind == "best_effort" else \
+        Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
+    return Qos(rel, Policy.Durability.Volatile, Policy.History.KeepLast(depth))
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A reader or writer and what an error about it says."""
+
+    entity: Any
+    ros_topic: str
+    kind: str  # "reader" or "writer"
+    qos_kind: str
+
+
+class Node:
+    """A DDS participant in one domain and network profile, with ROS 2 topic names under a namespace."""
+
+    def __init__(self, domain_id: int, network: str = "loopback", interface: str = "", namespace: str = ""):
+        if not 0 <= domain_id <= MAX_DOMAIN_ID:
+            raise ConfigError(f"domain_id: {domain_id} is out of range 0-{MAX_DOMAIN_ID}")
+        if network == "lan":
+            if not interface:
+                raise ConfigError("network lan needs the network interface to use (interface, e.g. wlan0)")
+            check_interface(interface, "interface")
+        self.domain_id, self.network, self.interface, self.namespace = domain_id, network, interface, namespace
+        try:
+            self.domain: Domain | None = Domain(domain_id, cyclone_config(network, interface))
+        except DDSException:  # this process has the domain already (two nodes of one test): share it
+            self.domain = None
+        self.participant = DomainParticipant(domain_id)
+        self.publisher = Publisher(self.participant)
+        self._topics: dict[str, Topic] = {}
+
+    def ros_name(self, name: str) -> str:
+        return topic_name(self.namespace, name)[2:]
+
+    def _topic(self, name: str, msg_type: type) -> Topic:
+        full = topic_name(self.namespace, name)
+        if full not in self._topics:
+            self._topics[full] = Topic(self.participant, full, msg_type)
+        return self._topics[full]
+
+    def reader(self, name: str, msg_type: type, qos_kind: str = "best_effort", depth: int = 10) -> Endpoint:
+        r = DataReader(self.participant, self._topic(name, msg_type), qos(qos_kind, depth))
+        r.set_status_mask(DDSStatus.SubscriptionMatched | DDSStatus.RequestedIncompatibleQos)
+        return Endpoint(r, self.ros_name(name), "reader", qos_kind)
+
+    def writer(self, name: str, msg_type: type, qos_kind: str = "reliable", depth: int = 10) -> Endpoint:
+        w = DataWriter(self.publisher, self._topic(name, msg_type), qos(qos_kind, depth))
+        w.set_status_mask(DDSStatus.PublicationMatched | DDSStatus.OfferedIncompatibleQos)
+        return Endpoint(w, self.ros_name(name), "writer", qos_kind)
+
+    def where(self) -> str:
+        via = f"network {self.network}" + (f" on {self.interface}" if self.interface else "")
+        return f"domain {self.domain_id}, {via}"
+
+    def wait_matched(self, endpoints: list[Endpoint], timeout_s: float, who: str = "") -> None:
+        """Wait (on a WaitSet, no polling sleeps) until every endpoint has matched a peer; a QoS
+        mismatch, or nothing within timeout_s, is a Ros2Error naming the topic and the fix."""
+        ws = WaitSet(self.participant)
+        for e in endpoints:
+            ws.attach(e.entity)
+        deadline = time.monotonic() + timeout_s
+        prefix = f"{who}: " if who else ""
+        while True:
+            pending = []
+            for e in endpoints:
+                mismatch(e, prefix)
+                e.entity.take_status()
+                if matched_count(e) == 0:
+                    pending.append(e)
+            if not pending:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                e = pending[0]
+                peer = "publisher" if e.kind == "reader" else "subscriber"
+                raise Ros2Error(f"{prefix}no {peer} of {e.ros_topic} within {timeout_s:g} s ({self.where()}); "
+                                "check that the robot (or dse serve-ros2) runs, with this domain id and namespace, "
+                                "on a network this machine reaches")
+            ws.wait(duration(seconds=min(left, 0.5)))
+
+    def close(self) -> None:
+        """Delete the participant (and with it its readers and writers), then the domain."""
+        self._topics.clear()
+        for name in ("publisher", "participant", "domain"):
+            obj = self.__dict__.pop(name, None)
+            if obj is not None:
+                obj.__del__()
+
+
+def matched_count(e: Endpoint) -> int:
+    if e.kind == "reader":
+        return int(e.entity.get_subscription_matched_status().current_count)
+    return int(e.entity.get_publication_matched_status().current_count)
+
+
+def mismatch(e: Endpoint, prefix: str = "") -> None:
+    """Raise a Ros2Error when a peer on e's topic was refused for incompatible QoS."""
+    if e.kind == "reader":
+        st = e.entity.get_requested_incompatible_qos_status()
+        peer, theirs = "publisher", "best_effort" if e.qos_kind == "reliable" else "reliable"
+    else:
+        st = e.entity.get_offered_incompatible_qos_status()
+        peer, theirs = "subscriber", "reliable" if e.qos_kind == "best_effort" else "best_effort"
+    if st.total_count == 0:
+        return
+    policy = POLICY_NAMES.get(int(st.last_policy_id), f"policy {int(st.last_policy_id)}")
+    hint = (f"the {peer} is probably {theirs}; set the target's {e.ros_topic.rsplit('/', 1)[-1]}_qos to {theirs}"
+            if policy == "reliability" else "align the QoS of both sides")
+    raise Ros2Error(f"{prefix}QoS mismatch on {e.ros_topic}: a {peer} was refused for incompatible "
+                    f"{policy} (dse's {e.kind} is {e.qos_kind}); {hint}")

@@ -1,0 +1,124 @@
+"""dse's ROS 2 messages against the independent CDR encoder of `rosbags` (ROS 2 Humble types): the
+bytes one writes the other reads, field for field, both ways, and both write the same bytes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+pytest.importorskip("rosbags")
+
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from dse_cli.ros2 import messages as M  # noqa: E402
+
+TS = get_typestore(Stores.ROS2_HUMBLE)
+
+
+def ros(name: str, **fields):
+    return TS.types[name](**fields)
+
+
+def r_time(sec: int, nanosec: int):
+    return ros("builtin_interfaces/msg/Time", sec=sec, nanosec=nanosec)
+
+
+def r_header(sec: int, nanosec: int, frame: str):
+    return ros("std_msgs/msg/Header", stamp=r_time(sec, nanosec), frame_id=frame)
+
+
+def r_vec(x: float, y: float, z: float, name: str = "geometry_msgs/msg/Vector3"):
+    return ros(name, x=x, y=y, z=z)
+
+
+def r_twist(v: float, w: float):
+    return ros("geometry_msgs/msg/Twist", linear=r_vec(v, 0.01, -0.02), angular=r_vec(0.03, -0.04, w))
+
+
+RANGES = [0.0, 0.5, 1.25, math.inf, 3.5, 0.1234567]
+
+
+def pairs():
+    """(ROS type name, dse message, the same message built with rosbags)."""
+    cov = [float(i) / 7 for i in range(36)]
+    odom_d = M.Odometry(M.Header(M.Time(12, 345_678_901), "odom"), "base_footprint",
+                        M.PoseWithCovariance(M.Pose(M.Point(1.5, -2.25, 0.0), M.Quaternion(0.0, 0.0, 0.38, 0.92)),
+                                             list(cov)),
+                        M.TwistWithCovariance(M.twist(0.2, -1.1), list(reversed(cov))))
+    odom_r = ros("nav_msgs/msg/Odometry", header=r_header(12, 345_678_901, "odom"), child_frame_id="base_footprint",
+                 pose=ros("geometry_msgs/msg/PoseWithCovariance",
+                          pose=ros("geometry_msgs/msg/Pose", position=r_vec(1.5, -2.25, 0.0, "geometry_msgs/msg/Point"),
+                                   orientation=ros("geometry_msgs/msg/Quaternion", x=0.0, y=0.0, z=0.38, w=0.92)),
+                          covariance=np.array(cov)),
+                 twist=ros("geometry_msgs/msg/TwistWithCovariance",
+                           twist=ros("geometry_msgs/msg/Twist", linear=r_vec(0.2, 0.0, 0.0),
+                                     angular=r_vec(0.0, 0.0, -1.1)),
+                           covariance=np.array(list(reversed(cov)))))
+    scan_d = M.LaserScan(M.Header(M.Time(3, 7), "base_scan"), 0.0, 6.2657, 0.0174533, 0.0, 0.2, 0.12, 3.5,
+                         list(RANGES), [100.0, 0.0, 5.5])
+    scan_r = ros("sensor_msgs/msg/LaserScan", header=r_header(3, 7, "base_scan"), angle_min=0.0, angle_max=6.2657,
+                 angle_increment=0.0174533, time_increment=0.0, scan_time=0.2, range_min=0.12, range_max=3.5,
+                 ranges=np.array(RANGES, dtype=np.float32), intensities=np.array([100.0, 0.0, 5.5], dtype=np.float32))
+    twist_d = M.Twist(M.Vector3(0.15, 0.01, -0.02), M.Vector3(0.03, -0.04, 2.5))
+    stamped_d = M.TwistStamped(M.Header(M.Time(9, 1), "base_link"), twist_d)
+    stamped_r = ros("geometry_msgs/msg/TwistStamped", header=r_header(9, 1, "base_link"), twist=r_twist(0.15, 2.5))
+    return [
+        ("sensor_msgs/msg/LaserScan", scan_d, scan_r),
+        ("nav_msgs/msg/Odometry", odom_d, odom_r),
+        ("geometry_msgs/msg/Twist", twist_d, r_twist(0.15, 2.5)),
+        ("geometry_msgs/msg/TwistStamped", stamped_d, stamped_r),
+        ("std_msgs/msg/String", M.String("state s1 · forward"), ros("std_msgs/msg/String", data="state s1 · forward")),
+        ("std_msgs/msg/Empty", M.Empty(), ros("std_msgs/msg/Empty", structure_needs_at_least_one_member=0)),
+        ("rosgraph_msgs/msg/Clock", M.Clock(M.Time(5, 500)), ros("rosgraph_msgs/msg/Clock", clock=r_time(5, 500))),
+    ]
+
+
+def plain(value):
+    """A message of either library as nested plain Python (float32 values compared as float32)."""
+    if hasattr(value, "__dataclass_fields__"):
+        return {k: plain(getattr(value, k)) for k in value.__dataclass_fields__ if k != "__msgtype__"}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [plain(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(np.float32(value)) if isinstance(value, np.float32) else float(value)
+    return value
+
+
+@pytest.mark.parametrize("name,dse_msg,ros_msg", pairs(), ids=[p[0] for p in pairs()])
+def test_same_bytes_both_ways(name, dse_msg, ros_msg):
+    ours = dse_msg.serialize()
+    theirs = TS.serialize_cdr(ros_msg, name)
+    assert ours[:4] == b"\x00\x01\x00\x00"  # plain CDR (XCDR1), little-endian, as ROS 2 sends it
+    assert ours == bytes(theirs)
+    assert M.ROS_TYPES[type(dse_msg)] == name
+    assert type(dse_msg).__idl_typename__ == name.replace("/msg/", "::msg::dds_::").replace("/", "::") + "_"
+
+
+@pytest.mark.parametrize("name,dse_msg,ros_msg", pairs(), ids=[p[0] for p in pairs()])
+def test_decoded_by_the_other(name, dse_msg, ros_msg):
+    by_rosbags = TS.deserialize_cdr(dse_msg.serialize(), name)  # ours, read by rosbags
+    by_dse = type(dse_msg).deserialize(bytes(TS.serialize_cdr(ros_msg, name)))  # theirs, read by dse
+    assert plain(by_dse) == plain(dse_msg) or _close(plain(by_dse), plain(dse_msg))
+    assert _close(plain(by_rosbags), plain(ros_msg))
+    assert _close(plain(by_rosbags), plain(by_dse))
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    if isinstance(a, float):
+        return (math.isinf(a) and a == b) or math.isclose(float(np.float32(a)), float(np.float32(b)), rel_tol=1e-6)
+    return a == b
+
+
+def test_topic_names():
+    from dse_cli.ros2.transport import topic_name
+
+    assert topic_name("/tb3_0", "scan") == "rt/tb3_0/scan"
+    assert topic_name("/", "cmd_vel") == "rt/cmd_vel"
+    assert topic_name("/tb3_0", "/clock") == "rt/clock"
