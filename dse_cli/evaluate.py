@@ -20,12 +20,10 @@ from .errors import ConfigError, DseError, GenomeError, PluginError, closest
 from .fitness import BUILTINS, FitnessFunction
 from .genome import Genome, genome_from_dict, genome_to_dict, load_genome
 from .plugins import find_class, load_module
-from .records import FAIL, EvalRequest, EvalResult
+from .records import EvalRequest, EvalResult
 from .sim.worldspec import ImportOptions, WorldSpec, load_world
 from .storage import atomic_write_text, csv_text
 from .template import Template, load_template
-
-REAL_UNSUPPORTED = "real robots are not supported yet"
 
 
 def uses_plugin(prep: Prepared) -> bool:
@@ -210,7 +208,9 @@ def fixed_behaviour_genome(prep: Prepared, behaviour: str) -> Genome:
 
 
 def load_targets(path: Path) -> list[dict[str, Any]]:
-    """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "real", "world"?}."""
+    """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "ros2" | "real", …}; a
+    ros2 entry (or "real", a ros2 one with defaults) is checked whole here and carried as its "ros2" key."""
+    from .ros2 import targets as ros2_targets
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -223,16 +223,30 @@ def load_targets(path: Path) -> list[dict[str, Any]]:
     if not isinstance(targets, list) or not targets:
         raise ConfigError(f"{path}: expected a non-empty list of targets (or {{\"targets\": [...]}})")
     for i, t in enumerate(targets):
-        if not isinstance(t, dict) or t.get("type") not in ("sim", "real") or not isinstance(t.get("name"), str):
-            raise ConfigError(f"{path}: targets[{i}]: expected {{\"name\": str, \"type\": \"sim\" or \"real\"}}")
+        kinds = ("sim", "ros2", "real")
+        if not isinstance(t, dict) or t.get("type") not in kinds or not isinstance(t.get("name"), str):
+            raise ConfigError(f"{path}: targets[{i}]: expected {{\"name\": str, \"type\": \"sim\", \"ros2\" or "
+                              f"\"real\"}}{_type_hint(t)}")
         if "world" in t and not isinstance(t["world"], str):
             raise ConfigError(f"{path}: targets[{i}].world: expected a world name")
-    return targets
+    out = [dict(t, ros2=ros2_targets.parse(t, f"{path}: targets[{i}]")) if ros2_targets.is_ros2(t) else t
+           for i, t in enumerate(targets)]
+    if any("ros2" in t for t in out):
+        from .ros2 import require
+
+        require()
+    return out
+
+
+def _type_hint(t: Any) -> str:
+    kind = t.get("type") if isinstance(t, dict) else None
+    return f" (unknown type {kind!r})" if isinstance(kind, str) else ""
 
 
 def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]],
-                        apart: bool = False) -> EvalReport:
-    """One evaluation per target; a real robot answers FAIL (not supported yet, as in the original)."""
+                        apart: bool = False, notify: Callable[[str], None] = print,
+                        record: Callable[[str, Any, int], None] | None = None) -> EvalReport:
+    """One evaluation per target: a world in this process (or apart), a ros2 robot in real time."""
     import dataclasses
 
     report = EvalReport([], [], [])
@@ -240,8 +254,11 @@ def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list
         s = derive_seed(seed, 0, i)
         report.seeds.append(s)
         report.targets.append(t["name"])
-        if t["type"] == "real":
-            report.results.append(EvalResult(0, i, FAIL, math.nan, message=REAL_UNSUPPORTED))
+        if "ros2" in t:
+            from .ros2.target import evaluate as on_robot
+
+            req = EvalRequest(0, genome_to_dict(genome), s, i)
+            report.results += on_robot(prep, t["ros2"], [req], notify, record)
             continue
         p = prepare(dataclasses.replace(prep.cfg, world=t.get("world", prep.cfg.world), num_bots=1))
         report.results.append(evaluate_genome(p, genome, s, apart=apart).results[0])

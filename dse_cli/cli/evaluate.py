@@ -112,7 +112,6 @@ def eval_genome(
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
     from ..evaluate import (
-        REAL_UNSUPPORTED,
         evaluate_genome,
         evaluate_on_targets,
         load_genome_file,
@@ -140,7 +139,8 @@ def eval_genome(
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     apart = uses_plugin(prep) and not in_process
     if targets is not None:
-        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart)
+        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart,
+                                     notify=lambda line: err.print(line, markup=False))
     else:
         report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)
@@ -150,7 +150,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses or any(r.status == "FAIL" and r.message != REAL_UNSUPPORTED for r in report.results):
+    if not report.fitnesses or any(r.status == "FAIL" for r in report.results):
         raise typer.Exit(1)
 
 

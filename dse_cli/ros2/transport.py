@@ -23,7 +23,17 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from cyclonedds.core import DDSException, DDSStatus, Policy, Qos, WaitSet
+from cyclonedds.core import (
+    DDSException,
+    DDSStatus,
+    InstanceState,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter, Publisher
 from cyclonedds.sub import DataReader
@@ -82,6 +92,11 @@ class Endpoint:
     ros_topic: str
     kind: str  # "reader" or "writer"
     qos_kind: str
+    msg_type: type
+
+    def take(self) -> list[Any]:
+        """Every valid sample waiting on this reader, oldest first (dispose notices left out)."""
+        return [m for m in self.entity.take(N=1000) if isinstance(m, self.msg_type)]
 
 
 class Node:
@@ -115,12 +130,12 @@ class Node:
     def reader(self, name: str, msg_type: type, qos_kind: str = "best_effort", depth: int = 10) -> Endpoint:
         r = DataReader(self.participant, self._topic(name, msg_type), qos(qos_kind, depth))
         r.set_status_mask(DDSStatus.SubscriptionMatched | DDSStatus.RequestedIncompatibleQos)
-        return Endpoint(r, self.ros_name(name), "reader", qos_kind)
+        return Endpoint(r, self.ros_name(name), "reader", qos_kind, msg_type)
 
     def writer(self, name: str, msg_type: type, qos_kind: str = "reliable", depth: int = 10) -> Endpoint:
         w = DataWriter(self.publisher, self._topic(name, msg_type), qos(qos_kind, depth))
         w.set_status_mask(DDSStatus.PublicationMatched | DDSStatus.OfferedIncompatibleQos)
-        return Endpoint(w, self.ros_name(name), "writer", qos_kind)
+        return Endpoint(w, self.ros_name(name), "writer", qos_kind, msg_type)
 
     def where(self) -> str:
         via = f"network {self.network}" + (f" on {self.interface}" if self.interface else "")
@@ -151,6 +166,21 @@ class Node:
                                 "check that the robot (or dse serve-ros2) runs, with this domain id and namespace, "
                                 "on a network this machine reaches")
             ws.wait(duration(seconds=min(left, 0.5)))
+
+    def wait_sample(self, e: Endpoint, timeout_s: float) -> Any | None:
+        """The newest sample on reader `e` once one is there (waiting on a WaitSet), None after timeout_s."""
+        cond = ReadCondition(e.entity, ViewState.Any | InstanceState.Any | SampleState.Any)
+        ws = WaitSet(self.participant)
+        ws.attach(cond)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            got = e.take()
+            if got:
+                return got[-1]
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            ws.wait(duration(seconds=min(left, 0.2)))
 
     def close(self) -> None:
         """Delete the participant (and with it its readers and writers), then the domain."""

@@ -1,0 +1,265 @@
+"""Evaluating a genome on a ROS 2 robot (a TurtleBot3, its Gazebo twin or `dse serve-ros2`), in real time.
+
+dse runs the FSM itself, every time_cycle wall seconds, on the robot's ``scan`` and ``odom``: the same
+guard variables, behaviours (with their obstacle stop) and fitness functions as in simulation, the
+fitness plug-ins receiving the robot's own messages (``msg.ranges`` as a numpy array, index 0 ahead,
+counter-clockwise, rotated when the scan's angle_min is not 0). It publishes ``cmd_vel``. An
+evaluation lasts time_eval seconds of wall time; time_timeout ends it as a FAIL, and so does a
+watchdog: no scan (or odometry) for watchdog_s seconds is a FAIL "lidar silent".
+
+Safety: however an evaluation ends (done, FAIL, deadline, Ctrl-C, SIGTERM, an exception), dse
+publishes zero velocity STOP_REPEATS times and waits for the robot to acknowledge them before it lets
+go. A dse killed with SIGKILL cannot: the robot keeps its last command until its own cmd_vel timeout
+(see the README).
+
+The pose a fitness reads (``self.pose``) is the odometry's; with a target "world" it is moved into
+that world's frame from its first spawn pose (where serve-ros2 starts its robot). ``self.contact``
+is always False (a robot has no contact sensor; the lidar counts collisions).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from ..controller import TIME_STATE, sector_minima
+from ..episode import Setup, failure, number
+from ..errors import DseError, Interrupted
+from ..records import DONE, FAIL, EvalRequest, EvalResult
+from ..sim import robot as rb
+from . import messages as M
+from .targets import Ros2Target
+from .transport import Node, Ros2Error
+
+STOP_REPEATS = 5  # zero-velocity commands sent when an evaluation ends, STOP_GAP_S apart
+STOP_GAP_S = 0.02
+ACK_TIMEOUT_S = 1.0
+
+
+class Link:
+    """dse's side of one robot: scan and odom readers, cmd_vel and FSM-state writers."""
+
+    def __init__(self, target: Ros2Target, record: Callable[[str, Any, int], None] | None = None):
+        self.target, self.record = target, record
+        self.node = Node(target.domain_id, target.network, target.interface, target.namespace)
+        self.scan = self.node.reader("scan", M.LaserScan, target.scan_qos, 5)
+        self.odom = self.node.reader("odom", M.Odometry, target.odom_qos, 10)
+        self.cmd_type: type = M.TwistStamped if target.cmd_vel == "twist_stamped" else M.Twist
+        self.cmd = self.node.writer("cmd_vel", self.cmd_type, target.cmd_vel_qos, 10)
+        self.state = self.node.writer("dse_state", M.String, "reliable", 10)
+        self.ready = self.node.reader("dse_ready", M.Empty, "reliable", 1)
+        self.sent: list[tuple[float, float]] = []  # every command sent
+        self.start: tuple[float, float, float] | None = None  # odometry pose at the first evaluation's start
+
+    def connect(self) -> tuple[Any, Any]:
+        """Wait until scan, odom and cmd_vel have matched the robot (a QoS mismatch says so), drop
+        what came before, and return the first fresh scan and odometry."""
+        t = self.target
+        self.node.wait_matched([self.scan, self.odom, self.cmd], t.discovery_timeout_s, t.name)
+        self.scan.take()
+        self.odom.take()
+        scan = self.node.wait_sample(self.scan, t.discovery_timeout_s)
+        odom = self.node.wait_sample(self.odom, t.discovery_timeout_s)
+        missing = self.scan if scan is None else self.odom if odom is None else None
+        if missing is not None or odom is None:
+            topic = missing.ros_topic if missing is not None else "odom"
+            raise Ros2Error(f"{t.name}: {topic} matched but sent nothing within {t.discovery_timeout_s:g} s; "
+                            "is the robot's driver running?")
+        if self.start is None:
+            self.start = arena_pose(None, odom)
+        return scan, odom
+
+    def now_ns(self) -> int:
+        return time.time_ns()
+
+    def send(self, v: float, w: float) -> None:
+        tw = M.twist(v, w)
+        msg = M.TwistStamped(M.Header(M.Time.of(time.time()), "base_link"), tw) if self.cmd_type is M.TwistStamped \
+            else tw
+        self.cmd.entity.write(msg)
+        self.sent.append((v, w))
+        if self.record is not None:
+            self.record("cmd_vel", msg, self.now_ns())
+
+    def say_state(self, name: str) -> None:
+        msg = M.String(name)
+        self.state.entity.write(msg)
+        if self.record is not None:
+            self.record("dse_state", msg, self.now_ns())
+
+    def stop(self) -> None:
+        """Zero velocity, several times, acknowledged by every reliable reader (or ACK_TIMEOUT_S)."""
+        for i in range(STOP_REPEATS):
+            self.send(0.0, 0.0)
+            if i + 1 < STOP_REPEATS:
+                time.sleep(STOP_GAP_S)
+        self.cmd.entity.wait_for_acks(round(ACK_TIMEOUT_S * 1e9))
+
+    def latest(self, endpoint: Any, topic: str) -> Any | None:
+        got = endpoint.take()
+        if not got:
+            return None
+        if self.record is not None:
+            for m in got:
+                self.record(topic, m, self.now_ns())
+        return got[-1]
+
+    def close(self) -> None:
+        self.node.close()
+
+
+@contextmanager
+def sigterm_stops() -> Iterator[None]:
+    """SIGTERM raises Interrupted (in the main thread), so the safety stop runs as for Ctrl-C."""
+    def handler(signum: int, frame: Any) -> None:
+        raise Interrupted("stopped by SIGTERM; the robot was sent zero velocity")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def ranges_of(msg: M.LaserScan) -> np.ndarray:
+    """The scan as dse reads it: index 0 straight ahead, counter-clockwise; NaN as no return."""
+    r = np.asarray(msg.ranges, dtype=float)
+    r = np.where(np.isnan(r), np.inf, r)
+    if msg.angle_increment > 0 and msg.angle_min != 0.0:
+        r = np.roll(r, round(msg.angle_min / msg.angle_increment))
+    return r
+
+
+def arena_pose(spawn: tuple[float, float, float] | None, odom: M.Odometry) -> tuple[float, float, float]:
+    p, yaw = odom.pose.pose.position, M.yaw_of(odom.pose.pose.orientation)
+    if spawn is None:
+        return p.x, p.y, yaw
+    sx, sy, sth = spawn
+    c, s = math.cos(sth), math.sin(sth)
+    return sx + c * p.x - s * p.y, sy + s * p.x + c * p.y, sth + yaw
+
+
+def run(link: Link, setup: Setup, request: EvalRequest, world: Any = None) -> EvalResult:
+    """One evaluation on a connected robot. A plug-in's exception is a FAIL result; Ctrl-C, SIGTERM
+    and errors of ours propagate. The robot is sent zero velocity on every way out."""
+    wall0 = time.perf_counter()
+    try:
+        with sigterm_stops():
+            return _run(link, setup, request, world, wall0)
+    finally:
+        link.stop()
+
+
+def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:
+    cfg, t = setup.cfg, link.target
+    scan, odom = link.connect()  # the robot's own messages (Any: the plug-ins see them duck-typed)
+    try:
+        ctrl = setup.make_controller(request.genome)
+        ff = setup.make_fitness()
+        ff.world = world
+        every = ff.params.get("time_cycle", cfg.time_cycle) / cfg.time_cycle
+        fit_every = max(1, round(every))
+        ff.reset()
+        ff.running = True
+    except Exception as exc:
+        return failure(request, exc, wall0)
+    spawn = world.spawn[0] if world is not None else None
+    behaviours = setup.behaviours.behaviours
+    cmds = [rb.clamp_command(b.vel_linear, b.vel_angular) for b in behaviours]
+    dt, n_cycles = cfg.time_cycle, max(1, round(cfg.time_eval / cfg.time_cycle))
+    x = [0.0] * 6
+    blocked = [False] * len(behaviours)
+    idx: list[np.ndarray] = []
+    n_rays = -1
+    state, k_enter = ctrl.start, 0
+    link.say_state(ctrl.state_names[state])
+    t_start = time.monotonic()
+    last_scan = last_odom = t_start
+    k = 0
+
+    def fail(message: str) -> EvalResult:
+        return EvalResult(request.uid, request.index, FAIL, math.nan, time_sim_s=k * dt,
+                          wall_s=time.perf_counter() - wall0, message=message)
+
+    try:
+        while k < n_cycles:
+            now = time.monotonic()
+            if scan is not None:
+                r = ranges_of(scan)
+                if len(r) != n_rays:
+                    n_rays, idx = len(r), [b.indices(len(r)) for b in behaviours]
+                x[:5] = sector_minima(r, float(scan.range_min), float(scan.range_max))
+                blocked = [b.sees_obstacle(r, i) for b, i in zip(behaviours, idx)]
+                scan.ranges = r
+                ff.scan_handler(scan)
+                last_scan, scan = now, None
+            if now - last_scan > t.watchdog_s:
+                return fail(f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s")
+            if now - last_odom > t.watchdog_s:
+                return fail(f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s")
+            x[TIME_STATE] = (k - k_enter) * dt
+            for guard, dst in ctrl.transitions[state]:
+                if guard(x):
+                    state, k_enter, x[TIME_STATE] = dst, k, 0.0
+                    link.say_state(ctrl.state_names[state])
+                    break
+            b = ctrl.behaviour_of[state]
+            link.send(*((0.0, 0.0) if blocked[b] else cmds[b]))
+            k += 1
+            ff.time_s = k * dt
+            if odom is not None:
+                ff.pose = arena_pose(spawn, odom)
+                ff.odom_handler(odom)
+            if k % fit_every == 0:
+                ff.fitness_updater()
+                ff.contact = ff.robot_contact = False
+            if time.perf_counter() - wall0 > cfg.time_timeout:
+                return fail(f"missed the deadline time_timeout = {cfg.time_timeout:g} s")
+            lag = t_start + k * dt - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+            scan = link.latest(link.scan, "scan")
+            fresh = link.latest(link.odom, "odom")
+            if fresh is not None:
+                odom, last_odom = fresh, time.monotonic()
+        ff.running = False
+        comps = {name: number(v, f"components()[{name!r}]") for name, v in ff.components().items()}
+        objectives = {name: float(v) for name, v in ff.objectives().items()} if ff.OBJECTIVES else {}
+        return EvalResult(request.uid, request.index, DONE, number(ff.fitness, "self.fitness"), comps, k * dt,
+                          time.perf_counter() - wall0, objectives=objectives)
+    except DseError:
+        raise
+    except (Exception, SystemExit) as exc:  # a genome's or plug-in's failure is data, with its traceback
+        return failure(request, exc, wall0)
+
+
+def evaluate(prep: Any, target: Ros2Target, requests: list[EvalRequest], notify: Callable[[str], None],
+             record: Callable[[str, Any, int], None] | None = None) -> list[EvalResult]:
+    """Run `requests` one after the other on the robot, resetting it (target.reset) between them."""
+    from ..sim.worldspec import ImportOptions, load_world
+    from . import reset
+
+    world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) if target.world \
+        else None
+    link = Link(target, record)
+    results: list[EvalResult] = []
+    try:
+        for i, req in enumerate(requests):
+            if i > 0 and target.reset == "manual":
+                reset.manual(link, notify)
+            elif i > 0 and target.reset == "drive_back" and link.start is not None:
+                reset.drive_back(link, link.start, prep.cfg.time_timeout, notify)
+            notify(f"{target.name}: evaluation {i + 1} of {len(requests)} ({prep.cfg.time_eval:g} s, real time)")
+            results.append(run(link, prep.setup, req, world))
+    finally:
+        link.close()
+    return results
