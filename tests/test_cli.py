@@ -323,19 +323,14 @@ def test_bad_flag_value_is_a_usage_error():
 
 # --- evaluation targets ------------------------------------------------------------------------------------
 def test_targets_sim_and_real(in_tmp):
+    """"real" is a ros2 robot with defaults (here on a domain of its own, where nobody answers): a one-line
+    error, exit 2 (the ros2 target itself: tests/test_ros2.py)."""
+    pytest.importorskip("cyclonedds")
     (in_tmp / "eval_targets.json").write_text(json.dumps(
-        {"targets": [{"name": "sim1", "type": "sim", "world": "arena_gate"}, {"name": "bot1", "type": "real"}]}))
-    r = run("eval-genome", GENOME, "--targets", "eval_targets.json", "--time-eval", "1", "--seed", "1")
-    assert r.exit_code == 0, r.output
-    assert "Traceback" not in r.output
-    cols = header(r.stdout, "target")
-    rows = {row[0]: row for row in result_rows(r.stdout, "target")}
-    assert set(rows) == {"sim1", "bot1"}
-    float(rows["sim1"][cols.index("fitness")])  # a number
-    assert rows["bot1"][cols.index("fitness")] == "FAIL"
-    assert "real robots are not supported yet" in r.stderr
-    m = MEAN_RE.search(r.stdout)
-    assert m and m.group(3) == "1"
+        {"targets": [{"name": "sim1", "type": "sim", "world": "arena_gate"},
+                     {"name": "bot1", "type": "real", "domain_id": 203, "discovery_timeout_s": 0.2}]}))
+    line = user_error("eval-genome", GENOME, "--targets", "eval_targets.json", "--time-eval", "1", "--seed", "1")
+    assert "bot1: no publisher of /scan within 0.2 s (domain 203, network loopback)" in line
 
 
 def test_targets_list_form(in_tmp):
@@ -344,18 +339,12 @@ def test_targets_list_form(in_tmp):
     assert [row[0] for row in result_rows(out, "target")] == ["a"]
 
 
-def test_only_real_targets_exit_non_zero(in_tmp):
-    (in_tmp / "t.json").write_text(json.dumps([{"name": "bot", "type": "real"}]))
-    r = run("eval-genome", GENOME, "--targets", "t.json", "--time-eval", "1", "--seed", "1")
-    assert r.exit_code == 1 and "Traceback" not in r.output
-    assert "real robots are not supported yet" in r.stderr
-
-
 @pytest.mark.parametrize("text, expect", [
     ("[{", "t.json: not valid JSON"),
     ("[]", "t.json: expected a non-empty list of targets"),
     ('{"targets": 3}', "t.json: expected a non-empty list of targets"),
-    ('[{"name": "a", "type": "robot"}]', 't.json: targets[0]: expected {"name": str, "type": "sim" or "real"}'),
+    ('[{"name": "a", "type": "robot"}]', 't.json: targets[0]: expected {"name": str, "type": "sim", "ros2" or '
+                                         '"real"} (unknown type \'robot\')'),
     ('[{"type": "sim"}]', "t.json: targets[0]: expected"),
     ('[{"name": "a", "type": "sim", "world": 3}]', "t.json: targets[0].world: expected a world name"),
 ])

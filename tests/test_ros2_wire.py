@@ -122,3 +122,45 @@ def test_topic_names():
     assert topic_name("/tb3_0", "scan") == "rt/tb3_0/scan"
     assert topic_name("/", "cmd_vel") == "rt/cmd_vel"
     assert topic_name("/tb3_0", "/clock") == "rt/clock"
+
+
+# --- bad target entries: one line each, exit 2, before anything moves (no DDS needed) -----------------------
+BAD_TARGETS = [
+    ({"name": "b", "type": "robot"}, "t.json: targets[1]: expected {\"name\": str, \"type\": \"sim\", \"ros2\" or "
+                                     "\"real\"} (unknown type 'robot')"),
+    ({"name": "b", "type": "ros2", "domain_id": 30}, "t.json: targets[1]: a ros2 target needs its \"namespace\""),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "domain_id": 233},
+     "t.json: targets[1].domain_id: 233 is out of range 0-232"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "domain_id": -1},
+     "t.json: targets[1].domain_id: -1 is out of range 0-232"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "network": "lan", "interface": "wlan_nowhere9"},
+     "t.json: targets[1].interface: network interface 'wlan_nowhere9' does not exist on this machine"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "network": "lan"},
+     "t.json: targets[1].interface: network \"lan\" needs the network interface"),
+    ({"name": "b", "type": "ros2", "namespace": "b b"}, "t.json: targets[1].namespace: 'b b' is not a ROS 2 namespace"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "reset": "drive"},
+     "t.json: targets[1].reset: 'drive' is not one of manual, drive_back, none"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "domian_id": 3},
+     "t.json: targets[1]: unknown key 'domian_id' (did you mean 'domain_id'?)"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "domain_id": "3"},
+     "t.json: targets[1].domain_id: expected a whole number, got '3'"),
+]
+
+
+@pytest.mark.parametrize("entry,expect", BAD_TARGETS, ids=[e[1].split(": ", 2)[-1][:40] for e in BAD_TARGETS])
+def test_bad_target_entry_is_one_line_before_anything_runs(tmp_path, monkeypatch, entry, expect):
+    import json
+
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+    from dse_cli.resources import template
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "t.json").write_text(json.dumps([{"name": "a", "type": "sim"}, entry]))
+    r = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--targets", "t.json",
+                                 "--time-eval", "1", "--seed", "1"])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and expect in lines[0], r.stderr
+    assert "fitness mean" not in r.stdout  # the sim target listed first did not run either

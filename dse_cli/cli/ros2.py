@@ -51,6 +51,9 @@ def serve_ros2(
     from ..ros2.targets import Ros2Target, parse
 
     require()
+    from ..ros2.bag import check_free
+
+    check_free(bag)
     target: Ros2Target = parse({"name": "serve-ros2", "type": "ros2", "namespace": namespace, "domain_id": domain_id,
                                 "network": network, "interface": interface, "cmd_vel": cmd_vel}, "serve-ros2")
     factor = parse_rate(rate)
@@ -62,7 +65,7 @@ def serve_ros2(
                         cmd_vel_timeout_s, duration_s)
     from ..ros2.target import sigterm_stops
 
-    with open_bag(bag, namespace, cmd_vel) as record, sigterm_stops():
+    with open_bag(bag) as record, sigterm_stops():
         try:
             steps = serve(prep, opts, on_ready=lambda line: err.print(line, markup=False), record=record)
         except (KeyboardInterrupt, Interrupted):

@@ -1,4 +1,5 @@
-"""Recording to a rosbag2 (MCAP storage, through rosbags), for Foxglove or `ros2 bag play`.
+"""Recording to a rosbag2 (MCAP storage, through rosbags), for Foxglove or `ros2 bag play`
+(cyclonedds and rosbags are imported only when a bag is opened).
 
 Topics: ``<ns>/scan``, ``<ns>/odom``, ``<ns>/cmd_vel`` and the FSM's state ``<ns>/dse_state``
 (std_msgs/String), each message stored as the very CDR bytes ROS 2 sends. The bag is written in a
@@ -15,10 +16,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from ..errors import ConfigError
-from . import messages as M
-from .transport import topic_name
-
-QOS_OF = {"scan": "best_effort", "odom": "reliable", "cmd_vel": "reliable", "dse_state": "reliable"}
 
 
 def check_free(path: Path | None) -> None:
@@ -28,14 +25,16 @@ def check_free(path: Path | None) -> None:
 
 
 @contextlib.contextmanager
-def open_bag(path: Path | None, namespace: str, cmd_vel: str = "twist") -> Iterator[Callable[[str, Any, int], None] |
-                                                                                   None]:
-    """A `record(topic, msg, t_ns)` that writes to the bag at `path` (None: yields None, records nothing)."""
+def open_bag(path: Path | None) -> Iterator[Callable[[str, Any, int], None] | None]:
+    """A `record(topic, msg, t_ns)` that writes `msg` (a dse ROS 2 message) on ROS 2 topic `topic` ('/tb3_0/scan')
+    to the bag at `path`; None: yields None, records nothing."""
     if path is None:
         yield None
         return
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
+
+    from . import messages as M
 
     check_free(path)
     path = Path(path)
@@ -44,16 +43,13 @@ def open_bag(path: Path | None, namespace: str, cmd_vel: str = "twist") -> Itera
     hidden.mkdir(parents=True)
     tmp = hidden / path.name  # the bag's own name: its .mcap file is named after it
     store = get_typestore(Stores.ROS2_HUMBLE)
-    types = {"scan": M.LaserScan, "odom": M.Odometry, "dse_state": M.String,
-             "cmd_vel": M.TwistStamped if cmd_vel == "twist_stamped" else M.Twist}
     writer = Writer(tmp, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     conns: dict[str, Any] = {}
 
     def record(topic: str, msg: Any, t_ns: int) -> None:
         if topic not in conns:
-            conns[topic] = writer.add_connection(topic_name(namespace, topic)[2:], M.ROS_TYPES[types[topic]],
-                                                 typestore=store)
+            conns[topic] = writer.add_connection(topic, M.ROS_TYPES[type(msg)], typestore=store)
         writer.write(conns[topic], max(0, t_ns), msg.serialize())
 
     try:
@@ -67,6 +63,8 @@ def open_bag(path: Path | None, namespace: str, cmd_vel: str = "twist") -> Itera
 def read_bag(path: Path) -> list[tuple[str, int, Any]]:
     """(topic, t_ns, dse message) of every message in a bag dse wrote, in time order."""
     from rosbags.rosbag2 import Reader
+
+    from . import messages as M
 
     by_name: dict[str, Any] = {name: cls for cls, name in M.ROS_TYPES.items()}
     out = []

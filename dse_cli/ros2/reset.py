@@ -59,9 +59,9 @@ def drive_back(link, start: tuple[float, float, float], timeout_s: float, notify
     t_end = time.monotonic() + timeout_s
     try:
         while True:
-            fresh = link.latest(link.odom, "odom")
+            fresh = link.latest(link.odom)
             odom = fresh if fresh is not None else odom
-            scan = link.latest(link.scan, "scan")
+            scan = link.latest(link.scan)
             if scan is not None:
                 r = ranges_of(scan)
                 ahead = r[list(range(-15, 16))]

@@ -94,13 +94,13 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
                 msg = scan_message(world.scan(0, noise.lidar_range_m, rng), spec.lidar, stamp)
                 bot.scan.entity.write(msg)
                 if record is not None:
-                    record("scan", msg, k * round(dt * 1e9))
+                    record(bot.scan.ros_topic, msg, k * round(dt * 1e9))
             for c in bot.commands():
                 t = c.twist if isinstance(c, M.TwistStamped) else c
                 v, w = rb.clamp_command(t.linear.x, t.angular.z)
                 last_cmd = time.monotonic()
                 if record is not None:
-                    record("cmd_vel", c, k * round(dt * 1e9))
+                    record(bot.cmd.ros_topic, c, k * round(dt * 1e9))
             if opts.cmd_vel_timeout_s > 0 and time.monotonic() - last_cmd > opts.cmd_vel_timeout_s:
                 v = w = 0.0
             world.drive(0, v, w)
@@ -110,7 +110,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
             bot.odom.entity.write(odom)
             bot.clock.entity.write(M.Clock(stamp))
             if record is not None:
-                record("odom", odom, k * round(dt * 1e9))
+                record(bot.odom.ros_topic, odom, k * round(dt * 1e9))
             lag = t0 + k * dt / opts.rate - time.monotonic()
             if lag > 0:
                 time.sleep(lag)

@@ -84,13 +84,13 @@ class Link:
         self.cmd.entity.write(msg)
         self.sent.append((v, w))
         if self.record is not None:
-            self.record("cmd_vel", msg, self.now_ns())
+            self.record(self.cmd.ros_topic, msg, self.now_ns())
 
     def say_state(self, name: str) -> None:
         msg = M.String(name)
         self.state.entity.write(msg)
         if self.record is not None:
-            self.record("dse_state", msg, self.now_ns())
+            self.record(self.state.ros_topic, msg, self.now_ns())
 
     def stop(self) -> None:
         """Zero velocity, several times, acknowledged by every reliable reader (or ACK_TIMEOUT_S)."""
@@ -100,13 +100,13 @@ class Link:
                 time.sleep(STOP_GAP_S)
         self.cmd.entity.wait_for_acks(round(ACK_TIMEOUT_S * 1e9))
 
-    def latest(self, endpoint: Any, topic: str) -> Any | None:
+    def latest(self, endpoint: Any) -> Any | None:
         got = endpoint.take()
         if not got:
             return None
         if self.record is not None:
             for m in got:
-                self.record(topic, m, self.now_ns())
+                self.record(endpoint.ros_topic, m, self.now_ns())
         return got[-1]
 
     def close(self) -> None:
@@ -227,8 +227,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
             lag = t_start + k * dt - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
-            scan = link.latest(link.scan, "scan")
-            fresh = link.latest(link.odom, "odom")
+            scan = link.latest(link.scan)
+            fresh = link.latest(link.odom)
             if fresh is not None:
                 odom, last_odom = fresh, time.monotonic()
         ff.running = False
@@ -253,6 +253,7 @@ def evaluate(prep: Any, target: Ros2Target, requests: list[EvalRequest], notify:
     link = Link(target, record)
     results: list[EvalResult] = []
     try:
+        link.node.wait_matched([link.scan, link.odom, link.cmd], target.discovery_timeout_s, target.name)
         for i, req in enumerate(requests):
             if i > 0 and target.reset == "manual":
                 reset.manual(link, notify)

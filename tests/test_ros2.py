@@ -1,0 +1,224 @@
+"""The ros2 target and serve-ros2, over real DDS on the loopback profile (nothing leaves the machine).
+
+Each test uses a domain id of its own, so tests and other users of this machine never see each other;
+waiting is on events (the server's ready line, discovery matched, a sample received), never on luck.
+The evaluations run in real time, so they are kept to a few seconds of time_eval."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("cyclonedds")
+pytest.importorskip("rosbags")
+
+from dse_cli import config as cfgmod  # noqa: E402
+from dse_cli.evaluate import prepare  # noqa: E402
+from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
+from dse_cli.records import EvalRequest  # noqa: E402
+from dse_cli.resources import template  # noqa: E402
+from dse_cli.ros2 import messages as M  # noqa: E402
+from dse_cli.ros2.targets import Ros2Target  # noqa: E402
+from dse_cli.ros2.transport import Node  # noqa: E402
+
+pytestmark = pytest.mark.ros2
+DSE = str(Path(sys.executable).parent / "dse")
+GENOME = str(template("example_genome.json"))
+TIMEOUT_S = 120
+
+
+class Server:
+    """`dse serve-ros2` in a process of its own, ready once it has printed its 'serving' line."""
+
+    def __init__(self, domain_id: int, namespace: str, *extra: str):
+        self.proc = subprocess.Popen([DSE, "serve-ros2", "--world", "arena_gate", "--namespace", namespace,
+                                      "--domain-id", str(domain_id), "--seed", "1", "--no-noise", *extra],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stderr is not None
+        line = self.proc.stderr.readline()  # blocks until the server is up (or has died)
+        assert line.startswith("serving world arena_gate"), line + self.proc.stderr.read()
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        _, err = self.proc.communicate(timeout=TIMEOUT_S)
+        return err
+
+
+@pytest.fixture
+def server(request):
+    servers: list[Server] = []
+
+    def start(domain_id: int, namespace: str, *extra: str) -> Server:
+        servers.append(Server(domain_id, namespace, *extra))
+        return servers[-1]
+
+    yield start
+    for s in servers:
+        s.stop()
+
+
+def targets_file(path: Path, *entries: dict) -> str:
+    path.write_text(json.dumps(list(entries)))
+    return str(path)
+
+
+def test_evaluation_over_ros2_matches_the_simulation(server, tmp_path):
+    """A genome on serve-ros2 (through DDS, in real time) scores close to the same genome in-process,
+    and the bag of it holds the scan, odom, cmd_vel and FSM state, ending on a zero command."""
+    srv = server(161, "/e2e")
+    file = targets_file(tmp_path / "t.json", {"name": "sim", "type": "sim", "world": "arena_gate"},
+                        {"name": "bot", "type": "ros2", "namespace": "/e2e", "domain_id": 161})
+    bag = tmp_path / "eval_bag"
+    res = subprocess.run([DSE, "test-eval", GENOME, "--world", "arena_gate", "--targets", file, "--time-eval", "3",
+                          "--seed", "1", "--no-noise", "--bag", str(bag)], capture_output=True, text=True,
+                         timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = {line.split()[0]: line.split() for line in res.stdout.splitlines() if line.split()[:1] in (["sim"], ["bot"])}
+    sim, bot = float(rows["sim"][2]), float(rows["bot"][2])
+    assert sim > 0.3  # the genome drives
+    assert abs(bot - sim) < 0.1 * sim, (sim, bot)
+    srv.stop()
+
+    from dse_cli.ros2.bag import read_bag
+
+    msgs = read_bag(bag)
+    topics = {t for t, _, _ in msgs}
+    assert topics == {"/e2e/scan", "/e2e/odom", "/e2e/cmd_vel", "/e2e/dse_state"}
+    cmds = [m for t, _, m in msgs if t == "/e2e/cmd_vel"]
+    assert max(c.linear.x for c in cmds) > 0.1 and (cmds[-1].linear.x, cmds[-1].angular.z) == (0.0, 0.0)
+    states = [m.data for t, _, m in msgs if t == "/e2e/dse_state"]
+    assert states and states[0] == json.loads(Path(GENOME).read_text())["start"]
+    scans = [m for t, _, m in msgs if t == "/e2e/scan"]
+    assert len(scans) >= 10 and len(scans[0].ranges) == 360  # 5 Hz for 3 s
+    stamps = [ns for _, ns, _ in msgs]
+    assert stamps == sorted(stamps)
+
+
+def test_serve_ros2_bag_round_trips(tmp_path):
+    bag = tmp_path / "serve_bag"
+    res = subprocess.run([DSE, "serve-ros2", "--world", "arena_gate", "--domain-id", "162", "--rate", "20",
+                          "--duration-s", "2", "--bag", str(bag)], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stderr
+    from rosbags.rosbag2 import Reader
+
+    from dse_cli.ros2.bag import read_bag
+
+    with Reader(bag) as reader:  # an ordinary rosbag2: rosbags reads its metadata and types
+        assert {c.topic: c.msgtype for c in reader.connections} == {
+            "/scan": "sensor_msgs/msg/LaserScan", "/odom": "nav_msgs/msg/Odometry"}
+        assert reader.message_count == 10 + 200  # 2 s of sim time: scans at 5 Hz, odometry every 10 ms cycle
+    msgs = read_bag(bag)
+    odoms = [(ns, m) for t, ns, m in msgs if t == "/odom"]
+    assert odoms[-1][0] == 2_000_000_000 and odoms[-1][1].header.stamp == M.Time(2, 0)  # sim time
+    with pytest.raises(subprocess.CalledProcessError) as exc:  # an existing bag is never overwritten
+        subprocess.run([DSE, "serve-ros2", "--domain-id", "162", "--duration-s", "1", "--bag", str(bag)],
+                       capture_output=True, text=True, check=True, timeout=TIMEOUT_S)
+    assert exc.value.returncode == 2 and "exists already" in exc.value.stderr
+    assert "Traceback" not in exc.value.stderr
+
+
+def test_qos_mismatch_is_named_before_anything_moves(server, tmp_path):
+    server(163, "/q")
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/q", "domain_id": 163,
+                                              "cmd_vel_qos": "best_effort"})
+    res = subprocess.run([DSE, "test-eval", GENOME, "--targets", file, "--time-eval", "1", "--seed", "1"],
+                         capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 2, res.stdout + res.stderr
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in res.stderr
+    assert "QoS mismatch on /q/cmd_vel" in errors[0] and "reliability" in errors[0] and "cmd_vel_qos" in errors[0]
+
+
+def test_nobody_there_is_one_line(tmp_path):
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "real", "domain_id": 164,
+                                              "discovery_timeout_s": 0.5})
+    res = subprocess.run([DSE, "test-eval", GENOME, "--targets", file, "--time-eval", "1", "--seed", "1"],
+                         capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "bot: no publisher of /scan within 0.5 s (domain 164, network loopback)" in res.stderr
+
+
+class FakeRobot(threading.Thread):
+    """A stand-in that publishes scan (5 Hz) and odom (50 Hz) until `scan_for_s`, then only odom, and
+    keeps every cmd_vel it receives."""
+
+    def __init__(self, domain_id: int, namespace: str, scan_for_s: float):
+        super().__init__(daemon=True)
+        self.node = Node(domain_id, "loopback", namespace=namespace)
+        self.scan = self.node.writer("scan", M.LaserScan, "best_effort", 5)
+        self.odom = self.node.writer("odom", M.Odometry, "reliable", 10)
+        self.cmd = self.node.reader("cmd_vel", M.Twist, "reliable", 100)
+        self.scan_for_s, self.got, self.done = scan_for_s, [], threading.Event()
+
+    def run(self) -> None:
+        t0, k = time.monotonic(), 0
+        while not self.done.is_set():
+            if k % 10 == 0 and time.monotonic() - t0 < self.scan_for_s:
+                self.scan.entity.write(M.LaserScan(angle_increment=2 * math.pi / 360, range_min=0.12, range_max=3.5,
+                                                   ranges=[3.0] * 360))
+            self.odom.entity.write(M.Odometry())
+            self.got += [(c.linear.x, c.angular.z) for c in self.cmd.take()]
+            k += 1
+            time.sleep(0.02)
+
+
+def test_watchdog_fails_lidar_silent_and_stops_the_robot():
+    cfg = cfgmod.load(None, {"world": "arena_gate", "seed": 1, "time_eval": 10.0}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+    robot = FakeRobot(165, "/w", scan_for_s=1.0)
+    robot.start()
+    from dse_cli.ros2.target import evaluate
+
+    try:
+        target = Ros2Target("w", "/w", 165)
+        t0 = time.monotonic()
+        [result] = evaluate(prep, target, [EvalRequest(0, genome, 1, 0)], notify=lambda line: None)
+        assert time.monotonic() - t0 < 8  # ended by the watchdog, long before time_eval
+    finally:
+        robot.done.set()
+        robot.join()
+        robot.got += [(c.linear.x, c.angular.z) for c in robot.cmd.take()]  # acknowledged: all here
+        robot.node.close()
+    assert result.status == "FAIL" and result.message.startswith("lidar silent: no scan on /w/scan for 1 s")
+    assert any(v > 0 for v, _ in robot.got)  # it drove, then
+    assert robot.got[-5:] == [(0.0, 0.0)] * 5  # the last commands it received were zero
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, sig):
+    domain = 166 if sig == signal.SIGINT else 167
+    server(domain, "/c")
+    watcher = Node(domain, "loopback", namespace="/c")
+    cmd = watcher.reader("cmd_vel", M.Twist, "reliable", 1000)
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/c", "domain_id": domain})
+    proc = subprocess.Popen([DSE, "test-eval", GENOME, "--targets", file, "--time-eval", "60", "--seed", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    try:
+        got = []
+        deadline = time.monotonic() + 60
+        while not any(v > 0 for v, _ in got) and time.monotonic() < deadline:  # until it drives
+            m = watcher.wait_sample(cmd, 1.0)
+            if m is not None:
+                got.append((m.linear.x, m.angular.z))
+        assert any(v > 0 for v, _ in got), proc.stderr
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=TIMEOUT_S)
+        assert proc.returncode == 130 and "Traceback" not in err, err
+        got += [(c.linear.x, c.angular.z) for c in cmd.take()]
+        assert got[-1] == (0.0, 0.0) and got[-5:] == [(0.0, 0.0)] * 5
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        watcher.close()
