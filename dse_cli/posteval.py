@@ -113,13 +113,15 @@ def _summary(results: list[Any]) -> dict[str, Any]:
             "components": {k: statistics.fmean(v) for k, v in sorted(comps.items())}}
 
 
-def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int, seed: int | None,
+def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int | dict[str, int], seed: int | None,
                   evaluator_for: Callable[[str], Evaluator], chunk: int = 16,
                   on_progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
     """Post-evaluate the hall of fame of run_dir in each physics (the first is the run's) and write
     post_eval.json, post_eval.csv and hall_of_fame.json; returns the CSV rows as dicts.
-    evaluator_for(physics) gives the evaluator (world processes) of that physics."""
+    evaluator_for(physics) gives the evaluator (world processes) of that physics; a "physics" may also be
+    a ros2 robot ("ros2_NAME"), with repeats of its own (repeats as a dict by physics)."""
     seed = cfg.seed if seed is None else seed
+    repeats_of = repeats if isinstance(repeats, dict) else {ph: repeats for ph in physics}
     hof = read_hall_of_fame(run_dir)
     entries = hof["individuals"]
     store = Store(run_dir)
@@ -128,9 +130,9 @@ def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int, 
     for ph in physics:
         for e in entries:
             got = store.results(ph, seed, e["uid"])
-            seeds = fresh_seeds(cfg.seed, seed, e["uid"], e["num_evals"], repeats)
+            seeds = fresh_seeds(cfg.seed, seed, e["uid"], e["num_evals"], repeats_of[ph])
             todo.setdefault(ph, []).extend(
-                (EvalRequest(e["uid"], e["genome"], seeds[k], k, bots), got) for k in range(len(got), repeats))
+                (EvalRequest(e["uid"], e["genome"], seeds[k], k, bots), got) for k in range(len(got), repeats_of[ph]))
     total, done = sum(len(v) for v in todo.values()), 0
     for ph, jobs in todo.items():
         if not jobs:
@@ -147,7 +149,7 @@ def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int, 
                 on_progress(done, total)
     rows = []
     for rank, e in enumerate(entries, 1):
-        summaries = {ph: _summary(store.results(ph, seed, e["uid"])[:repeats]) for ph in physics}
+        summaries = {ph: _summary(store.results(ph, seed, e["uid"])[:repeats_of[ph]]) for ph in physics}
         e["post_eval"] = {"seed": seed, **summaries}
         rows.append(_row(rank, e, physics, summaries))
     atomic_write_text(run_dir / "hall_of_fame.json", json.dumps(hof, indent=1) + "\n")
@@ -180,11 +182,13 @@ def physics_list(cfg: Config, extra: str | None) -> list[str]:
     return [cfg.physics] + ([extra] if extra and extra != cfg.physics else [])
 
 
-def on_worlds(run_dir: Path, cfg: Config, physics: list[str], repeats: int, seed: int | None = None,
+def on_worlds(run_dir: Path, cfg: Config, physics: list[str], repeats: int | dict[str, int], seed: int | None = None,
               coordinator: Any = None, on_event: Callable[[dict[str, Any]], None] | None = None,
-              on_progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+              on_progress: Callable[[int, int], None] | None = None,
+              robots: dict[str, Callable[[], Any]] | None = None) -> list[dict[str, Any]]:
     """post_evaluate on world processes: `coordinator` (already running the run's physics) when given,
-    and a coordinator of its own for every other physics, closed at the end."""
+    and a coordinator of its own for every other physics, closed at the end; robots["ros2_NAME"]()
+    opens the evaluator of a ros2 robot (dse_cli.ros2.target.RobotEvaluator)."""
     from .coordinator import Coordinator
 
     opened: list[Any] = []
@@ -192,6 +196,9 @@ def on_worlds(run_dir: Path, cfg: Config, physics: list[str], repeats: int, seed
     def evaluator_for(ph: str) -> Evaluator:
         if coordinator is not None and ph == cfg.physics:
             return coordinator  # type: ignore[no-any-return]
+        if robots and ph in robots:
+            opened.append(robots[ph]())
+            return opened[-1]  # type: ignore[no-any-return]
         opened.append(Coordinator(cfg.replace(physics=ph), on_event=on_event))
         return opened[-1]  # type: ignore[no-any-return]
 

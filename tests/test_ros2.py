@@ -222,3 +222,42 @@ def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, si
             proc.kill()
             proc.communicate()
         watcher.close()
+
+
+def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
+    """post-eval --targets: the hall of fame on the robot too (its own columns and reality gap); between
+    evaluations dse waits for the manual reset, here said by an empty message on <ns>/dse_ready."""
+    run_dir = tmp_path / "run"
+    subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
+                    "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2", "--time-eval",
+                    "1.5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
+                   check=True, capture_output=True, timeout=TIMEOUT_S)
+    server(168, "/pe")
+    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": "/pe", "domain_id": 168})
+    helper = Node(168, "loopback", namespace="/pe")
+    ready = helper.writer("dse_ready", M.Empty, "reliable", 1)
+    proc = subprocess.Popen([DSE, "post-eval", str(run_dir), "--targets", file, "--repeats", "1"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        prompts = 0
+        for line in proc.stderr:  # each prompt answered once the prompt is there: an event, not a guess
+            if "put the robot back at its start pose" in line:
+                prompts += 1
+                helper.wait_matched([ready], 10)
+                ready.entity.write(M.Empty())
+        out, _ = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        helper.close()
+    assert proc.returncode == 0, out
+    assert prompts == 1  # two individuals, one reset between them
+    import csv
+
+    rows = list(csv.DictReader((run_dir / "post_eval.csv").open()))
+    assert len(rows) == 2 and all(r["num_post_ros2_tb3"] == "1" for r in rows)
+    for r in rows:
+        assert math.isclose(float(r["gap_ros2_tb3"]), float(r["fitness_post_ros2_tb3"]) - float(r["fitness_post"]))
+    results = json.loads((run_dir / "post_eval.json").read_text())["results"]
+    assert set(results) == {"kinematic/3", "ros2_tb3/3"}  # where each evaluation ran

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 from rich.table import Table
@@ -26,6 +26,11 @@ def post_eval_cmd(
                                                 "run's seeds whatever it is) [default: the run's seed]")] = None,
     num_worlds: Annotated[Optional[int], typer.Option(min=1, max=256, help="world processes "
                                                       "[default: the run's]")] = None,
+    targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: also evaluate the hall of fame on "
+                                                    "its ros2 robots, in real time (columns fitness_post_ros2_NAME "
+                                                    "and gap_ros2_NAME: the reality gap on hardware)")] = None,
+    target_repeats: Annotated[int, typer.Option(min=1, max=1000, help="evaluations of each individual on each "
+                                                "ros2 robot (each lasts time_eval wall seconds)")] = 1,
 ) -> None:
     """Post-evaluate a run's hall of fame on fresh seeds (post_eval.csv, hall_of_fame.json) with the
     run's own config.toml (world, fitness, plug-ins, ...), on world processes. What is already in
@@ -52,9 +57,12 @@ def post_eval_cmd(
     for ph in phs:  # everything checked before any world starts
         prepare(cfg.replace(physics=ph))
     k = repeats or cfg.num_post_eval or 10
+    robots = _robots(targets, cfg) if targets is not None else {}
+    phs += list(robots)
+    counts = {ph: target_repeats if ph in robots else k for ph in phs}
     lock = _lock(run_dir)
     try:
-        rows = posteval.on_worlds(run_dir, cfg, phs, k, seed)
+        rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
     finally:
         lock.close()
     table = Table(box=None, pad_edge=False)
@@ -77,3 +85,33 @@ def post_eval_cmd(
         out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
                   f"{f(top['std_post'])} (n={top['num_post']})")
     out.print(f"wrote {run_dir / 'post_eval.csv'}")
+
+
+def _robots(targets: Path, cfg: object) -> dict[str, Any]:
+    """The ros2 robots of an eval_targets.json as post-eval "physics" ros2_NAME -> opener of its evaluator;
+    its sim entries are left out (post-eval evaluates the run's own world)."""
+    from ..errors import ConfigError
+    from ..evaluate import load_targets, prepare
+    from .app import err
+
+    entries = load_targets(targets)
+    robots: dict[str, Any] = {}
+    for t in entries:
+        if "ros2" not in t:
+            err.print(f"post-eval: target '{t['name']}' ({t['type']}) left out: post-eval --targets runs ros2 robots",
+                      markup=False)
+            continue
+        key = f"ros2_{t['name']}"
+        if key in robots or not t["name"].isidentifier():
+            raise ConfigError(f"{targets}: target name '{t['name']}': ros2 targets need distinct names of letters, "
+                              "digits and _ (they name post_eval.csv columns)")
+
+        def opener(target: Any = t["ros2"]) -> Any:
+            from ..ros2.target import RobotEvaluator
+
+            return RobotEvaluator(prepare(cfg), target, lambda line: err.print(line, markup=False))  # type: ignore
+
+        robots[key] = opener
+    if not robots:
+        raise ConfigError(f"{targets}: no ros2 target to post-evaluate on")
+    return robots

@@ -30,14 +30,19 @@ def manual(link, notify: Callable[[str], None]) -> None:
     ready = link.node.ros_name("dse_ready")
     notify(f"{link.target.name}: put the robot back at its start pose, then press Enter (or publish "
            f"std_msgs/msg/Empty on {ready})")
-    link.ready.take()
+    link.ready.take()  # an old "ready" does not count
+    terminal = sys.stdin is not None and not sys.stdin.closed
     while True:
+        if not terminal:  # no input to read (or it ended): only dse_ready can say it, waited for on DDS
+            if link.node.wait_sample(link.ready, 0.5) is not None:
+                return
+            continue
         if link.ready.take():
             return
-        r, _, _ = select.select([sys.stdin], [], [], 0.1) if sys.stdin and not sys.stdin.closed else ([], [], [])
-        if r:
-            sys.stdin.readline()
-            return
+        if select.select([sys.stdin], [], [], 0.1)[0]:
+            if sys.stdin.readline():
+                return
+            terminal = False
 
 
 def _pose(odom: M.Odometry) -> tuple[float, float, float]:

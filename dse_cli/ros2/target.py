@@ -242,25 +242,45 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
         return failure(request, exc, wall0)
 
 
+class RobotEvaluator:
+    """A ros2 robot as an evaluator: requests run one after the other in real time, the robot reset
+    (target.reset) before every evaluation but its first; the link stays open until close()."""
+
+    def __init__(self, prep: Any, target: Ros2Target, notify: Callable[[str], None],
+                 record: Callable[[str, Any, int], None] | None = None):
+        from ..sim.worldspec import ImportOptions, load_world
+
+        self.prep, self.target, self.notify = prep, target, notify
+        self.world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) \
+            if target.world else None
+        self.link = Link(target, record)
+        self.count = 0
+        self.link.node.wait_matched([self.link.scan, self.link.odom, self.link.cmd], target.discovery_timeout_s,
+                                    target.name)
+
+    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+        from . import reset
+
+        cfg, t, results = self.prep.cfg, self.target, []
+        for req in requests:
+            if self.count and t.reset == "manual":
+                reset.manual(self.link, self.notify)
+            elif self.count and t.reset == "drive_back" and self.link.start is not None:
+                reset.drive_back(self.link, self.link.start, cfg.time_timeout, self.notify)
+            self.count += 1
+            self.notify(f"{t.name}: evaluation {self.count} ({cfg.time_eval:g} s, real time)")
+            results.append(run(self.link, self.prep.setup, req, self.world))
+        return results
+
+    def close(self) -> None:
+        self.link.close()
+
+
 def evaluate(prep: Any, target: Ros2Target, requests: list[EvalRequest], notify: Callable[[str], None],
              record: Callable[[str, Any, int], None] | None = None) -> list[EvalResult]:
-    """Run `requests` one after the other on the robot, resetting it (target.reset) between them."""
-    from ..sim.worldspec import ImportOptions, load_world
-    from . import reset
-
-    world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) if target.world \
-        else None
-    link = Link(target, record)
-    results: list[EvalResult] = []
+    """Run `requests` one after the other on the robot (see RobotEvaluator)."""
+    robot = RobotEvaluator(prep, target, notify, record)
     try:
-        link.node.wait_matched([link.scan, link.odom, link.cmd], target.discovery_timeout_s, target.name)
-        for i, req in enumerate(requests):
-            if i > 0 and target.reset == "manual":
-                reset.manual(link, notify)
-            elif i > 0 and target.reset == "drive_back" and link.start is not None:
-                reset.drive_back(link, link.start, prep.cfg.time_timeout, notify)
-            notify(f"{target.name}: evaluation {i + 1} of {len(requests)} ({prep.cfg.time_eval:g} s, real time)")
-            results.append(run(link, prep.setup, req, world))
+        return robot.evaluate(requests)
     finally:
-        link.close()
-    return results
+        robot.close()
