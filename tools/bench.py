@@ -8,6 +8,7 @@
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
+    python tools/bench.py ros2       # scan -> cmd_vel latency over DDS on loopback (tools/bench_ros2.py)
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -365,7 +366,7 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="?", default="world",
-                    choices=["world", "imported", "evolve", "ray", "physics", "gate"])
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "ros2"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
@@ -377,6 +378,11 @@ def main() -> None:
         return
     if extra:
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    if args.what == "ros2":
+        from bench_ros2 import bench_ros2  # beside this file (the ros2 extra)
+
+        bench_ros2(args.quick)
+        return
     if args.what == "imported":  # only the imported worlds' part of `world`
         bench_imported(3 if args.quick else 5)
         return
