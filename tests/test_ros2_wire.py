@@ -164,3 +164,34 @@ def test_bad_target_entry_is_one_line_before_anything_runs(tmp_path, monkeypatch
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and expect in lines[0], r.stderr
     assert "fitness mean" not in r.stdout  # the sim target listed first did not run either
+
+
+def test_scan_reading_rotation_and_zero_range():
+    import numpy as np
+
+    from dse_cli.ros2.target import ranges_of
+
+    msg = M.LaserScan(angle_min=-math.pi, angle_increment=2 * math.pi / 8, ranges=[1.0, 2.0, 3.0, 4.0, 0.0, 6.0,
+                                                                                      math.nan, 8.0])
+    r = ranges_of(msg)  # index 4 lies at angle 0: it comes first
+    assert r.tolist() == [0.0, 6.0, math.inf, 8.0, 1.0, 2.0, 3.0, 4.0]
+    assert np.isinf(ranges_of(msg, "far")[0])
+
+
+def test_the_template_targets_file_is_valid(templates_dir):
+    from dse_cli.evaluate import load_targets
+
+    t = load_targets(templates_dir / "eval_targets.json") if "wlan0" in _interfaces() else None
+    if t is None:  # the example names wlan0, which this machine may not have: that is the one complaint
+        from dse_cli.errors import ConfigError
+
+        with pytest.raises(ConfigError, match="network interface 'wlan0' does not exist"):
+            load_targets(templates_dir / "eval_targets.json")
+    else:
+        assert [x["name"] for x in t] == ["sim_gate", "tb3_0"]
+
+
+def _interfaces() -> list[str]:
+    import socket
+
+    return [name for _, name in socket.if_nameindex()]

@@ -68,7 +68,7 @@ def drive_back(link, start: tuple[float, float, float], timeout_s: float, notify
             odom = fresh if fresh is not None else odom
             scan = link.latest(link.scan)
             if scan is not None:
-                r = ranges_of(scan)
+                r = ranges_of(scan, link.target.zero_range)
                 ahead = r[list(range(-15, 16))]
                 front = float(min(v for v in ahead if v > 0.0) if any(v > 0.0 for v in ahead) else math.inf)
             if odom is None:

@@ -130,10 +130,11 @@ def sigterm_stops() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def ranges_of(msg: M.LaserScan) -> np.ndarray:
-    """The scan as dse reads it: index 0 straight ahead, counter-clockwise; NaN as no return."""
+def ranges_of(msg: M.LaserScan, zero_range: str = "near") -> np.ndarray:
+    """The scan as dse reads it: index 0 straight ahead, counter-clockwise; NaN as no return, and 0.0 too
+    when zero_range is "far"."""
     r = np.asarray(msg.ranges, dtype=float)
-    r = np.where(np.isnan(r), np.inf, r)
+    r = np.where(np.isnan(r) | ((r == 0.0) if zero_range == "far" else False), np.inf, r)
     if msg.angle_increment > 0 and msg.angle_min != 0.0:
         r = np.roll(r, round(msg.angle_min / msg.angle_increment))
     return r
@@ -194,7 +195,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
         while k < n_cycles:
             now = time.monotonic()
             if scan is not None:
-                r = ranges_of(scan)
+                r = ranges_of(scan, t.zero_range)
                 if len(r) != n_rays:
                     n_rays, idx = len(r), [b.indices(len(r)) for b in behaviours]
                 x[:5] = sector_minima(r, float(scan.range_min), float(scan.range_max))

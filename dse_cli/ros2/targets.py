@@ -20,10 +20,11 @@ NETWORKS = ("loopback", "lan")
 QOS_KINDS = ("best_effort", "reliable")
 CMD_VEL = ("twist", "twist_stamped")
 RESETS = ("manual", "drive_back", "none")
+ZERO_RANGES = ("near", "far")
 MAX_DOMAIN_ID = 232  # the highest DDS domain id whose UDP ports fit; ROS 2 suggests 0-101
 NAMESPACE = re.compile(r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")
 KEYS = ("name", "type", "namespace", "domain_id", "network", "interface", "cmd_vel", "reset", "scan_qos",
-        "odom_qos", "cmd_vel_qos", "world", "discovery_timeout_s", "watchdog_s")
+        "odom_qos", "cmd_vel_qos", "world", "discovery_timeout_s", "watchdog_s", "zero_range")
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,9 @@ class Ros2Target:
     world: str = ""  # the arena a fitness may read (a gate), when the robot stands in one dse knows
     discovery_timeout_s: float = 10.0
     watchdog_s: float = 1.0  # no scan (or odom) for this long: FAIL "lidar silent"
+    # what a 0.0 range means: "near" (closer than range_min, dse's and serve-ros2's convention) or "far"
+    # (no return: the LDS-01 driver reports 0.0 for every invalid reading, most of them nothing in range)
+    zero_range: str = "near"
 
     def label(self) -> str:
         via = "loopback" if self.network == "loopback" else f"lan on {self.interface}"
@@ -83,7 +87,7 @@ def parse(entry: dict[str, Any], where: str) -> Ros2Target:
         raise ConfigError(f"{where}.domain_id: {t.domain_id} is out of range 0-{MAX_DOMAIN_ID} (ROS 2 suggests "
                           "0-101; use the robot's ROS_DOMAIN_ID)")
     for key, allowed in (("network", NETWORKS), ("cmd_vel", CMD_VEL), ("reset", RESETS), ("scan_qos", QOS_KINDS),
-                         ("odom_qos", QOS_KINDS), ("cmd_vel_qos", QOS_KINDS)):
+                         ("odom_qos", QOS_KINDS), ("cmd_vel_qos", QOS_KINDS), ("zero_range", ZERO_RANGES)):
         v = getattr(t, key)
         if v not in allowed:
             raise ConfigError(f"{where}.{key}: '{v}' is not one of {', '.join(allowed)}{closest(v, allowed)}")
