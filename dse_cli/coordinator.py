@@ -114,6 +114,7 @@ class WorldHandle:
     busy: dict[int, Job] = field(default_factory=dict)
     last_words: str = ""  # what a Ray actor said when it died
     gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
+    robot: str = ""  # a ros2 robot (its target name): one slot, real time, no deadline kill
 
     @property
     def conn(self) -> Connection:
@@ -144,8 +145,13 @@ def config_data(cfg: Config) -> dict[str, Any]:
 class Coordinator:
     """The one scheduler, over local world processes or (backend "ray") Ray actors."""
 
-    def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None):
+    def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None,
+                 robots: list[dict[str, Any]] | None = None):
+        """`robots`: ros2 targets (dse_cli.ros2.targets.Ros2Target as dicts), each a world of one slot
+        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); use_robots False keeps them idle."""
         self.cfg = cfg
+        self.robots = robots or []
+        self.use_robots = True
         self.on_event = on_event or (lambda e: None)
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
         self.data = config_data(cfg)
@@ -155,20 +161,30 @@ class Coordinator:
 
             self.backend = raybackend.RayBackend(cfg)
         self.worlds: list[WorldHandle] = []
-        self.failed_starts = [0] * cfg.num_worlds
+        self.failed_starts = [0] * (cfg.num_worlds + len(self.robots))
         try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
-            for k in range(cfg.num_worlds):
+            for k in range(cfg.num_worlds + len(self.robots)):
                 self.worlds.append(self._spawn(k))
                 self._deferred_interrupt(self.worlds[-1])
+            if self.robots:  # a robot gets its share from the first dispatch on, not only what is left
+                self.wait_ready()
         except BaseException:
             self.close()
             raise
 
     def describe(self) -> dict[str, Any]:
-        return self.backend.describe()
+        if not self.robots:
+            return self.backend.describe()
+        return self.backend.describe() | {"robots": [r["name"] for r in self.robots], "reproducible": False}
 
     # --- world processes -----------------------------------------------------------------------
     def _spawn(self, k: int) -> WorldHandle:
+        if k >= self.cfg.num_worlds:
+            from .ros2.robotproc import RobotProcess
+
+            target = self.robots[k - self.cfg.num_worlds]
+            return WorldHandle(k, RobotProcess(mp.get_context("spawn"), target["name"], target, self.data),
+                               robot=target["name"])
         return WorldHandle(k, self.backend.start(k, self.data))
 
     @staticmethod
@@ -216,9 +232,9 @@ class Coordinator:
             queue.remove(job)
             results[job.pos] = self._give_up(job)
         for w in self.worlds:
-            if not w.ready or w.gone:
+            if not w.ready or w.gone or (w.robot and not self.use_robots):
                 continue
-            free = [s for s in range(self.cfg.num_bots) if s not in w.busy]
+            free = [s for s in range(1 if w.robot else self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
                 continue  # a shared world starts its bots together
             if self.cfg.eval_mode == "swarm":
@@ -265,7 +281,7 @@ class Coordinator:
             if len(results) == len(requests):
                 break
             now = time.monotonic()
-            times = [job.started + deadline - now for w in self.worlds for job in w.busy.values()]
+            times = [job.started + deadline - now for w in self.worlds if not w.robot for job in w.busy.values()]
             timeout = max(0.0, min(times + [1.0]))
             handles: dict[Any, WorldHandle] = {w.conn: w for w in self.worlds}
             handles |= {w.world.sentinel: w for w in self.worlds if w.world.sentinel is not None}
@@ -280,7 +296,7 @@ class Coordinator:
                     self._restart(w, "died", queue, set())
             now = time.monotonic()
             for w in list(self.worlds):
-                late = {job.pos for job in w.busy.values() if now - job.started > deadline}
+                late = {job.pos for job in w.busy.values() if now - job.started > deadline and not w.robot}
                 if late:
                     self.counters["timeouts"] += len(late)
                     for job in w.busy.values():
@@ -305,11 +321,15 @@ class Coordinator:
                     job.suspect = False
                     result = dataclasses.replace(msg[2], attempts=job.attempts)
                     results[job.pos] = result
+                    if w.robot:  # where it ran: a robot's result is not reproducible from its seed
+                        self.on_event({"event": "robot_eval", "target": w.robot, "uid": result.uid,
+                                       "index": result.index, "status": result.status,
+                                       "fitness": None if math.isnan(result.fitness) else result.fitness})
                     if result.status == FAIL:
                         self.on_event({"event": "fail", "uid": result.uid, "index": result.index,
                                        "reason": result.message, "traceback": result.traceback})
                 elif msg[0] == "error":
-                    raise DseError(f"world process {w.index}: {msg[1]}")
+                    raise DseError(msg[1] if w.robot else f"world process {w.index}: {msg[1]}")
                 elif msg[0] == "died":  # a Ray actor is gone; dead() now says so
                     w.last_words = msg[1]
                     break

@@ -322,7 +322,9 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
         if runs.in_runs(p.run_dir, p.runs_root):  # runs/latest: what the tools take when given no run
             runs.set_latest(p.run_dir, p.runs_root)
-        with Coordinator(p.cfg, on_event=watch) as coordinator:
+        from .ros2.targets import robots_of
+
+        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
@@ -347,6 +349,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 from . import posteval
 
                 events({"event": "post_eval", "num_post_eval": p.cfg.num_post_eval})
+                coordinator.use_robots = False  # fresh seeds in simulation; robots: post-eval --targets
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
                                                  p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
                                                  on_progress=on_post_eval)

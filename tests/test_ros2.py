@@ -195,33 +195,59 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
     assert robot.got[-5:] == [(0.0, 0.0)] * 5  # the last commands it received were zero
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, sig):
-    domain = 166 if sig == signal.SIGINT else 167
+@pytest.mark.parametrize("command,sig,domain", [("test-eval", signal.SIGINT, 166), ("test-eval", signal.SIGTERM, 167),
+                                               ("evolve", signal.SIGINT, 169)],
+                         ids=["test-eval-ctrl-c", "test-eval-sigterm", "evolve-ctrl-c"])
+def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, command, sig, domain):
+    """Ctrl-C or SIGTERM while the robot drives: the last commands it received are zero, whether dse
+    drives it from the command's own process (test-eval) or from a robot process of evolve's coordinator."""
     server(domain, "/c")
     watcher = Node(domain, "loopback", namespace="/c")
     cmd = watcher.reader("cmd_vel", M.Twist, "reliable", 1000)
     file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/c", "domain_id": domain})
-    proc = subprocess.Popen([DSE, "test-eval", GENOME, "--targets", file, "--time-eval", "60", "--seed", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    args = [GENOME, "--targets", file, "--time-eval", "60", "--seed", "1"] if command == "test-eval" else \
+        ["--quiet", "--no-report", "--run-dir", str(tmp_path / "run"), "--targets", file, "--num-population", "4",
+         "--num-generations", "1", "--time-eval", "60", "--seed", "1", "--num-worlds", "1"]
+    proc = subprocess.Popen([DSE, command, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
     try:
         got = []
         deadline = time.monotonic() + 60
-        while not any(v > 0 for v, _ in got) and time.monotonic() < deadline:  # until it drives
+        while not any(v or w for v, w in got) and time.monotonic() < deadline:  # until it drives
             m = watcher.wait_sample(cmd, 1.0)
             if m is not None:
                 got.append((m.linear.x, m.angular.z))
-        assert any(v > 0 for v, _ in got), proc.stderr
+        assert any(v or w for v, w in got), proc.stderr
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=TIMEOUT_S)
         assert proc.returncode == 130 and "Traceback" not in err, err
         got += [(c.linear.x, c.angular.z) for c in cmd.take()]
-        assert got[-1] == (0.0, 0.0) and got[-5:] == [(0.0, 0.0)] * 5
+        assert got[-5:] == [(0.0, 0.0)] * 5
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
         watcher.close()
+
+
+def test_evolve_mixes_worlds_and_a_robot(server, tmp_path):
+    """evolve --targets: the robot is a one-slot real-time world beside the PyBullet one; the run's records
+    say which evaluations ran on it and that the run is not reproducible from its seed."""
+    server(170, "/hy")
+    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": "/hy", "domain_id": 170,
+                                              "reset": "none"})
+    run_dir = tmp_path / "run"
+    subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
+                    "--num-population", "4", "--num-generations", "1", "--time-eval", "1.5", "--seed", "3",
+                    "--num-worlds", "1", "--num-post-eval", "1", "--targets", file],
+                   check=True, capture_output=True, timeout=TIMEOUT_S)
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    on_robot = [e for e in events if e["event"] == "robot_eval"]
+    assert on_robot and all(e["target"] == "tb3" and e["status"] == "DONE" for e in on_robot)
+    versions = json.loads((run_dir / "versions.json").read_text())
+    assert versions["robots"] == ["tb3"] and versions["reproducible"] is False
+    post = json.loads((run_dir / "post_eval.json").read_text())["results"]
+    assert list(post) == ["kinematic/3"]  # the fresh-seed post-evaluation stays in simulation
 
 
 def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):

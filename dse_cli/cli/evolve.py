@@ -176,6 +176,8 @@ def _evolve_signature() -> inspect.Signature:
         decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
         if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
             decl += ("--" + name[5:].replace("_", "-") + "-file",)
+        if name == "file_targets":  # and --targets, as test-eval and post-eval say it
+            decl += ("--targets",)
         repeat = {"metavar": "DIR"} if name == "models_path" else {}  # a repeatable flag
         typ = list[str] if repeat else m["type"]
         ann = Annotated[Optional[typ], typer.Option(*decl, help=help_, show_default=False, **repeat)]  # type: ignore

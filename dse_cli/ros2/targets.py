@@ -112,3 +112,21 @@ def check_interface(interface: str, where: str) -> None:
     if interface not in known:
         raise ConfigError(f"{where}: network interface '{interface}' does not exist on this machine; it has "
                           f"{', '.join(known)} (see `ip link`)")
+
+
+def robots_of(cfg: Any) -> list[dict[str, Any]]:
+    """The ros2 robots of cfg.file_targets as the coordinator takes them (evolve --targets): each a world
+    of one slot beside the run's PyBullet worlds. Its sim entries are the run's own worlds and are left
+    out; a swarm or shared layout cannot include a robot."""
+    import dataclasses
+    from pathlib import Path
+
+    if not cfg.file_targets:
+        return []
+    from ..evaluate import load_targets
+
+    robots = [dataclasses.asdict(t["ros2"]) for t in load_targets(Path(cfg.file_targets)) if "ros2" in t]
+    if robots and (cfg.eval_mode == "swarm" or cfg.layout == "shared"):
+        raise ConfigError(f"file_targets: {cfg.file_targets}: ros2 robots evaluate one genome each; they cannot "
+                          "take part in eval_mode swarm or layout shared")
+    return robots
