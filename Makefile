@@ -35,7 +35,7 @@ test: setup
 	$(BIN)/python -m pytest tests -p no:cacheprovider
 
 test-fast: setup
-	$(BIN)/python -m pytest tests -m "not sim and not slow"
+	$(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
 
 bench: setup
 	$(BIN)/python tools/bench.py world
