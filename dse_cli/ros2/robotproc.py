@@ -18,11 +18,13 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
+from ..coordinator import ProcessWorld
+
 PARENT_CHECK_S = 0.5
 
 
-class RobotProcess:
-    """The coordinator's handle of a robot process (the interface of coordinator.ProcessWorld)."""
+class RobotProcess(ProcessWorld):
+    """The coordinator's handle of a robot process: a ProcessWorld that is stopped with SIGTERM."""
 
     def __init__(self, ctx: Any, name: str, target: dict[str, Any], cfg_data: dict[str, Any]):
         self.conn, child = ctx.Pipe()
@@ -33,22 +35,10 @@ class RobotProcess:
         self.sentinel: Any = self.process.sentinel
         self.interrupted = False
 
-    def send(self, batch: list[tuple[int, Any]]) -> None:
-        self.conn.send(("eval", batch))
-
-    def dead(self) -> bool:
-        return not self.process.is_alive()
-
     def stop(self) -> None:
-        try:
-            self.conn.send(("stop",))
-        except (OSError, ValueError):
-            pass
+        super().stop()
         if self.process.is_alive():  # mid-evaluation it does not read the pipe: SIGTERM stops it safely
             self.process.terminate()
-
-    def join(self, timeout: float) -> None:
-        self.process.join(timeout)
 
     def kill(self) -> None:
         if self.process.is_alive():
