@@ -93,12 +93,17 @@ class Link:
             self.record(self.state.ros_topic, msg, self.now_ns())
 
     def stop(self) -> None:
-        """Zero velocity, several times, acknowledged by every reliable reader (or ACK_TIMEOUT_S)."""
-        for i in range(STOP_REPEATS):
-            self.send(0.0, 0.0)
-            if i + 1 < STOP_REPEATS:
-                time.sleep(STOP_GAP_S)
-        self.cmd.entity.wait_for_acks(round(ACK_TIMEOUT_S * 1e9))
+        """Zero velocity, several times, acknowledged by every reliable reader (or ACK_TIMEOUT_S); a
+        second Ctrl-C or SIGTERM waits until it is done."""
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            for i in range(STOP_REPEATS):
+                self.send(0.0, 0.0)
+                if i + 1 < STOP_REPEATS:
+                    time.sleep(STOP_GAP_S)
+            self.cmd.entity.wait_for_acks(round(ACK_TIMEOUT_S * 1e9))
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def latest(self, endpoint: Any) -> Any | None:
         got = endpoint.take()
