@@ -287,3 +287,31 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
         assert math.isclose(float(r["gap_ros2_tb3"]), float(r["fitness_post_ros2_tb3"]) - float(r["fitness_post"]))
     results = json.loads((run_dir / "post_eval.json").read_text())["results"]
     assert set(results) == {"kinematic/3", "ros2_tb3/3"}  # where each evaluation ran
+
+
+def test_drive_back_returns_to_the_start_pose(server):
+    """reset drive_back: after an evaluation the robot drives itself back to where the first one started
+    (on odometry, slowly, turning on the spot); here serve-ros2 runs 3x faster than real time."""
+    server(171, "/db", "--rate", "3")
+    cfg = cfgmod.load(None, {"world": "arena_gate", "seed": 1, "time_eval": 1.5}, cwd=Path("/nonexistent"))
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg)
+    genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+    from dse_cli.ros2 import reset
+    from dse_cli.ros2.target import RobotEvaluator, arena_pose
+
+    said: list[str] = []
+    robot = RobotEvaluator(prep, Ros2Target("db", "/db", 171, reset="drive_back"), said.append)
+    try:
+        [result] = robot.evaluate([EvalRequest(0, genome, 1, 0)])
+        assert result.status == "DONE" and result.components["distance"] > 0.3
+        start = robot.link.start
+        assert start is not None
+        reset.drive_back(robot.link, start, 60.0, said.append)
+        odom = robot.link.node.wait_sample(robot.link.odom, 5.0)
+        x, y, yaw = arena_pose(None, odom)
+    finally:
+        robot.close()
+    assert math.hypot(x - start[0], y - start[1]) <= reset.POS_TOL_M + 0.02
+    assert abs(reset.wrap(yaw - start[2])) <= reset.YAW_TOL_RAD + 0.05
+    assert any("driving back" in line for line in said)
