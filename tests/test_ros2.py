@@ -34,6 +34,7 @@ pytestmark = pytest.mark.ros2
 DSE = str(Path(sys.executable).parent / "dse")
 GENOME = str(template("example_genome.json"))
 TIMEOUT_S = 120
+U = f"_{os.getpid()}"  # in every namespace: two test runs on one machine never share a topic
 
 
 class Server:
@@ -75,9 +76,9 @@ def targets_file(path: Path, *entries: dict) -> str:
 def test_evaluation_over_ros2_matches_the_simulation(server, tmp_path):
     """A genome on serve-ros2 (through DDS, in real time) scores close to the same genome in-process,
     and the bag of it holds the scan, odom, cmd_vel and FSM state, ending on a zero command."""
-    srv = server(161, "/e2e")
+    srv = server(161, f"/e2e{U}")
     file = targets_file(tmp_path / "t.json", {"name": "sim", "type": "sim", "world": "arena_gate"},
-                        {"name": "bot", "type": "ros2", "namespace": "/e2e", "domain_id": 161})
+                        {"name": "bot", "type": "ros2", "namespace": f"/e2e{U}", "domain_id": 161})
     bag = tmp_path / "eval_bag"
     res = subprocess.run([DSE, "test-eval", GENOME, "--world", "arena_gate", "--targets", file, "--time-eval", "3",
                           "--seed", "1", "--no-noise", "--bag", str(bag)], capture_output=True, text=True,
@@ -93,12 +94,12 @@ def test_evaluation_over_ros2_matches_the_simulation(server, tmp_path):
 
     msgs = read_bag(bag)
     topics = {t for t, _, _ in msgs}
-    assert topics == {"/e2e/scan", "/e2e/odom", "/e2e/cmd_vel", "/e2e/dse_state"}
-    cmds = [m for t, _, m in msgs if t == "/e2e/cmd_vel"]
+    assert topics == {f"/e2e{U}/scan", f"/e2e{U}/odom", f"/e2e{U}/cmd_vel", f"/e2e{U}/dse_state"}
+    cmds = [m for t, _, m in msgs if t == f"/e2e{U}/cmd_vel"]
     assert max(c.linear.x for c in cmds) > 0.1 and (cmds[-1].linear.x, cmds[-1].angular.z) == (0.0, 0.0)
-    states = [m.data for t, _, m in msgs if t == "/e2e/dse_state"]
+    states = [m.data for t, _, m in msgs if t == f"/e2e{U}/dse_state"]
     assert states and states[0] == json.loads(Path(GENOME).read_text())["start"]
-    scans = [m for t, _, m in msgs if t == "/e2e/scan"]
+    scans = [m for t, _, m in msgs if t == f"/e2e{U}/scan"]
     assert len(scans) >= 10 and len(scans[0].ranges) == 360  # 5 Hz for 3 s
     stamps = [ns for _, ns, _ in msgs]
     assert stamps == sorted(stamps)
@@ -128,15 +129,15 @@ def test_serve_ros2_bag_round_trips(tmp_path):
 
 
 def test_qos_mismatch_is_named_before_anything_moves(server, tmp_path):
-    server(163, "/q")
-    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/q", "domain_id": 163,
+    server(163, f"/q{U}")
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": f"/q{U}", "domain_id": 163,
                                               "cmd_vel_qos": "best_effort"})
     res = subprocess.run([DSE, "test-eval", GENOME, "--targets", file, "--time-eval", "1", "--seed", "1"],
                          capture_output=True, text=True, timeout=TIMEOUT_S)
     assert res.returncode == 2, res.stdout + res.stderr
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "Traceback" not in res.stderr
-    assert "QoS mismatch on /q/cmd_vel" in errors[0] and "reliability" in errors[0] and "cmd_vel_qos" in errors[0]
+    assert f"QoS mismatch on /q{U}/cmd_vel" in errors[0] and "reliability" in errors[0] and "cmd_vel_qos" in errors[0]
 
 
 def test_nobody_there_is_one_line(tmp_path):
@@ -176,12 +177,12 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
     cfg = cfgmod.load(None, {"world": "arena_gate", "seed": 1, "time_eval": 10.0}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
     genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
-    robot = FakeRobot(165, "/w", scan_for_s=1.0)
+    robot = FakeRobot(165, f"/w{U}", scan_for_s=1.0)
     robot.start()
     from dse_cli.ros2.target import evaluate
 
     try:
-        target = Ros2Target("w", "/w", 165)
+        target = Ros2Target("w", f"/w{U}", 165)
         t0 = time.monotonic()
         [result] = evaluate(prep, target, [EvalRequest(0, genome, 1, 0)], notify=lambda line: None)
         assert time.monotonic() - t0 < 8  # ended by the watchdog, long before time_eval
@@ -190,7 +191,7 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
         robot.join()
         robot.got += [(c.linear.x, c.angular.z) for c in robot.cmd.take()]  # acknowledged: all here
         robot.node.close()
-    assert result.status == "FAIL" and result.message.startswith("lidar silent: no scan on /w/scan for 1 s")
+    assert result.status == "FAIL" and result.message.startswith(f"lidar silent: no scan on /w{U}/scan for 1 s")
     assert any(v > 0 for v, _ in robot.got)  # it drove, then
     assert robot.got[-5:] == [(0.0, 0.0)] * 5  # the last commands it received were zero
 
@@ -201,10 +202,11 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
 def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, command, sig, domain):
     """Ctrl-C or SIGTERM while the robot drives: the last commands it received are zero, whether dse
     drives it from the command's own process (test-eval) or from a robot process of evolve's coordinator."""
-    server(domain, "/c")
-    watcher = Node(domain, "loopback", namespace="/c")
+    server(domain, f"/c{U}")
+    watcher = Node(domain, "loopback", namespace=f"/c{U}")
     cmd = watcher.reader("cmd_vel", M.Twist, "reliable", 1000)
-    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/c", "domain_id": domain})
+    file = targets_file(tmp_path / "t.json",
+                        {"name": "bot", "type": "ros2", "namespace": f"/c{U}", "domain_id": domain})
     args = [GENOME, "--targets", file, "--time-eval", "60", "--seed", "1"] if command == "test-eval" else \
         ["--quiet", "--no-report", "--run-dir", str(tmp_path / "run"), "--targets", file, "--num-population", "4",
          "--num-generations", "1", "--time-eval", "60", "--seed", "1", "--num-worlds", "1"]
@@ -233,8 +235,8 @@ def test_interrupt_mid_evaluation_leaves_zero_velocity_last(server, tmp_path, co
 def test_evolve_mixes_worlds_and_a_robot(server, tmp_path):
     """evolve --targets: the robot is a one-slot real-time world beside the PyBullet one; the run's records
     say which evaluations ran on it and that the run is not reproducible from its seed."""
-    server(170, "/hy")
-    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": "/hy", "domain_id": 170,
+    server(170, f"/hy{U}")
+    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": f"/hy{U}", "domain_id": 170,
                                               "reset": "none"})
     run_dir = tmp_path / "run"
     subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
@@ -258,9 +260,9 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
                     "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2", "--time-eval",
                     "1.5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
                    check=True, capture_output=True, timeout=TIMEOUT_S)
-    server(168, "/pe")
-    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": "/pe", "domain_id": 168})
-    helper = Node(168, "loopback", namespace="/pe")
+    server(168, f"/pe{U}")
+    file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": f"/pe{U}", "domain_id": 168})
+    helper = Node(168, "loopback", namespace=f"/pe{U}")
     ready = helper.writer("dse_ready", M.Empty, "reliable", 1)
     proc = subprocess.Popen([DSE, "post-eval", str(run_dir), "--targets", file, "--repeats", "1"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -292,7 +294,7 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
 def test_drive_back_returns_to_the_start_pose(server):
     """reset drive_back: after an evaluation the robot drives itself back to where the first one started
     (on odometry, slowly, turning on the spot); here serve-ros2 runs 3x faster than real time."""
-    server(171, "/db", "--rate", "3")
+    server(171, f"/db{U}", "--rate", "3")
     cfg = cfgmod.load(None, {"world": "arena_gate", "seed": 1, "time_eval": 1.5}, cwd=Path("/nonexistent"))
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
@@ -301,7 +303,7 @@ def test_drive_back_returns_to_the_start_pose(server):
     from dse_cli.ros2.target import RobotEvaluator, arena_pose
 
     said: list[str] = []
-    robot = RobotEvaluator(prep, Ros2Target("db", "/db", 171, reset="drive_back"), said.append)
+    robot = RobotEvaluator(prep, Ros2Target("db", f"/db{U}", 171, reset="drive_back"), said.append)
     try:
         [result] = robot.evaluate([EvalRequest(0, genome, 1, 0)])
         assert result.status == "DONE" and result.components["distance"] > 0.3
