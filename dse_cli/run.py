@@ -141,6 +141,9 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     cfgmod.set_current(cfg)
     prep = prepare(cfg)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
+    from .ros2.targets import robots_of
+
+    robots_of(cfg)  # a bad targets file is one line now, before the run directory is written
     evolver = load_evolver(cfg)
     evolver_path = None
     if evolver is not None:

@@ -195,3 +195,17 @@ def _interfaces() -> list[str]:
     import socket
 
     return [name for _, name in socket.if_nameindex()]
+
+
+def test_evolve_refuses_a_bad_targets_file_before_writing(tmp_path, monkeypatch):
+    import json
+
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "t.json").write_text(json.dumps([{"name": "b", "type": "ros2", "namespace": "/b", "domain_id": 500}]))
+    r = CliRunner().invoke(app, ["evolve", "--run-dir", "run", "--targets", "t.json", "--num-generations", "1"])
+    assert r.exit_code == 2 and "targets[0].domain_id: 500 is out of range 0-232" in r.stderr
+    assert not (tmp_path / "run").exists()
