@@ -117,6 +117,7 @@ class Node:
         self.participant = DomainParticipant(domain_id)
         self.publisher = Publisher(self.participant)
         self._topics: dict[str, Topic] = {}
+        self._endpoints: list[Endpoint] = []
 
     def ros_name(self, name: str) -> str:
         return topic_name(self.namespace, name)[2:]
@@ -130,12 +131,14 @@ class Node:
     def reader(self, name: str, msg_type: type, qos_kind: str = "best_effort", depth: int = 10) -> Endpoint:
         r = DataReader(self.participant, self._topic(name, msg_type), qos(qos_kind, depth))
         r.set_status_mask(DDSStatus.SubscriptionMatched | DDSStatus.RequestedIncompatibleQos)
-        return Endpoint(r, self.ros_name(name), "reader", qos_kind, msg_type)
+        self._endpoints.append(Endpoint(r, self.ros_name(name), "reader", qos_kind, msg_type))
+        return self._endpoints[-1]
 
     def writer(self, name: str, msg_type: type, qos_kind: str = "reliable", depth: int = 10) -> Endpoint:
         w = DataWriter(self.publisher, self._topic(name, msg_type), qos(qos_kind, depth))
         w.set_status_mask(DDSStatus.PublicationMatched | DDSStatus.OfferedIncompatibleQos)
-        return Endpoint(w, self.ros_name(name), "writer", qos_kind, msg_type)
+        self._endpoints.append(Endpoint(w, self.ros_name(name), "writer", qos_kind, msg_type))
+        return self._endpoints[-1]
 
     def where(self) -> str:
         via = f"network {self.network}" + (f" on {self.interface}" if self.interface else "")
@@ -183,10 +186,13 @@ class Node:
             ws.wait(duration(seconds=min(left, 0.2)))
 
     def close(self) -> None:
-        """Delete the participant (and with it its readers and writers), then the domain."""
+        """Delete what this node made, children first (readers and writers, topics, publisher,
+        participant), then the domain, so that no C entity outlives the Python objects it refers to."""
+        entities = [e.entity for e in self._endpoints] + list(self._topics.values())
+        entities += [self.__dict__.pop(name, None) for name in ("publisher", "participant", "domain")]
+        self._endpoints.clear()
         self._topics.clear()
-        for name in ("publisher", "participant", "domain"):
-            obj = self.__dict__.pop(name, None)
+        for obj in entities:
             if obj is not None:
                 obj.__del__()
 
