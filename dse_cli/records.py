@@ -36,6 +36,7 @@ class Event(StrEnum):
     STOP = "stop"  # a run stopped early (interrupted, failed generations, a write error)
     FINISH = "finish"  # a run reached num_generations
     POST_EVAL = "post_eval"  # the hall of fame's post-evaluation began
+    ROBOT_EVAL = "robot_eval"  # an evaluation ran on a ros2 robot (not reproducible from its seed)
 
 
 # the stats.csv column that counts each fault event

@@ -146,6 +146,9 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     cfgmod.set_current(cfg)
     prep = prepare(cfg, origins)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
+    from .ros2.targets import robots_of
+
+    robots_of(cfg)  # a bad targets file is one line now, before the run directory is written
     evolver = load_evolver(cfg)
     evolver_path = cfg.file_evolver or None
     state = None
@@ -319,7 +322,9 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
         if runs.in_runs(p.run_dir, p.runs_root):  # runs/latest: what the tools take when given no run
             runs.set_latest(p.run_dir, p.runs_root)
-        with Coordinator(p.cfg, on_event=watch) as coordinator:
+        from .ros2.targets import robots_of
+
+        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
@@ -344,6 +349,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 from . import posteval
 
                 events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
+                coordinator.use_robots = False  # fresh seeds in simulation; robots: post-eval --targets
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
                                                  p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
                                                  on_progress=on_post_eval)

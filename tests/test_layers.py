@@ -24,11 +24,13 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.rosmap", "sim.meshes",
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
                             "sim.fidelity", "sim.worldcheck", "spawn", "swarm", "episode"}),
-    ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run"}),
+    ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run",
+                             "ros2", "ros2.messages", "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
+                             "ros2.serve", "ros2.bag", "ros2.robotproc"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
     ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
-                  "cli.tools", "cli.world", "cli.study"}),
+                  "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
 ]
 LAYER = {m: k for k, (_, mods) in enumerate(LAYERS) for m in mods}
 

@@ -9,6 +9,7 @@
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
     python tools/bench.py study      # dse study, 2 conditions x 5 seeds, short budget; projects 2 x 20 at the default
+    python tools/bench.py ros2       # scan -> cmd_vel latency over DDS on loopback (tools/bench_ros2.py)
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -424,7 +425,7 @@ def bench_study(quick: bool, seeds: int, out: Path, parallel: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="?", default="world",
-                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study"])
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "ros2"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
@@ -441,6 +442,11 @@ def main() -> None:
         return
     if extra:
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    if args.what == "ros2":
+        from bench_ros2 import bench_ros2  # beside this file (the ros2 extra)
+
+        bench_ros2(args.quick)
+        return
     if args.what == "imported":  # only the imported worlds' part of `world`
         bench_imported(3 if args.quick else 5)
         return

@@ -76,7 +76,7 @@ FitnessOpt = Annotated[Optional[str], typer.Option(help="fitness: driver, gate, 
 # gave them are declared aliases of the same option, never a second parameter.
 ALIASES = {"file_fitness": ("--fitness-file",), "file_template": ("--template", "--template-file"),
            "file_evolver": ("--evolver-file",), "file_start_genome": ("--start-genome-file",),
-           "file_targets": ("--targets-file",)}
+           "file_targets": ("--targets-file", "--targets")}
 
 
 def flags_of(key: str) -> tuple[str, ...]:

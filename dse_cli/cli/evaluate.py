@@ -95,6 +95,8 @@ def eval_genome(
                                                  ".pdf): path by state, heading, collisions")] = None,
     targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
     = None,
+    bag: Annotated[Optional[Path], typer.Option(help="with --targets: record each ros2 robot's scan, odom, cmd_vel "
+                                                "and FSM state (dse_state) to this rosbag2 (MCAP) folder")] = None,
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
     file_fitness: FitnessFileOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None,
     lidar: LidarOpt = None, physics: PhysicsOpt = None,
@@ -114,7 +116,6 @@ def eval_genome(
     from .. import runs
     from ..assembly import uses_plugin
     from ..evaluate import (
-        REAL_UNSUPPORTED,
         evaluate_genome,
         evaluate_on_targets,
         load_genome_file,
@@ -137,11 +138,21 @@ def eval_genome(
     out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
               f"{prep.fitness_source} · {cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}",
               markup=False)
+    if bag is not None and targets is None:
+        raise DseError("--bag records ros2 robots: give it with --targets")
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     apart = uses_plugin(prep) and not in_process
     if targets is not None:
-        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart)
+        from ..ros2.bag import check_free, open_bag
+
+        entries = load_targets(targets)
+        check_free(bag)
+        with open_bag(bag) as recorder:
+            report = evaluate_on_targets(prep, g, cfg.seed, entries, apart=apart, record=recorder,
+                                         notify=lambda line: err.print(line, markup=False))
+        if bag is not None:
+            out.print(f"bag written to {bag}")
     else:
         report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)
@@ -151,7 +162,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses or any(r.status == Status.FAIL and r.message != REAL_UNSUPPORTED for r in report.results):
+    if not report.fitnesses or any(r.status == Status.FAIL for r in report.results):
         raise typer.Exit(1)
 
 
