@@ -16,7 +16,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install -q --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install -q -e '.[test,ray]'
+	$(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
 	@touch $(STAMP)
 
 graphviz:
@@ -35,7 +35,7 @@ test: setup
 	$(BIN)/python -m pytest tests -p no:cacheprovider
 
 test-fast: setup
-	$(BIN)/python -m pytest tests -m "not sim and not slow"
+	$(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
 
 bench: setup
 	$(BIN)/python tools/bench.py world

@@ -23,11 +23,13 @@ from typing import Any, Callable
 
 from . import __version__, runs
 from . import config as cfgmod
+from .assembly import Prepared, discover, prepare
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
-from .evaluate import Prepared, fresh_seed, prepare
-from .evolution import Evolution, load_evolver
-from .records import TIMING, StatsRow
+from .evolution import Evolution
+from .plugins import describe, load_evolver
+from .records import TIMING, Event, StatsRow
+from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
 
@@ -65,8 +67,8 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
              "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
              "behaviour_set": {"path": str(prep.template.behaviours.path),
                                "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness or ".py" in prep.fitness_source:
-        path = prep.cfg.file_fitness or "fitness.py"
+    if prep.cfg.file_fitness:
+        path = prep.cfg.file_fitness
         files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
     if evolver_path:
         files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": _sha(evolver_path)}
@@ -122,6 +124,7 @@ class Plan:
     resumed: bool
     runs_root: Path = Path("runs")
     post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
+    plugins: list[str] = dataclasses.field(default_factory=list)  # for the header: each plug-in and its origin
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -132,19 +135,22 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
                               "(a run cannot move), or start a new run there without --resume")
         cfg = _resume_config(resume, given or {})
         run_dir = resume
+        origins = {k: f"{resume}/config.toml" for k in PATH_KEYS}
     else:
         if run_dir is not None and Path(run_dir).exists() and not Path(run_dir).is_dir():
             raise WriteError(f"--run-dir {shorten(str(run_dir))} is a file, not a folder; choose another --run-dir")
-        cfg = _absolute_paths(cfg)
+        cfg, found = discover(_absolute_paths(cfg))
+        origins = {**{k: "--" + k.replace("_", "-") for k, v in (given or {}).items() if v is not None}, **found}
         if cfg.seed < 0:
             cfg = cfg.replace(seed=fresh_seed())
     cfgmod.set_current(cfg)
-    prep = prepare(cfg)
+    prep = prepare(cfg, origins)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
+    from .ros2.targets import robots_of
+
+    robots_of(cfg)  # a bad targets file is one line now, before the run directory is written
     evolver = load_evolver(cfg)
-    evolver_path = None
-    if evolver is not None:
-        evolver_path = cfg.file_evolver or "evolver.py"
+    evolver_path = cfg.file_evolver or None
     state = None
     if resume is not None:
         _check_unchanged(resume, prep, evolver_path)
@@ -156,29 +162,23 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, or choose "
                            "another --run-dir")
     try:
-        evolution = Evolution(cfg, prep.template, evolver, state)
+        evolution = Evolution(cfg, prep.template, evolver, state, (prep.setup.make_fitness, prep.fitness_source))
     except DseError as exc:
         if resume is not None and str(exc).startswith("checkpoint"):
             raise DseError(f"{resume}/{exc}") from None
         raise
     assert run_dir is not None
-    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root)
+    return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
+                plugins=describe(cfg, prep.fitness_source, origins))
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
 
 
 def _absolute_paths(cfg: Config) -> Config:
-    """Every path of the run made absolute, and the plug-ins found in the working directory named, so
-    that a resume from another directory runs the same code on the same files."""
+    """Every path of the run made absolute (the plug-ins found in the working directory are named by
+    `discover`), so that a resume from another directory runs the same code on the same files."""
     changes = {k: str(Path(getattr(cfg, k)).resolve()) for k in PATH_KEYS if getattr(cfg, k)}
-    if not cfg.file_evolver and Path("evolver.py").is_file():
-        changes["file_evolver"] = str(Path("evolver.py").resolve())
-    from .fitness import BUILTINS
-
-    fitness_builtin = not cfg.fitness or cfg.fitness in BUILTINS
-    if not cfg.file_fitness and not fitness_builtin and Path("fitness.py").is_file():
-        changes["file_fitness"] = str(Path("fitness.py").resolve())
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -288,7 +288,7 @@ class _FailWatch:
         self.events, self.reason = events, ""
 
     def __call__(self, event: dict[str, Any]) -> None:
-        if event["event"] == "fail":
+        if event["event"] == Event.FAIL:
             self.reason = str(event.get("reason", ""))
         self.events(event)
 
@@ -318,11 +318,13 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
         events = Events(p.run_dir / "events.jsonl")
         watch = _FailWatch(events)
-        events({"event": "resume" if p.resumed else "start", "generation": evo.generation,
+        events({"event": Event.RESUME if p.resumed else "start", "generation": evo.generation,
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
         if runs.in_runs(p.run_dir, p.runs_root):  # runs/latest: what the tools take when given no run
             runs.set_latest(p.run_dir, p.runs_root)
-        with Coordinator(p.cfg, on_event=watch) as coordinator:
+        from .ros2.targets import robots_of
+
+        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
@@ -336,7 +338,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                     on_generation(row, evo)
                 failed = failed_generations(evo.rows)
                 if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
-                    events({"event": "stop", "generation": evo.generation, "reason": "failed generations"})
+                    events({"event": Event.STOP, "generation": evo.generation, "reason": "failed generations"})
                     raise EvaluationFailed(
                         f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
                         f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
@@ -346,17 +348,18 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
                 from . import posteval
 
-                events({"event": "post_eval", "num_post_eval": p.cfg.num_post_eval})
+                events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
+                coordinator.use_robots = False  # fresh seeds in simulation; robots: post-eval --targets
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
                                                  p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
                                                  on_progress=on_post_eval)
-        events({"event": "finish", "generation": evo.generation - 1})
+        events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
-        _try(events, {"event": "stop", "generation": evo.generation, "reason": "interrupted"})
+        _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": "interrupted"})
         done = f"after generation {saved - 1}" if saved else "before its first generation"
         raise Interrupted(f"interrupted {done}; continue with: {again}") from None
     except WriteError as exc:
-        _try(events, {"event": "stop", "generation": evo.generation, "reason": str(exc)})
+        _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": str(exc)})
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
         raise WriteError(f"{exc}; {kept}; free space or fix the permissions, then continue with: {again}") from None
     finally:
@@ -395,6 +398,6 @@ def dry_run(p: Plan) -> str:
     t0 = time.perf_counter()
     world = build_world(p.prep.world, p.cfg)
     world.close()
-    return (f"dry run: configuration, template, world '{p.prep.world.name}', fitness {p.prep.fitness_source} "
-            f"and plug-ins are valid; one world with {p.cfg.num_bots} bot(s) built in "
-            f"{(time.perf_counter() - t0) * 1e3:.0f} ms; would write to {p.run_dir}")
+    return (f"dry run: configuration, world '{p.prep.world.name}', {', '.join(p.plugins)} are valid; one world "
+            f"with {p.cfg.num_bots} bot(s) built in {(time.perf_counter() - t0) * 1e3:.0f} ms; would write to "
+            f"{p.run_dir}")

@@ -182,8 +182,8 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
     settings on the run's seed). Returns condition -> (caption, pictures)."""
     import json
 
+    from .assembly import prepare
     from .behaviour_plot import plot_behaviour, record
-    from .evaluate import prepare
     from .genome import genome_from_dict
     from .plots import MissingDotError, plot_fsm
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from . import runs as runsmod
+from .records import Event
 from .storage import atomic_write_text, csv_text
 from .study import Job
 from .studyspec import Study
@@ -52,9 +53,9 @@ def wall_s(run_dir: Path) -> float:
             t = dt.datetime.fromisoformat(e["time"]).timestamp()
         except (ValueError, KeyError, TypeError):
             continue
-        if e.get("event") in ("start", "resume"):
+        if e.get("event") in (Event.START, Event.RESUME):
             began = t
-        elif e.get("event") in ("stop", "finish") and began is not None:
+        elif e.get("event") in (Event.STOP, Event.FINISH) and began is not None:
             total, began = total + t - began, None
     return round(total, 3)
 

@@ -20,6 +20,7 @@ pytestmark = pytest.mark.usefixtures("in_tmp")
 
 GENOME = str(template("example_genome.json"))
 FITNESS_PY = str(template("fitness.py"))
+TEMPLATE = str(template("fsm_template.json"))
 MEAN_RE = re.compile(r"fitness mean ± std: (-?\d+\.\d{3}|FAIL) ± (\d+\.\d{3}|FAIL) \(n=(\d+), run seed (\d+)\)")
 
 
@@ -323,19 +324,14 @@ def test_bad_flag_value_is_a_usage_error():
 
 # --- evaluation targets ------------------------------------------------------------------------------------
 def test_targets_sim_and_real(in_tmp):
+    """"real" is a ros2 robot with defaults (here on a domain of its own, where nobody answers): a one-line
+    error, exit 2 (the ros2 target itself: tests/test_ros2.py)."""
+    pytest.importorskip("cyclonedds")
     (in_tmp / "eval_targets.json").write_text(json.dumps(
-        {"targets": [{"name": "sim1", "type": "sim", "world": "arena_gate"}, {"name": "bot1", "type": "real"}]}))
-    r = run("eval-genome", GENOME, "--targets", "eval_targets.json", "--time-eval", "1", "--seed", "1")
-    assert r.exit_code == 0, r.output
-    assert "Traceback" not in r.output
-    cols = header(r.stdout, "target")
-    rows = {row[0]: row for row in result_rows(r.stdout, "target")}
-    assert set(rows) == {"sim1", "bot1"}
-    float(rows["sim1"][cols.index("fitness")])  # a number
-    assert rows["bot1"][cols.index("fitness")] == "FAIL"
-    assert "real robots are not supported yet" in r.stderr
-    m = MEAN_RE.search(r.stdout)
-    assert m and m.group(3) == "1"
+        {"targets": [{"name": "sim1", "type": "sim", "world": "arena_gate"},
+                     {"name": "bot1", "type": "real", "domain_id": 203, "discovery_timeout_s": 0.2}]}))
+    line = user_error("eval-genome", GENOME, "--targets", "eval_targets.json", "--time-eval", "1", "--seed", "1")
+    assert "bot1: no publisher of /scan within 0.2 s (domain 203, network loopback)" in line
 
 
 def test_targets_list_form(in_tmp):
@@ -344,18 +340,12 @@ def test_targets_list_form(in_tmp):
     assert [row[0] for row in result_rows(out, "target")] == ["a"]
 
 
-def test_only_real_targets_exit_non_zero(in_tmp):
-    (in_tmp / "t.json").write_text(json.dumps([{"name": "bot", "type": "real"}]))
-    r = run("eval-genome", GENOME, "--targets", "t.json", "--time-eval", "1", "--seed", "1")
-    assert r.exit_code == 1 and "Traceback" not in r.output
-    assert "real robots are not supported yet" in r.stderr
-
-
 @pytest.mark.parametrize("text, expect", [
     ("[{", "t.json: not valid JSON"),
     ("[]", "t.json: expected a non-empty list of targets"),
     ('{"targets": 3}', "t.json: expected a non-empty list of targets"),
-    ('[{"name": "a", "type": "robot"}]', 't.json: targets[0]: expected {"name": str, "type": "sim" or "real"}'),
+    ('[{"name": "a", "type": "robot"}]', 't.json: targets[0]: expected {"name": str, "type": "sim", "ros2" or '
+                                         '"real"} (unknown type \'robot\')'),
     ('[{"type": "sim"}]', "t.json: targets[0]: expected"),
     ('[{"name": "a", "type": "sim", "world": 3}]', "t.json: targets[0].world: expected a world name"),
 ])
@@ -392,3 +382,25 @@ def test_hall_of_fame_rank(in_tmp):
 def test_hall_of_fame_entry_not_an_object(in_tmp):
     (in_tmp / "hof.json").write_text(json.dumps({"individuals": [1]}))
     assert "hof.json" in user_error("eval-genome", "hof.json", "--time-eval", "1")
+
+
+def test_one_flag_per_key_with_the_old_names_as_declared_aliases(tmp_path):
+    """--file-fitness/--fitness-file and --file-template/--template are one option (named after the
+    key) in every command, not two parameters merged later."""
+    import typer
+
+    group = typer.main.get_command(app)
+    for name in ("evolve", "eval-genome", "test-eval", "test-fit"):
+        params = {p.name: p for p in group.commands[name].params}  # type: ignore[attr-defined]
+        assert "fitness_file" not in params and "template" not in params, name
+        assert {"--file-fitness", "--fitness-file"} <= set(params["file_fitness"].opts), name
+        assert {"--file-template", "--template"} <= set(params["file_template"].opts), name
+    assert {"--file-template", "--template"} <= set(
+        next(p for p in group.commands["plot-fsm"].params if p.name == "template").opts)  # type: ignore[attr-defined]
+    outs = []
+    for flags in (["--file-fitness", FITNESS_PY, "--file-template", TEMPLATE],
+                  ["--fitness-file", FITNESS_PY, "--template", TEMPLATE]):
+        res = CliRunner().invoke(app, ["test-eval", GENOME, "--time-eval", "1", "--seed", "3", *flags])
+        assert res.exit_code == 0, res.output
+        outs.append((res.output.splitlines()[0], MEAN_RE.search(res.output).groups()))  # not the timing columns
+    assert outs[0] == outs[1]

@@ -9,6 +9,7 @@
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
     python tools/bench.py study      # dse study, 2 conditions x 5 seeds, short budget; projects 2 x 20 at the default
+    python tools/bench.py ros2       # scan -> cmd_vel latency over DDS on loopback (tools/bench_ros2.py)
     python tools/bench.py core       # the compiled core: CPU ms per evaluation, make evolve's wall split
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
@@ -27,11 +28,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dse_cli import config as cfgmod  # noqa: E402
+from dse_cli.assembly import prepare  # noqa: E402
 from dse_cli.episode import run_on_world  # noqa: E402
-from dse_cli.evaluate import derive_seed, prepare  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
 from dse_cli.records import EvalRequest  # noqa: E402
 from dse_cli.resources import template  # noqa: E402
+from dse_cli.seeds import derive_seed  # noqa: E402
 from dse_cli.sim.world import World  # noqa: E402
 
 
@@ -424,7 +426,7 @@ def bench_study(quick: bool, seeds: int, out: Path, parallel: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="?", default="world",
-                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "core"])
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "ros2", "core"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
@@ -441,6 +443,11 @@ def main() -> None:
         return
     if extra:
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    if args.what == "ros2":
+        from bench_ros2 import bench_ros2  # beside this file (the ros2 extra)
+
+        bench_ros2(args.quick)
+        return
     if args.what == "core":
         from bench_core import bench_core
 

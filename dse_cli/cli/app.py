@@ -72,9 +72,21 @@ LayoutOpt = Annotated[Optional[str], typer.Option(help="isolated (each bot its o
                                                   "[default: isolated]")]
 FitnessOpt = Annotated[Optional[str], typer.Option(help="fitness: driver, gate, or a plug-in class name "
                                                    "[default: the template's, driver]")]
-FitnessFileOpt = Annotated[Optional[Path], typer.Option(help="fitness plug-in file (a FitnessFunction "
-                                                        "subclass)")]
-TemplateOpt = Annotated[Optional[Path], typer.Option("--template", help="genome template "
+# One flag per configuration key (--file-fitness is file_fitness); the names the original and earlier dse
+# gave them are declared aliases of the same option, never a second parameter.
+ALIASES = {"file_fitness": ("--fitness-file",), "file_template": ("--template", "--template-file"),
+           "file_evolver": ("--evolver-file",), "file_start_genome": ("--start-genome-file",),
+           "file_targets": ("--targets-file", "--targets")}
+
+
+def flags_of(key: str) -> tuple[str, ...]:
+    """The flag of a configuration key and its declared aliases."""
+    return ("--" + key.replace("_", "-"), *ALIASES.get(key, ()))
+
+
+FitnessFileOpt = Annotated[Optional[Path], typer.Option(*flags_of("file_fitness"), help="fitness plug-in file "
+                                                        "(a FitnessFunction subclass)")]
+TemplateOpt = Annotated[Optional[Path], typer.Option(*flags_of("file_template"), help="genome template "
                                                      "[default: templates/fsm_template.json]")]
 NoiseOpt = Annotated[Optional[bool], typer.Option("--noise/--no-noise", help="sensor and actuation noise "
                                                   "as the world sets it [default: on]")]
@@ -99,15 +111,22 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
     evaluation needs (Prepared); flags that are None were not given."""
     from .. import config as cfgmod
-    from ..evaluate import fresh_seed, prepare
+    from ..assembly import discover, prepare
+    from ..seeds import fresh_seed
 
-    cfg = cfgmod.load(config, _flag_values(flags))
+    given = _flag_values(flags)
+    cfg, found = discover(cfgmod.load(config, given))
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
-        cfgmod.set_current(cfg)
-    prep = prepare(cfg)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg, {**flag_origins(given), **found})
     print_world_warnings(prep.world)
     return prep
+
+
+def flag_origins(given: dict[str, Any]) -> dict[str, str]:
+    """Where each key given on the command line came from: its flag."""
+    return {k: "--" + k.replace("_", "-") for k, v in given.items() if v is not None}
 
 
 def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:
@@ -135,7 +154,8 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
         return _load(config, **flags, **(fixed or {})), ""
     from .. import config as cfgmod
     from .. import runs
-    from ..evaluate import fresh_seed, prepare
+    from ..assembly import prepare
+    from ..seeds import fresh_seed
 
     given = _flag_values(flags)
     cfg, note = runs.settings(run_dir, given, config, fixed)

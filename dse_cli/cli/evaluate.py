@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from ..errors import DseError
+from ..records import Status
 from .app import (
     ConfigOpt,
     FitnessFileOpt,
@@ -66,7 +67,7 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     out.print(table)
     for i, r in enumerate(report.results):
-        if r.status == "FAIL":
+        if r.status == Status.FAIL:
             if r.traceback:  # the plug-in's own traceback, then the one-line reason
                 err.print(r.traceback.rstrip(), markup=False)
             err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
@@ -94,8 +95,10 @@ def eval_genome(
                                                  ".pdf): path by state, heading, collisions")] = None,
     targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
     = None,
+    bag: Annotated[Optional[Path], typer.Option(help="with --targets: record each ros2 robot's scan, odom, cmd_vel "
+                                                "and FSM state (dse_state) to this rosbag2 (MCAP) folder")] = None,
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
-    fitness_file: FitnessFileOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None,
+    file_fitness: FitnessFileOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None,
     lidar: LidarOpt = None, physics: PhysicsOpt = None,
     eval_mode: Annotated[Optional[str], typer.Option(help="individual, or swarm: the genome drives all "
                                                      "--num-bots bots of one shared arena at once")] = None,
@@ -111,13 +114,12 @@ def eval_genome(
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
     from .. import runs
+    from ..assembly import uses_plugin
     from ..evaluate import (
-        REAL_UNSUPPORTED,
         evaluate_genome,
         evaluate_on_targets,
         load_genome_file,
         load_targets,
-        uses_plugin,
     )
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
@@ -125,7 +127,7 @@ def eval_genome(
                          genome_first=True)
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
                                time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
-                               fitness=fitness, file_fitness=fitness_file, file_template=template, noise=noise,
+                               fitness=fitness, file_fitness=file_fitness, file_template=file_template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
                                spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
                                map_unknown=map_unknown, strict=strict, time_timeout=time_timeout,
@@ -136,11 +138,21 @@ def eval_genome(
     out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
               f"{prep.fitness_source} · {cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}",
               markup=False)
+    if bag is not None and targets is None:
+        raise DseError("--bag records ros2 robots: give it with --targets")
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     apart = uses_plugin(prep) and not in_process
     if targets is not None:
-        report = evaluate_on_targets(prep, g, cfg.seed, load_targets(targets), apart=apart)
+        from ..ros2.bag import check_free, open_bag
+
+        entries = load_targets(targets)
+        check_free(bag)
+        with open_bag(bag) as recorder:
+            report = evaluate_on_targets(prep, g, cfg.seed, entries, apart=apart, record=recorder,
+                                         notify=lambda line: err.print(line, markup=False))
+        if bag is not None:
+            out.print(f"bag written to {bag}")
     else:
         report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)
@@ -150,7 +162,7 @@ def eval_genome(
         from ..behaviour_plot import plot_behaviour, record
 
         out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses or any(r.status == "FAIL" and r.message != REAL_UNSUPPORTED for r in report.results):
+    if not report.fitnesses or any(r.status == Status.FAIL for r in report.results):
         raise typer.Exit(1)
 
 
@@ -180,7 +192,7 @@ app.command("test-eval", help="Evaluate a genome in a world and print its fitnes
 @app.command("test-fit")
 @user_errors
 def test_fit(
-    config: ConfigOpt = None, fitness: FitnessOpt = None, fitness_file: FitnessFileOpt = None,
+    config: ConfigOpt = None, fitness: FitnessOpt = None, file_fitness: FitnessFileOpt = None,
     world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     behaviour: Annotated[Optional[str], typer.Option(help="run this behaviour of the set all the time "
                                                      "[default: forward]")] = None,
@@ -192,13 +204,14 @@ def test_fit(
                                                "original's RTF); 0 = as fast as possible")] = 0.0,
     interval: Annotated[float, typer.Option(min=0.01, help="print the fitness every this many simulated "
                                             "seconds")] = 5.0,
-    seed: SeedOpt = None, template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
+    seed: SeedOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None, physics: PhysicsOpt = None,
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
-    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file, uses_plugin
+    from ..assembly import uses_plugin
+    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
@@ -206,8 +219,8 @@ def test_fit(
 
     run = runs.run_of(genome) if genome else None
     prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
-                               time_limit=time_limit, fitness=fitness, file_fitness=fitness_file,
-                               file_template=template, noise=noise, physics=physics, models_path=models_path,
+                               time_limit=time_limit, fitness=fitness, file_fitness=file_fitness,
+                               file_template=file_template, noise=noise, physics=physics, models_path=models_path,
                                map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,
                                time_timeout=time_timeout, fixed={"num_bots": 1})
     if genome is not None and genome.is_dir():
@@ -226,7 +239,7 @@ def test_fit(
     report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
                              on_sample=sample, apart=uses_plugin(prep) and not in_process)
     r = report.results[0]
-    if r.status == "FAIL":
+    if r.status == Status.FAIL:
         if r.traceback:
             err.print(r.traceback.rstrip(), markup=False)
         err.print(f"the fitness function failed: {r.message}", markup=False)

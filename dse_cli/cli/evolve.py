@@ -12,7 +12,7 @@ from rich.table import Table
 
 from ..config import DEFAULTS
 from ..errors import ConfigError, DseError
-from .app import ConfigOpt, _fmt, app, join_models_path, out, print_world_warnings, user_errors
+from .app import ConfigOpt, _fmt, app, flags_of, join_models_path, out, print_world_warnings, user_errors
 
 
 def _evolve(**kw: Any) -> None:
@@ -53,7 +53,7 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         print_world_warnings(p.prep.world)
         out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
-                  f"fitness {p.prep.fitness_source} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
+                  f"{' · '.join(p.plugins)} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")
     t0 = time.perf_counter()
     first = p.evolution.generation
@@ -61,7 +61,7 @@ def _evolve(**kw: Any) -> None:
         task = progress.add_task("generation", total=total, completed=p.evolution.generation, info="starting worlds")
 
         def on_generation(row: Any, evo: Any) -> None:
-            info = (f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)} · {row.evals_per_s:.1f} evals/s"
+            info = (f"{progress_scores(row, evo.objectives)} · {row.evals_per_s:.1f} evals/s"
                     f" · failures {sum(r.failures for r in evo.rows)}")
             progress.update(task, completed=evo.generation, info=info)
 
@@ -80,6 +80,11 @@ def _evolve(**kw: Any) -> None:
                   f"{time.perf_counter() - t0:.1f} s)")
     for label, text in best_lines(evo, p.post_eval):
         table.add_row(label, text)
+    if evo.objectives is not None and evo.rows:
+        obj = evo.objectives
+        table.add_row("Pareto front", f"{len(evo.hall_of_fame)} individuals (hall_of_fame.json) · "
+                      f"{progress_scores(evo.rows[-1], obj)} against reference "
+                      f"({', '.join(f'{r:g}' for r in obj.reference)}) · dse plot-front {p.run_dir}")
     failures = sum(r.failures for r in evo.rows)
     table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
                   f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
@@ -96,6 +101,16 @@ def _evolve(**kw: Any) -> None:
     if not quiet:
         out.print(table)
     out.print(str(p.run_dir))
+
+
+def progress_scores(row: Any, objectives: Any) -> str:
+    """The progress line's scores: best and mean fitness, or for a multi-objective run each objective's
+    best in the population (max of a maximised one, min of a minimised one) and the hypervolume."""
+    if objectives is None:
+        return f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)}"
+    best = [f"{n} {'max' if d == 'max' else 'min'} {_fmt(row.extra[f'{n}_{d}'])}"
+            for n, d in zip(objectives.names, objectives.directions)]
+    return f"{' · '.join(best)} · hypervolume {_fmt(row.extra['hypervolume'])}"
 
 
 def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Optional[int]) -> Optional[Path]:
@@ -173,9 +188,7 @@ def _evolve_signature() -> inspect.Signature:
         default = getattr(DEFAULTS, name)
         shown = "the template's" if default is None else default
         help_ = f"{m['help']}{' [' + m['unit'] + ']' if m['unit'] else ''} [default: {shown}]"
-        decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else (flag,)
-        if name.startswith("file_"):  # --file-evolver is also --evolver-file, as the other commands say it
-            decl += ("--" + name[5:].replace("_", "-") + "-file",)
+        decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else flags_of(name)
         repeat = {"metavar": "DIR"} if name == "models_path" else {}  # a repeatable flag
         typ = list[str] if repeat else m["type"]
         ann = Annotated[Optional[typ], typer.Option(*decl, help=help_, show_default=False, **repeat)]  # type: ignore
