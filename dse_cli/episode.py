@@ -125,9 +125,11 @@ class Batch:
 class Episode:
     def __init__(self, world: World, slot: int, request: EvalRequest, setup: Setup, batch: Batch, spawn: int = 0,
                  trace: list[list[Any]] | None = None, history_every_s: float = 0.0,
-                 on_sample: Callable[[float, dict[str, float]], None] | None = None):
+                 on_sample: Callable[[float, dict[str, float]], None] | None = None,
+                 record: Callable[[str, Any, int], None] | None = None):
         cfg, spec = setup.cfg, world.spec
         self.world, self.slot, self.request, self.trace, self.batch = world, slot, request, trace, batch
+        self.record, self._state_recorded = record, -1  # record(topic, ROS 2 message, t_ns): a rosbag2
         self.noise = spec.noise if cfg.noise else spec.without_noise().noise
         self.ctrl = setup.make_controller(request.genome)
         self.n_cycles = batch.n_cycles
@@ -181,7 +183,7 @@ class Episode:
         batch.blocked[i] = False
         n[C.STATE], n[C.FIT_EVERY], n[C.FKIND], n[C.SHARED] = self.ctrl.start, self.fit_every, self.kind, self.shared
         n[C.HIST] = self.history_every
-        n[C.STEPMODE] = self.kind == C.F_PLUGIN or self.trace is not None or self.world.gui
+        n[C.STEPMODE] = self.kind == C.F_PLUGIN or self.trace is not None or self.world.gui or self.record is not None
         n[C.NOISE_POS] = batch.noise.shape[1]  # none drawn yet
         if self.kind != C.F_PLUGIN:
             e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
@@ -239,10 +241,30 @@ class Episode:
             state = int(b.ei[i, C.STATE])
             self.trace.append([i, round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[state],
                                self.ctrl.behaviour_names[state], *b.vars[i].tolist(), int(contact), float(ff.fitness)])
+        if self.record is not None:
+            self._record(k, contact)
         if self.history_every and k % self.history_every == 0:
             self.history.append((ff.time_s, dict(ff.components())))
             if self.on_sample is not None:
                 self.on_sample(*self.history[-1])
+
+    def _record(self, k: int, contact: bool) -> None:
+        """A simulated cycle as a robot's topics (sim time): scan when one was taken, odom, the cmd_vel
+        the FSM's behaviour sent, and dse_state when the state changed."""
+        from .ros2 import messages as M
+
+        b, i, rec = self.batch, self.slot, self.record
+        assert rec is not None
+        t_ns = round(k * self.dt_cycle * 1e9)
+        stamp = M.Time.of(k * self.dt_cycle)
+        if b.ei[i, C.SCANNED]:
+            rec("/scan", M.scan_message(b.ranges[i], self.world.spec.lidar, stamp), t_ns)
+        rec("/odom", M.odom_message(self.world.odometry(i), stamp), t_ns)
+        rec("/cmd_vel", M.twist(float(b.ef[i, C.E_V]), float(b.ef[i, C.E_W])), t_ns)
+        state = int(b.ei[i, C.STATE])
+        if state != self._state_recorded:
+            self._state_recorded = state
+            rec("/dse_state", M.String(self.ctrl.state_names[state]), t_ns)
 
     def result(self) -> EvalResult:
         if self.kind != C.F_PLUGIN:
@@ -351,7 +373,8 @@ class Runner:
             self.finished.append((leader, swarm.combine(req, [got[i] for i in slots],
                                                         self.setup.cfg.swarm_aggregate)))
 
-    def start(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None) -> None:
+    def start(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None,
+              record: Callable[[str, Any, int], None] | None = None) -> None:
         """Start req on `slot`; a swarm request (bots > 1) takes slots 0 … bots-1 and reports one result
         on slot 0 when all its bots have ended."""
         if req.bots > 1:
@@ -361,11 +384,13 @@ class Runner:
                 self.member_of[i] = slot
             for i in slots:
                 if self.member_of.get(i) == slot:  # not already ended by a failing sibling
-                    self._start_one(i, dataclasses.replace(req, seed=swarm.bot_seed(req.seed, i), bots=1), trace)
+                    self._start_one(i, dataclasses.replace(req, seed=swarm.bot_seed(req.seed, i), bots=1), trace,
+                                    record if i == slots[0] else None)
             return
-        self._start_one(slot, req, trace)
+        self._start_one(slot, req, trace, record)
 
-    def _start_one(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None) -> None:
+    def _start_one(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None,
+                   record: Callable[[str, Any, int], None] | None = None) -> None:
         from .errors import DseError
 
         wall0 = time.perf_counter()
@@ -373,7 +398,7 @@ class Runner:
         shared = self.world.layout == "shared"
         try:
             self.active[slot] = Episode(self.world, slot, req, self.setup, self.batch, slot if shared else 0, trace,
-                                        req.history_every_s or self.history_every_s, self.on_sample)
+                                        req.history_every_s or self.history_every_s, self.on_sample, record)
         except DseError:
             raise
         except (Exception, SystemExit) as exc:
@@ -448,10 +473,12 @@ class Runner:
 def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, time_factor: float = 0.0,
                  traces: dict[int, list[list[Any]]] | None = None, history_every_s: float = 0.0,
                  on_sample: Callable[[float, dict[str, float]], None] | None = None,
-                 on_status: Callable[[int, str], None] | None = None) -> list[EvalResult]:
+                 on_status: Callable[[int, str], None] | None = None,
+                 record: Callable[[str, Any, int], None] | None = None) -> list[EvalResult]:
     """Run requests on one world in this process (isolated: each slot takes the next request as soon
     as it is free; shared: num_bots at a time, all starting together). Results in request order.
-    time_factor > 0 paces the run at that many simulated seconds per wall second; 0 runs flat out."""
+    time_factor > 0 paces the run at that many simulated seconds per wall second; 0 runs flat out.
+    `record` gets the first request's topics (a rosbag2 of it; see Episode._record)."""
     runner = Runner(world, setup, history_every_s=history_every_s, on_sample=on_sample, on_status=on_status)
     queue = list(enumerate(requests))
     results: dict[int, EvalResult] = {}
@@ -464,7 +491,8 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
                     break
                 pos, req = queue.pop(0)
                 position[slot] = pos
-                runner.start(slot, req, traces.setdefault(pos, []) if traces is not None else None)
+                runner.start(slot, req, traces.setdefault(pos, []) if traces is not None else None,
+                             record if pos == 0 else None)
         for slot, result in runner.step(1 if time_factor > 0 else 1000):
             results[position[slot]] = result
         if time_factor > 0:

@@ -72,14 +72,15 @@ def evaluate_genome(prep: Prepared, genome: Genome, seed: int, repeats: int = 1,
                     trace_path: Path | None = None, gui: bool = False, time_factor: float = 0.0,
                     history_every_s: float = 0.0,
                     on_sample: Callable[[float, dict[str, float]], None] | None = None,
-                    apart: bool = False) -> EvalReport:
+                    apart: bool = False, record: Callable[[str, Any, int], None] | None = None) -> EvalReport:
     """Run a genome `repeats` times (seeds derived from `seed`) and collect the results. With `apart`
-    (and no trace, GUI or pacing, which need this process) they run in a world process of their own,
-    so that a plug-in that hangs or ends its process is a FAIL, not the end of this one."""
+    (and no trace, GUI, pacing or `record`, which need this process) they run in a world process of
+    their own, so that a plug-in that hangs or ends its process is a FAIL, not the end of this one.
+    `record(topic, msg, t_ns)` gets the first repeat's topics in sim time (dse_cli/ros2/bag.py)."""
     seeds = [derive_seed(seed, 0, i) for i in range(repeats)]
     bots = prep.cfg.num_bots if prep.cfg.eval_mode == "swarm" else 1
     requests = [EvalRequest(0, genome_to_dict(genome), s, i, bots, history_every_s) for i, s in enumerate(seeds)]
-    if apart and not (trace_path or gui or time_factor):
+    if apart and not (trace_path or gui or time_factor or record):
         from .coordinator import evaluate_apart
 
         results = evaluate_apart(prep.cfg, requests)
@@ -90,7 +91,8 @@ def evaluate_genome(prep: Prepared, genome: Genome, seed: int, repeats: int = 1,
     world = _world(prep, gui)
     try:
         results = run_on_world(world, prep.setup, requests, time_factor=1.0 if gui else time_factor,
-                               traces=traces, history_every_s=history_every_s, on_sample=on_sample)
+                               traces=traces, history_every_s=history_every_s, on_sample=on_sample,
+                               record=record)
     finally:
         world.close()
     if trace_path and traces is not None:

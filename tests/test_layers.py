@@ -15,7 +15,8 @@ PACKAGE = ROOT / "dse_cli"
 
 # lowest first; a module may import its own layer and those before it
 LAYERS: list[tuple[str, set[str]]] = [
-    ("base", {"errors", "records", "resources", "storage", "proctree", "ranking", "seeds"}),
+    ("base", {"errors", "records", "resources", "storage", "proctree", "ranking", "seeds",
+              "ros2", "ros2.messages"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
                 "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture",
@@ -25,7 +26,7 @@ LAYERS: list[tuple[str, set[str]]] = [
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
                             "sim.fidelity", "sim.worldcheck", "spawn", "swarm", "episode"}),
     ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run",
-                             "ros2", "ros2.messages", "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
+                             "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),

@@ -209,3 +209,42 @@ def test_evolve_refuses_a_bad_targets_file_before_writing(tmp_path, monkeypatch)
     r = CliRunner().invoke(app, ["evolve", "--run-dir", "run", "--targets", "t.json", "--num-generations", "1"])
     assert r.exit_code == 2 and "targets[0].domain_id: 500 is out of range 0-232" in r.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.sim
+def test_a_simulated_evaluation_is_recorded_as_a_bag_in_sim_time(tmp_path):
+    """`test-eval --bag` without targets: the first repeat's scan (at the lidar's rate), odom and
+    cmd_vel (every control cycle) and the FSM state (when it changes), stamped in simulated time."""
+    import csv
+
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+    from dse_cli.resources import template
+    from dse_cli.ros2.bag import read_bag
+
+    bag, trace = tmp_path / "sim_bag", tmp_path / "t.csv"
+    res = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--world", "arena_gate",
+                                   "--time-eval", "3", "--seed", "4", "--repeats", "2", "--bag", str(bag),
+                                   "--trace", str(trace)])
+    assert res.exit_code == 0, res.output
+    msgs = read_bag(bag)
+    by = {t: [(ns, m) for topic, ns, m in msgs if topic == t] for t in ("/scan", "/odom", "/cmd_vel", "/dse_state")}
+    assert len(by["/odom"]) == len(by["/cmd_vel"]) == 300  # 3 s of 0.01-s cycles
+    assert len(by["/scan"]) == 15 and len(by["/scan"][0][1].ranges) == 360  # 5 Hz
+    assert [ns for ns, _ in by["/odom"]] == sorted(ns for ns, _ in by["/odom"])
+    assert by["/odom"][-1][0] == 3_000_000_000
+    rows = [r for r in csv.DictReader(trace.open()) if r["repeat"] == "0"]
+    states = [r["state"] for r in rows]
+    changes = [s for k, s in enumerate(states) if k == 0 or s != states[k - 1]]
+    assert [m.data for _, m in by["/dse_state"]] == changes
+    speeds = {"forward": (0.2, 0.0), "backward": (-0.2, 0.0), "left": (0.0, 0.4), "right": (0.0, -0.4)}
+    for (_, m), r in zip(by["/cmd_vel"], rows):  # the state's behaviour, or a stop while it sees an obstacle
+        v, w = speeds[r["behaviour"]]
+        assert (round(m.linear.x, 9), round(m.angular.z, 9)) in ((v, w), (0.0, 0.0)), (r, m)
+    assert any(m.linear.x == 0.2 for _, m in by["/cmd_vel"])
+    again = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--world", "arena_gate",
+                                     "--time-eval", "3", "--seed", "4", "--bag", str(tmp_path / "b2")])
+    assert again.exit_code == 0, again.output  # the same bag without a trace (which also pauses every cycle)
+    assert [(t, ns, m.serialize()) for t, ns, m in read_bag(tmp_path / "b2")] == \
+        [(t, ns, m.serialize()) for t, ns, m in msgs]

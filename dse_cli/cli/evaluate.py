@@ -95,8 +95,9 @@ def eval_genome(
                                                  ".pdf): path by state, heading, collisions")] = None,
     targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
     = None,
-    bag: Annotated[Optional[Path], typer.Option(help="with --targets: record each ros2 robot's scan, odom, cmd_vel "
-                                                "and FSM state (dse_state) to this rosbag2 (MCAP) folder")] = None,
+    bag: Annotated[Optional[Path], typer.Option(help="record scan, odom, cmd_vel and the FSM state (dse_state) to this "
+                                                "rosbag2 (MCAP) folder: each ros2 robot's with --targets, else the "
+                                                "first repeat's in sim time")] = None,
     num_bots: NumBotsOpt = None, layout: LayoutOpt = None, fitness: FitnessOpt = None,
     file_fitness: FitnessFileOpt = None, file_template: TemplateOpt = None, noise: NoiseOpt = None,
     lidar: LidarOpt = None, physics: PhysicsOpt = None,
@@ -138,8 +139,6 @@ def eval_genome(
     out.print(f"genome {label}{' · ' + settings if settings else ''} · world {prep.world.name} · fitness "
               f"{prep.fitness_source} · {cfg.physics} physics · {cfg.time_eval:g} s per evaluation · seed {cfg.seed}",
               markup=False)
-    if bag is not None and targets is None:
-        raise DseError("--bag records ros2 robots: give it with --targets")
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
     apart = uses_plugin(prep) and not in_process
@@ -153,6 +152,14 @@ def eval_genome(
                                          notify=lambda line: err.print(line, markup=False))
         if bag is not None:
             out.print(f"bag written to {bag}")
+    elif bag is not None:  # the first repeat's simulated topics, in sim time
+        from ..ros2.bag import check_free, open_bag
+
+        check_free(bag)
+        with open_bag(bag) as recorder:
+            report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart,
+                                     record=recorder)
+        out.print(f"bag written to {bag} (repeat 1, sim time)")
     else:
         report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
     _render_results(prep, report, cfg.seed)

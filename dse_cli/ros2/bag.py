@@ -31,6 +31,9 @@ def open_bag(path: Path | None) -> Iterator[Callable[[str, Any, int], None] | No
     if path is None:
         yield None
         return
+    from . import require
+
+    require()
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 

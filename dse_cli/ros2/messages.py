@@ -16,6 +16,7 @@ ros2 target: ``msg.ranges`` (a numpy array there, as in simulation), ``msg.pose.
 # no `from __future__ import annotations`: cyclonedds reads the field types at run time
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.annotations import final
@@ -169,3 +170,17 @@ def yaw_of(q: Quaternion) -> float:
 
 def twist(v: float, w: float) -> Twist:
     return Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, w))
+
+
+def scan_message(ranges: Any, lidar: Any, stamp: Time) -> LaserScan:
+    n = len(ranges)
+    return LaserScan(Header(stamp, "base_scan"), 0.0, 2 * math.pi * (1 - 1 / n), 2 * math.pi / n, 0.0,
+                       1.0 / lidar.rate_hz, lidar.range_min_m, lidar.range_max_m, ranges.tolist(),
+                       [])  # type: ignore[arg-type]
+
+
+def odom_message(odo: tuple[float, float, float, float, float], stamp: Time) -> Odometry:
+    x, y, yaw, v, w = odo
+    pose = Pose(Point(x, y, 0.0), Quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+    return Odometry(Header(stamp, "odom"), "base_footprint", PoseWithCovariance(pose),
+                      TwistWithCovariance(twist(v, w)))

@@ -11,7 +11,6 @@ until cmd_vel_timeout_s passes without one (0: held for ever, as Gazebo's diff d
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -49,20 +48,6 @@ class Robot:
         return self.cmd.take()
 
 
-def scan_message(ranges: np.ndarray, lidar: Any, stamp: M.Time) -> M.LaserScan:
-    n = len(ranges)
-    return M.LaserScan(M.Header(stamp, "base_scan"), 0.0, 2 * math.pi * (1 - 1 / n), 2 * math.pi / n, 0.0,
-                       1.0 / lidar.rate_hz, lidar.range_min_m, lidar.range_max_m, ranges.tolist(),
-                       [])  # type: ignore[arg-type]
-
-
-def odom_message(odo: tuple[float, float, float, float, float], stamp: M.Time) -> M.Odometry:
-    x, y, yaw, v, w = odo
-    pose = M.Pose(M.Point(x, y, 0.0), M.Quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
-    return M.Odometry(M.Header(stamp, "odom"), "base_footprint", M.PoseWithCovariance(pose),
-                      M.TwistWithCovariance(M.twist(v, w)))
-
-
 def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | None = None,
           record: Callable[[str, Any, int], None] | None = None) -> int:
     """Run the robot until Ctrl-C / SIGTERM (KeyboardInterrupt reaches the caller) or opts.duration_s;
@@ -91,7 +76,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
         while k != n_max:
             stamp = M.Time.of(k * dt)
             if k % world.scan_every == 0:
-                msg = scan_message(world.scan(0, noise.lidar_range_m, rng), spec.lidar, stamp)
+                msg = M.scan_message(world.scan(0, noise.lidar_range_m, rng), spec.lidar, stamp)
                 bot.scan.entity.write(msg)
                 if record is not None:
                     record(bot.scan.ros_topic, msg, k * round(dt * 1e9))
@@ -106,7 +91,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
             world.drive(0, v, w)
             k += 1
             stamp = M.Time.of(k * dt)
-            odom = odom_message(world.odometry(0), stamp)
+            odom = M.odom_message(world.odometry(0), stamp)
             bot.odom.entity.write(odom)
             bot.clock.entity.write(M.Clock(stamp))
             if record is not None:
