@@ -317,3 +317,41 @@ def test_drive_back_returns_to_the_start_pose(server):
     assert math.hypot(x - start[0], y - start[1]) <= reset.POS_TOL_M + 0.02
     assert abs(reset.wrap(yaw - start[2])) <= reset.YAW_TOL_RAD + 0.05
     assert any("driving back" in line for line in said)
+
+
+def _private_netns_works() -> bool:
+    try:
+        return subprocess.run(["unshare", "--net", "true"], capture_output=True, timeout=30).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.skipif(not _private_netns_works(), reason="needs root (or user namespaces) for `unshare --net`")
+def test_evaluation_inside_a_private_network_namespace(tmp_path):
+    """serve-ros2 and a ros2 target in a network namespace of their own that has only `lo`: the
+    evaluation works there, so nothing it needs can have left the machine."""
+    script = tmp_path / "inside.py"
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": "/netns", "domain_id": 162})
+    script.write_text(f"""
+import subprocess, sys
+links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout.splitlines()
+print("LINKS", len(links), " ".join(line.split(":")[1].strip() for line in links))
+srv = subprocess.Popen([{DSE!r}, "serve-ros2", "--world", "arena_gate", "--namespace", "/netns",
+                        "--domain-id", "162", "--seed", "1", "--no-noise"], stderr=subprocess.PIPE, text=True)
+line = srv.stderr.readline()
+assert line.startswith("serving world arena_gate"), line
+res = subprocess.run([{DSE!r}, "test-eval", {GENOME!r}, "--world", "arena_gate", "--targets", {file!r},
+                      "--time-eval", "3", "--seed", "1", "--no-noise"], capture_output=True, text=True, timeout=120)
+srv.terminate()
+srv.wait(60)
+print("RC", res.returncode)
+print(res.stdout)
+print(res.stderr, file=sys.stderr)
+""")
+    res = subprocess.run(["unshare", "--net", "sh", "-c", f"ip link set lo up && exec {sys.executable} {script}"],
+                         capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "LINKS 1 lo" in res.stdout, res.stdout  # the namespace has no way out
+    assert "RC 0" in res.stdout, res.stdout + res.stderr
+    bot = [line.split() for line in res.stdout.splitlines() if line.split()[:1] == ["bot"]]
+    assert bot and float(bot[0][2]) > 0.1, res.stdout  # the genome drove the served robot
