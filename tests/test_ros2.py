@@ -264,7 +264,8 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
     file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": f"/pe{U}", "domain_id": 168})
     helper = Node(168, "loopback", namespace=f"/pe{U}")
     ready = helper.writer("dse_ready", M.Empty, "reliable", 1)
-    proc = subprocess.Popen([DSE, "post-eval", str(run_dir), "--targets", file, "--repeats", "1"],
+    bag = tmp_path / "pe_bag"
+    proc = subprocess.Popen([DSE, "post-eval", str(run_dir), "--targets", file, "--repeats", "1", "--bag", str(bag)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr is not None
@@ -289,6 +290,12 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
         assert math.isclose(float(r["gap_ros2_tb3"]), float(r["fitness_post_ros2_tb3"]) - float(r["fitness_post"]))
     results = json.loads((run_dir / "post_eval.json").read_text())["results"]
     assert set(results) == {"kinematic/3", "ros2_tb3/3"}  # where each evaluation ran
+    from dse_cli.ros2.bag import read_bag
+
+    msgs = read_bag(bag)  # both robot evaluations, each ending on a zero command
+    cmds = [m for t, _, m in msgs if t == f"/pe{U}/cmd_vel"]
+    assert {t for t, _, _ in msgs} >= {f"/pe{U}/scan", f"/pe{U}/odom", f"/pe{U}/cmd_vel", f"/pe{U}/dse_state"}
+    assert cmds and (cmds[-1].linear.x, cmds[-1].angular.z) == (0.0, 0.0)
 
 
 def test_drive_back_returns_to_the_start_pose(server):

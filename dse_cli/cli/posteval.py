@@ -31,6 +31,8 @@ def post_eval_cmd(
                                                     "and gap_ros2_NAME: the reality gap on hardware)")] = None,
     target_repeats: Annotated[int, typer.Option(min=1, max=1000, help="evaluations of each individual on each "
                                                 "ros2 robot (each lasts time_eval wall seconds)")] = 1,
+    bag: Annotated[Optional[Path], typer.Option(help="with --targets: record the ros2 robots' scan, odom, cmd_vel "
+                                                "and FSM state (dse_state) to this rosbag2 (MCAP) folder")] = None,
 ) -> None:
     """Post-evaluate a run's hall of fame on fresh seeds (post_eval.csv, hall_of_fame.json) with the
     run's own config.toml (world, fitness, plug-ins, ...), on world processes. What is already in
@@ -57,14 +59,23 @@ def post_eval_cmd(
     for ph in phs:  # everything checked before any world starts
         prepare(cfg.replace(physics=ph))
     k = repeats or cfg.num_post_eval or 10
-    robots = _robots(targets, cfg) if targets is not None else {}
+    if bag is not None and targets is None:
+        raise ConfigError("--bag records the ros2 robots of post-eval: give it with --targets")
+    recording: dict[str, Any] = {}  # the bag's record(), once it is open
+    robots = _robots(targets, cfg, recording) if targets is not None else {}
     phs += list(robots)
     counts = {ph: target_repeats if ph in robots else k for ph in phs}
+    from ..ros2.bag import check_free, open_bag
+
+    check_free(bag)
     lock = _lock(run_dir)
     try:
-        rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
+        with open_bag(bag) as recording["record"]:
+            rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
     finally:
         lock.close()
+    if bag is not None:
+        out.print(f"bag written to {bag}")
     table = Table(box=None, pad_edge=False)
     for col in ("rank", "uid", "in-run", "n", "fresh seeds", "std", "n"):
         table.add_column(col, justify="right")
@@ -87,7 +98,7 @@ def post_eval_cmd(
     out.print(f"wrote {run_dir / 'post_eval.csv'}")
 
 
-def _robots(targets: Path, cfg: object) -> dict[str, Any]:
+def _robots(targets: Path, cfg: object, recording: dict[str, Any]) -> dict[str, Any]:
     """The ros2 robots of an eval_targets.json as post-eval "physics" ros2_NAME -> opener of its evaluator;
     its sim entries are left out (post-eval evaluates the run's own world)."""
     from ..errors import ConfigError
@@ -109,7 +120,8 @@ def _robots(targets: Path, cfg: object) -> dict[str, Any]:
         def opener(target: Any = t["ros2"]) -> Any:
             from ..ros2.target import RobotEvaluator
 
-            return RobotEvaluator(prepare(cfg), target, lambda line: err.print(line, markup=False))  # type: ignore
+            return RobotEvaluator(prepare(cfg), target, lambda line: err.print(line, markup=False),  # type: ignore
+                                  recording.get("record"))
 
         robots[key] = opener
     if not robots:
