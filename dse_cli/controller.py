@@ -38,15 +38,6 @@ def sector_bounds(num_rays: int) -> tuple[int, np.ndarray]:
     return q, np.array([0, 2 * q, 4 * q, 6 * q])
 
 
-def sector_minima(ranges: np.ndarray, range_min: float, range_max: float) -> list[float]:
-    """[front, back, left, right, min] from a finished scan (the compiled cycle's own function)."""
-    from .cycle import sector_minima as compiled
-
-    out = np.empty(6)
-    compiled(np.asarray(ranges, dtype=float), range_min, range_max, out)
-    return out[:5].tolist()
-
-
 class Controller:
     """A genome ready to run: states as indices, each with its compiled, ordered transitions."""
 

@@ -262,3 +262,11 @@ def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges
             ended = ended or ei[order[a], DONE] != 0
         if ended or steps >= max_steps:
             return STEP_END, -1
+
+
+def guard_variables(ranges: np.ndarray, range_min: float, range_max: float) -> list[float]:
+    """[front, back, left, right, min] of a finished scan, for Python callers (a ros2 robot's scan):
+    the compiled cycle's own sector_minima."""
+    out = np.empty(6)
+    sector_minima(np.asarray(ranges, dtype=float), range_min, range_max, out)
+    return out[:5].tolist()

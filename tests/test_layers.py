@@ -24,7 +24,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("evolution", {"evolution"}),
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.rosmap", "sim.meshes",
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
-                            "sim.fidelity", "sim.worldcheck", "spawn", "swarm", "episode"}),
+                            "sim.fidelity", "sim.worldcheck", "sim.kinematic", "spawn", "swarm", "cycle", "episode"}),
     ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run",
                              "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),

@@ -58,29 +58,37 @@ def world_of_this_run(pid: int, coordinator_pid: int) -> bool:
 
 
 def test_killing_busy_worlds_at_many_random_moments_loses_nothing(tmp_path):
-    flags = {"num_generations": 6, "num_population": 8, "time_eval": 2.0, "num_bots": 4}
+    flags = {"num_generations": 6, "num_population": 8, "time_eval": 20.0, "num_bots": 4}
     reference = evolve_in_process(tmp_path / "ref", **flags)
     d = tmp_path / "run"
     proc = start_cli(d, "--no-report", num_worlds=2, max_attempts=100, **flags)
     rng = random.Random(5)
-    kills: list[int] = []
+    kills: list[tuple[int, int]] = []  # (pid, generations written when it was killed)
 
-    def killer() -> None:
+    def done() -> int:
+        stats = d / "stats.csv"
+        return max(0, len(stats.read_text().splitlines()) - 1) if stats.exists() else 0
+
+    def killer() -> None:  # the first kill as soon as a world is up, then at random moments
         while proc.poll() is None and len(kills) < 12:
-            time.sleep(rng.uniform(0.0, 0.4))
+            time.sleep(rng.uniform(0.0, 0.4) if kills else 0.01)
             pids = [e["pid"] for e in events(d) if e["event"] == "world_start"]
             live = [p for p in pids[-2:] if world_of_this_run(p, proc.pid) and not zombie(p)]
             if live:
                 pid = rng.choice(live)
+                generations = done()
                 os.kill(pid, signal.SIGKILL)
-                kills.append(pid)
+                kills.append((pid, generations))
 
     t = threading.Thread(target=killer, daemon=True)
     t.start()
     _, err = proc.communicate(timeout=600)
     t.join()
     assert proc.returncode == 0, err
-    assert kills and "crash" in [e["event"] for e in events(d)]
+    # a world killed while generations were still to come is needed again, so its death is noticed
+    # (one killed after the last evaluation need not be)
+    assert any(g < flags["num_generations"] for _, g in kills), kills
+    assert "crash" in [e["event"] for e in events(d)]
     assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
 
 

@@ -27,7 +27,8 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from ..controller import TIME_STATE, sector_minima
+from ..controller import TIME_STATE
+from ..cycle import guard_variables
 from ..episode import Setup, failure, number
 from ..errors import DseError, Interrupted
 from ..records import DONE, FAIL, EvalRequest, EvalResult
@@ -203,7 +204,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                 r = ranges_of(scan, t.zero_range)
                 if len(r) != n_rays:
                     n_rays, idx = len(r), [b.indices(len(r)) for b in behaviours]
-                x[:5] = sector_minima(r, float(scan.range_min), float(scan.range_max))
+                x[:5] = guard_variables(r, float(scan.range_min), float(scan.range_max))
                 blocked = [b.sees_obstacle(r, i) for b, i in zip(behaviours, idx)]
                 scan.ranges = r
                 ff.scan_handler(scan)
