@@ -9,8 +9,10 @@ The loop never touches processes or physics: each generation it hands a list of 
   chosen by tournament selection (size ``num_tournament``), re-evaluates ``num_re_eval`` members of the
   current population, and keeps the best ``num_population`` of population + offspring.
 * Clones: a child (or a generation-0 genome) whose canonical form (dse_cli.genome.canonical) equals a
-  population member's, or an earlier child's of the same generation, is not a new individual: its
-  evaluation is one more sample of that individual (``clones_merged`` in stats.csv).
+  population member's, or an earlier child's of the same generation, is not a new individual. With
+  ``mode_clone = "mutate"`` (the default) a bred child that is one is first mutated again, up to
+  ``num_clone_mutations`` times, until it is a new machine; a clone that remains (or any, with
+  ``"sample"``) is one more sample of that individual (``clones_merged`` in stats.csv).
 * Re-evaluation rule (the original's "based on fitness and genome age"): the ``num_re_eval`` members
   with the highest upper confidence bound of their mean, whose bonus grows with age and shrinks with
   samples (dse_cli.ranking.choose_re_eval).
