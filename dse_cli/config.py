@@ -100,6 +100,10 @@ class Config:
                                 lo=0.0, hi=1e6, section="fitness")
     time_gate_bonus: float = key(60.0, "time after which the gate bonus has decreased to zero", "s",
                                  lo=0.01, hi=86400.0, section="fitness")
+    time_distance_sample: float = key(0.5, "the built-in fitnesses' distance is the path between odometry "
+                                      "positions this far apart in time (a whole multiple of time_cycle), so "
+                                      "vibrating on the spot earns nothing; 0: every control cycle, as the "
+                                      "original", "s", lo=0.0, hi=3600.0, section="fitness")
     # --- evolution (the original's dist_ea and fsm_evolver: same names and defaults)
     num_generations: int = key(100, "number of generations", lo=0, hi=10**6, section="evolution")
     num_population: int = key(30, "number of individuals in the population", lo=2, hi=10**5,
@@ -210,11 +214,23 @@ def validate(cfg: Config, source: str) -> Config:
             raise ConfigError(f"{source}: {name}: '{shorten(str(value), 80)}' is not one of "
                               f"{', '.join(m['choices'])}{closest(value, m['choices'])}")
     _check_objectives(cfg, source)
+    distance_every(cfg.time_distance_sample, cfg.time_cycle, source)
     spawn_region(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
             raise ConfigError(f"{source}: fitness_params.{pname}: expected a number, bool or string")
     return cfg
+
+
+def distance_every(time_distance_sample: float, time_cycle: float, source: str = "config") -> int:
+    """Control cycles between the odometry samples of the built-in distance (1 when 0: every cycle)."""
+    if time_distance_sample == 0:
+        return 1
+    every = time_distance_sample / time_cycle
+    if abs(every - round(every)) > 1e-6 or round(every) < 1:
+        raise ConfigError(f"{source}: time_distance_sample: {time_distance_sample:g} s is not a whole multiple of "
+                          f"time_cycle {time_cycle:g} s; choose a multiple, or 0 for every cycle")
+    return round(every)
 
 
 MAX_OBJECTIVES = 5

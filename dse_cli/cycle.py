@@ -10,8 +10,9 @@ per-cycle work of a fitness plug-in, a trace, the GUI or a history sample. It th
 and the order of everything that another slot could see are those of one cycle at a time.
 
 Arrays (rows: slots): `ef`/`ei` episode state (columns below), `vars_` the guard variables, `raw` /
-`ranges` the last scan before / after `finish`, `blocked` each behaviour's obstacle stop, `slip`
-(slot, cycle, wheel) and `noise` (slot, scan, ray) drawn from the evaluation's seed at its start.
+`ranges` the last scan before / after `finish`, `blocked` each behaviour's obstacle stop, `act`
+(slot, cycle, [left wheel slip, right wheel slip, the command's delivery delay to the motor in s])
+and `noise` (slot, scan, ray) drawn from the evaluation's seed at its start.
 The genome: `beh_of` (state -> behaviour), `t_start` (state -> its first transition; CSR), `t_dst`,
 `p_start` (transition -> its first guard instruction) and `prog` (op, variable, constant): a
 guard is a postfix program of comparisons and not/and/or.
@@ -33,8 +34,8 @@ E_V, E_W, DIST, TCOL, TRCOL, FIT, LASTX, LASTY, GBONUS, TLAST, PREVX, PREVY, PRE
 NEF = 22
 # episode int columns
 PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSCAN, CACC, RCACC, LIDCOL, \
-    HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS = range(23)
-NEI = 23
+    HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY = range(24)
+NEI = 24
 # world constants (c[...])
 C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST = range(9)
 NC = 9
@@ -138,10 +139,11 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
     n[CACC] = n[CACC] or wi[i, K.CONTACT]
     if n[SHARED]:
         n[RCACC] = n[RCACC] or wi[i, K.RCONTACT]
-    ox, oy = wf[i, K.OX], wf[i, K.OY]
-    if n[HASLAST]:
-        e[DIST] += K.hypot(ox - e[LASTX], oy - e[LASTY])
-    e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
+    if k == 1 or k % n[DIST_EVERY] == 0:  # a distance sample (fitness.Driver.odom_handler)
+        ox, oy = wf[i, K.OX], wf[i, K.OY]
+        if n[HASLAST]:
+            e[DIST] += K.hypot(ox - e[LASTX], oy - e[LASTY])
+        e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
     if n[FKIND] == F_GATE and n[HASGATE]:
         ax, ay, bx, by, length = e[GAX], e[GAY], e[GBX], e[GBY], e[GLEN]
         x, y = wf[i, K.X], wf[i, K.Y]
@@ -173,7 +175,7 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
 
 
 @inline
-def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start, t_dst,
+def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start, t_dst,
           p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack) -> int:
     """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
     pause code; called again after the pause is served, it goes on."""
@@ -216,11 +218,11 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
         n[BEH] = b
         v, w = (0.0, 0.0) if blocked[i, b] else (b_cmd[b, 0], b_cmd[b, 1])
         ef[i, E_V], ef[i, E_W] = v, w
-        gl, gr = (1.0 + slip[i, k, 0], 1.0 + slip[i, k, 1]) if slip.shape[1] else (1.0, 1.0)
+        gl, gr, dl = (1.0 + act[i, k, 0], 1.0 + act[i, k, 1], act[i, k, 2]) if act.shape[1] else (1.0, 1.0, 0.0)
         if not c[C_KINEMATIC]:
             n[PH] = PH_DRIVEWAIT
             return NEED_DRIVE
-        K.drive_begin(wf, wi, wm, wp, i, v, w, gl, gr)
+        K.drive_begin(wf, wi, wm, wp, i, v, w, gl, gr, dl)
         ph = PH_DRIVE
     if ph == PH_DRIVE:
         code = K.drive_run(wf, wi, wm, wp, i)
@@ -241,7 +243,7 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
 
 
 @jit
-def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of,
+def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of,
             t_start, t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack):
     """World steps of the slots in `order` from cursor cur[0] (see the module's docstring):
     (pause code, slot), or (STEP_END, -1) after a whole step in which an episode ended, or after
@@ -250,7 +252,7 @@ def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges
     while True:
         while cur[0] < order.shape[0]:
             i = order[cur[0]]
-            code = cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start,
+            code = cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start,
                          t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack)
             if code != STEP_END:
                 return code, i

@@ -2,7 +2,9 @@
 
 Every random number of an evaluation (spawn jitter, wheel slip, lidar noise) comes from its own
 seed, drawn in a fixed order, so the same request gives bit-identical results in any slot,
-process or world.
+process or world. The timing of command delivery (the motor clock's phase, each command's delay)
+comes from a second stream of the same seed, drawn with or without noise: it is physics, and
+turning the noise off leaves it as it is.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from .sim import robot
 from .sim.world import World
 from .spawn import start_pose
 
+MOTOR_STREAM = 0x6D6F746F72  # "motor": the seed's second stream, for the command timing
 TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
 
 
@@ -74,7 +77,8 @@ class Batch:
         self.ef, self.ei = np.zeros((nb, C.NEF)), np.zeros((nb, C.NEI), dtype=np.int64)
         self.vars, self.raw, self.ranges = np.zeros((nb, 6)), np.zeros((nb, nr)), np.zeros((nb, nr))
         self.blocked = np.zeros((nb, len(behaviours)), dtype=np.bool_)
-        self.slip = np.zeros((nb, self.n_cycles if noise.wheel_slip > 0 else 0, 2))
+        # per cycle: each wheel's slip and the command's delivery delay (s)
+        self.act = np.zeros((nb, self.n_cycles if noise.wheel_slip > 0 or spec.motor.delay_max_s > 0 else 0, 3))
         rows = min(self.NOISE_ROWS, -(-self.n_cycles // world.scan_every)) if self.lidar_sigma > 0 else 0
         self.noise = np.zeros((nb, rows, nr))
         self.world_arrays = (st.f, st.n, st.m, st.p)
@@ -118,7 +122,7 @@ class Batch:
 
     def advance(self, order: np.ndarray, cur: np.ndarray, max_steps: int) -> tuple[int, int]:
         return C.advance(order, cur, max_steps, self.c, *self.world_arrays, self.ef, self.ei, self.vars, self.raw,
-                         self.ranges, self.blocked, self.slip, self.noise, self.beh_of, self.t_start, self.t_dst,
+                         self.ranges, self.blocked, self.act, self.noise, self.beh_of, self.t_start, self.t_dst,
                          self.p_start, self.prog, *self.fixed, self.stack)
 
 
@@ -143,9 +147,14 @@ class Episode:
         x += jitter[0] * self.noise.spawn_xy_m
         y += jitter[1] * self.noise.spawn_xy_m
         th += jitter[2] * self.noise.spawn_yaw_rad
-        world.reset_slot(slot, x, y, th)
+        timing = np.random.default_rng([request.seed, MOTOR_STREAM])
+        world.reset_slot(slot, x, y, th, timing.random())
+        if batch.act.shape[1]:
+            batch.act[slot] = 0.0
+            if spec.motor.delay_max_s > 0:
+                batch.act[slot, :, 2] = timing.uniform(0.0, spec.motor.delay_max_s, self.n_cycles)
         if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
-            batch.slip[slot] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
+            batch.act[slot, :, :2] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
         make = setup.make_fitness  # the built-ins are made for this configuration, a plug-in reads the view
         self.ff = ff = make(cfg=cfg) if make in (Driver, Gate) else make()
         ff.world = spec
@@ -187,6 +196,7 @@ class Episode:
         n[C.NOISE_POS] = batch.noise.shape[1]  # none drawn yet
         if self.kind != C.F_PLUGIN:
             e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
+            n[C.DIST_EVERY] = ff.distance_every
         if self.kind == C.F_GATE:
             e[C.VGB], e[C.TGB] = ff.params["val_gate_bonus"], ff.params["time_gate_bonus"]
             if spec.gate is not None:
@@ -436,9 +446,9 @@ class Runner:
                         batch.ei[i, C.PH] = C.PH_SCANNED
                     elif code == C.NEED_DRIVE:
                         k = ep.k
-                        slip = batch.slip[i, k].tolist() if batch.slip.shape[1] else None
+                        sl, sr, delay = batch.act[i, k].tolist() if batch.act.shape[1] else (0.0, 0.0, 0.0)
                         v, w = float(batch.ef[i, C.E_V]), float(batch.ef[i, C.E_W])
-                        world.state.n[i, K.CONTACT] = world.drive(i, v, w, slip)
+                        world.state.n[i, K.CONTACT] = world.drive(i, v, w, (sl, sr), delay)
                         batch.ei[i, C.PH] = C.PH_DRIVEN
                     else:
                         ep.post()

@@ -11,7 +11,11 @@ seconds (default: the configured time_cycle). Besides ``self.fitness``, ``self.r
 time since the start), ``self.pose`` (true (x, y, yaw) in the arena frame) and ``self.world``.
 
 Built-ins ("collision": physical contact, or any valid lidar return at or below dist_collision):
-- ``driver``: f = distance − t_collision  (distance driven by odometry in m, t_collision in s)
+- ``driver``: f = distance − t_collision  (distance driven by odometry in m, t_collision in s); the
+  distance is the path through the odometry positions of the first control cycle and then of every
+  ``params["time_distance_sample"]`` seconds (config time_distance_sample; 0: every cycle, as the
+  original), so wheels that vibrate back and forth add no distance. odom_handler still sees every
+  cycle's message.
 - ``gate``:   f = distance − t_collision + gate_bonus; each passing of the world's gate adds
   val_gate_bonus · max(0, 1 − Δt / time_gate_bonus), Δt the time since the last passing (or the
   start), so the clock resets on each passing.
@@ -30,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config, config
+from .config import Config, config, distance_every
 
 
 class Vector3:
@@ -180,18 +184,24 @@ class Driver(FitnessFunction):
         super().__init__(name, cfg)
         self.params["time_cycle"] = self.cfg.time_cycle
         self.params["dist_collision"] = self.cfg.dist_collision
+        self.params["time_distance_sample"] = self.cfg.time_distance_sample
         self.reset()
 
     def reset(self) -> None:
         self.fitness = self.distance = self.t_collision = self.t_robot_collision = 0.0
         self.lidar_collision = False
         self._last: tuple[float, float] | None = None
+        self._odom_count = 0
+        self.distance_every = distance_every(self.params["time_distance_sample"], self.cfg.time_cycle)
 
     def scan_handler(self, msg: LaserScan) -> None:
         r = msg.ranges
         self.lidar_collision = bool(np.any((r > 0.0) & (r <= self.params["dist_collision"])))
 
     def odom_handler(self, msg: Odometry) -> None:
+        self._odom_count += 1
+        if self._odom_count != 1 and self._odom_count % self.distance_every:
+            return  # between distance samples (cycle.py _fitness does the same)
         p = msg.pose.pose.position
         if self._last is not None:
             self.distance += math.hypot(p.x - self._last[0], p.y - self._last[1])

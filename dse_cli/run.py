@@ -30,7 +30,7 @@ from .evolution import Evolution
 from .plugins import describe, load_evolver
 from .records import TIMING, Event, StatsRow
 from .seeds import fresh_seed
-from .sim.robot import SIM_MODEL
+from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
 from .storage import atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
@@ -191,8 +191,9 @@ def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) ->
         return  # nothing recorded to compare with
     if info.get("sim_model", 1) != SIM_MODEL:
         raise DseError(f"--resume: {run_dir} was made by dse {info.get('dse', '?')}, whose simulation (model "
-                       f"{info.get('sim_model', 1)}) differs from this dse's (model {SIM_MODEL}: wheels follow a motor "
-                       "model); resuming would mix two physics in one run: finish it with that dse, or start a new run")
+                       f"{info.get('sim_model', 1)}) differs from this dse's (model {SIM_MODEL}: "
+                       f"{SIM_MODEL_SUMMARY}); resuming would mix two physics in one run: finish it with that dse, "
+                       "or start a new run")
     now = versions(prep, evolver_path)["files"]
     for what, entry in recorded.items():
         if what in now and now[what]["sha256"] != entry.get("sha256"):

@@ -19,10 +19,19 @@ from dse_cli.sim import fidelity, robot
 from dse_cli.sim.worldspec import load_world
 
 EXAMPLE = template("example_genome.json")
-CHATTER = {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "a",
-           "states": {"a": {"behaviour": "forward"}, "b": {"behaviour": "backward"}},
-           "transitions": [{"from": "a", "to": "b", "guard": "time_state >= 0"},
-                           {"from": "b", "to": "a", "guard": "time_state >= 0"}]}
+
+
+def forward_backward(to_backward: str, to_forward: str) -> dict:
+    return {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "a",
+            "states": {"a": {"behaviour": "forward"}, "b": {"behaviour": "backward"}},
+            "transitions": [{"from": "a", "to": "b", "guard": to_backward}, {"from": "b", "to": "a", "guard": to_forward}]}
+
+
+CHATTER = forward_backward("time_state >= 0", "time_state >= 0")  # reverses every control cycle
+# what evolution found (issue 9): reverse every cycle while there is room, hold backward near a wall ahead
+# (then the 30 Hz motor's sampling of the reversals drives it the other way)
+SWITCHER = forward_backward("min >= 0.25", "front > 0.4")
+SHUTTLE = forward_backward("front < 0.4", "back < 0.4")  # honest: drive to a wall, reverse to the other
 
 
 def prep_for(**flags):
@@ -36,39 +45,59 @@ def write_world(tmp_path: Path, text: str) -> Path:
 
 
 # --- the motor model (no PyBullet) -----------------------------------------------------------
+def drive_motor(m, commands, delays=None):
+    """One physics step per command (each a control cycle of one step); the wheels' speeds."""
+    out = []
+    for n, (left, right) in enumerate(commands):
+        m.command(left, right, delays[n] if delays else 0.0)
+        out.append(m.step())
+    return out
+
+
 def test_motor_ramps_at_the_acceleration_limit():
-    m = robot.Motor(1.0, 30.0, 0.005)
-    speeds = [m.step(0.2, -0.2) for _ in range(60)]
+    speeds = drive_motor(robot.Motor(1.0, 30.0, 0.005), [(0.2, -0.2)] * 60)
     assert speeds[0] == pytest.approx((0.005, -0.005))
     assert speeds[19] == pytest.approx((0.1, -0.1))  # 1 m/s² for 0.1 s
     assert speeds[-1] == pytest.approx((0.2, -0.2))
     assert all(b[0] - a[0] <= 0.005 + 1e-12 for a, b in zip(speeds, speeds[1:]))
 
 
-def test_motor_holds_the_command_between_ticks():
+def sampled(phase=0.0, delays=None):
     m = robot.Motor(1e5, 30.0, 0.005)  # fast wheels: the speed is the command it sampled
-    seen = []
-    for n in range(40):
-        seen.append(m.step(float(n), 0.0)[0])
-    ticks = sorted(set(seen))
-    assert ticks == [0.0, 7.0, 14.0, 20.0, 27.0, 34.0]  # sampled every 1/30 s = 6.67 steps of 5 ms
-    m.reset()
-    assert m.step(5.0, 0.0)[0] == 5.0
+    m.reset(phase)
+    return sorted({left for left, _ in drive_motor(m, [(float(n), 0.0) for n in range(40)], delays)})
+
+
+def test_motor_takes_the_last_command_before_each_tick_and_holds_it():
+    # ticks every 1/30 s = 6.67 steps of 5 ms: at 0, 6.67, 13.3, 20, 26.7, 33.3 -> the commands of
+    # the steps that began before
+    assert sampled() == [0.0, 6.0, 13.0, 20.0, 26.0, 33.0]
+    # half a tick later: 3.33, 10, 16.7, …; the wheels wait for the first one
+    assert sampled(0.5) == [0.0, 3.0, 10.0, 16.0, 23.0, 30.0, 36.0]
+
+
+def test_a_delayed_command_misses_the_tick_it_arrives_after():
+    late = [0.0] * 40
+    late[6] = 0.004  # arrives at step 6.8, after the tick at 6.67: that tick takes command 5
+    assert sampled(delays=late) == [0.0, 5.0, 13.0, 20.0, 26.0, 33.0]
+    late[6] = 0.003  # at step 6.6: in time
+    assert sampled(delays=late) == [0.0, 6.0, 13.0, 20.0, 26.0, 33.0]
 
 
 def test_motor_cancels_a_command_that_reverses_every_cycle():
-    m = robot.Motor(1.0, 30.0, 0.005)
-    peak = 0.0
-    for k in range(2000):
+    def chatter(k):
         cmd = 0.2 if (k // 2) % 2 == 0 else -0.2  # reverses every control cycle (two physics steps)
-        peak = max(peak, abs(m.step(cmd, cmd)[0]))
-    assert peak <= 0.2 + 1e-12
-    m2 = robot.Motor(1.0, 100.0, 0.005)  # a motor as fast as the control loop never gets far
-    assert max(abs(m2.step(0.2 if (k // 2) % 2 == 0 else -0.2, 0.0)[0]) for k in range(2000)) <= 0.0101
+        return cmd, cmd
+
+    speeds = drive_motor(robot.Motor(1.0, 30.0, 0.005), [chatter(k) for k in range(2000)])
+    assert max(abs(left) for left, _ in speeds) <= 0.2 + 1e-12
+    fast = drive_motor(robot.Motor(1.0, 100.0, 0.005), [chatter(k) for k in range(2000)])
+    assert max(abs(left) for left, _ in fast) <= 0.0101  # a motor as fast as the control loop never gets far
 
 
 @pytest.mark.parametrize("key,value,fix", [("accel_mps2", -1.0, "motor.accel_mps2"), ("rate_hz", 0, "motor.rate_hz"),
-                                           ("max_torque_nm", 0.0, "motor.max_torque_nm")])
+                                           ("max_torque_nm", 0.0, "motor.max_torque_nm"),
+                                           ("delay_max_s", -0.001, "motor.delay_max_s")])
 def test_bad_motor_parameters_name_the_key(tmp_path, key, value, fix):
     path = write_world(tmp_path, f"[motor]\n{key} = {value}\n")
     with pytest.raises(WorldError, match=rf"{path}: {fix}: .* out of range"):
@@ -76,8 +105,9 @@ def test_bad_motor_parameters_name_the_key(tmp_path, key, value, fix):
 
 
 def test_motor_parameters_come_from_the_world_file(tmp_path):
-    spec = load_world(str(write_world(tmp_path, "[motor]\naccel_mps2 = 2.5\nrate_hz = 50\n")))
-    assert (spec.motor.accel_mps2, spec.motor.rate_hz, spec.motor.max_torque_nm) == (2.5, 50.0, 1.4)
+    spec = load_world(str(write_world(tmp_path, "[motor]\naccel_mps2 = 2.5\nrate_hz = 50\ndelay_max_s = 0.002\n")))
+    assert (spec.motor.accel_mps2, spec.motor.rate_hz, spec.motor.max_torque_nm, spec.motor.delay_max_s) == \
+        (2.5, 50.0, 1.4, 0.002)
     assert load_world("arena_gate").motor == spec.motor.__class__()
 
 
@@ -96,6 +126,41 @@ def test_coarse_step_is_refused_for_dynamic_before_any_world_starts(tmp_path):
     res = CliRunner().invoke(app, ["evolve", "--world", str(path), "--physics", "dynamic", "--dry-run",
                                    "--run-dir", str(tmp_path / "run")])
     assert res.exit_code == 2 and "step_s = 0.02" in res.output, res.output
+
+
+def test_command_delays_longer_than_a_control_cycle_are_refused_before_any_world_starts(tmp_path):
+    path = write_world(tmp_path, "[motor]\ndelay_max_s = 0.02\n")
+    res = CliRunner().invoke(app, ["test-eval", str(EXAMPLE), "--world", str(path), "--time-eval", "1", "--seed", "1"])
+    assert res.exit_code == 2, res.output
+    assert "motor.delay_max_s = 0.02 s, more than the control cycle time_cycle 0.01 s" in res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1, res.output
+
+
+@pytest.mark.parametrize("value", [0.015, -0.5])
+def test_time_distance_sample_must_be_a_multiple_of_the_cycle(value):
+    with pytest.raises(ConfigError, match="time_distance_sample: .*(whole multiple of time_cycle|out of range)"):
+        cfgmod.load(None, {"time_distance_sample": value}, cwd=Path("/nonexistent"))
+
+
+def odometry_distance(xs: list[float], time_distance_sample: float) -> float:
+    from dse_cli.fitness import Driver, Odometry
+
+    cfg = cfgmod.load(None, {"time_distance_sample": time_distance_sample}, cwd=Path("/nonexistent"))
+    d, msg = Driver(cfg=cfg), Odometry()
+    d.reset()
+    for x in xs:
+        msg.set(x, 0.0, 0.0, 0.0, 0.0)
+        d.odom_handler(msg)
+    return d.distance
+
+
+def test_distance_between_samples_does_not_pay_for_vibration():
+    vibrating = [0.002 * (k % 2) for k in range(6000)]  # 2 mm back and forth every cycle for 60 s
+    assert odometry_distance(vibrating, 0.0) == pytest.approx(0.002 * 5999)  # every cycle: 12 m
+    assert odometry_distance(vibrating, 0.5) < 0.003
+    driving = [0.002 * k for k in range(6000)]  # 0.2 m/s straight: the same either way
+    assert odometry_distance(driving, 0.5) == pytest.approx(odometry_distance(driving, 0.0))
+    assert odometry_distance(driving, 0.5) == pytest.approx(0.002 * 5999)  # from the first message to the last
 
 
 # --- real PyBullet ---------------------------------------------------------------------------
@@ -119,7 +184,7 @@ def test_kinematic_wheels_turn_while_the_base_stalls_at_a_wall():
 def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
     """Open-loop commands in free space, 20 s: measured up to 1.0 cm / 0.9° after 10 s and 1.9 cm / 1.5°
     after 20 s (tools/bench.py physics); the bounds leave room for PyBullet's cylinder contact."""
-    runs = fidelity.both_models(fidelity.free_space(), fidelity.commands(kind, 2000, seed), 500)
+    runs = fidelity.both_models(fidelity.free_space(), fidelity.commands(kind, 2000, seed), 500, seed)
     err = fidelity.errors(*runs)  # at 5, 10, 15, 20 s
     assert err[1][0] < 0.05 and math.degrees(err[1][1]) < 5, err
     assert err[3][0] < 0.10 and math.degrees(err[3][1]) < 10, err
@@ -129,15 +194,52 @@ def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
 
 @pytest.mark.sim
 @pytest.mark.parametrize("physics", ["kinematic", "dynamic"])
-def test_reversing_every_cycle_does_not_score(physics):
-    """The old artefact: 12.0 (0.2 m/s on the spot for 60 s). Now the wheels cannot follow, the robot
-    drives off slowly (30 Hz motor updates alias the 100 Hz reversals), stops at the middle wall and
-    gets nothing for it."""
+def test_switching_every_cycle_scores_below_honest_controllers(physics):
+    """Before the command timing (SIM_MODEL 2) the switcher scored 10.9 of the shuttle's 11.6: the motor
+    sampled its reversals 2:1 one way, always the same. With a random motor phase and command delays
+    its wheels wander, and both switchers score about half of what the shuttle does (measured: chatter
+    3.7-4.0, switcher 5.9, shuttle 11.4, the example genome 7.2, seed 1, 4 evaluations)."""
     prep = prep_for(world="arena_gate", fitness="gate", physics=physics)
-    report = evaluate_genome(prep, genome_from_dict(CHATTER, prep.template.spec, "chatter"), 1, 2)
-    for r in report.results:
-        assert r.status == "DONE"
-        assert r.fitness < 1.0 and r.components["distance"] < 2.5, r.components
+
+    def score(genome):
+        report = evaluate_genome(prep, genome, 1, 4)
+        assert {r.status for r in report.results} == {"DONE"}
+        return report.mean_std()[0]
+
+    switchers = [score(genome_from_dict(g, prep.template.spec, name)) for name, g in
+                 (("chatter", CHATTER), ("switcher", SWITCHER))]
+    honest = [score(genome_from_dict(SHUTTLE, prep.template.spec, "shuttle")),
+              score(load_genome(EXAMPLE, prep.template.spec))]
+    assert max(switchers) < 0.9 * min(honest), (switchers, honest)
+    assert min(honest) > 5.0, honest  # the honest ones do drive
+
+
+@pytest.mark.sim
+def test_command_timing_comes_from_the_seed_in_any_slot_with_or_without_noise():
+    from dse_cli.episode import Runner
+    from dse_cli.genome import genome_to_dict
+    from dse_cli.records import EvalRequest
+    from dse_cli.sim import kinematic as K
+    from dse_cli.sim.world import build_world
+
+    def timing(slot: int, num_bots: int, seed: int, noise: bool = True):
+        prep = prep_for(world="arena_gate", num_bots=num_bots, noise=noise, time_eval=1.0)
+        world = build_world(prep.world, prep.cfg)
+        try:
+            runner = Runner(world, prep.setup)
+            genome = genome_to_dict(load_genome(EXAMPLE, prep.template.spec))
+            runner.start(slot, EvalRequest(0, genome, seed, 0))
+            return float(world.state.m[slot, K.MPHASE]), runner.batch.act[slot, :, 2].copy()
+        finally:
+            world.close()
+
+    phase, delays = timing(0, 1, 21)
+    assert 0.0 <= phase < 1.0 and len(delays) == 100 and 0.0 <= delays.min() and delays.max() <= 0.01
+    assert delays.std() > 0.002  # spread over the control cycle, not one value
+    for slot, num_bots, noise in ((2, 3, True), (0, 1, False)):  # another slot and world size; no noise
+        other_phase, other_delays = timing(slot, num_bots, 21, noise)
+        assert other_phase == phase and (other_delays == delays).all()
+    assert timing(0, 1, 22)[0] != phase
 
 
 @pytest.mark.sim
@@ -238,7 +340,8 @@ def test_resume_of_a_run_made_with_the_old_physics_is_refused(tmp_path):
     before = (d / "stats.csv").read_text()
     res = CliRunner().invoke(app, ["evolve", "--resume", str(d), "--num-generations", "3"])
     assert res.exit_code == 2, res.output
-    assert "simulation (model 1) differs from this dse's (model 2" in res.output and "Traceback" not in res.output
+    assert f"simulation (model 1) differs from this dse's (model {robot.SIM_MODEL}: " in res.output
+    assert "Traceback" not in res.output
     assert (d / "stats.csv").read_text() == before
 
 

@@ -283,7 +283,7 @@ def bench_physics(quick: bool) -> None:
     for kind in ("scripted", "chatter", "random"):
         worst = [(0.0, 0.0)] * 3
         for seed in (seeds if kind == "random" else [0]):
-            err = fidelity.errors(*fidelity.both_models(spec, fidelity.commands(kind, 2000, seed), 500))
+            err = fidelity.errors(*fidelity.both_models(spec, fidelity.commands(kind, 2000, seed), 500, seed))
             worst = [(max(a, e[0]), max(b, e[1])) for (a, b), e in zip(worst, (err[0], err[1], err[3]))]
         print(f"{kind:<10} {len(seeds) if kind == 'random' else 1:>3} "
               + " ".join(f"{d * 100:>7.1f} cm {math.degrees(h):>5.1f} deg" for d, h in worst))

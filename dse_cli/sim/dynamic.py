@@ -102,7 +102,7 @@ class DynamicWorld(World):
         self.client = clients[0]
         self.state = State(num_bots, spec, self.dt, self.n_sub)
         self.slots = [self.state.slot(i, -1, [], spec, self.dt) for i in range(num_bots)]
-        self.commands: list[tuple[float, float, float, float]] = [(0.0, 0.0, 1.0, 1.0)] * num_bots
+        self.commands = [(1.0, 1.0)] * num_bots  # each wheel's gain 1 + slip this cycle
         self.contacts = [False] * num_bots
         self.sent: list[tuple[float, float] | None] = [None] * num_bots  # wheel set-points last sent (rad/s)
         self.approach, self.sync_bodies = 0.0, False
@@ -112,7 +112,9 @@ class DynamicWorld(World):
         for g in self.groups:
             self._rebuild(g)
         robot.arc(0.0, 0.0, 0.0, 0.0, 0.0, self.dt), robot.body_speeds(0.0, 0.0)  # load the compiled code now
-        robot.Motor(1.0, 1.0, self.dt).step(0.0, 0.0)
+        motor = robot.Motor(1.0, 1.0, self.dt)
+        motor.command(0.0, 0.0)
+        motor.step()
 
     # --- building ------------------------------------------------------------------------------
     def _rebuild(self, g: Group) -> None:
@@ -173,7 +175,7 @@ class DynamicWorld(World):
         return body
 
     # --- episode control -------------------------------------------------------------------------
-    def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
+    def reset_slot(self, i: int, x: float, y: float, th: float, motor_phase: float = 0.0) -> None:
         g, s = self.group_of[i], self.slots[i]
         if s.present:
             self.remove(i)
@@ -182,7 +184,7 @@ class DynamicWorld(World):
         s.body = self._robot(g.client, i, x, y, th)
         s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
         s.odom, s.speeds, s.present, s.robot_contact = (0.0, 0.0, 0.0), (0.0, 0.0), True, False
-        s.motor.reset()
+        s.motor.reset(motor_phase)
         self.contacts[i], self.sent[i] = False, None
 
     def remove(self, i: int) -> None:
@@ -206,12 +208,14 @@ class DynamicWorld(World):
             g.client.resetBasePositionAndOrientation(body, (mx - m.shape.x, my - m.shape.y, 0.0), (0.0, 0.0, 0.0, 1.0))
 
     # --- stepping --------------------------------------------------------------------------------
-    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> bool:
-        """Set slot i's command for this control cycle; the group's physics runs once all its present
-        robots have set theirs. Returns contact (within CONTACT_TOL_M at the cycle's end)."""
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None, delay_s: float = 0.0) -> bool:
+        """Set slot i's command for this control cycle (it reaches the motor controller delay_s after
+        the cycle's start); the group's physics runs once all its present robots have set theirs.
+        Returns contact (within CONTACT_TOL_M at the cycle's end)."""
         g = self.group_of[i]
         left, right = robot.wheel_speeds(v, w)
-        self.commands[i] = (left, right, *((1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)))
+        self.slots[i].motor.command(left, right, delay_s)
+        self.commands[i] = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         g.pending.add(i)
         if g.pending >= self._present(g):
             self._step(g)
@@ -224,8 +228,8 @@ class DynamicWorld(World):
         slots = [self.slots[i] for i in present]
         for _ in range(self.n_sub):
             for i, s in zip(present, slots):
-                cl, cr, gl, gr = self.commands[i]
-                left, right = s.motor.step(cl, cr)
+                gl, gr = self.commands[i]
+                left, right = s.motor.step()
                 target = (left * gl / r, right * gr / r)
                 if target != self.sent[i]:  # a motor keeps its set-point: send only changes
                     self.sent[i] = target

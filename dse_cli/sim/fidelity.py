@@ -3,7 +3,8 @@
 Both the fidelity tests and `tools/bench.py physics` use these: seeded command sequences (scripted,
 random holds of 0.01-1 s, and a forward/backward reversal every control cycle), driven open-loop
 through `World.drive` in free space, and the position and heading error between the two models at
-given times.
+given times. Both models get the same command timing: a motor-clock phase and every command's
+delivery delay (up to the world's motor.delay_max_s), drawn from the sequence's seed.
 """
 
 from __future__ import annotations
@@ -48,12 +49,20 @@ def commands(kind: str, n: int, seed: int = 0, time_cycle: float = 0.01) -> list
     return out[:n]
 
 
-def trajectory(world: World, cmds: Sequence[Command], every: int) -> list[tuple[float, float, float]]:
-    """Drive slot 0 from the origin through `cmds`; its pose after every `every` cycles."""
-    world.reset_slot(0, 0.0, 0.0, 0.0)
+def timing(spec: WorldSpec, n: int, seed: int) -> tuple[float, np.ndarray]:
+    """A motor-clock phase and n commands' delivery delays (s), from `seed`."""
+    rng = np.random.default_rng([seed, 1])
+    return float(rng.random()), rng.uniform(0.0, spec.motor.delay_max_s, n)
+
+
+def trajectory(world: World, cmds: Sequence[Command], every: int, seed: int = 0) -> list[tuple[float, float, float]]:
+    """Drive slot 0 from the origin through `cmds` with the command timing of `seed`; its pose after
+    every `every` cycles."""
+    phase, delays = timing(world.spec, len(cmds), seed)
+    world.reset_slot(0, 0.0, 0.0, 0.0, phase)
     poses = []
     for k, (v, w) in enumerate(cmds, 1):
-        world.drive(0, v, w)
+        world.drive(0, v, w, None, float(delays[k - 1]))
         if k % every == 0:
             poses.append(world.pose(0))
     return poses
@@ -66,15 +75,17 @@ def errors(a: Sequence[tuple[float, float, float]], b: Sequence[tuple[float, flo
             for p, q in zip(a, b)]
 
 
-def both_models(spec: WorldSpec, cmds: Sequence[Command], every: int) -> list[list[tuple[float, float, float]]]:
-    """The trajectories of `cmds` (pose every `every` cycles) in the kinematic and the dynamic model."""
+def both_models(spec: WorldSpec, cmds: Sequence[Command], every: int, seed: int = 0
+                ) -> list[list[tuple[float, float, float]]]:
+    """The trajectories of `cmds` (pose every `every` cycles, command timing from `seed`) in the
+    kinematic and the dynamic model."""
     from .dynamic import DynamicWorld
 
     out = []
     for cls in (World, DynamicWorld):
         world = cls(spec, 1)
         try:
-            out.append(trajectory(world, cmds, every))
+            out.append(trajectory(world, cmds, every, seed))
         finally:
             world.close()
     return out

@@ -37,9 +37,11 @@ NWF = 20
 # world int columns (WI[slot, ...])
 STEPS, SUB, QPH, STEADY, CONTACT, RCONTACT, PRESENT = range(7)
 NWI = 7
-# motor state (WM[slot, ...]): actual and held rim speeds, motor clock
-ML, MR, MTL, MTR, MSTEPS = range(5)
-NWM = 5
+# motor state (WM[slot, ...]): actual and held rim speeds, physics steps since the reset, the motor
+# clock's phase (ticks), the commands of this control cycle and the two before (H0 … H2), and when the
+# last two arrived at the motor controller (A0, A1: in physics steps since the reset)
+ML, MR, MTL, MTR, MSTEPS, MPHASE, H0L, H0R, H1L, H1R, H2L, H2R, A0, A1 = range(14)
+NWM = 14
 # world parameters (WP[...])
 P_DT, P_NSUB, P_APPROACH, P_DV, P_TPS = range(5)
 NWP = 5
@@ -136,28 +138,59 @@ def _toward(speed: float, target: float, dv: float) -> float:
 
 
 @jit
-def motor_step(m: np.ndarray, left: float, right: float, dv: float, tps: float) -> tuple[float, float]:
-    """One physics step of the motors in row `m` (ML … MSTEPS) with commanded rim speeds: the wheels'
-    speeds during it (robot.Motor.step)."""
+def motor_command(m: np.ndarray, left: float, right: float, delay_steps: float) -> None:
+    """A control cycle's commanded rim speeds reach the motor controller of row `m` (ML … A1) `delay_steps`
+    physics steps after the cycle starts (robot.Motor.command)."""
+    m[H2L], m[H2R], m[H1L], m[H1R] = m[H1L], m[H1R], m[H0L], m[H0R]
+    m[H0L], m[H0R] = left, right
+    m[A1], m[A0] = m[A0], m[MSTEPS] + delay_steps
+
+
+@jit
+def motor_step(m: np.ndarray, dv: float, tps: float) -> tuple[float, float]:
+    """One physics step of the motors in row `m`: the wheels' speeds during it (robot.Motor.step).
+
+    The motor clock ticks `tps` times per physics step from its phase (ticks at steps (j - phase) /
+    tps); at a tick the controller takes the command that arrived last before it, which is this
+    cycle's, the one before (always there by then: delays are at most a control cycle) or, for a tick
+    in the previous cycle's last step, the one before that."""
     n = m[MSTEPS]
-    if n == 0 or int(n * tps) != int((n - 1) * tps):
-        m[MTL], m[MTR] = left, right
+    ph = m[MPHASE]
+    tick = math.floor(n * tps + ph)
+    if tick > math.floor((n - 1.0) * tps + ph):
+        t = (tick - ph) / tps  # when the (last) tick of this step came, in steps
+        if t >= m[A0]:
+            m[MTL], m[MTR] = m[H0L], m[H0R]
+        elif t >= m[A1]:
+            m[MTL], m[MTR] = m[H1L], m[H1R]
+        else:
+            m[MTL], m[MTR] = m[H2L], m[H2R]
     m[MSTEPS] = n + 1
     m[ML] = _toward(m[ML], m[MTL], dv)
     m[MR] = _toward(m[MR], m[MTR], dv)
     return m[ML], m[MR]
 
 
+def motor_reset(m: np.ndarray, phase: float) -> None:
+    """At rest, nothing commanded yet (the history holds zeros that arrived long ago)."""
+    m[:] = 0.0
+    m[MPHASE] = phase
+    m[A0] = m[A1] = -math.inf
+
+
 @inline
 def drive_begin(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i: int, v: float, w: float,
-                gain_left: float, gain_right: float) -> None:
-    """Start slot i's cycle with the command (v m/s, w rad/s) and wheel gains 1 + slip."""
+                gain_left: float, gain_right: float, delay_s: float) -> None:
+    """Start slot i's cycle with the command (v m/s, w rad/s), wheel gains 1 + slip, and the command's
+    delivery delay (s)."""
     cl, cr = wheel_speeds(v, w)
     wf[i, CL], wf[i, CR], wf[i, GL], wf[i, GR] = cl, cr, gain_left, gain_right
     wi[i, CONTACT] = wi[i, RCONTACT] = wi[i, SUB] = wi[i, QPH] = 0
     m = wm[i]
-    # the common case, wheels already at the speed they are commanded: the motor has nothing to do
-    steady = m[ML] == m[MTL] and m[MTL] == cl and m[MR] == m[MTR] and m[MTR] == cr
+    motor_command(m, cl, cr, delay_s / wp[P_DT])
+    # the common case, wheels at the speed of every command a tick could take: the motor has nothing to do
+    steady = (m[ML] == m[MTL] and m[MTL] == cl and m[H1L] == cl and m[H2L] == cl
+              and m[MR] == m[MTR] and m[MTR] == cr and m[H1R] == cr and m[H2R] == cr)
     wi[i, STEADY] = steady
     if steady:
         m[MSTEPS] += wp[P_NSUB]
@@ -182,7 +215,7 @@ def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i:
         if qph == 0:
             steps += 1
             if not steady:
-                left, right = motor_step(wm[i], f[CL], f[CR], wp[P_DV], wp[P_TPS])
+                left, right = motor_step(wm[i], wp[P_DV], wp[P_TPS])
                 bv, bw = body_speeds(left * f[GL], right * f[GR])
             moving = bv != 0.0 or bw != 0.0
             if moving:
@@ -227,24 +260,29 @@ def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i:
 class Motor:
     """The two wheel motors: actual rim speeds (m/s) that follow the commanded ones.
 
-    The command is sampled whenever the motor clock ticks (rate_hz, from the start of the episode)
-    and held until the next tick; each physics step every wheel's speed moves towards the held
-    command by at most accel_mps2 × dt. A command that reverses every control cycle thus mostly
-    cancels out, as on a real TurtleBot3, instead of moving the robot at full speed on the spot.
+    Every control cycle's command reaches the motor controller after its delivery delay (`command`).
+    The controller's clock ticks at rate_hz from its phase (a fraction of a tick, drawn per
+    evaluation); at every tick it takes the command that arrived last and holds it until the next
+    tick; each physics step every wheel's speed moves towards the held command by at most accel_mps2
+    × dt. A command that reverses every control cycle thus mostly cancels out, as on a real
+    TurtleBot3, instead of moving the robot at full speed on the spot.
 
-    Its state is a row of a world's motor array (`state`, columns ML … MSTEPS), which the
-    compiled drive updates in place; the step itself is motor_step."""
+    Its state is a row of a world's motor array (`state`, columns ML … A1), which the compiled drive
+    updates in place; the steps themselves are motor_command and motor_step."""
 
-    __slots__ = ("dv", "ticks_per_step", "state")
+    __slots__ = ("dv", "ticks_per_step", "dt", "state")
 
     def __init__(self, accel_mps2: float, rate_hz: float, dt: float, state: np.ndarray | None = None):
         self.dv = accel_mps2 * dt
         self.ticks_per_step = rate_hz * dt
+        self.dt = dt
         self.state = np.zeros(NWM) if state is None else state
         self.reset()
 
-    def reset(self) -> None:
-        self.state[:] = 0.0
+    def reset(self, phase: float = 0.0) -> None:
+        """At rest; the motor clock's first tick comes (1 - phase) / rate_hz s after the start (phase
+        in [0, 1); 0: at the start)."""
+        motor_reset(self.state, phase)
 
     left = property(lambda self: float(self.state[ML]))
     right = property(lambda self: float(self.state[MR]))
@@ -252,6 +290,11 @@ class Motor:
     target_right = property(lambda self: float(self.state[MTR]))
     steps = property(lambda self: int(self.state[MSTEPS]))
 
-    def step(self, left: float, right: float) -> tuple[float, float]:
-        """One physics step with commanded rim speeds (left, right): the wheels' speeds during it."""
-        return motor_step(self.state, left, right, self.dv, self.ticks_per_step)
+    def command(self, left: float, right: float, delay_s: float = 0.0) -> None:
+        """A control cycle's commanded rim speeds, arriving delay_s after the cycle's start (at most
+        one control cycle later)."""
+        motor_command(self.state, left, right, delay_s / self.dt)
+
+    def step(self) -> tuple[float, float]:
+        """One physics step: the wheels' speeds during it."""
+        return motor_step(self.state, self.dv, self.ticks_per_step)

@@ -168,11 +168,12 @@ class World:
             s.robots = frozenset(others)
 
     # --- episode control ---------------------------------------------------------------------
-    def reset_slot(self, i: int, x: float, y: float, th: float) -> None:
+    def reset_slot(self, i: int, x: float, y: float, th: float, motor_phase: float = 0.0) -> None:
+        """Slot i's robot at rest at (x, y, th); its motor clock at `motor_phase` (kinematic.Motor.reset)."""
         s = self.slots[i]
         s.x, s.y, s.th, s.steps, s.budget = x, y, th, 0, 0.0
         s.odom, s.speeds = (0.0, 0.0, 0.0), (0.0, 0.0)
-        s.motor.reset()
+        s.motor.reset(motor_phase)
         self._place(s, x, y, th)
         if not s.present:
             s.present = True
@@ -223,11 +224,11 @@ class World:
         s.robot_d = robot_d
         return d
 
-    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None) -> bool:
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None, delay_s: float = 0.0) -> bool:
         """Drive slot i with the command (v m/s, w rad/s) for one control cycle.
 
-        The wheels follow the command through the slot's Motor, each with its relative speed error
-        `slip` (noise); the base moves along the exact arc of their actual speeds in every physics
+        The wheels follow the command, which reaches the motor controller delay_s after the cycle's
+        start, through the slot's Motor, each with its relative speed error `slip` (noise); the base moves along the exact arc of their actual speeds in every physics
         step, and the encoders integrate them. A step that would bring the robot within KEEP_OUT_M
         of an obstacle, and closer than it was, is not executed: the base stalls while its wheels
         slip and keep turning, as a real robot's do against a wall, so odometry still counts them.
@@ -237,7 +238,7 @@ class World:
         episode runs the same code for all slots at once (dse_cli/cycle.py)."""
         st = self.state
         gains = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
-        K.drive_begin(st.f, st.n, st.m, st.p, i, v, w, *gains)
+        K.drive_begin(st.f, st.n, st.m, st.p, i, v, w, *gains, delay_s)
         while code := K.drive_run(st.f, st.n, st.m, st.p, i):
             self.serve(i, code)
         self.end_drive(i)

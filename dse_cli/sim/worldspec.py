@@ -141,6 +141,10 @@ class Motor:
     accel_mps2: float = 1.0  # acceleration limit of each wheel's rim speed
     rate_hz: float = 30.0  # how often the motor controller takes a new command
     max_torque_nm: float = 1.4  # torque limit of each wheel motor (the dynamic model)
+    # each control cycle's command reaches the motor controller after a delay drawn uniformly from
+    # [0, delay_max_s] (at most one control cycle), and the motor clock's phase is random: drawn per
+    # evaluation from its seed, with or without noise (physics of command delivery, not sensor noise)
+    delay_max_s: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -337,7 +341,8 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
     mot = _Table(data.get("motor", {}), "motor", path, set(Motor.__dataclass_fields__))
     motor = Motor(mot.num("accel_mps2", Motor.accel_mps2, lo=0.01, hi=1000),
                   mot.num("rate_hz", Motor.rate_hz, lo=1, hi=10000),
-                  mot.num("max_torque_nm", Motor.max_torque_nm, lo=0.001, hi=1000))
+                  mot.num("max_torque_nm", Motor.max_torque_nm, lo=0.001, hi=1000),
+                  mot.num("delay_max_s", Motor.delay_max_s, lo=0, hi=1))
     at = _Table(data.get("arena", {}), "arena", path, {"size_m", "wall_thickness_m", "wall_height_m"})
     sx, sy = at.vec("size_m", 2, [4.0, 3.0])
     if sx <= 0 or sy <= 0:
@@ -431,6 +436,10 @@ def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> t
     if abs(scan - round(scan)) > 1e-6 or round(scan) < 1:
         raise ConfigError(f"{source}: time_cycle: the lidar period {1 / spec.lidar.rate_hz:g} s of world "
                           f"'{spec.name}' is not a whole multiple of time_cycle {time_cycle} s")
+    if spec.motor.delay_max_s > time_cycle + 1e-12:
+        raise ConfigError(f"{source}: time_cycle: world '{spec.name}' sets motor.delay_max_s = "
+                          f"{spec.motor.delay_max_s} s, more than the control cycle time_cycle {time_cycle} s; "
+                          f"a command must reach the motor before the next one: lower it in {spec.path}")
     return round(subs), round(scan)
 
 
