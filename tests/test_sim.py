@@ -149,8 +149,10 @@ def test_forward_behaviour_episode_drives_commanded_distance():
     prep = prep_for(noise=False, time_eval=5.0)
     report, rows = trace_of(prep, fixed_behaviour_genome(prep, "forward"))
     x0, xe = -1.0, float(rows[-1]["x_m"])
-    assert xe - x0 == pytest.approx(1.0, rel=0.02)
-    assert report.results[0].components["distance"] == pytest.approx(1.0, rel=0.02)
+    # 5 s at 0.2 m/s, less the 0.2-s ramp at 1 m/s² (0.02 m) and the wait for the motor's first tick
+    # (its random phase, up to 1/30 s, and the command's delay, up to 0.01 s: at most 0.009 m)
+    assert 0.971 <= xe - x0 <= 0.98
+    assert report.results[0].components["distance"] == pytest.approx(xe - x0, abs=1e-3)
 
 
 def footprint_points(x, y, th, n=24):

@@ -16,6 +16,14 @@ Motor figures and where they come from (defaults of a world file's ``[motor]`` t
   gz-sim model's ``max_linear_acceleration`` 1.0 m/s².
 - max_torque_nm 1.4: the stall torque of the XL430-W250 wheel servo at 11.1 V (ROBOTIS e-manual);
   the Gazebo model's ``max_wheel_torque`` 20 is far above what the real servo gives.
+- delay_max_s 0.01 (one control cycle), with a random motor-clock phase: a ``cmd_vel`` reaches the
+  wheels through the controller's timer, DDS (issue 15's probe: p99 about 4 ms over loopback),
+  turtlebot3_node and a USB-serial write to the OpenCR, whose loop() polls for the motor update
+  with millis() (``(t - tTime[0]) >= 1000 / CONTROL_MOTOR_SPEED_FREQUENCY``: 33 ms in whole
+  milliseconds, re-armed from when it ran), so no fixed phase ties a command's arrival to the motor's
+  tick; each command's delay is drawn uniformly from [0, delay_max_s], the phase uniformly from one
+  tick, per evaluation from its seed. Without them a fixed 30 Hz / 100 Hz phase samples a command
+  that reverses every cycle 2:1 one way, and the wheels integrate that into driving.
 """
 
 from __future__ import annotations
