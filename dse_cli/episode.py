@@ -196,6 +196,7 @@ class Episode:
         n[C.NOISE_POS] = batch.noise.shape[1]  # none drawn yet
         if self.kind != C.F_PLUGIN:
             e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
+            assert isinstance(ff, Driver)
             n[C.DIST_EVERY] = ff.distance_every
         if self.kind == C.F_GATE:
             e[C.VGB], e[C.TGB] = ff.params["val_gate_bonus"], ff.params["time_gate_bonus"]

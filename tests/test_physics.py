@@ -24,7 +24,8 @@ EXAMPLE = template("example_genome.json")
 def forward_backward(to_backward: str, to_forward: str) -> dict:
     return {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "a",
             "states": {"a": {"behaviour": "forward"}, "b": {"behaviour": "backward"}},
-            "transitions": [{"from": "a", "to": "b", "guard": to_backward}, {"from": "b", "to": "a", "guard": to_forward}]}
+            "transitions": [{"from": "a", "to": "b", "guard": to_backward},
+                            {"from": "b", "to": "a", "guard": to_forward}]}
 
 
 CHATTER = forward_backward("time_state >= 0", "time_state >= 0")  # reverses every control cycle

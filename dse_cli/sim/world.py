@@ -224,12 +224,14 @@ class World:
         s.robot_d = robot_d
         return d
 
-    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None, delay_s: float = 0.0) -> bool:
+    def drive(self, i: int, v: float, w: float, slip: tuple[float, float] | None = None,
+              delay_s: float = 0.0) -> bool:
         """Drive slot i with the command (v m/s, w rad/s) for one control cycle.
 
         The wheels follow the command, which reaches the motor controller delay_s after the cycle's
-        start, through the slot's Motor, each with its relative speed error `slip` (noise); the base moves along the exact arc of their actual speeds in every physics
-        step, and the encoders integrate them. A step that would bring the robot within KEEP_OUT_M
+        start, through the slot's Motor, each with its relative speed error `slip` (noise); the
+        base moves along the exact arc of their actual speeds in every physics step, and the
+        encoders integrate them. A step that would bring the robot within KEEP_OUT_M
         of an obstacle, and closer than it was, is not executed: the base stalls while its wheels
         slip and keep turning, as a real robot's do against a wall, so odometry still counts them.
         Returns contact: True when the robot came within CONTACT_TOL_M of anything.
