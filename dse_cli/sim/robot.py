@@ -34,7 +34,7 @@ from typing import Any
 # the simulation's version, recorded in every run's versions.json: a resume with another is refused.
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2);
 # 3: command-delivery delays and a random motor-clock phase, and the built-in distance sampled every
-# time_distance_sample (dse 0.4)
+# time_distance_sample
 SIM_MODEL = 3
 SIM_MODEL_SUMMARY = "jittered command delivery to a motor model, distance between odometry samples"
 
