@@ -6,8 +6,9 @@ centre lies 0.032 m behind the wheel axle and 0.080 m above the floor, two wheel
 and width 0.018 m at y = ±0.080 m (0.0285 kg each), and a 5 mm caster sphere at x = −0.081 m that
 touches the floor without friction (a passive ball caster). The base's mass is the model's
 base_link with the lidar lumped in (0.826 + 0.114 kg). The wheel joints are velocity motors with
-the servo's torque limit; their set-points come from the same `robot.Motor` (command rate and
-acceleration limit) as the kinematic model's wheel speeds, times the seeded wheel-speed noise.
+the servo's torque limit; their set-points come from the same `robot.Motor` (command delivery
+delay, motor clock phase and rate, acceleration limit) as the kinematic model's wheel speeds, times
+the seeded wheel-speed noise.
 Collisions are real contacts: a robot pushes, slides along and bounces off walls, moving bodies and
 (in a shared arena) other robots. Odometry integrates the wheel joints' measured speeds (encoders),
 so a wheel that slips still counts, as on the real robot.
