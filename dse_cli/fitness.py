@@ -192,7 +192,8 @@ class Driver(FitnessFunction):
         self.lidar_collision = False
         self._last: tuple[float, float] | None = None
         self._odom_count = 0
-        self.distance_every = distance_every(self.params["time_distance_sample"], self.cfg.time_cycle)
+        self.distance_every = distance_every(self.params.get("time_distance_sample", self.cfg.time_distance_sample),
+                                             self.cfg.time_cycle)
 
     def scan_handler(self, msg: LaserScan) -> None:
         r = msg.ranges
