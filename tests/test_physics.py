@@ -183,8 +183,9 @@ def test_kinematic_wheels_turn_while_the_base_stalls_at_a_wall():
 @pytest.mark.sim
 @pytest.mark.parametrize("kind,seed", [("scripted", 0), ("chatter", 0), ("random", 1), ("random", 2), ("random", 3)])
 def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
-    """Open-loop commands in free space, 20 s: measured up to 1.0 cm / 0.9° after 10 s and 1.9 cm / 1.5°
-    after 20 s (tools/bench.py physics); the bounds leave room for PyBullet's cylinder contact."""
+    """Open-loop commands in free space, 20 s, both models with the same seeded command timing: measured
+    up to 1.7 cm / 3.4° after 10 s and 5.3 cm / 5.9° after 20 s (random, seed 1; before the command
+    timing 1.0 cm / 0.9° and 1.9 cm / 1.5°); the bounds leave room for PyBullet's cylinder contact."""
     runs = fidelity.both_models(fidelity.free_space(), fidelity.commands(kind, 2000, seed), 500, seed)
     err = fidelity.errors(*runs)  # at 5, 10, 15, 20 s
     assert err[1][0] < 0.05 and math.degrees(err[1][1]) < 5, err
