@@ -152,7 +152,7 @@ class Episode:
         if batch.act.shape[1]:
             batch.act[slot] = 0.0
             if spec.motor.delay_max_s > 0:
-                batch.act[slot, :, 2] = timing.uniform(0.0, spec.motor.delay_max_s, self.n_cycles)
+                batch.act[slot, :, 2] = timing.uniform(0.0, spec.motor.delay_s(cfg.time_cycle), self.n_cycles)
         if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
             batch.act[slot, :, :2] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
         make = setup.make_fitness  # the built-ins are made for this configuration, a plug-in reads the view

@@ -129,12 +129,10 @@ def test_coarse_step_is_refused_for_dynamic_before_any_world_starts(tmp_path):
     assert res.exit_code == 2 and "step_s = 0.02" in res.output, res.output
 
 
-def test_command_delays_longer_than_a_control_cycle_are_refused_before_any_world_starts(tmp_path):
-    path = write_world(tmp_path, "[motor]\ndelay_max_s = 0.02\n")
-    res = CliRunner().invoke(app, ["test-eval", str(EXAMPLE), "--world", str(path), "--time-eval", "1", "--seed", "1"])
-    assert res.exit_code == 2, res.output
-    assert "motor.delay_max_s = 0.02 s, more than the control cycle time_cycle 0.01 s" in res.output
-    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1, res.output
+def test_command_delays_are_at_most_one_control_cycle(tmp_path):
+    spec = load_world(str(write_world(tmp_path, "[motor]\ndelay_max_s = 0.02\n")))
+    assert spec.motor.delay_s(0.01) == 0.01 and spec.motor.delay_s(0.05) == 0.02
+    assert load_world("arena_gate").motor.delay_s(0.004) == 0.004  # a finer cycle than the default's 0.01 s
 
 
 @pytest.mark.parametrize("value", [0.015, -0.5])

@@ -49,16 +49,16 @@ def commands(kind: str, n: int, seed: int = 0, time_cycle: float = 0.01) -> list
     return out[:n]
 
 
-def timing(spec: WorldSpec, n: int, seed: int) -> tuple[float, np.ndarray]:
+def timing(world: World, n: int, seed: int) -> tuple[float, np.ndarray]:
     """A motor-clock phase and n commands' delivery delays (s), from `seed`."""
     rng = np.random.default_rng([seed, 1])
-    return float(rng.random()), rng.uniform(0.0, spec.motor.delay_max_s, n)
+    return float(rng.random()), rng.uniform(0.0, world.spec.motor.delay_s(world.dt * world.n_sub), n)
 
 
 def trajectory(world: World, cmds: Sequence[Command], every: int, seed: int = 0) -> list[tuple[float, float, float]]:
     """Drive slot 0 from the origin through `cmds` with the command timing of `seed`; its pose after
     every `every` cycles."""
-    phase, delays = timing(world.spec, len(cmds), seed)
+    phase, delays = timing(world, len(cmds), seed)
     world.reset_slot(0, 0.0, 0.0, 0.0, phase)
     poses = []
     for k, (v, w) in enumerate(cmds, 1):

@@ -21,7 +21,7 @@ Motor figures and where they come from (defaults of a world file's ``[motor]`` t
   turtlebot3_node and a USB-serial write to the OpenCR, whose loop() polls for the motor update
   with millis() (``(t - tTime[0]) >= 1000 / CONTROL_MOTOR_SPEED_FREQUENCY``: 33 ms in whole
   milliseconds, re-armed from when it ran), so no fixed phase ties a command's arrival to the motor's
-  tick; each command's delay is drawn uniformly from [0, delay_max_s], the phase uniformly from one
+  tick; each command's delay is drawn uniformly from [0, delay_max_s] (at most time_cycle), the phase uniformly from one
   tick, per evaluation from its seed. Without them a fixed 30 Hz / 100 Hz phase samples a command
   that reverses every cycle 2:1 one way, and the wheels integrate that into driving.
 """

@@ -142,9 +142,14 @@ class Motor:
     rate_hz: float = 30.0  # how often the motor controller takes a new command
     max_torque_nm: float = 1.4  # torque limit of each wheel motor (the dynamic model)
     # each control cycle's command reaches the motor controller after a delay drawn uniformly from
-    # [0, delay_max_s] (at most one control cycle), and the motor clock's phase is random: drawn per
-    # evaluation from its seed, with or without noise (physics of command delivery, not sensor noise)
+    # [0, delay_s(time_cycle)], and the motor clock's phase is random: drawn per evaluation from its
+    # seed, with or without noise (physics of command delivery, not sensor noise)
     delay_max_s: float = 0.01
+
+    def delay_s(self, time_cycle: float) -> float:
+        """The longest delivery delay with this control cycle: delay_max_s, at most one cycle (a command
+        reaches the motor before the next one is sent; the motor model keeps no longer history)."""
+        return min(self.delay_max_s, time_cycle)
 
 
 @dataclass(frozen=True)
@@ -436,10 +441,6 @@ def check_rates(spec: WorldSpec, time_cycle: float, source: str = "config") -> t
     if abs(scan - round(scan)) > 1e-6 or round(scan) < 1:
         raise ConfigError(f"{source}: time_cycle: the lidar period {1 / spec.lidar.rate_hz:g} s of world "
                           f"'{spec.name}' is not a whole multiple of time_cycle {time_cycle} s")
-    if spec.motor.delay_max_s > time_cycle + 1e-12:
-        raise ConfigError(f"{source}: time_cycle: world '{spec.name}' sets motor.delay_max_s = "
-                          f"{spec.motor.delay_max_s} s, more than the control cycle time_cycle {time_cycle} s; "
-                          f"a command must reach the motor before the next one: lower it in {spec.path}")
     return round(subs), round(scan)
 
 
