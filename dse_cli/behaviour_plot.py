@@ -4,8 +4,9 @@ end, collisions (a cross where a contact begins) and turns on the spot (a circul
 with world, fitness and seed (plot_behaviour), or as a GIF of the run (animate_behaviour). Colours
 are Okabe and Ito's colour-blind-safe palette (dse_cli.picture).
 
-`record` runs the genome once in this process and keeps every control cycle's trace row; a shared
-layout runs all num_bots bots together in one arena, an isolated one a single bot.
+`record` runs the genome once and keeps every control cycle's trace row (a fitness plug-in in a
+world process of its own); a shared layout runs all num_bots bots together in one arena, an
+isolated one a single bot.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from . import picture
 from .assembly import Prepared
@@ -26,7 +27,7 @@ from .episode import TRACE_HEADER
 from .errors import DseError, EvaluationFailed
 from .genome import Genome, genome_to_dict
 from .picture import Look
-from .records import FAIL, EvalRequest
+from .records import DONE, EXIT_CODES, EvalRequest
 from .seeds import derive_seed
 from .sim import robot
 from .sim.worldspec import Shape, WorldSpec
@@ -67,33 +68,31 @@ class Recording:
         return max((rows[-1][COL["time_s"]] for rows in self.bots if rows), default=0.0)
 
 
-def record(prep: Prepared, genome: Genome, seed: int) -> Recording:
-    """Run `genome` once per bot on one world of `prep` (shared: num_bots bots together; isolated: one)."""
-    from .episode import run_on_world
-    from .sim.world import build_world
+def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False) -> Recording:
+    """Run `genome` once per bot on one world of `prep` (shared: num_bots bots together; isolated: one).
+    A fitness plug-in runs in a world process of its own (evaluate.run_requests), unless `in_process`:
+    an evaluation that is not DONE raises EvaluationFailed with its status's exit code."""
+    from .assembly import uses_plugin
+    from .evaluate import run_requests
 
     cfg = prep.cfg
     n = cfg.num_bots if cfg.layout == "shared" else 1
     seeds = [derive_seed(seed, 0, i) for i in range(n)]
     data = genome_to_dict(genome)
-    requests = [EvalRequest(0, data, s, i) for i, s in enumerate(seeds)]
-    traces: dict[int, list[list[Any]]] = {}
-    world = build_world(prep.world, dataclasses.replace(cfg, num_bots=n))
-    try:
-        results = run_on_world(world, dataclasses.replace(prep.setup, cfg=dataclasses.replace(cfg, num_bots=n)),
-                               requests, traces=traces)
-    finally:
-        world.close()
+    requests = [EvalRequest(0, data, s, i, trace=True) for i, s in enumerate(seeds)]
+    one = dataclasses.replace(cfg, num_bots=n, eval_mode="individual")
+    prep = dataclasses.replace(prep, cfg=one, setup=dataclasses.replace(prep.setup, cfg=one))
+    results = run_requests(prep, requests, apart=uses_plugin(prep) and not in_process)
     for i, r in enumerate(results):
-        if r.status == FAIL:
-            raise EvaluationFailed(f"bot {i}: the evaluation failed: {r.message}")
-    parsed = [[_parse_row(row) for row in traces.get(i, [])] for i in range(n)]
+        if r.status != DONE:
+            raise EvaluationFailed(f"bot {i}: {r.line} (nothing drawn)", EXIT_CODES[r.status])
+    parsed = [[_parse_row(row) for row in r.trace] for r in results]
     return Recording(prep.world, parsed, {s.name: s.behaviour for s in genome.states},
                      [r.fitness for r in results], cfg.time_cycle, seed, seeds, cfg.layout,
                      picture.fitness_name(cfg))
 
 
-def _parse_row(row: list[Any]) -> list[Any]:
+def _parse_row(row: Sequence[Any]) -> list[Any]:
     out: list[Any] = []
     for name, v in zip(TRACE_HEADER, row):
         out.append(str(v) if name in ("state", "behaviour") else int(v) if name == "contact" else float(v))

@@ -4,8 +4,9 @@ Each pending evaluation goes to a free slot as soon as one is free. A world that
 OOM kill, kill -9) is noticed at once through its process sentinel; a world whose evaluation runs
 past its deadline (time_timeout plus a grace period) is killed. Either way it is restarted and its
 evaluations go back to the front of the queue; one that has been started max_attempts times counts
-as FAIL. Results do not depend on which world or slot ran them (each request carries its seed), so
-`evaluate` returns them in request order and the run is the same whatever num_worlds is.
+as TIMEOUT (it hung) or CRASH (its world died). Results do not depend on which world or slot ran
+them (each request carries its seed), so `evaluate` returns them in request order and the run is the
+same whatever num_worlds is.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from typing import Any, Callable, Iterator
 
 from .config import Config
 from .errors import DseError
-from .records import FAIL, EvalRequest, EvalResult, Event
+from .records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
 GRACE_S = 2.0  # the world process's own deadline check gets this long before the process is killed
@@ -41,6 +42,7 @@ class Job:
     requeued: bool = False
     suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
     fault: str = ""  # what happened to its world last time
+    fault_status: Status = CRASH  # what it ends as if that was its last attempt
 
 
 @contextlib.contextmanager
@@ -215,6 +217,7 @@ class Coordinator:
             job.fault = (f"its world process died (exit code {exitcode})" if why == "died" else
                          f"it ran past time_timeout = {self.cfg.time_timeout:g} s and its world was killed"
                          if job.pos in culprits else f"its world {why}")
+            job.fault_status = TIMEOUT if why == "hung" else CRASH
             if why == "died" and not alone:
                 job.attempts -= 1  # one of them may have killed it: each runs alone until it is known
                 job.suspect = True
@@ -269,8 +272,10 @@ class Coordinator:
     def _give_up(self, job: Job) -> EvalResult:
         msg = (f"{job.fault or 'its world hung or died'} ({job.attempts} attempt(s), max_attempts = "
                f"{self.cfg.max_attempts})")
-        self.on_event({"event": Event.FAIL, "uid": job.request.uid, "index": job.request.index, "reason": msg})
-        return EvalResult(job.request.uid, job.request.index, FAIL, math.nan, message=msg, attempts=job.attempts)
+        self.on_event({"event": Event.FAIL, "uid": job.request.uid, "index": job.request.index,
+                       "status": job.fault_status, "reason": msg})
+        return EvalResult(job.request.uid, job.request.index, job.fault_status, math.nan, message=msg,
+                          attempts=job.attempts)
 
     def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
         queue: deque[Job] = deque(Job(i, r) for i, r in enumerate(requests))
@@ -325,9 +330,10 @@ class Coordinator:
                         self.on_event({"event": Event.ROBOT_EVAL, "target": w.robot, "uid": result.uid,
                                        "index": result.index, "status": result.status,
                                        "fitness": None if math.isnan(result.fitness) else result.fitness})
-                    if result.status == FAIL:
+                    if result.status != DONE:
                         self.on_event({"event": Event.FAIL, "uid": result.uid, "index": result.index,
-                                       "reason": result.message, "traceback": result.traceback})
+                                       "status": result.status, "reason": result.message,
+                                       "traceback": result.traceback})
                 elif msg[0] == "error":
                     raise DseError(msg[1] if w.robot else f"world process {w.index}: {msg[1]}")
                 elif msg[0] == "died":  # a Ray actor is gone; dead() now says so
@@ -374,7 +380,7 @@ class Coordinator:
 
 def evaluate_apart(cfg: Config, requests: list[EvalRequest]) -> list[EvalResult]:
     """The requests on one world process of their own, one attempt each: a plug-in that hangs past
-    time_timeout, exits or crashes its process makes a FAIL saying so, and this process goes on."""
+    time_timeout is a TIMEOUT, one that ends its process a CRASH, each saying so, and this process goes on."""
     co = Coordinator(cfg.replace(num_worlds=1, max_attempts=1, backend="local"))
     try:
         return co.evaluate(requests)

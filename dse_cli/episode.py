@@ -22,7 +22,7 @@ from .behaviours import BehaviourSet
 from .config import Config
 from .controller import VARIABLES, Controller
 from .fitness import GATE_HYSTERESIS_M, Driver, FitnessFunction, Gate, LaserScan, Odometry
-from .records import DONE, FAIL, PROG, REST, WAIT, EvalRequest, EvalResult
+from .records import DONE, FAIL, PROG, REST, TIMEOUT, WAIT, EvalRequest, EvalResult
 from .sim import kinematic as K
 from .sim import robot
 from .sim.world import World
@@ -240,7 +240,8 @@ class Episode:
         if self.trace is not None:
             state = int(b.ei[i, C.STATE])
             self.trace.append([i, round(ff.time_s, 6), *ff.pose, self.ctrl.state_names[state],
-                               self.ctrl.behaviour_names[state], *b.vars[i].tolist(), int(contact), float(ff.fitness)])
+                               self.ctrl.behaviour_names[state], *b.vars[i].tolist(), int(contact),
+                               number(ff.fitness, "self.fitness")])
         if self.record is not None:
             self._record(k, contact)
         if self.history_every and k % self.history_every == 0:
@@ -330,8 +331,8 @@ class Runner:
     """The evaluation targets of one world: start a request on a free slot, step all busy slots one
     control cycle at a time, collect what finished.
 
-    Each slot's status moves WAIT -> REST (reset) -> PROG -> DONE or FAIL -> WAIT, reported to
-    `on_status(slot, status)`. An evaluation still running after time_timeout wall seconds is a FAIL.
+    Each slot's status moves WAIT -> REST (reset) -> PROG -> DONE, FAIL or TIMEOUT -> WAIT, reported to
+    `on_status(slot, status)`. An evaluation still running after time_timeout wall seconds is a TIMEOUT.
     An exception in a genome or a fitness plug-in is a FAIL with its traceback; a user error
     (DseError) propagates."""
 
@@ -347,6 +348,7 @@ class Runner:
         self.member_of: dict[int, int] = {}  # slot -> leading slot of its swarm
         self.batch = Batch(world, setup)
         self.cur = np.zeros(1, dtype=np.int64)  # the compiled loop's place in the current world step
+        self.carried: dict[int, tuple[list[Any], list[Any]]] = {}  # by (leading) slot: what its result carries
         for slot in range(world.num_bots):
             self.status(slot, WAIT)
 
@@ -360,23 +362,38 @@ class Runner:
         self.status(slot, WAIT)
         leader = self.member_of.pop(slot, None)
         if leader is None:
-            self.finished.append((slot, result))
+            self.finished.append((slot, self._carry(slot, result)))
             return
         req, slots, got = self.swarms[leader]
         got[slot] = result
-        if result.status == FAIL:  # one bot failed: so has the swarm; stop the others
+        if result.status != DONE:  # one bot failed: so has the swarm; stop the others
             for other in slots:
                 if other in self.active and self.member_of.get(other) == leader:
                     self._finish(other, dataclasses.replace(result, message=f"bot {slot}: {result.message}"))
         if len(got) == len(slots):
             del self.swarms[leader]
-            self.finished.append((leader, swarm.combine(req, [got[i] for i in slots],
-                                                        self.setup.cfg.swarm_aggregate)))
+            self.finished.append((leader, self._carry(leader, swarm.combine(req, [got[i] for i in slots],
+                                                                            self.setup.cfg.swarm_aggregate))))
+
+    def _carry(self, slot: int, result: EvalResult) -> EvalResult:
+        """The result with the trace rows and topics its request asked to carry (out of a world process)."""
+        if slot not in self.carried:
+            return result
+        rows, topics = self.carried.pop(slot)
+        return dataclasses.replace(result, trace=tuple(tuple(r) for r in rows), recorded=tuple(topics))
 
     def start(self, slot: int, req: EvalRequest, trace: list[list[Any]] | None = None,
               record: Callable[[str, Any, int], None] | None = None) -> None:
         """Start req on `slot`; a swarm request (bots > 1) takes slots 0 … bots-1 and reports one result
-        on slot 0 when all its bots have ended."""
+        on slot 0 when all its bots have ended. A request with `trace` or `record` (and no list or
+        callback given here) gets its trace rows or topics back in its result."""
+        if (req.trace and trace is None) or (req.record and record is None):
+            rows: list[Any] = []
+            topics: list[Any] = []
+            self.carried[slot] = (rows, topics)
+            trace = rows if req.trace and trace is None else trace
+            if req.record and record is None:
+                record = lambda topic, msg, t_ns: topics.append((topic, msg, t_ns))  # noqa: E731
         if req.bots > 1:
             slots = list(range(req.bots))
             self.swarms[slot] = (req, slots, {})
@@ -460,9 +477,9 @@ class Runner:
                 except (Exception, SystemExit) as exc:
                     ended.append((slot, failure(ep.request, exc, ep.wall0)))
             elif now - ep.wall0 > deadline:
-                ended.append((slot, EvalResult(ep.request.uid, ep.request.index, FAIL, math.nan,
+                ended.append((slot, EvalResult(ep.request.uid, ep.request.index, TIMEOUT, math.nan,
                                                time_sim_s=ep.k * ep.dt_cycle, wall_s=now - ep.wall0,
-                                               message=f"missed the deadline time_timeout = {deadline:g} s")))
+                                               message=f"it ran past time_timeout = {deadline:g} s")))
         for slot, result in ended:
             if slot in self.active:  # not already ended with a failing swarm sibling
                 self._finish(slot, result)

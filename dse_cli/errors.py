@@ -31,10 +31,14 @@ class PluginError(DseError):
 
 
 class EvaluationFailed(DseError):
-    """Every evaluation of a command failed (the genome or fitness raised), or a run stopped because
-    whole generations failed; details were printed."""
+    """An evaluation a command needs ended FAIL, TIMEOUT or CRASH (records.EXIT_CODES gives the code),
+    or a run stopped because whole generations failed; details were printed."""
 
     exit_code = 1
+
+    def __init__(self, message: str, exit_code: int = 1):
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 class Interrupted(DseError):

@@ -5,21 +5,36 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Iterable
 
 
 class Status(StrEnum):
-    """An evaluation's status: the original's codes. A result is DONE or FAIL; WAIT, PROG and REST are
-    what the episode goes through (idle, running, resetting)."""
+    """An evaluation's status. WAIT, PROG and REST are the original's codes for what a slot goes through
+    (idle, running, resetting). A result ends as one of RESULTS: DONE (it has its fitness), or, with a
+    one-line reason in its message and NaN fitness, FAIL (the genome or plug-in raised, called
+    sys.exit() or handed over a value that is not a number), TIMEOUT (it ran past time_timeout) or CRASH
+    (the process it ran in died: os._exit(), a signal, the OOM killer)."""
 
     WAIT = "WAIT"
     PROG = "PROG"
     DONE = "DONE"
     FAIL = "FAIL"
+    TIMEOUT = "TIMEOUT"
+    CRASH = "CRASH"
     REST = "REST"
 
 
 WAIT, PROG, DONE, FAIL, REST = Status.WAIT, Status.PROG, Status.DONE, Status.FAIL, Status.REST
+TIMEOUT, CRASH = Status.TIMEOUT, Status.CRASH
+RESULTS = (DONE, FAIL, TIMEOUT, CRASH)  # what a result's status can be
+# the exit code of a command whose evaluations ended so (eval-genome, test-fit, plot-behaviour): the
+# worst of its evaluations' (CRASH, then TIMEOUT, then FAIL); 2 (bad input), 3 and 130 are taken
+EXIT_CODES = {DONE: 0, FAIL: 1, TIMEOUT: 4, CRASH: 5}
+
+
+def worst(statuses: Iterable[Status]) -> Status:
+    """The status that decides a command's exit code: CRASH over TIMEOUT over FAIL over DONE."""
+    return max(statuses, key=lambda s: (EXIT_CODES.get(s, 1), s), default=DONE)
 
 
 class Event(StrEnum):
@@ -29,10 +44,10 @@ class Event(StrEnum):
     RESUME = "resume"  # a run was continued
     WORLD_START = "world_start"  # a world process is ready
     RETRY = "retry"  # an evaluation runs again after its world hung or died (stats.csv: retries)
-    TIMEOUT = "timeout"  # an evaluation missed its deadline; its world is killed (stats.csv: timeouts)
+    TIMEOUT = "timeout"  # an attempt ran past time_timeout; its world is killed (stats.csv: timeouts)
     CRASH = "crash"  # a world process died
     RESTART = "restart"  # a world process was started again (stats.csv: restarts)
-    FAIL = "fail"  # an evaluation ended with Status.FAIL (stats.csv: failures)
+    FAIL = "fail"  # an evaluation's result is not DONE: its "status" FAIL, TIMEOUT or CRASH (stats.csv: failures)
     STOP = "stop"  # a run stopped early (interrupted, failed generations, a write error)
     FINISH = "finish"  # a run reached num_generations
     POST_EVAL = "post_eval"  # the hall of fame's post-evaluation began
@@ -53,13 +68,15 @@ class EvalRequest:
     index: int = 0  # which evaluation of this genome (0 = first, then re-evaluations)
     bots: int = 1  # bots it drives at once: num_bots in a swarm evaluation (one genome, one shared arena)
     history_every_s: float = 0.0  # > 0: the result carries the fitness components sampled this often
+    trace: bool = False  # the result carries its trace rows (episode.TRACE_HEADER, bot first)
+    record: bool = False  # the result carries its simulated ROS 2 topics (a bag's messages)
 
 
 @dataclass(frozen=True)
 class EvalResult:
     uid: int
     index: int
-    status: Status  # DONE or FAIL
+    status: Status  # one of RESULTS
     fitness: float = math.nan
     components: dict[str, float] = field(default_factory=dict)
     time_sim_s: float = 0.0
@@ -69,6 +86,13 @@ class EvalResult:
     history: tuple[tuple[float, dict[str, float]], ...] = ()  # (t, components) samples, when asked
     attempts: int = 1  # how many times it was started (a hung or dead world makes it start again)
     objectives: dict[str, float] = field(default_factory=dict)  # the fitness's objectives() at the end
+    trace: tuple[tuple[Any, ...], ...] = ()  # when asked (EvalRequest.trace): one row per control cycle
+    recorded: tuple[tuple[str, Any, int], ...] = ()  # when asked (EvalRequest.record): (topic, msg, t_ns)
+
+    @property
+    def line(self) -> str:
+        """Its status and reason, as the one line a command prints: 'TIMEOUT: it ran past …'."""
+        return f"{self.status}: {self.message}" if self.message else str(self.status)
 
 
 @dataclass(frozen=True)
@@ -79,10 +103,10 @@ class StatsRow:
     generation: int
     evaluations: int  # evaluations run this generation (offspring + re-evaluations)
     re_evaluations: int
-    failures: int  # evaluations that ended FAIL (NaN fitness)
+    failures: int  # evaluations whose result is not DONE (FAIL, TIMEOUT or CRASH; NaN fitness)
     retries: int  # evaluations re-run after their world hung or died
     restarts: int  # world processes restarted
-    timeouts: int  # evaluations that missed time_timeout
+    timeouts: int  # attempts that ran past time_timeout (retried until max_attempts; then a TIMEOUT result)
     clones_merged: int  # children that were the same machine as a member: one more sample of it instead
     distinct_genomes: int  # distinct canonical genomes in the population after survivor selection
     fitness_min: float  # over the population after survivor selection (failed individuals left out)

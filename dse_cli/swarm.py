@@ -8,7 +8,7 @@ import statistics
 from typing import Sequence
 
 from .errors import ConfigError
-from .records import DONE, FAIL, EvalRequest, EvalResult
+from .records import DONE, EvalRequest, EvalResult
 from .sim import robot
 
 AGGREGATES = ("mean", "min", "sum")
@@ -60,12 +60,13 @@ def bot_seed(seed: int, bot: int) -> int:
 
 
 def combine(request: EvalRequest, results: Sequence[EvalResult], mode: str) -> EvalResult:
-    """One result of a swarm evaluation from its bots': FAIL if any bot failed, else every value
-    aggregated over the bots, and each bot's own fitness as fitness_bot<i>."""
-    failed = [r for r in results if r.status == FAIL]
+    """One result of a swarm evaluation from its bots': the first failed bot's status (FAIL, TIMEOUT
+    or CRASH) and reason if any bot failed, else every value aggregated over the bots, and each bot's
+    own fitness as fitness_bot<i>."""
+    failed = [r for r in results if r.status != DONE]
     wall, sim = max(r.wall_s for r in results), max(r.time_sim_s for r in results)
     if failed:
-        return EvalResult(request.uid, request.index, FAIL, math.nan, time_sim_s=sim, wall_s=wall,
+        return EvalResult(request.uid, request.index, failed[0].status, math.nan, time_sim_s=sim, wall_s=wall,
                           message=failed[0].message, traceback=failed[0].traceback)
     comps = {k: aggregate([r.components[k] for r in results], mode) for k in results[0].components}
     comps |= {f"fitness_bot{i}": r.fitness for i, r in enumerate(results)}

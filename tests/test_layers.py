@@ -114,7 +114,8 @@ def test_statuses_and_events_are_one_vocabulary():
     spelled = [f"{name}:{n + 1}" for name, path in MODULES.items()
                for n, line in enumerate(path.read_text().splitlines()) if literal.search(line)]
     assert spelled == []
-    assert [s.value for s in Status] == ["WAIT", "PROG", "DONE", "FAIL", "REST"]  # the original's codes
+    # the original's codes, and the two ways a result can end that it counted as FAIL
+    assert [s.value for s in Status] == ["WAIT", "PROG", "DONE", "FAIL", "TIMEOUT", "CRASH", "REST"]
     assert json.dumps({"event": Event.FAIL, "status": Status.DONE}) == '{"event": "fail", "status": "DONE"}'
     assert set(COUNTED.values()) <= {f.name for f in dataclasses.fields(StatsRow)}
     assert set(FAULT_COUNTERS) < set(COUNTED.values())

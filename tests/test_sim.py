@@ -351,9 +351,9 @@ def test_target_status_codes_and_deadline(tmp_path):
                                on_status=lambda slot, code: seen.append((slot, code)))
     finally:
         world.close()
-    assert [r.status for r in results] == ["FAIL", "FAIL"]
+    assert [r.status for r in results] == ["TIMEOUT", "TIMEOUT"]
     assert "time_timeout" in results[0].message and 0 < results[0].time_sim_s < 10.0
-    assert [c for s, c in seen if s == 0] == ["WAIT", "REST", "PROG", "FAIL", "WAIT"]
+    assert [c for s, c in seen if s == 0] == ["WAIT", "REST", "PROG", "TIMEOUT", "WAIT"]
     fast = prep_for(time_eval=1.0, num_bots=1)
     world = World(fast.world, 1)
     seen.clear()

@@ -66,6 +66,9 @@ WorldsDirOpt = Annotated[Optional[str], typer.Option(help="extra folder of world
 SeedOpt = Annotated[Optional[int], typer.Option(help="seed of the evaluations; default a fresh one, printed")]
 TimeEvalOpt = Annotated[Optional[float], typer.Option(help="simulated seconds per evaluation [default: 60]")]
 TimeLimitOpt = Annotated[Optional[float], typer.Option(help="the original test_fit's name for --time-eval (s)")]
+TimeTimeoutOpt = Annotated[Optional[float], typer.Option(
+    help="wall-clock deadline of one evaluation (s): a plug-in still running then is stopped and the "
+    "evaluation is a TIMEOUT [default: 120]")]
 NumBotsOpt = Annotated[Optional[int], typer.Option(help="robots per world; repeats run on them side by side "
                                                    "[default: 1]")]
 LayoutOpt = Annotated[Optional[str], typer.Option(help="isolated (each bot its own arena) or shared "

@@ -29,6 +29,7 @@ from .app import (
     TemplateOpt,
     TimeEvalOpt,
     TimeLimitOpt,
+    TimeTimeoutOpt,
     WorldOpt,
     WorldsDirOpt,
     _fmt,
@@ -41,16 +42,21 @@ from .app import (
 
 InProcessOpt = Annotated[bool, typer.Option(
     "--in-process", help="run a fitness plug-in in this process, for a debugger and plain tracebacks; by "
-    "default it runs in a world process of its own, so that a hang (time_timeout), sys.exit() or a crash is "
-    "a FAIL with its reason")]
+    "default it runs in a world process of its own, so that a hang is a TIMEOUT, a crash or os._exit() a "
+    "CRASH and sys.exit() a FAIL, each with its reason")]
 
 
-TimeTimeoutOpt = Annotated[Optional[float], typer.Option(
-    help="wall-clock deadline of one evaluation (s): a plug-in still running then is stopped and the "
-    "evaluation is a FAIL [default: 120]")]
+def _exit(report: Any) -> None:
+    """Exit with the code of the report's worst status (records.EXIT_CODES) unless every one is DONE."""
+    from ..records import EXIT_CODES
+
+    if report.status != Status.DONE or not report.fitnesses:
+        raise typer.Exit(EXIT_CODES.get(report.status, 1) or 1)
 
 
-def _render_results(prep: Any, report: Any, seed: int) -> None:
+def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
+    """The results table, then on stderr (`files` not written, when an evaluation failed) one line per
+    evaluation that is not DONE, its plug-in's own traceback before it."""
     table = Table(box=None, pad_edge=False)
     first = report.targets[0] if report.targets else None
     table.add_column("target" if first is not None else "repeat")
@@ -63,17 +69,23 @@ def _render_results(prep: Any, report: Any, seed: int) -> None:
     for i, (r, s) in enumerate(zip(report.results, report.seeds)):
         rtf = r.time_sim_s / r.wall_s if r.wall_s > 0 and r.time_sim_s else math.nan
         label = report.targets[i] if report.targets else str(i + 1)
-        table.add_row(label, str(s), _fmt(r.fitness), *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
+        fit = _fmt(r.fitness) if r.status == Status.DONE else str(r.status)
+        table.add_row(label, str(s), fit, *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     out.print(table)
+    if files and report.status != Status.DONE:
+        err.print(f"{files}: not written, since an evaluation ended {report.status}", markup=False)
     for i, r in enumerate(report.results):
-        if r.status == Status.FAIL:
+        if r.status != Status.DONE:
             if r.traceback:  # the plug-in's own traceback, then the one-line reason
                 err.print(r.traceback.rstrip(), markup=False)
-            err.print(f"evaluation {i + 1} failed: {r.message}", markup=False)
+            err.print(f"evaluation {i + 1}: {r.line}", markup=False)
     mean, std = report.mean_std()
     n = len(report.fitnesses)
-    out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
+    if n:
+        out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
+    else:
+        out.print(f"fitness mean ± std: none, no evaluation ended DONE (run seed {seed})")
 
 
 @app.command("eval-genome")
@@ -152,25 +164,34 @@ def eval_genome(
                                          notify=lambda line: err.print(line, markup=False))
         if bag is not None:
             out.print(f"bag written to {bag}")
-    elif bag is not None:  # the first repeat's simulated topics, in sim time
-        from ..ros2.bag import check_free, open_bag
+    else:  # a bag: the first repeat's simulated topics, in sim time, written once every repeat is DONE
+        if bag is not None:
+            from ..ros2 import require
+            from ..ros2.bag import check_free
 
-        check_free(bag)
+            require()
+            check_free(bag)
+        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart,
+                                 record=bag is not None)
+    _render_results(prep, report, cfg.seed, ", ".join(
+        f"{what} {p}" for what, p in (("trace", trace), ("bag", bag), ("plot", plot))
+        if p is not None and not (targets is not None and what == "bag")))
+    _exit(report)
+    if bag is not None and targets is None:
+        from ..ros2.bag import open_bag
+
         with open_bag(bag) as recorder:
-            report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart,
-                                     record=recorder)
+            assert recorder is not None
+            for topic, msg, t_ns in report.results[0].recorded:
+                recorder(topic, msg, t_ns)
         out.print(f"bag written to {bag} (repeat 1, sim time)")
-    else:
-        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart)
-    _render_results(prep, report, cfg.seed)
     if trace is not None:
         out.print(f"trace written to {trace}")
     if plot is not None:
         from ..behaviour_plot import plot_behaviour, record
 
-        out.print(f"behaviour plot written to {plot_behaviour(record(prep, g, cfg.seed), plot, title=label)}")
-    if not report.fitnesses or any(r.status == Status.FAIL for r in report.results):
-        raise typer.Exit(1)
+        rec = record(prep, g, cfg.seed, in_process=in_process)
+        out.print(f"behaviour plot written to {plot_behaviour(rec, plot, title=label)}")
 
 
 def _rank_or_best(path: Path, rank: Optional[int]) -> int:
@@ -246,9 +267,9 @@ def test_fit(
     report = evaluate_genome(prep, g, prep.cfg.seed, 1, time_factor=time_factor, history_every_s=interval,
                              on_sample=sample, apart=uses_plugin(prep) and not in_process)
     r = report.results[0]
-    if r.status == Status.FAIL:
+    if r.status != Status.DONE:
         if r.traceback:
             err.print(r.traceback.rstrip(), markup=False)
-        err.print(f"the fitness function failed: {r.message}", markup=False)
-        raise typer.Exit(1)
+        err.print(f"the fitness function: {r.line}", markup=False)
+        _exit(report)
     out.print("final: " + "  ".join(f"{k} {v:.3f}" for k, v in r.components.items()))

@@ -11,10 +11,13 @@ from ..errors import DseError
 from ..picture import look
 from .app import (
     ConfigOpt,
+    FitnessFileOpt,
+    FitnessOpt,
     PhysicsOpt,
     RankOpt,
     SeedOpt,
     TimeEvalOpt,
+    TimeTimeoutOpt,
     WorldOpt,
     WorldsDirOpt,
     _load_run,
@@ -135,7 +138,8 @@ def plot_fsm_cmd(
 def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str], worlds_dir: Optional[str],
                config: Optional[Path], seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
                layout: Optional[str], eval_mode: Optional[str] = None,
-               physics: Optional[str] = None) -> tuple[Any, Any, str]:
+               physics: Optional[str] = None, time_timeout: Optional[float] = None,
+               fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str]:
     from .. import runs
     from ..behaviour_plot import record
     from ..plots import genome_source
@@ -143,7 +147,8 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
     found = runs.resolve(genome, "plot-behaviour")
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
                                time_eval=time_eval, num_bots=num_bots, layout=layout, eval_mode=eval_mode,
-                               physics=physics, fixed={"num_worlds": 1})
+                               physics=physics, time_timeout=time_timeout, fitness=fitness,
+                               file_fitness=file_fitness, fixed={"num_worlds": 1})
     r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(found.path)
     g, title = genome_source(found.path, prep.template, r)
     head = [f"plot-behaviour: {found.how or found.path}", which if found.run_dir else "", settings,
@@ -171,13 +176,15 @@ def plot_behaviour_cmd(
     physics: PhysicsOpt = None, dpi: DpiOpt = None, size: SizeOpt = None,
     fps: Annotated[int, typer.Option(min=1, max=100, help="frames per second of the --animate GIF")] = 20,
     speed: Annotated[float, typer.Option(min=0.01, help="simulated seconds per second of the --animate GIF")] = 10.0,
+    time_timeout: TimeTimeoutOpt = None, fitness: FitnessOpt = None, file_fitness: FitnessFileOpt = None,
 ) -> None:
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
-    end and collisions."""
+    end and collisions. A fitness plug-in runs in a world process of its own: a hang is a TIMEOUT, a
+    crash a CRASH, and nothing is drawn."""
     from ..behaviour_plot import animate_behaviour, plot_behaviour
 
     rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
-                                  eval_mode, physics)
+                                  eval_mode, physics, time_timeout, fitness, file_fitness)
     from ..behaviour_plot import GIF_DPI
 
     target = output or Path("behaviour.png")

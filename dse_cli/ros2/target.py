@@ -4,8 +4,8 @@ dse runs the FSM itself, every time_cycle wall seconds, on the robot's ``scan`` 
 guard variables, behaviours (with their obstacle stop) and fitness functions as in simulation, the
 fitness plug-ins receiving the robot's own messages (``msg.ranges`` as a numpy array, index 0 ahead,
 counter-clockwise, rotated when the scan's angle_min is not 0). It publishes ``cmd_vel``. An
-evaluation lasts time_eval seconds of wall time; time_timeout ends it as a FAIL, and so does a
-watchdog: no scan (or odometry) for watchdog_s seconds is a FAIL "lidar silent".
+evaluation lasts time_eval seconds of wall time; time_timeout ends it as a TIMEOUT, and the
+watchdog (no scan, or odometry, for watchdog_s seconds) as a FAIL "lidar silent".
 
 Safety: however an evaluation ends (done, FAIL, deadline, Ctrl-C, SIGTERM, an exception), dse
 publishes zero velocity STOP_REPEATS times and waits for the robot to acknowledge them before it lets
@@ -31,7 +31,7 @@ from ..controller import TIME_STATE
 from ..cycle import guard_variables
 from ..episode import Setup, failure, number
 from ..errors import DseError, Interrupted
-from ..records import DONE, FAIL, EvalRequest, EvalResult
+from ..records import DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, Status
 from ..sim import robot as rb
 from . import messages as M
 from .targets import Ros2Target
@@ -193,8 +193,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
     last_scan = last_odom = t_start
     k = 0
 
-    def fail(message: str) -> EvalResult:
-        return EvalResult(request.uid, request.index, FAIL, math.nan, time_sim_s=k * dt,
+    def fail(message: str, status: Status = FAIL) -> EvalResult:
+        return EvalResult(request.uid, request.index, status, math.nan, time_sim_s=k * dt,
                           wall_s=time.perf_counter() - wall0, message=message)
 
     try:
@@ -230,7 +230,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                 ff.fitness_updater()
                 ff.contact = ff.robot_contact = False
             if time.perf_counter() - wall0 > cfg.time_timeout:
-                return fail(f"missed the deadline time_timeout = {cfg.time_timeout:g} s")
+                return fail(f"it ran past time_timeout = {cfg.time_timeout:g} s", TIMEOUT)
             lag = t_start + k * dt - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
