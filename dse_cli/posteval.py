@@ -8,15 +8,19 @@ unless given.
 
 Files in the run directory, each written atomically:
 
-* ``post_eval.json``: every post-evaluation result, keyed by physics, seed, uid and k; what is there
-  is not evaluated again, so a post-evaluation that was stopped resumes where it stopped, and running
-  it twice changes nothing.
+* ``post_eval.json`` (version 2): every post-evaluation result, keyed by physics, seed, uid and k, as
+  ``[fitness or null, components, status]`` (status DONE, FAIL, TIMEOUT or CRASH; a version 1 file,
+  without the status, is read as DONE where it has a fitness and FAIL where not, and written back as
+  version 2); what is there is not evaluated again, so a post-evaluation that was stopped resumes where
+  it stopped, and running it twice changes nothing.
 * ``post_eval.csv``: one row per hall-of-fame individual (in its order): ``rank, uid, fitness_run,
   num_evals_run`` (the in-run mean and evaluations), ``fitness_post, std_post, num_post`` (fresh seeds,
-  the run's physics) and the mean of each fitness component (``distance_post``, ``gate_passes_post``,
-  ...); per extra physics P the same with the suffix ``_P`` and ``gap_P = fitness_post_P - fitness_post``.
+  the run's physics: the DONE ones), ``num_fail_post, num_timeout_post, num_crash_post`` (the others, by
+  status) and the mean of each fitness component (``distance_post``, ``gate_passes_post``, ...); per
+  extra physics P the same with the suffix ``_P`` and ``gap_P = fitness_post_P - fitness_post``.
 * ``hall_of_fame.json``: each entry gains ``post_eval``: per physics its fitness, std, num_evals,
-  samples and component means, and the seed.
+  failures (and ``statuses``: how many ended FAIL, TIMEOUT, CRASH), samples and component means, and
+  the seed.
 """
 
 from __future__ import annotations
@@ -29,11 +33,12 @@ from typing import Any, Callable, Protocol
 
 from .config import Config
 from .errors import DseError
-from .records import DONE, EvalRequest, EvalResult
+from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult
 from .seeds import derive_seed
 from .storage import atomic_write_text, csv_text
 
-FORMAT, VERSION = "dse-post-eval", 1
+FORMAT, VERSION = "dse-post-eval", 2
+READS = (1, 2)  # version 1 had no status: see Store
 POST_STREAM = 2  # SeedSequence spawn_key of the post-evaluation seeds (the run's evaluations use none)
 
 
@@ -78,7 +83,7 @@ def read_hall_of_fame(run_dir: Path) -> dict[str, Any]:
 
 
 class Store:
-    """post_eval.json: results by "physics/seed" -> uid -> [fitness or null, components] per k."""
+    """post_eval.json: results by "physics/seed" -> uid -> [fitness or null, components, status] per k."""
 
     def __init__(self, run_dir: Path):
         self.path = run_dir / "post_eval.json"
@@ -86,12 +91,17 @@ class Store:
         if self.path.exists():
             try:
                 data = json.loads(self.path.read_text())
-                if data.get("format") != FORMAT or data.get("version") != VERSION or \
+                if data.get("format") != FORMAT or data.get("version") not in READS or \
                         not isinstance(data.get("results"), dict):
                     raise ValueError(f'expected "format": "{FORMAT}", "version": {VERSION}')
-            except (OSError, ValueError, AttributeError) as exc:
+                for by_uid in data["results"].values():
+                    for results in by_uid.values():
+                        for r in results:
+                            if len(r) == 2:  # version 1: a result without its status
+                                r.append(DONE if r[0] is not None else FAIL)
+            except (OSError, ValueError, AttributeError, TypeError) as exc:
                 raise DseError(f"{self.path}: cannot be read ({exc}); delete it to post-evaluate afresh") from None
-            self.data = data
+            self.data = data | {"version": VERSION}
 
     def results(self, physics: str, seed: int, uid: int) -> list[Any]:
         return self.data["results"].setdefault(f"{physics}/{seed}", {}).setdefault(str(uid), [])
@@ -107,9 +117,10 @@ def _summary(results: list[Any]) -> dict[str, Any]:
         if r[0] is not None:
             for name, v in r[1].items():
                 comps.setdefault(name, []).append(v)
+    statuses = {str(st): sum(1 for r in results if r[0] is None and r[2] == st) for st in (FAIL, TIMEOUT, CRASH)}
     return {"fitness": statistics.fmean(values) if values else math.nan,
             "std": statistics.pstdev(values) if values else math.nan, "num_evals": len(values),
-            "failures": len(results) - len(values), "samples": values,
+            "failures": len(results) - len(values), "statuses": statuses, "samples": values,
             "components": {k: statistics.fmean(v) for k, v in sorted(comps.items())}}
 
 
@@ -142,7 +153,8 @@ def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int |
             part = jobs[at:at + chunk]
             for (_, got), r in zip(part, evaluator.evaluate([q for q, _ in part])):
                 ok = r.status == DONE and not math.isnan(r.fitness)
-                got.append([float(r.fitness) if ok else None, {k: float(v) for k, v in r.components.items()}])
+                got.append([float(r.fitness) if ok else None, {k: float(v) for k, v in r.components.items()},
+                            str(r.status) if r.status != DONE or ok else str(FAIL)])
             store.save()
             done += len(part)
             if on_progress:
@@ -164,6 +176,7 @@ def _row(rank: int, e: dict[str, Any], physics: list[str], summaries: dict[str, 
         s, suffix = summaries[ph], "" if i == 0 else f"_{ph}"
         row |= {f"fitness_post{suffix}": s["fitness"], f"std_post{suffix}": s["std"],
                 f"num_post{suffix}": s["num_evals"]}
+        row |= {f"num_{st.lower()}_post{suffix}": n for st, n in s["statuses"].items()}
         row |= {f"{k}_post{suffix}": v for k, v in s["components"].items()}
         if i:
             row[f"gap_{ph}"] = s["fitness"] - summaries[physics[0]]["fitness"]

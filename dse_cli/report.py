@@ -12,7 +12,7 @@ from typing import Any
 
 from . import config as cfgmod
 from .errors import DseError
-from .records import COUNTED, Event
+from .records import COUNTED, RESULTS, Event, Status
 from .storage import atomic_write_text
 
 
@@ -26,6 +26,17 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def failed_by_status(run_dir: Path) -> dict[str, int]:
+    """How many evaluations of the run ended FAIL, TIMEOUT and CRASH (its events.jsonl "fail" lines; one
+    without a status, from an older dse, is a FAIL)."""
+    counts = {str(s): 0 for s in RESULTS if s != Status.DONE}
+    for e in _events(run_dir):
+        if e.get("event") == Event.FAIL:
+            status = str(e.get("status", Status.FAIL))
+            counts[status] = counts.get(status, 0) + 1
+    return counts
 
 
 def _events(run_dir: Path) -> list[dict[str, Any]]:
@@ -126,7 +137,8 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
     events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
     parts.append(_table(["time", "event", "world", "uid", "detail"],
-                        [[e.get("time", ""), e["event"], e.get("world", ""), e.get("uid", ""),
+                        [[e.get("time", ""), f"{e['event']} ({e.get('status', Status.FAIL)})"
+                          if e["event"] == Event.FAIL else e["event"], e.get("world", ""), e.get("uid", ""),
                           e.get("reason", e.get("exitcode", ""))] for e in events]) if events else "<p>none</p>")
     settings = [[k, v] for k, v in sorted(cfgmod.config_items(cfg))]
     parts.append("<h2>Settings</h2>" + _table(["key", "value"], settings))

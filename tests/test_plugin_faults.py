@@ -1,5 +1,6 @@
-"""A fitness plug-in is untrusted code: every way it can end an evaluation (a hang, sys.exit,
-os._exit, a value that is not a number) is a FAIL with a one-line reason and a non-zero exit code."""
+"""A fitness plug-in is untrusted code: every way it can end an evaluation (raising, a hang, sys.exit,
+os._exit, a value that is not a number) is a FAIL, TIMEOUT or CRASH with a one-line reason, the exit
+code of that status, and no file written or overwritten; for every command that runs one."""
 
 from __future__ import annotations
 
@@ -19,37 +20,104 @@ pytestmark = pytest.mark.sim
 GENOME = str(template("example_genome.json"))
 
 
-def plugin(tmp_path: Path, body: str, imports: str = "") -> str:
+def plugin(tmp_path: Path, body: str, imports: str = "", after_s: float = 0.2) -> str:
     path = tmp_path / "bad_fitness.py"
     path.write_text(f"import os, sys\n{imports}from dse_cli.fitness import Driver\n"
                     "class Bad(Driver):\n"
                     "    def fitness_updater(self):\n"
                     "        super().fitness_updater()\n"
-                    "        if self.time_s > 0.2:\n"
+                    f"        if self.time_s > {after_s}:\n"
                     f"            {body}\n")
     return str(path)
 
 
-@pytest.mark.parametrize("body, reason", [
-    ("while True: pass", "ran past time_timeout = 1 s"),
-    ("sys.exit(0)", "the plug-in called sys.exit(0)"),
-    ("os._exit(1)", "its world process died (exit code 1)"),
-    ("self.fitness = 'high'", "set self.fitness to 'high' (str); it must be a number"),
-])
-def test_eval_genome_fails_with_the_reason_and_exit_1(tmp_path, body, reason):
-    res = subprocess.run([DSE, "test-eval", GENOME, "--fitness-file", plugin(tmp_path, body), "--time-eval", "1",
-                          "--time-timeout", "1", "--seed", "1"], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 1, (res.stdout, res.stderr)
+# each way a plug-in can end an evaluation: its code, the status, the exit code, the reason's words
+WAYS = {
+    "raise": ("raise KeyError('k')", "FAIL", 1, "KeyError: 'k'"),
+    "hang": ("while True: pass", "TIMEOUT", 4, "it ran past time_timeout = 1 s"),
+    "sys.exit": ("sys.exit(0)", "FAIL", 1, "the plug-in called sys.exit(0)"),
+    "os._exit": ("os._exit(1)", "CRASH", 5, "its world process died (exit code 1)"),
+    "bad value": ("self.fitness = 'high'", "FAIL", 1, "set self.fitness to 'high' (str); it must be a number"),
+}
+OLD = b"an older file, which a failed evaluation must leave as it is\n"
+
+
+def command(name: str, tmp_path: Path, fitness_file: str, timeout_s: int) -> tuple[list[str], str, list[Path]]:
+    """The command line, the start of its last stderr line, and the files it must not write."""
+    common = ["--fitness-file", fitness_file, "--time-eval", "1", "--time-timeout", str(timeout_s), "--seed", "1"]
+    if name == "test-eval":
+        return ["test-eval", GENOME, *common], "evaluation 1: ", []
+    if name == "test-eval --trace --plot --bag":
+        pytest.importorskip("rosbags")
+        trace, plot, bag = tmp_path / "trace.csv", tmp_path / "plot.png", tmp_path / "run.bag"
+        trace.write_bytes(OLD)
+        plot.write_bytes(OLD)
+        return (["test-eval", GENOME, *common, "--trace", str(trace), "--plot", str(plot), "--bag", str(bag)],
+                "evaluation 1: ", [trace, plot, bag])
+    if name == "plot-behaviour":
+        out = tmp_path / "behaviour.png"
+        out.write_bytes(OLD)
+        return ["plot-behaviour", GENOME, *common, "-o", str(out)], "error: bot 0: ", [out]
+    assert name == "test-fit"
+    return ["test-fit", *common], "the fitness function: ", []
+
+
+@pytest.mark.parametrize("way", list(WAYS))
+@pytest.mark.parametrize("name", ["test-eval", "test-eval --trace --plot --bag", "plot-behaviour", "test-fit"])
+def test_every_way_a_plugin_ends_is_one_line_and_its_exit_code(tmp_path, name, way):
+    body, status, code, reason = WAYS[way]
+    before = set(tmp_path.iterdir())
+    # the plug-in ends its first control cycle; only the hang waits for time_timeout, a short one
+    argv, head, files = command(name, tmp_path, plugin(tmp_path, body, after_s=-1), 1 if way == "hang" else 30)
+    made = set(tmp_path.iterdir()) - before
+    res = subprocess.run([DSE, *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == code, (res.stdout, res.stderr)
     last = res.stderr.strip().splitlines()[-1]
-    assert last.startswith("evaluation 1 failed: ") and reason in last, res.stderr
-    assert "dse_cli" not in res.stderr  # no traceback of ours
+    assert last.startswith(f"{head}{status}: ") and reason in last, res.stderr
+    assert "dse_cli" not in res.stderr  # no traceback of ours ...
+    if way not in ("raise", "sys.exit"):  # ... and none at all where the plug-in raised nothing
+        assert "Traceback" not in res.stderr, res.stderr
+    for f in files:  # nothing written, nothing overwritten, no partial file left beside them
+        assert not f.exists() if f.suffix == ".bag" else f.read_bytes() == OLD
+    assert set(tmp_path.iterdir()) == before | made, sorted(p.name for p in tmp_path.iterdir())
+    if files:
+        assert f"not written, since an evaluation ended {status}" in res.stderr
 
 
-def test_test_fit_fails_with_the_reason_and_exit_1(tmp_path):
-    res = CliRunner().invoke(app, ["test-fit", "--fitness-file", plugin(tmp_path, "sys.exit(0)"), "--time-eval", "1",
-                                   "--seed", "1"])
-    assert res.exit_code == 1, res.output
-    assert res.stderr.strip().splitlines()[-1] == "the fitness function failed: the plug-in called sys.exit(0)"
+@pytest.mark.parametrize("argv, why", [
+    (["test-eval", GENOME, "--in-process", "--trace", "trace.csv"], "--in-process"),
+    (["test-fit", "--time-factor", "50"], "--time-factor"),
+])
+def test_a_plugin_hung_in_this_process_is_ended_by_the_watchdog(tmp_path, argv, why):
+    (tmp_path / "trace.csv").write_bytes(OLD)
+    res = subprocess.run([DSE, *argv, "--fitness-file", plugin(tmp_path, "while True: pass", after_s=-1),
+                          "--time-eval", "1",
+                          "--time-timeout", "1", "--seed", "1"], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert res.returncode == 4, (res.stdout, res.stderr)
+    assert res.stderr.strip().splitlines()[-1].startswith(
+        f"evaluation: TIMEOUT: it ran past time_timeout = 1 s in this process ({why})"), res.stderr
+    assert "Traceback" not in res.stderr and (tmp_path / "trace.csv").read_bytes() == OLD
+
+
+def test_trace_plot_and_bag_come_back_from_the_world_process(tmp_path):
+    rosbags = pytest.importorskip("rosbags")
+    assert rosbags
+    from dse_cli.ros2.bag import read_bag
+
+    path = tmp_path / "fine.py"
+    path.write_text("from dse_cli.fitness import Driver\nclass Fine(Driver):\n    pass\n")
+    common = ["test-eval", GENOME, "--fitness-file", str(path), "--time-eval", "2", "--seed", "1"]
+    apart = CliRunner().invoke(app, [*common, "--trace", str(tmp_path / "apart.csv"), "--plot",
+                                     str(tmp_path / "apart.png"), "--bag", str(tmp_path / "apart.bag")])
+    here = CliRunner().invoke(app, [*common, "--in-process", "--trace", str(tmp_path / "here.csv"), "--bag",
+                                    str(tmp_path / "here.bag")])
+    assert apart.exit_code == here.exit_code == 0, apart.output + here.output
+    trace = (tmp_path / "apart.csv").read_text()
+    assert trace == (tmp_path / "here.csv").read_text() and len(trace.splitlines()) > 10
+    assert (tmp_path / "apart.png").read_bytes()[:4] == b"\x89PNG"
+    got, want = read_bag(tmp_path / "apart.bag"), read_bag(tmp_path / "here.bag")
+    assert [(t, ns) for t, ns, _ in got] == [(t, ns) for t, ns, _ in want] and len(got) > 10
 
 
 def test_test_fit_samples_come_back_from_the_world_process(tmp_path):

@@ -86,8 +86,11 @@ def _evolve(**kw: Any) -> None:
                       f"{progress_scores(evo.rows[-1], obj)} against reference "
                       f"({', '.join(f'{r:g}' for r in obj.reference)}) · dse plot-front {p.run_dir}")
     failures = sum(r.failures for r in evo.rows)
-    table.add_row("failures / retries / restarts", f"{failures} / {sum(r.retries for r in evo.rows)} / "
-                  f"{sum(r.restarts for r in evo.rows)} (events.jsonl)")
+    from ..report import failed_by_status
+
+    how = ", ".join(f"{k} {n}" for k, n in failed_by_status(p.run_dir).items() if n) if failures else ""
+    table.add_row("failures / retries / restarts", f"{failures}{f' ({how})' if how else ''} / "
+                  f"{sum(r.retries for r in evo.rows)} / {sum(r.restarts for r in evo.rows)} (events.jsonl)")
     from ..posteval import best
 
     top = best(p.post_eval) if p.post_eval else None
