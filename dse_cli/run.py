@@ -28,7 +28,7 @@ from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
 from .plugins import describe, load_evolver
-from .records import TIMING, Event, StatsRow
+from .records import TIMING, Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL
 from .storage import atomic_write_text, csv_text
@@ -289,7 +289,8 @@ class _FailWatch:
 
     def __call__(self, event: dict[str, Any]) -> None:
         if event["event"] == Event.FAIL:
-            self.reason = str(event.get("reason", ""))
+            lines = str(event.get("reason", "")).splitlines()
+            self.reason = f"{event.get('status', Status.FAIL)}: {lines[-1] if lines else 'no reason given'}"
         self.events(event)
 
 
@@ -342,7 +343,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                     raise EvaluationFailed(
                         f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
                         f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
-                        f"{shorten(watch.reason.splitlines()[-1] if watch.reason else 'unknown', 200)}; "
+                        f"{shorten(watch.reason or 'unknown', 200)}; "
                         f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
                         f"tracebacks); fix the cause, then continue with {again}")
             if p.cfg.num_post_eval > 0 and evo.hall_of_fame:

@@ -80,7 +80,9 @@ def test_every_way_a_plugin_ends_is_one_line_and_its_exit_code(tmp_path, name, w
     for f in files:  # nothing written, nothing overwritten, no partial file left beside them
         assert not f.exists() if f.suffix == ".bag" else f.read_bytes() == OLD
     assert set(tmp_path.iterdir()) == before | made, sorted(p.name for p in tmp_path.iterdir())
-    if files:
+    if name == "plot-behaviour":
+        assert last.endswith(" (nothing drawn)")
+    elif files:
         assert f"not written, since an evaluation ended {status}" in res.stderr
 
 
@@ -146,6 +148,19 @@ def test_a_non_numeric_fitness_in_evolve_is_a_fail_not_a_world_crash(tmp_path):
     fails = [e for e in events(d) if e["event"] == "fail"]
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert len(fails) == sum(int(r["evaluations"]) for r in rows) > 0  # every evaluation, once
-    assert all("must be a number" in e["reason"] for e in fails)
+    assert all("must be a number" in e["reason"] and e["status"] == "FAIL" for e in fails)
     assert all(int(r["failures"]) == int(r["evaluations"]) for r in rows)
     assert json.loads((d / "hall_of_fame.json").read_text())["individuals"] == []
+
+
+def test_a_plugin_that_ends_its_world_in_evolve_is_a_crash_in_events_and_summary(tmp_path):
+    from dse_cli.report import failed_by_status
+
+    d = evolve_in_process(tmp_path / "run", file_fitness=plugin(tmp_path, "os._exit(3)", after_s=-1),
+                          num_generations=1, num_population=2, num_worlds=1, time_eval=1.0, max_attempts=1,
+                          max_failed_generations=0)
+    fails = [e for e in events(d) if e["event"] == "fail"]
+    assert all(e["status"] == "CRASH" and "exit code 3" in e["reason"] for e in fails)
+    rows = list(csv.DictReader((d / "stats.csv").open()))
+    assert len(fails) == sum(int(r["failures"]) for r in rows) == sum(int(r["evaluations"]) for r in rows) > 0
+    assert failed_by_status(d) == {"FAIL": 0, "TIMEOUT": 0, "CRASH": len(fails)}
