@@ -102,7 +102,9 @@ def eval_genome(
     rank: RankOpt = None,
     trace: Annotated[Optional[Path], typer.Option(help="CSV with one row per control cycle: time, pose, "
                                                   "state, behaviour, variables, fitness so far")] = None,
-    gui: Annotated[bool, typer.Option(help="show the PyBullet GUI, in real time (needs a display)")] = False,
+    gui: Annotated[bool, typer.Option(help="show the PyBullet GUI, in real time (needs a display); a fitness "
+                                      "plug-in then runs in this process, a watchdog ending a hang at "
+                                      "time_timeout")] = False,
     plot: Annotated[Optional[Path], typer.Option(help="also draw the first repeat's behaviour (.png, .svg, "
                                                  ".pdf): path by state, heading, collisions")] = None,
     targets: Annotated[Optional[Path], typer.Option(help="eval_targets.json: evaluate once on each target")]
