@@ -77,19 +77,25 @@ def post_eval_cmd(
     if bag is not None:
         out.print(f"bag written to {bag}")
     table = Table(box=None, pad_edge=False)
-    for col in ("rank", "uid", "in-run", "n", "fresh seeds", "std", "n"):
+    for col in ("rank", "uid", "in-run", "n", "fresh seeds", "std", "n", "failed"):
         table.add_column(col, justify="right")
     for ph in phs[1:]:
         table.add_column(ph, justify="right")
         table.add_column("gap", justify="right")
 
     def f(x: float) -> str:
-        return "FAIL" if isinstance(x, float) and math.isnan(x) else f"{x:.3f}"
+        return "-" if isinstance(x, float) and math.isnan(x) else f"{x:.3f}"
+
+    def failed(r: dict[str, Any]) -> str:  # the fresh-seed evaluations that did not end DONE, by status
+        from ..records import RESULTS, Status
+
+        return ", ".join(f"{st} {r[f'num_{st.lower()}_post']}" for st in RESULTS if st != Status.DONE
+                         and r.get(f"num_{st.lower()}_post")) or "0"
 
     for r in rows:
         extra = [c for ph in phs[1:] for c in (f(r[f"fitness_post_{ph}"]), f(r[f"gap_{ph}"]))]
         table.add_row(str(r["rank"]), str(r["uid"]), f(r["fitness_run"]), str(r["num_evals_run"]),
-                      f(r["fitness_post"]), f(r["std_post"]), str(r["num_post"]), *extra)
+                      f(r["fitness_post"]), f(r["std_post"]), str(r["num_post"]), failed(r), *extra)
     out.print(table)
     top = posteval.best(rows)
     if top is not None:
