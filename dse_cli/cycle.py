@@ -3,7 +3,8 @@ the built-in fitness terms (dse_cli/episode.py sets it up and serves its pauses)
 
 One call of `advance` runs world steps (every active slot one control cycle, in the order the
 episodes started, as the Python loop did) until an episode ends, `max_steps` steps are done, or a
-slot needs Python: a contact query (PyBullet), a scan the compiled caster cannot make (the
+slot needs Python: a contact query the compiled contact (sim/contact.py) cannot answer (meshes,
+moving bodies, other robots: PyBullet), a scan the compiled caster cannot make (the
 pybullet lidar, moving bodies, other robots, sparse worlds), the dynamic model's drive, or the
 per-cycle work of a fitness plug-in, a trace, the GUI or a history sample. It then returns
 (pause code, slot); served, the next call goes on exactly where it stopped, so a slot's arithmetic
@@ -24,6 +25,7 @@ import math
 import numpy as np
 
 from .sim import kinematic as K
+from .sim.contact import MARGIN_M, clearance
 from .sim.kinematic import inline, jit
 from .sim.lidar import cast_dense, finish_into, ray_directions
 
@@ -36,8 +38,8 @@ PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSC
     HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS = range(23)
 NEI = 23
 # world constants (c[...])
-C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST = range(9)
-NC = 9
+C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST, C_CONTACT = range(10)
+NC = 10
 # fitness kinds
 F_PLUGIN, F_DRIVER, F_GATE = 0, 1, 2
 # guard instructions
@@ -172,9 +174,10 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
         n[CACC] = n[RCACC] = 0
 
 
+# at most 30 arguments: CPython passes more as *args, which Numba cannot inline
 @inline
 def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start, t_dst,
-          p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack) -> int:
+          p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack) -> int:
     """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
     pause code; called again after the pause is served, it goes on."""
     n = ei[i]
@@ -193,8 +196,8 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
             ox, oy = wf[i, K.X] + c[C_LIDAR_X] * math.cos(th), wf[i, K.Y] + c[C_LIDAR_X] * math.sin(th)
             best = raw[i]
             best[:] = math.inf
-            ray_directions(ca, sa, th, dx, dy)
-            cast_dense(ox, oy, dx, dy, s_box, s_circ, best)
+            ray_directions(ca, sa, th, dxy[0], dxy[1])
+            cast_dense(ox, oy, dxy[0], dxy[1], s_box, s_circ, best)
             for j in range(best.shape[0]):
                 if best[j] > c[C_RMAX]:
                     best[j] = math.inf
@@ -223,7 +226,15 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
         K.drive_begin(wf, wi, wm, wp, i, v, w, gl, gr)
         ph = PH_DRIVE
     if ph == PH_DRIVE:
-        code = K.drive_run(wf, wi, wm, wp, i)
+        while True:
+            code = K.drive_run(wf, wi, wm, wp, i)
+            if code == 0 or not c[C_CONTACT]:
+                break
+            f = wf[i]  # contact with the world's primitives: answered here (sim/contact.py)
+            if code == K.NEED_Q1:
+                f[K.QD] = clearance(shapes, f[K.NX], f[K.NY], f[K.NTH], MARGIN_M)
+            else:
+                f[K.QB] = clearance(shapes, f[K.X], f[K.Y], f[K.TH], MARGIN_M)
         if code:
             n[PH] = PH_DRIVE
             return code
@@ -242,7 +253,7 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
 
 @jit
 def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of,
-            t_start, t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack):
+            t_start, t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack):
     """World steps of the slots in `order` from cursor cur[0] (see the module's docstring):
     (pause code, slot), or (STEP_END, -1) after a whole step in which an episode ended, or after
     max_steps steps."""
@@ -251,7 +262,7 @@ def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges
         while cur[0] < order.shape[0]:
             i = order[cur[0]]
             code = cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise, beh_of, t_start,
-                         t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, dx, dy, stack)
+                         t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack)
             if code != STEP_END:
                 return code, i
             cur[0] += 1

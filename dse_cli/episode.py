@@ -60,6 +60,7 @@ class Batch:
         c[C.C_PY_SCAN] = world.lidar_kind == "pybullet" or world.caster.sparse or bool(spec.moving) \
             or world.layout == "shared" or not world.compiled_drive
         c[C.C_HYST] = GATE_HYSTERESIS_M
+        c[C.C_CONTACT] = world.analytic_contact
         behaviours = setup.behaviours.behaviours
         med = max(b.num_obstacle_med for b in behaviours)
         b_idx = np.zeros((len(behaviours), med), dtype=np.int64)
@@ -69,7 +70,7 @@ class Batch:
         self.fixed = (np.array([robot.clamp_command(b.vel_linear, b.vel_angular) for b in behaviours], dtype=float),
                       np.array([b.dist_obstacle for b in behaviours]), b_idx,
                       np.array([b.num_obstacle_med for b in behaviours], dtype=np.int64),
-                      caster.ca, caster.sa, caster._static, caster._circles, np.empty(nr), np.empty(nr))
+                      caster.ca, caster.sa, caster._static, caster._circles, world.contact_shapes, np.empty((2, nr)))
         self.c = c
         self.ef, self.ei = np.zeros((nb, C.NEF)), np.zeros((nb, C.NEI), dtype=np.int64)
         self.vars, self.raw, self.ranges = np.zeros((nb, 6)), np.zeros((nb, nr)), np.zeros((nb, nr))

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 from ..errors import ConfigError
 from . import quiet_stdout, robot
+from .contact import shape_rows
 from .lidar import AnalyticCaster, pybullet_cast
 from .world import CONTACT_TOL_M, MAX_RAY_SLOTS, QUERY_MARGIN_M, State, World
 from .worldspec import WorldSpec
@@ -109,6 +110,7 @@ class DynamicWorld(World):
         self._mesh_link: dict[int, int] = {}  # World._compound records an imported world's mesh link
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
+        self.contact_shapes, self.analytic_contact = shape_rows(()), False  # PyBullet's own contacts
         for g in self.groups:
             self._rebuild(g)
         robot.arc(0.0, 0.0, 0.0, 0.0, 0.0, self.dt), robot.body_speeds(0.0, 0.0)  # load the compiled code now

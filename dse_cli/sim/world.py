@@ -18,6 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import ConfigError
+from . import contact
 from . import kinematic as K
 from . import quiet_stdout, robot
 from .bodies import quat as _quat
@@ -30,7 +31,7 @@ with quiet_stdout():  # pybullet prints its build time on import
     import pybullet as p
     from pybullet_utils.bullet_client import BulletClient
 
-QUERY_MARGIN_M = 0.1  # contact queries look this far; beyond it a robot is "clear by at least this"
+QUERY_MARGIN_M = contact.MARGIN_M  # contact queries look this far; beyond it a robot is "clear by at least this"
 ROBOT_GROUP = 1 << 30  # collision-filter group of isolated robots (rays never look for it)
 # PyBullet reports distances to triangle meshes this much short of the true ones (their collision
 # margin; measured, tests/test_imported_worlds.py): added back, a mesh wall stops a robot where a box does
@@ -144,6 +145,10 @@ class World:
         self.sync_bodies = gui or (shared and num_bots > 1)
         self.lidar_z = robot.LIDAR_OFFSET_M[2]
         self.caster = AnalyticCaster(spec.static, spec.lidar, self.lidar_z, spec.meshes)
+        # contact with static boxes, cylinders and spheres is exact and compiled (contact.py); meshes,
+        # moving bodies and other robots are PyBullet's to answer
+        self.contact_shapes = contact.shape_rows(spec.static)
+        self.analytic_contact = not spec.meshes and not spec.moving and not (shared and num_bots > 1)
 
     def _compound(self, shapes: Sequence[Shape], rgba: tuple[float, ...], client=None,
                   meshes: Sequence[Mesh] = ()) -> int:
@@ -206,9 +211,12 @@ class World:
             mx, my = m.pose_at(t)
             self._reset_pose(body, (mx - m.shape.x, my - m.shape.y, 0.0), (0.0, 0.0, 0.0, 1.0))
 
-    def clearance(self, i: int, x: float, y: float, th: float, t: float) -> float:
+    def clearance(self, i: int, x: float, y: float, th: float, t: float, kind: str | None = None) -> float:
         """Distance from the robot at (x, y, th) to the nearest obstacle at time t, capped at
-        QUERY_MARGIN_M; negative when they overlap."""
+        QUERY_MARGIN_M; negative when they overlap. Compiled and exact where the world allows it
+        (analytic_contact), else, or with kind "pybullet", PyBullet's getClosestPoints."""
+        if self.analytic_contact and kind != "pybullet":
+            return contact.clearance(self.contact_shapes, x, y, th, QUERY_MARGIN_M)
         s = self.slots[i]
         self._place(s, x, y, th)
         if s.movers:
