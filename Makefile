@@ -5,10 +5,11 @@ PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+COMPILED := $(VENV)/.compiled
 
 .PHONY: setup evolve test test-fast bench lint clean
 
-setup: $(STAMP) graphviz
+setup: $(STAMP) graphviz $(COMPILED)
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "dse needs $(PYTHON) (pybullet ships wheels for CPython 3.11 and older)"; exit 1; }
@@ -18,6 +19,13 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
 	@touch $(STAMP)
+
+# the compiled core (Numba, cached in __pycache__), compiled at set-up rather than in the first run's
+# world processes; again whenever its sources change
+$(COMPILED): $(STAMP) $(wildcard dse_cli/*.py dse_cli/sim/*.py)
+	@echo "compiling the simulation core (Numba; once per install, ~20-50 s)"
+	$(BIN)/python -m dse_cli.worldproc
+	@touch $(COMPILED)
 
 graphviz:
 	@command -v dot >/dev/null 2>&1 || { \

@@ -85,3 +85,36 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
         conn.send(("error", str(exc)))
     finally:
         world.close()
+
+
+def precompile() -> None:
+    """Compile (or load from Numba's cache, in __pycache__) the compiled core by running what a world
+    runs once: `make setup` calls it, so that the first `dse evolve` after an install does not pay
+    the compilation (~20–50 s) in its world processes."""
+    from pathlib import Path
+
+    from . import config as cfgmod
+    from .assembly import prepare
+    from .cycle import guard_variables
+    from .episode import run_on_world
+    from .genome import genome_to_dict, load_genome
+    from .records import EvalRequest
+    from .resources import template
+    from .sim.world import World
+
+    cfg = cfgmod.load(None, {"time_eval": 1.0}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    world = World(prep.world, 1, "isolated", cfg.time_cycle, cfg.lidar)
+    try:
+        genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+        run_on_world(world, prep.setup, [EvalRequest(0, genome, 1, 0)])
+        world.reset_slot(0, 0.0, 0.0, 0.0)
+        world.drive(0, 0.1, 0.1)  # the Python drive (a shared arena's, the ros2 target's)
+        world.clearance(0, 0.0, 0.0, 0.0, 0.0)
+        guard_variables(world.scan_raw(0), 0.12, 3.5)
+    finally:
+        world.close()
+
+
+if __name__ == "__main__":
+    precompile()
