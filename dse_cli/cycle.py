@@ -52,13 +52,14 @@ TIME_STATE = 5
 
 
 @inline
-def guard(prog: np.ndarray, lo: int, hi: int, x: np.ndarray, stack: np.ndarray) -> bool:
-    """Evaluate the postfix guard prog[lo:hi] on the variables x."""
+def guard(prog: np.ndarray, i: int, lo: int, hi: int, x: np.ndarray, stack: np.ndarray) -> bool:
+    """Evaluate slot i's postfix guard prog[i, lo:hi] on its variables x[i] (elements read one by one:
+    row views cost more than the arithmetic)."""
     top = 0
     for p in range(lo, hi):
-        op = int(prog[p, 0])
+        op = int(prog[i, p, 0])
         if op <= OP_GE:
-            v, c = x[int(prog[p, 1])], prog[p, 2]
+            v, c = x[i, int(prog[i, p, 1])], prog[i, p, 2]
             stack[top] = (v < c) if op == OP_LT else (v <= c) if op == OP_LE else (v > c) if op == OP_GT else (v >= c)
             top += 1
         elif op == OP_NOT:
@@ -180,17 +181,16 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
           p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack) -> int:
     """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
     pause code; called again after the pause is served, it goes on."""
-    n = ei[i]
-    ph = n[PH]
-    k = n[KK]
+    ph = ei[i, PH]
+    k = ei[i, KK]
     if ph == PH_POSTWAIT:
-        n[PH] = PH_START
+        ei[i, PH] = PH_START
         return STEP_END
     if ph == PH_START:
-        n[SCANNED] = 0
+        ei[i, SCANNED] = 0
         if k % int(c[C_SCAN_EVERY]) == 0:
             if c[C_PY_SCAN]:
-                n[PH] = PH_SCANWAIT
+                ei[i, PH] = PH_SCANWAIT
                 return NEED_SCAN
             th = wf[i, K.TH]
             ox, oy = wf[i, K.X] + c[C_LIDAR_X] * math.cos(th), wf[i, K.Y] + c[C_LIDAR_X] * math.sin(th)
@@ -204,24 +204,23 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
             ph = PH_SCANNED
     if ph == PH_SCANNED:
         if noise.shape[1] and ei[i, NOISE_POS] == noise.shape[1]:  # the next rows of noise, from the seed
-            n[PH] = PH_SCANNED
+            ei[i, PH] = PH_SCANNED
             return NEED_NOISE
         _scan_done(i, c, ef, ei, vars_, raw, ranges, blocked, noise, b_dist, b_idx, b_nmed)
     if ph <= PH_SCANNED:  # the guards of the current state, in order; the first true one fires
-        xv = vars_[i]
-        xv[TIME_STATE] = (k - n[KENTER]) * c[C_DT]
-        st = n[STATE]
+        vars_[i, TIME_STATE] = (k - ei[i, KENTER]) * c[C_DT]
+        st = ei[i, STATE]
         for t in range(t_start[i, st], t_start[i, st + 1]):
-            if guard(prog[i], p_start[i, t], p_start[i, t + 1], xv, stack):
-                n[STATE], n[KENTER], xv[TIME_STATE] = t_dst[i, t], k, 0.0
+            if guard(prog, i, p_start[i, t], p_start[i, t + 1], vars_, stack):
+                ei[i, STATE], ei[i, KENTER], vars_[i, TIME_STATE] = t_dst[i, t], k, 0.0
                 break
-        b = beh_of[i, n[STATE]]
-        n[BEH] = b
+        b = beh_of[i, ei[i, STATE]]
+        ei[i, BEH] = b
         v, w = (0.0, 0.0) if blocked[i, b] else (b_cmd[b, 0], b_cmd[b, 1])
         ef[i, E_V], ef[i, E_W] = v, w
         gl, gr = (1.0 + slip[i, k, 0], 1.0 + slip[i, k, 1]) if slip.shape[1] else (1.0, 1.0)
         if not c[C_KINEMATIC]:
-            n[PH] = PH_DRIVEWAIT
+            ei[i, PH] = PH_DRIVEWAIT
             return NEED_DRIVE
         K.drive_begin(wf, wi, wm, wp, i, v, w, gl, gr)
         ph = PH_DRIVE
@@ -230,24 +229,23 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, slip, noise
             code = K.drive_run(wf, wi, wm, wp, i)
             if code == 0 or not c[C_CONTACT]:
                 break
-            f = wf[i]  # contact with the world's primitives: answered here (sim/contact.py)
-            if code == K.NEED_Q1:
-                f[K.QD] = clearance(shapes, f[K.NX], f[K.NY], f[K.NTH], MARGIN_M)
+            if code == K.NEED_Q1:  # contact with the world's primitives: answered here (sim/contact.py)
+                wf[i, K.QD] = clearance(shapes, wf[i, K.NX], wf[i, K.NY], wf[i, K.NTH], MARGIN_M)
             else:
-                f[K.QB] = clearance(shapes, f[K.X], f[K.Y], f[K.TH], MARGIN_M)
+                wf[i, K.QB] = clearance(shapes, wf[i, K.X], wf[i, K.Y], wf[i, K.TH], MARGIN_M)
         if code:
-            n[PH] = PH_DRIVE
+            ei[i, PH] = PH_DRIVE
             return code
     k += 1
-    n[KK] = k
-    if n[FKIND] != F_PLUGIN:
+    ei[i, KK] = k
+    if ei[i, FKIND] != F_PLUGIN:
         _fitness(i, c, ef, ei, wf, wi, k)
     if k >= int(c[C_NCYC]):
-        n[DONE] = 1
-    if n[STEPMODE] or (n[HIST] and k % n[HIST] == 0):
-        n[PH] = PH_POSTWAIT
+        ei[i, DONE] = 1
+    if ei[i, STEPMODE] or (ei[i, HIST] and k % ei[i, HIST] == 0):
+        ei[i, PH] = PH_POSTWAIT
         return NEED_POST
-    n[PH] = PH_START
+    ei[i, PH] = PH_START
     return STEP_END
 
 

@@ -39,7 +39,7 @@ def test_guard_programs_agree_with_the_guard_language(text):
     outcomes = set()
     for _ in range(300):
         x = np.round(rng.uniform(0.0, 3.0, 6), 1)  # on the thresholds too
-        got = cycle.guard(prog, 0, len(prog), x, stack)
+        got = cycle.guard(prog[None], 0, 0, len(prog), x[None], stack)
         assert got == closure(x.tolist()), (text, x)
         outcomes.add(got)
     assert outcomes == {True, False}

@@ -1,23 +1,25 @@
 """`python tools/bench.py core`: the compiled simulation core (issue 14), measured.
 
-- CPU ms per 60-s evaluation in one world process (4 bots, isolated, arena_empty, the default
-  noise): genomes as the EA makes them (create + mutate), the example genome, and the same through
-  the Python path of a fitness plug-in; simulated robot-seconds per CPU second and per wall second.
-- The dynamic model's real-time factor (one world, one bot).
 - The full default run (`make evolve`: dse evolve --num-worlds 2 --num-bots 4, 100 generations,
   population 30, 60-s evaluations, its post-evaluation and report), in this process as `dse evolve`
-  runs it, its wall time split into start-up / evaluations / post-evaluation / report, and the
-  coordinator's own CPU time.
-- The coordinator's scheduling limit: the same run with evaluations of ~5 ms (a few simulated
-  seconds each).
+  runs it: its wall time split into start-up / generations (waiting for evaluations, writing each
+  generation's files, the EA's own work) / post-evaluation / report, the world processes' and the
+  coordinator's CPU seconds, simulated robot-seconds per wall second and evaluations per second.
+- CPU ms per 60-s evaluation in one world process (4 bots, isolated, arena_empty, the default
+  noise): genomes as the EA makes them (create + mutate), the example genome, that run's hall of
+  fame (evolved genomes, which drive along walls), and the EA's through the Python path of a
+  fitness plug-in; simulated robot-seconds per CPU second.
+- The dynamic model's real-time factor (one world, 1 and 4 bots).
+- The coordinator's scheduling limit: a run of short evaluations (30 s simulated), population 60.
 
-CPU time (time.process_time) is the steady figure on a shared machine; wall times are what a user
-waits, and grow with whatever else runs.
+CPU time (time.process_time, getrusage) is the steady figure on a shared machine; wall times are
+what a user waits, and grow with whatever else runs (the load average is printed).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import random
 import resource
 import tempfile
@@ -37,13 +39,15 @@ from dse_cli.sim.world import World
 PLUGIN = "from dse_cli.fitness import Driver\n\nclass Same(Driver):\n    pass\n"  # a plug-in: the Python path
 
 
-def cpu_per_eval(genomes: str, rounds: int, n: int = 40, fitness_file: str = "") -> tuple[float, float]:
+def cpu_per_eval(genomes: str | list, rounds: int, n: int = 40, fitness_file: str = "") -> tuple[float, float]:
     """(min over rounds of CPU ms per 60-s evaluation, wall ms per evaluation) on one world, 4 bots."""
     flags = {"file_fitness": fitness_file, "fitness": "Same"} if fitness_file else {}
     cfg = cfgmod.load(None, {"num_bots": 4, "seed": 1, **flags}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
     spec = prep.template.spec
-    if genomes == "example":
+    if isinstance(genomes, list):
+        gs = (genomes * n)[:n]
+    elif genomes == "example":
         gs = [genome_to_dict(load_genome(template("example_genome.json"), spec))] * n
     else:
         rng = random.Random(3)
@@ -66,16 +70,32 @@ def cpu_per_eval(genomes: str, rounds: int, n: int = 40, fitness_file: str = "")
 def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     """The default evolve run as run.execute does it (world start-up, generations, post-evaluation),
     then its report; wall seconds of each part (start-up: until every world said it is ready, from
-    events.jsonl) and the coordinator's CPU seconds."""
+    events.jsonl; within the generations: waiting for evaluations, writing the generation's files,
+    and the rest, the EA's own work), the coordinator's CPU seconds and the world processes' CPU
+    seconds (all of it: start-up, evaluations, idling)."""
     from dse_cli import run
+    from dse_cli.coordinator import Coordinator
     from dse_cli.report import write_report
 
     cfg = cfgmod.load(None, {"num_worlds": 2, "num_bots": 4, "seed": 1, "num_generations": generations, **flags},
                       cwd=Path("/nonexistent"))
     marks: dict[str, float] = {}
+    spent = {"evaluate": 0.0, "outputs": 0.0}
+
+    def timed(key: str, fn):
+        def wrapper(*args, **kw):
+            t = time.perf_counter()
+            marks.setdefault(f"first_{key}", t)
+            try:
+                return fn(*args, **kw)
+            finally:
+                spent[key] += time.perf_counter() - t
+        return wrapper
+
+    evaluate, write_outputs = Coordinator.evaluate, run.write_outputs
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         p = run.plan(cfg, Path(tmp) / "run")
         evals = [0]
 
@@ -87,49 +107,67 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
             marks["ready"] = time.perf_counter()
 
         def on_post_eval(done: int, total: int) -> None:
-            marks.setdefault("post", time.perf_counter())
+            if "post" not in marks:
+                marks["post"], marks["eval_at_post"] = time.perf_counter(), spent["evaluate"]
+            marks["n_post"] = total
 
         epoch0 = time.time() - (time.perf_counter() - t0)
-        run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval)
+        Coordinator.evaluate, run.write_outputs = timed("evaluate", evaluate), timed("outputs", write_outputs)
+        try:
+            run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval)
+        finally:
+            Coordinator.evaluate, run.write_outputs = evaluate, write_outputs
         t_end = time.perf_counter()
         events = [json.loads(line) for line in (p.run_dir / "events.jsonl").read_text().splitlines()]
         ready_at = [datetime.fromisoformat(e["time"]).timestamp() - epoch0
                     for e in events if e["event"] == "world_start"]
         marks["ready"] = t0 + max(ready_at, default=marks.get("ready", t0) - t0)  # every world ready
-        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu1, kids1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         write_report(p.run_dir)
         t_report = time.perf_counter() - t_end
+        hof = [h["genome"] for h in json.loads((p.run_dir / "hall_of_fame.json").read_text())["individuals"]]
     ready = marks.get("ready", t0)
     post = marks.get("post", t_end)
-    return {"start": ready - t0, "evals": post - ready, "post": t_end - post, "report": t_report,
-            "total": t_end - t0 + t_report, "n": evals[0],
-            "coord_cpu": (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)}
+    gens = post - ready
+    # the first generation's wait includes the worlds' start-up
+    wait = marks.get("eval_at_post", spent["evaluate"]) - max(0.0, ready - marks.get("first_evaluate", ready))
+    return {"start": ready - t0, "evals": gens, "wait": wait, "outputs": spent["outputs"],
+            "ea": gens - wait - spent["outputs"], "post": t_end - post, "report": t_report,
+            "total": t_end - t0 + t_report, "n": evals[0], "n_post": int(marks.get("n_post", 0)),
+            "coord_cpu": (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime),
+            "world_cpu": (kids1.ru_utime - kids0.ru_utime) + (kids1.ru_stime - kids0.ru_stime), "hof": hof}
 
 
 def bench_core(quick: bool) -> None:
     rounds = 2 if quick else 3
+    r = full_run(10 if quick else 100)
+    n_all = r["n"] + r["n_post"]
+    print(f"# the full default run (make evolve: 2 worlds x 4 bots, {r['n']} evaluations of 60 s and "
+          f"{r['n_post']} of post-evaluation, report); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"wall {r['total']:.1f} s = start-up {r['start']:.1f} s + generations {r['evals']:.1f} s "
+          f"(waiting for evaluations {r['wait']:.1f} s, writing outputs {r['outputs']:.1f} s, EA {r['ea']:.1f} s) "
+          f"+ post-evaluation {r['post']:.1f} s + report {r['report']:.1f} s")
+    print(f"CPU: world processes {r['world_cpu']:.1f} s ({r['world_cpu'] / n_all * 1e3:.1f} ms per evaluation, "
+          f"start-up and idling included), coordinator {r['coord_cpu']:.1f} s; "
+          f"{n_all * 60 / max(r['evals'] + r['post'], 1e-9):.0f} simulated robot-s per wall s in the evaluations, "
+          f"{n_all * 60 / r['total']:.0f} over the whole run, {r['n'] / max(r['evals'], 1e-9):.1f} evaluations/s")
     print("# one 60-s evaluation in one world process (4 bots, isolated, arena_empty, 360-ray lidar at 5 Hz, noise)")
-    print(f"{'genomes':<22} {'CPU ms/eval':>11} {'wall ms/eval':>12} {'robot-s per CPU s':>18}")
+    print(f"{'genomes':<30} {'CPU ms/eval':>11} {'wall ms/eval':>12} {'robot-s per CPU s':>18}")
     for label, genomes, plugin in (("EA (create+mutate)", "ea", False), ("example genome", "example", False),
-                                   ("EA, fitness plug-in", "ea", True)):
+                                   ("that run's hall of fame", r["hof"], False), ("EA, fitness plug-in", "ea", True)):
         with tempfile.TemporaryDirectory() as tmp:
             path = ""
             if plugin:
                 path = str(Path(tmp) / "fitness.py")
                 Path(path).write_text(PLUGIN)
             cpu, wall = cpu_per_eval(genomes, rounds, fitness_file=path)
-        print(f"{label:<22} {cpu:>11.2f} {wall:>12.2f} {60_000 / cpu:>18.0f}")
+        print(f"{label:<30} {cpu:>11.2f} {wall:>12.2f} {60_000 / cpu:>18.0f}")
     import bench
 
-    print(f"# dynamic model, one world, 1 bot, example genome in arena_gate: real-time factor "
-          f"{bench.physics_rtf('dynamic', 1, 20.0, rounds):.0f}x")
-    r = full_run(10 if quick else 100)
-    print(f"# the full default run (make evolve: 2 worlds x 4 bots, {r['n']} evaluations of 60 s, "
-          "post-evaluation, report)")
-    print(f"wall {r['total']:.1f} s = start-up {r['start']:.1f} s + evaluations {r['evals']:.1f} s "
-          f"+ post-evaluation {r['post']:.1f} s + report {r['report']:.1f} s; coordinator CPU {r['coord_cpu']:.1f} s; "
-          f"{r['n'] * 60 / max(r['evals'], 1e-9):.0f} simulated robot-s per wall s in the evaluations")
+    for bots in (1, 4):
+        print(f"# dynamic model, one world, {bots} bot(s), example genome in arena_gate: real-time factor "
+              f"{bench.physics_rtf('dynamic', bots, 20.0, rounds):.0f}x (simulated robot-s per wall s)")
     s = full_run(10 if quick else 30, time_eval=30.0, num_population=60, num_post_eval=0)
-    print(f"# the coordinator's limit: evaluations of 30 s simulated time (~5 ms), population 60, 2 worlds x 4 bots: "
+    print(f"# the coordinator's limit: evaluations of 30 s simulated time, population 60, 2 worlds x 4 bots: "
           f"{s['n'] / max(s['evals'], 1e-9):.0f} evaluations/s, coordinator CPU {s['coord_cpu']:.1f} s "
-          f"of {s['evals']:.1f} s")
+          f"of {s['evals']:.1f} s ({s['n'] / max(s['coord_cpu'], 1e-9):.0f} evaluations per coordinator CPU s)")

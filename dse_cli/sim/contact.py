@@ -100,30 +100,29 @@ def _combine(planar: float, gap: float) -> float:
 
 @jit
 def clearance(shapes: np.ndarray, x: float, y: float, th: float, margin: float) -> float:
-    """Distance from the robot at (x, y, th) (axle centre, yaw) to the nearest shape, capped at margin."""
+    """Distance from the robot at (x, y, th) (axle centre, yaw) to the nearest shape, capped at margin.
+    (Elements are read one by one: a row view per shape would cost more than the arithmetic.)"""
     c, s = math.cos(th), math.sin(th)
     rx, ry = x + BODY_OFFSET_X_M * c, y + BODY_OFFSET_X_M * s
     hx, hy = HALF[0], HALF[1]
     d = margin
     for k in range(shapes.shape[0]):
-        sh = shapes[k]
-        kind = int(sh[S_KIND])
-        # a lower bound first: the robot's bounding circle against the shape's outline (bounding circle)
+        kind = int(shapes[k, S_KIND])
+        cx, cy, r, z0, z1 = shapes[k, S_X], shapes[k, S_Y], shapes[k, S_R], shapes[k, S_Z0], shapes[k, S_Z1]
         if kind == BOX:
-            far = _point_rect(x, y, sh[S_X], sh[S_Y], sh[S_C], sh[S_S], sh[S_HX], sh[S_HY])
+            bc, bs, bhx, bhy = shapes[k, S_C], shapes[k, S_S], shapes[k, S_HX], shapes[k, S_HY]
+            far = _point_rect(x, y, cx, cy, bc, bs, bhx, bhy)
         else:
-            far = math.hypot(sh[S_X] - x, sh[S_Y] - y) - sh[S_R]
-        if far - BOUND_RADIUS_M >= d:
+            far = math.hypot(cx - x, cy - y) - r
+        if far - BOUND_RADIUS_M >= d:  # the robot's bounding circle is this far: a lower bound
             continue
         if kind == BOX:
-            planar = _rect_rect(rx, ry, c, s, hx, hy, sh[S_X], sh[S_Y], sh[S_C], sh[S_S], sh[S_HX], sh[S_HY])
-            dist = _combine(planar, max(sh[S_Z0] - HEIGHT_M, -sh[S_Z1]))
+            dist = _combine(_rect_rect(rx, ry, c, s, hx, hy, cx, cy, bc, bs, bhx, bhy), max(z0 - HEIGHT_M, -z1))
         elif kind == CYLINDER:
-            planar = _point_rect(sh[S_X], sh[S_Y], rx, ry, c, s, hx, hy) - sh[S_R]
-            dist = _combine(planar, max(sh[S_Z0] - HEIGHT_M, -sh[S_Z1]))
+            dist = _combine(_point_rect(cx, cy, rx, ry, c, s, hx, hy) - r, max(z0 - HEIGHT_M, -z1))
         else:  # a ball: its centre's distance to the box, less its radius
-            zc = (sh[S_Z0] + sh[S_Z1]) / 2
-            dist = _combine(_point_rect(sh[S_X], sh[S_Y], rx, ry, c, s, hx, hy), max(zc - HEIGHT_M, -zc)) - sh[S_R]
+            zc = (z0 + z1) / 2
+            dist = _combine(_point_rect(cx, cy, rx, ry, c, s, hx, hy), max(zc - HEIGHT_M, -zc)) - r
         if dist < d:
             d = dist
     return d

@@ -180,12 +180,17 @@ def cast_dense(ox: float, oy: float, dx: np.ndarray, dy: np.ndarray, boxes: np.n
     """Lower best (per ray) to the distance of the first hit on each box (slab method; rows from
     _box_arrays) and circle (rows x, y, r), every ray against every shape. A ray parallel to a box's
     side gives 0 · inf = NaN in the slab arithmetic: such a slab is missed, as IEEE min/max make it."""
+    n = dx.shape[0]
+    inv_x, inv_y = np.empty(n), np.empty(n)  # the rays' inverse directions in a box's frame
     for b in range(boxes.shape[0]):
         cx, cy, c, s, hx, hy = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3], boxes[b, 4], boxes[b, 5]
         px, py = ox - cx, oy - cy
         lx, ly = c * px + s * py, c * py - s * px  # origin in the box's frame
-        for j in range(dx.shape[0]):
-            ix, iy = 1.0 / (c * dx[j] + s * dy[j]), 1.0 / (c * dy[j] - s * dx[j])
+        if b == 0 or c != boxes[b - 1, 2] or s != boxes[b - 1, 3]:  # else the previous box's (walls share a yaw)
+            for j in range(n):
+                inv_x[j], inv_y[j] = 1.0 / (c * dx[j] + s * dy[j]), 1.0 / (c * dy[j] - s * dx[j])
+        for j in range(n):
+            ix, iy = inv_x[j], inv_y[j]
             t1, t2 = (-hx - lx) * ix, (hx - lx) * ix
             t3, t4 = (-hy - ly) * iy, (hy - ly) * iy
             if math.isnan(t1) or math.isnan(t2) or math.isnan(t3) or math.isnan(t4):
