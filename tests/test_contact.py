@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from dse_cli.sim import contact
-from dse_cli.sim import robot
+from dse_cli.sim import contact, robot
 from dse_cli.sim.world import QUERY_MARGIN_M, World
 from dse_cli.sim.worldspec import Moving, Shape, load_world
 
@@ -70,7 +69,8 @@ def test_exact_distances():
 
 def test_pybullet_answers_what_the_compiled_contact_does_not_model():
     spec = load_world("arena_empty")
-    mover = Moving("door", Shape("box", 0.5, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0, 0.3), ((0.5, 0.0), (0.5, 0.5)), 0.1, 0.0, False)
+    door = Shape("box", 0.5, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0, 0.3)
+    mover = Moving("door", door, ((0.5, 0.0), (0.5, 0.5)), 0.1, 0.0, False)
     worlds = [World(dataclasses.replace(spec, moving=(mover,)), 1), World(spec, 2, "shared"), World(spec, 1)]
     try:
         assert [w.analytic_contact for w in worlds] == [False, False, True]

@@ -139,7 +139,13 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
 
 
 def bench_core(quick: bool) -> None:
+    from dse_cli.worldproc import precompile
+
     rounds = 2 if quick else 3
+    t = time.perf_counter()
+    precompile()  # what make setup does: the world processes below load the compiled core, not compile it
+    print(f"# make setup's precompile step (python -m dse_cli.worldproc): {time.perf_counter() - t:.1f} s "
+          "(compiles only when the sources changed since the last time)")
     r = full_run(10 if quick else 100)
     n_all = r["n"] + r["n_post"]
     print(f"# the full default run (make evolve: 2 worlds x 4 bots, {r['n']} evaluations of 60 s and "

@@ -18,9 +18,8 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import ConfigError
-from . import contact
+from . import contact, quiet_stdout, robot
 from . import kinematic as K
-from . import quiet_stdout, robot
 from .bodies import quat as _quat
 from .bodies import static_body
 from .kinematic import CONTACT_TOL_M, KEEP_OUT_M  # noqa: F401  (part of this module's interface)
