@@ -67,6 +67,29 @@ def cpu_per_eval(genomes: str | list, rounds: int, n: int = 40, fitness_file: st
     return best_cpu, best_wall
 
 
+def dynamic_rtf(num_bots: int, rounds: int, time_eval: float = 20.0) -> tuple[float, float]:
+    """(simulated robot-s per CPU s, per wall s) of one dynamic-model world, example genome, arena_gate
+    (best of rounds: the steadiest figure on a shared machine)."""
+    from dse_cli.sim.world import build_world
+
+    cfg = cfgmod.load(None, {"world": "arena_gate", "num_bots": num_bots, "time_eval": time_eval, "seed": 1,
+                             "physics": "dynamic"}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+    world = build_world(prep.world, cfg)
+    cpu = wall = 0.0
+    try:
+        for r in range(rounds):
+            reqs = [EvalRequest(0, genome, derive_seed(1, r, i), i) for i in range(num_bots)]
+            c0, w0 = time.process_time(), time.perf_counter()
+            assert all(x.status == "DONE" for x in run_on_world(world, prep.setup, reqs))
+            cpu = max(cpu, num_bots * time_eval / (time.process_time() - c0))
+            wall = max(wall, num_bots * time_eval / (time.perf_counter() - w0))
+    finally:
+        world.close()
+    return cpu, wall
+
+
 def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     """The default evolve run as run.execute does it (world start-up, generations, post-evaluation),
     then its report; wall seconds of each part (start-up: until every world said it is ready, from
@@ -168,11 +191,10 @@ def bench_core(quick: bool) -> None:
                 Path(path).write_text(PLUGIN)
             cpu, wall = cpu_per_eval(genomes, rounds, fitness_file=path)
         print(f"{label:<30} {cpu:>11.2f} {wall:>12.2f} {60_000 / cpu:>18.0f}")
-    import bench
-
     for bots in (1, 4):
-        print(f"# dynamic model, one world, {bots} bot(s), example genome in arena_gate: real-time factor "
-              f"{bench.physics_rtf('dynamic', bots, 20.0, rounds):.0f}x (simulated robot-s per wall s)")
+        per_cpu, per_wall = dynamic_rtf(bots, rounds)
+        print(f"# dynamic model, one world, {bots} bot(s), example genome in arena_gate: {per_cpu:.0f} simulated "
+              f"robot-s per CPU s, {per_wall:.0f} per wall s")
     s = full_run(10 if quick else 30, time_eval=30.0, num_population=60, num_post_eval=0)
     print(f"# the coordinator's limit: evaluations of 30 s simulated time, population 60, 2 worlds x 4 bots: "
           f"{s['n'] / max(s['evals'], 1e-9):.0f} evaluations/s, coordinator CPU {s['coord_cpu']:.1f} s "
