@@ -108,3 +108,18 @@ def test_the_builtin_fitness_uses_the_configuration_it_was_given():
         assert runner.batch.ef[0, cycle.DIST_COLLISION] == 0.35
     finally:
         world.close()
+
+
+@pytest.mark.sim
+def test_precompile_compiles_what_a_world_process_runs():
+    """make setup's step (python -m dse_cli.worldproc) in a fresh process: afterwards the control
+    cycle, the Python drive and the contact have their compiled (or cached) machine code."""
+    import subprocess
+    import sys
+
+    code = ("from dse_cli import cycle, worldproc\nfrom dse_cli.sim import contact, kinematic\n"
+            "worldproc.precompile()\n"
+            "print(*(len(f.signatures) for f in (cycle.advance, kinematic.drive_run, contact.clearance)))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert all(int(n) >= 1 for n in out.stdout.split()), out.stdout
