@@ -24,7 +24,8 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("evolution", {"evolution"}),
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.rosmap", "sim.meshes",
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
-                            "sim.fidelity", "sim.worldcheck", "sim.kinematic", "spawn", "swarm", "cycle", "episode"}),
+                            "sim.fidelity", "sim.worldcheck", "sim.kinematic", "sim.contact", "spawn", "swarm", "cycle",
+                            "episode"}),
     ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run",
                              "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),
@@ -114,7 +115,8 @@ def test_statuses_and_events_are_one_vocabulary():
     spelled = [f"{name}:{n + 1}" for name, path in MODULES.items()
                for n, line in enumerate(path.read_text().splitlines()) if literal.search(line)]
     assert spelled == []
-    assert [s.value for s in Status] == ["WAIT", "PROG", "DONE", "FAIL", "REST"]  # the original's codes
+    # the original's codes, and the two ways a result can end that it counted as FAIL
+    assert [s.value for s in Status] == ["WAIT", "PROG", "DONE", "FAIL", "TIMEOUT", "CRASH", "REST"]
     assert json.dumps({"event": Event.FAIL, "status": Status.DONE}) == '{"event": "fail", "status": "DONE"}'
     assert set(COUNTED.values()) <= {f.name for f in dataclasses.fields(StatsRow)}
     assert set(FAULT_COUNTERS) < set(COUNTED.values())
