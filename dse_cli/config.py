@@ -125,6 +125,15 @@ class Config:
                           choices=("mutate", "sample"), section="evolution")
     num_clone_mutations: int = key(20, "mutations mode_clone = mutate tries on a clone before it counts as a sample",
                                    lo=1, hi=10**4, section="evolution")
+    enable_start_mutation: bool = key(True, "altering mutations may add a new start state (a manoeuvre, then the old "
+                                      "machine: add_start_state); false: the original's four", section="evolution")
+    mode_survival: str = key("novelty", "survivor selection: fitness (the original's: the best num_population of "
+                             "population and offspring) or novelty (NSGA-II over fitness and the novelty of where "
+                             "the robot ends, so a population keeps exploring the world)",
+                             choices=("fitness", "novelty"), section="evolution")
+    num_novelty_neighbours: int = key(10, "novelty of an individual: the mean distance of its end position to "
+                                      "this many nearest others (population, offspring, archive)", lo=1,
+                                      hi=10**4, section="evolution")
     num_transitions_creation: int | None = key(None, "transitions of a new genome; unset: the genome "
                                                "template's (4)", lo=0, hi=1000, section="evolution", type=int)
     max_transitions: int | None = key(None, "maximum transitions of a genome; unset: the template's (10)",

@@ -280,7 +280,8 @@ class Episode:
             objectives = {}
         return EvalResult(self.request.uid, self.request.index, DONE, fitness, comps,
                           self.k * self.dt_cycle, time.perf_counter() - self.wall0,
-                          history=tuple(self.history), objectives=objectives)
+                          history=tuple(self.history), objectives=objectives,
+                          end_xy_m=tuple(float(v) for v in self.world.pose(self.slot)[:2]))
 
 
 class BadValue(TypeError):

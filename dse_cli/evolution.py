@@ -7,7 +7,18 @@ The loop never touches processes or physics: each generation it hands a list of 
   random genomes) and evaluates each once.
 * Every later generation breeds ``round(ratio_offspring * num_population)`` offspring from parents
   chosen by tournament selection (size ``num_tournament``), re-evaluates ``num_re_eval`` members of the
-  current population, and keeps the best ``num_population`` of population + offspring.
+  current population, and keeps ``num_population`` of population + offspring:
+  - ``mode_survival = "fitness"`` (the original's): the best by mean fitness (rank_key);
+  - ``mode_survival = "novelty"`` (the default): NSGA-II (``deap.tools.selNSGA2``) over two values to
+    maximise, the mean fitness and the *novelty* of where the robot ends (the mean of its samples' end
+    positions ``EvalResult.end_xy_m``): the mean distance to its ``num_novelty_neighbours`` nearest
+    among the candidates' and the archive's end positions. Each generation the archive gains the end
+    position of the most novel newborn (ties: smaller uid); it is in the checkpoint. The best by
+    fitness is always on the first front at an extreme, so it always survives. The population is kept
+    in NSGA-II order and tournaments pick the earliest drawn, as in multi-objective runs (where
+    mode_survival does not apply).
+* Mutation may add a new start state (``enable_start_mutation``: the altering mutation
+  ``add_start_state``, a manoeuvre before the old machine takes over; see genome.operators).
 * Clones: a child (or a generation-0 genome) whose canonical form (dse_cli.genome.canonical) equals a
   population member's, or an earlier child's of the same generation, is not a new individual. With
   ``mode_clone = "mutate"`` (the default) a bred child that is one is first mutated again, up to
@@ -68,7 +79,7 @@ from .template import Template
 
 __all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "rank_key"]
 
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 3
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 4
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
 COUNTERS = ("retries", "restarts", "timeouts")
 
@@ -118,11 +129,20 @@ def creation_count(cfg: Config, tmpl: Template) -> int:
 
 
 class _Ranked:
-    """An individual as DEAP's NSGA-II sees it: its objective means, "min" ones negated, as fitness."""
+    """An individual as DEAP's NSGA-II sees it: a vector of values to maximise as its fitness."""
 
-    def __init__(self, ind: Individual, signs: tuple[float, ...]) -> None:
+    def __init__(self, ind: Individual, values: list[float]) -> None:
         self.ind = ind
-        self.fitness = NSGA_FITNESS[len(signs)]([s * v for s, v in zip(signs, ind.objective_means)])
+        self.fitness = NSGA_FITNESS[len(values)](values)
+
+
+def novelty(points: list[list[float]], k: int) -> list[float]:
+    """Each point's novelty: the mean Euclidean distance to its k nearest other points (all, if fewer)."""
+    out = []
+    for a, pa in enumerate(points):
+        d = sorted(math.dist(pa, pb) for b, pb in enumerate(points) if b != a and len(pb) == len(pa))
+        out.append(statistics.fmean(d[:k]) if d else 0.0)
+    return out
 
 
 def _rng_to_json(state: tuple) -> list:
@@ -150,6 +170,8 @@ class Evolution:
         self.hall_of_fame: list[Individual] = []
         self.rows: list[StatsRow] = []
         self._keys: dict[int, str] = {}  # canonical form of each living individual's genome, by uid
+        self.archive: list[list[float]] = []  # mode_survival = novelty: end positions kept for novelty
+        self._novelty: dict[int, float] = {}  # this generation's novelty of each candidate, by uid
         self.objectives: Objectives | None = None
         if objective_names(cfg):
             maker, source = fitness if fitness is not None else fitness_factory(cfg, tmpl)
@@ -178,13 +200,14 @@ class Evolution:
                 "rng_state": _rng_to_json(self.rng.getstate()),
                 "population": [dataclasses.asdict(i) for i in self.population],
                 "hall_of_fame": [dataclasses.asdict(i) for i in self.hall_of_fame],
+                "novelty_archive": [list(p) for p in self.archive],
                 "rows": [dataclasses.asdict(r) for r in self.rows]}
 
     def _restore(self, state: dict[str, Any]) -> None:
         if isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT \
                 and isinstance(state.get("version"), int) and state["version"] < CHECKPOINT_VERSION:
             raise DseError(f"checkpoint.json: written by an older dse (checkpoint version {state['version']}, "
-                           f"this dse writes {CHECKPOINT_VERSION}), whose re-evaluation and clone rules differ; "
+                           f"this dse writes {CHECKPOINT_VERSION}), whose evolution rules differ; "
                            "a resume would not continue the same run: start a new run")
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT \
                 or state.get("version") != CHECKPOINT_VERSION:
@@ -199,6 +222,7 @@ class Evolution:
             self.population = [Individual(**d) for d in state["population"]]
             self.hall_of_fame = [Individual(**d) for d in state["hall_of_fame"]]
             self.rows = [StatsRow(**d) for d in state["rows"]]
+            self.archive = [[float(v) for v in p] for p in state["novelty_archive"]]
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
             for ind in self.population:
@@ -220,7 +244,7 @@ class Evolution:
 
     def _tournament(self) -> Individual:
         drawn = [self.rng.choice(self.population) for _ in range(self.cfg.num_tournament)]
-        if self.objectives is not None:  # the population is in NSGA-II order: the earliest wins
+        if self._ordered:  # the population is in NSGA-II order: the earliest wins
             position = {id(ind): k for k, ind in enumerate(self.population)}
             return min(drawn, key=lambda ind: position[id(ind)])
         return min(drawn, key=rank_key)
@@ -241,7 +265,7 @@ class Evolution:
                 g1, g2 = operators.crossover(g1, g2, spec, rng, cfg.mode_genome_repair)
             for g in (g1, g2):
                 if rng.random() < cfg.prob_mutation:
-                    g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic)
+                    g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic, cfg.enable_start_mutation)
                 g = operators.repair(g, spec, rng, cfg.mode_genome_repair)
                 if cfg.mode_clone == "mutate":
                     g = self._unclone(g, seen)
@@ -256,7 +280,8 @@ class Evolution:
         for _ in range(self.cfg.num_clone_mutations):
             if key not in seen:
                 break
-            g = operators.repair(operators.mutate(g, self.spec, self.rng, self.cfg.ratio_mutation_atomic),
+            g = operators.repair(operators.mutate(g, self.spec, self.rng, self.cfg.ratio_mutation_atomic,
+                                                    self.cfg.enable_start_mutation),
                                  self.spec, self.rng, self.cfg.mode_genome_repair)
             key = canonical_key(g)
         seen.add(key)
@@ -284,6 +309,11 @@ class Evolution:
             known[key] = ind
             new.append(ind)
         return new, clones
+
+    @property
+    def _ordered(self) -> bool:
+        """Survivors are chosen by NSGA-II (multi-objective, or mode_survival = novelty) and kept in its order."""
+        return self.objectives is not None or self.cfg.mode_survival == "novelty"
 
     @property
     def min_evals(self) -> int:
@@ -330,13 +360,19 @@ class Evolution:
                 ind.samples.append(float(r.fitness))
                 if self.objectives:
                     ind.objective_samples.append([float(v) for v in vector])
+                if r.end_xy_m:
+                    ind.end_samples.append([float(v) for v in r.end_xy_m])
             else:
                 ind.failures += 1
                 failures += 1
         newborn = {i.uid for i in offspring}
         candidates = self.population + offspring
         if self.objectives is not None:
-            survivors = self._nsga2(candidates, cfg.num_population)
+            survivors = self._nsga2(candidates, cfg.num_population, self._objective_values)
+        elif cfg.mode_survival == "novelty":
+            self._score_novelty(candidates)
+            survivors = self._nsga2(candidates, cfg.num_population, self._novelty_values)
+            self._archive_most_novel(offspring)
         else:
             survivors = sorted(candidates, key=rank_key)[:cfg.num_population]
         for ind in survivors:
@@ -362,20 +398,42 @@ class Evolution:
         n = self.min_evals
         self.hall_of_fame = sorted(entries.values(), key=lambda i: evidence_key(i, n))[:self.cfg.size_hall_of_fame]
 
-    # --- multi-objective
-    def _nsga2(self, candidates: list[Individual], k: int) -> list[Individual]:
-        """NSGA-II survivors among those with samples, in NSGA-II order; those without samples last."""
+    # --- NSGA-II: multi-objective runs, and single-objective runs with mode_survival = novelty
+    def _objective_values(self, ind: Individual) -> list[float] | None:
+        """An individual's objective means, "min" ones negated (None without samples)."""
         assert self.objectives is not None
-        valid = [i for i in candidates if i.objective_samples]
-        invalid = sorted((i for i in candidates if not i.objective_samples), key=lambda i: i.uid)
-        ranked = [_Ranked(i, self.objectives.signs) for i in valid]
-        chosen = [r.ind for r in tools.selNSGA2(ranked, min(k, len(valid)))] if valid and k else []
-        return self._nsga2_order(chosen) + invalid[:k - len(chosen)]
+        if not ind.objective_samples:
+            return None
+        return [s * v for s, v in zip(self.objectives.signs, ind.objective_means)]
 
-    def _nsga2_order(self, inds: list[Individual]) -> list[Individual]:
+    def _novelty_values(self, ind: Individual) -> list[float] | None:
+        """(mean fitness, novelty), both maximised (None without samples)."""
+        return None if not ind.samples else [ind.fitness, self._novelty.get(ind.uid, 0.0)]
+
+    def _score_novelty(self, candidates: list[Individual]) -> None:
+        """The novelty of each candidate's mean end position among the candidates' and the archive's."""
+        placed = [i for i in candidates if i.end_samples]
+        scores = novelty([i.end_mean for i in placed] + self.archive, self.cfg.num_novelty_neighbours)
+        self._novelty = {i.uid: v for i, v in zip(placed, scores)}
+
+    def _archive_most_novel(self, offspring: list[Individual]) -> None:
+        """The archive gains the end position of this generation's most novel newborn (ties: smaller uid)."""
+        placed = [i for i in offspring if i.end_samples]
+        if placed:
+            best = min(placed, key=lambda i: (-self._novelty[i.uid], i.uid))
+            self.archive.append(best.end_mean)
+
+    def _nsga2(self, candidates: list[Individual], k: int, values: Any) -> list[Individual]:
+        """NSGA-II survivors among those with `values`, in NSGA-II order; those without samples last."""
+        valid = [i for i in candidates if values(i) is not None]
+        invalid = sorted((i for i in candidates if values(i) is None), key=lambda i: i.uid)
+        ranked = [_Ranked(i, values(i)) for i in valid]
+        chosen = [r.ind for r in tools.selNSGA2(ranked, min(k, len(valid)))] if valid and k else []
+        return self._nsga2_order(chosen, values) + invalid[:k - len(chosen)]
+
+    def _nsga2_order(self, inds: list[Individual], values: Any) -> list[Individual]:
         """Sorted by Pareto front, then larger crowding distance (within `inds`), then uid."""
-        assert self.objectives is not None
-        ranked = [_Ranked(i, self.objectives.signs) for i in inds]
+        ranked = [_Ranked(i, values(i)) for i in inds]
         order: dict[int, tuple[int, float, int]] = {}
         for f, front in enumerate(tools.sortNondominated(ranked, len(ranked))):
             assignCrowdingDist(front)

@@ -37,6 +37,7 @@ class Individual:
     failures: int = 0
     age: int = 0
     objective_samples: list[list[float]] = field(default_factory=list)  # one vector per valid evaluation
+    end_samples: list[list[float]] = field(default_factory=list)  # where it ended (x, y m), per valid evaluation
 
     @property
     def fitness(self) -> float:
@@ -52,12 +53,18 @@ class Individual:
         return [statistics.fmean(col) for col in zip(*self.objective_samples)]
 
     @property
+    def end_mean(self) -> list[float]:
+        """The mean end position (empty without samples that carry one)."""
+        return [statistics.fmean(col) for col in zip(*self.end_samples)]
+
+    @property
     def num_evals(self) -> int:
         return len(self.samples) + self.failures
 
     def copy(self) -> Individual:
         return dataclasses.replace(self, samples=list(self.samples),
-                                   objective_samples=[list(v) for v in self.objective_samples])
+                                   objective_samples=[list(v) for v in self.objective_samples],
+                                   end_samples=[list(v) for v in self.end_samples])
 
 
 def rank_key(ind: Individual) -> tuple[int, float, int]:

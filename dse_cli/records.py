@@ -69,6 +69,7 @@ class EvalResult:
     history: tuple[tuple[float, dict[str, float]], ...] = ()  # (t, components) samples, when asked
     attempts: int = 1  # how many times it was started (a hung or dead world makes it start again)
     objectives: dict[str, float] = field(default_factory=dict)  # the fitness's objectives() at the end
+    end_xy_m: tuple[float, ...] = ()  # where the robot ended, (x, y) m; a swarm: every bot's, in bot order
 
 
 @dataclass(frozen=True)

@@ -71,4 +71,4 @@ def combine(request: EvalRequest, results: Sequence[EvalResult], mode: str) -> E
     comps |= {f"fitness_bot{i}": r.fitness for i, r in enumerate(results)}
     objectives = {k: aggregate([r.objectives[k] for r in results], mode) for k in results[0].objectives}
     return EvalResult(request.uid, request.index, DONE, aggregate([r.fitness for r in results], mode), comps,
-                      sim, wall, objectives=objectives)
+                      sim, wall, objectives=objectives, end_xy_m=tuple(v for r in results for v in r.end_xy_m))

@@ -318,3 +318,53 @@ def test_an_evolver_plugin_draws_from_the_runs_rng(tmp_path, monkeypatch):
         return [evo._call_plugin("start_genome")["start"] for _ in range(8)]
 
     assert starts(1) == starts(1) and starts(1) != starts(2)
+
+
+def test_novelty_is_the_mean_distance_to_the_nearest_others():
+    from dse_cli.evolution import novelty
+
+    points = [[0.0, 0.0], [3.0, 4.0], [6.0, 8.0]]
+    assert novelty(points, 1) == [5.0, 5.0, 5.0]
+    assert novelty(points, 2) == [7.5, 5.0, 7.5]
+    assert novelty(points, 10) == [7.5, 5.0, 7.5]  # fewer others than k: all of them
+    assert novelty([[1.0, 2.0]], 3) == [0.0]
+
+
+def _placed(uid: int, fitness: float, xy: list[float]) -> Individual:
+    return Individual(uid, {}, 0, [fitness], end_samples=[xy])
+
+
+@pytest.mark.parametrize("mode, kept", [("fitness", [0, 1]), ("novelty", [0, 3])])
+def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl, mode, kept):
+    evo = Evolution(make_cfg(tmp_path, mode_survival=mode, num_population=2, num_novelty_neighbours=2), tmpl)
+    # three robots end in one corner; the worst one (uid 3) got across the arena
+    inds = [_placed(0, 5.0, [-1.0, 1.0]), _placed(1, 4.0, [-1.0, 1.1]), _placed(2, 3.0, [-1.1, 1.0]),
+            _placed(3, 1.0, [1.5, -1.0]), Individual(4, {}, 0, [], failures=1)]
+    if mode == "fitness":
+        survivors = sorted(inds, key=rank_key)[:2]
+    else:
+        evo._score_novelty(inds)
+        assert evo._novelty[3] > max(evo._novelty[u] for u in (0, 1, 2))
+        survivors = evo._nsga2(inds, 2, evo._novelty_values)
+        evo._archive_most_novel(inds[2:])  # the archive keeps the most novel newborn's end position
+        assert evo.archive == [[1.5, -1.0]]
+    assert [i.uid for i in survivors] == kept
+
+
+def test_novelty_archive_survives_a_checkpoint(tmp_path, tmpl):
+    evo = Evolution(make_cfg(tmp_path), tmpl)
+    evo.step(FakeEvaluator())
+    evo.archive = [[0.5, -0.25]]
+    again = Evolution(make_cfg(tmp_path), tmpl, state=json.loads(json.dumps(evo.checkpoint())))
+    assert again.archive == [[0.5, -0.25]] and again.checkpoint() == evo.checkpoint()
+
+
+def test_a_checkpoint_of_an_older_dse_is_refused_with_one_line(tmp_path, tmpl):
+    from dse_cli.errors import DseError
+
+    evo = Evolution(make_cfg(tmp_path), tmpl)
+    evo.step(FakeEvaluator())
+    old = {**evo.checkpoint(), "version": 3}
+    old.pop("novelty_archive")
+    with pytest.raises(DseError, match="older dse .checkpoint version 3.*start a new run"):
+        Evolution(make_cfg(tmp_path), tmpl, state=old)

@@ -66,7 +66,7 @@ def evolved(spec: GenomeSpec, seed: int, steps: int = 5) -> Genome:
 
 
 def test_mutation_names() -> None:
-    assert len(set(MUTATIONS_ATOMIC + MUTATIONS_ALTERING)) == 8
+    assert len(set(MUTATIONS_ATOMIC + MUTATIONS_ALTERING)) == 9
 
 
 @FAST
@@ -208,4 +208,31 @@ def test_add_state_is_reachable() -> None:
         new = mutate(g, SPEC, rng, ratio_mutation_atomic=0.0)
         added = {s.name for s in new.states} - {s.name for s in g.states}
         assert added <= reachable_states(new)
+        g = new
+
+
+def test_add_start_state_puts_a_manoeuvre_before_the_old_machine() -> None:
+    rng = random.Random(11)
+    seen = 0
+    for _ in range(400):
+        g = create(SPEC, rng)
+        new = mutate(g, SPEC, rng, ratio_mutation_atomic=0.0)
+        if new.start == g.start:
+            continue
+        seen += 1
+        (added,) = {s.name for s in new.states} - {s.name for s in g.states}
+        assert new.start == added
+        out = [t for t in new.transitions if t.src == added]
+        assert len(out) == 1 and out[0].dst == g.start  # one way on: into the old start
+        assert new.transitions[:-1] == g.transitions and new.states[:-1] == g.states
+        assert_valid(new, SPEC)
+    assert 20 < seen < 200  # one of the five altering kinds
+
+
+def test_without_start_states_the_start_never_changes() -> None:
+    rng = random.Random(12)
+    g = create(SPEC, rng)
+    for _ in range(400):
+        new = mutate(g, SPEC, rng, ratio_mutation_atomic=0.0, start_states=False)
+        assert new.start == g.start
         g = new

@@ -13,7 +13,7 @@ from dse_cli.genome.expr import OPERATORS, Compare, comparisons, replace_compari
 from dse_cli.genome.fsm import Genome, GenomeSpec, State, Transition, reachable_states
 
 MUTATIONS_ATOMIC = ("threshold", "variable", "operator", "target")
-MUTATIONS_ALTERING = ("add_transition", "remove_transition", "add_state", "remove_state")
+MUTATIONS_ALTERING = ("add_transition", "remove_transition", "add_state", "remove_state", "add_start_state")
 REPAIR_MODES = ("random", "levels")
 
 
@@ -94,12 +94,13 @@ def _atomic(g: Genome, spec: GenomeSpec, rng: random.Random) -> Genome | None:
     return _with(g, transitions=tuple(transitions))
 
 
-def _altering(g: Genome, spec: GenomeSpec, rng: random.Random) -> Genome | None:
+def _altering(g: Genome, spec: GenomeSpec, rng: random.Random, start_states: bool = True) -> Genome | None:
     pairs = _free_pairs(g, spec)
     room = len(g.transitions) < spec.max_transitions
     possible = (["add_transition"] if room and pairs else []) + (["remove_transition"] if g.transitions else [])
     possible += ["add_state"] if room and len(g.states) < spec.max_states else []
     possible += ["remove_state"] if len(g.states) > 1 else []
+    possible += ["add_start_state"] if start_states and room and len(g.states) < spec.max_states else []
     if not possible:
         return None
     kind = rng.choice(possible)
@@ -109,6 +110,10 @@ def _altering(g: Genome, spec: GenomeSpec, rng: random.Random) -> Genome | None:
     if kind == "remove_transition":
         i = rng.randrange(len(g.transitions))
         return _with(g, transitions=g.transitions[:i] + g.transitions[i + 1 :])
+    if kind == "add_start_state":  # a new first state: a manoeuvre before the old machine takes over
+        new = State(_new_name(g), rng.choice(spec.behaviours))
+        t = Transition(new.name, g.start, _random_guard(spec, rng))
+        return _with(g, states=g.states + (new,), transitions=g.transitions + (t,), start=new.name)
     if kind == "add_state":
         reachable = reachable_states(g)
         src = rng.choice([s.name for s in g.states if s.name in reachable])
@@ -120,14 +125,18 @@ def _altering(g: Genome, spec: GenomeSpec, rng: random.Random) -> Genome | None:
                  transitions=tuple(t for t in g.transitions if name not in (t.src, t.dst)))
 
 
-def mutate(g: Genome, spec: GenomeSpec, rng: random.Random, ratio_mutation_atomic: float = 0.5) -> Genome:
-    """An atomic mutation with probability ``ratio_mutation_atomic``, else an altering one.
+def mutate(g: Genome, spec: GenomeSpec, rng: random.Random, ratio_mutation_atomic: float = 0.5,
+           start_states: bool = True) -> Genome:
+    """An atomic mutation with probability ``ratio_mutation_atomic``, else an altering one (one of
+    MUTATIONS_ALTERING, drawn uniformly from those possible; ``add_start_state`` only with
+    ``start_states``: a new start state whose one transition leads to the old start).
 
     If no mutation of the chosen kind is possible, one of the other kind is made; if none at all,
     ``g`` is returned unchanged.
     """
-    first, second = (_atomic, _altering) if rng.random() < ratio_mutation_atomic else (_altering, _atomic)
-    return first(g, spec, rng) or second(g, spec, rng) or g
+    if rng.random() < ratio_mutation_atomic:
+        return _atomic(g, spec, rng) or _altering(g, spec, rng, start_states) or g
+    return _altering(g, spec, rng, start_states) or _atomic(g, spec, rng) or g
 
 
 def _child(base: Genome, other: Genome, transitions: tuple[Transition, ...]) -> Genome:
