@@ -8,6 +8,7 @@
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
+    python tools/bench.py search     # how the EA searches arena_gate: gate-passing evaluations per run and setting
     python tools/bench.py study      # dse study, 2 conditions x 5 seeds, short budget; projects 2 x 20 at the default
     python tools/bench.py ros2       # scan -> cmd_vel latency over DDS on loopback (tools/bench_ros2.py)
     python tools/bench.py core       # the compiled core: CPU ms per evaluation, make evolve's wall split
@@ -426,9 +427,10 @@ def bench_study(quick: bool, seeds: int, out: Path, parallel: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="?", default="world",
-                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "ros2", "core"])
+                    choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "ros2", "core",
+                             "search"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    ap.add_argument("--seeds", type=int, default=10, help="gate: runs (seeds 1..N)")
+    ap.add_argument("--seeds", type=int, default=10, help="gate, search: runs (seeds 1..N)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
                     "already there is only post-evaluated again)")
     ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
@@ -440,6 +442,11 @@ def main() -> None:
         return
     if args.what == "gate":
         bench_gate(args.quick, args.seeds, args.out, extra, args.physics)
+        return
+    if args.what == "search":
+        from bench_search import bench_search
+
+        bench_search(2 if args.quick else args.seeds, extra)
         return
     if extra:
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
