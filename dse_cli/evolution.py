@@ -73,7 +73,7 @@ from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import call_evolver, fitness_factory, load_evolver
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
-from .records import DONE, EvalRequest, EvalResult, StatsRow
+from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, StatsRow
 from .seeds import derive_seed
 from .template import Template
 
@@ -352,7 +352,7 @@ class Evolution:
                                                 for r, q in zip(results, requests)):
             raise RuntimeError("evaluator returned results that do not match the requests in order")
         by_uid = {i.uid: i for i in offspring + clones + re_eval}
-        failures = 0
+        failures: dict[str, int] = {}
         for r in results:
             ind = by_uid[r.uid]
             vector = [r.objectives.get(n, math.nan) for n in self.objectives.names] if self.objectives else []
@@ -364,7 +364,8 @@ class Evolution:
                     ind.end_samples.append([float(v) for v in r.end_xy_m])
             else:
                 ind.failures += 1
-                failures += 1
+                status = r.status if r.status in (TIMEOUT, CRASH) else FAIL  # a DONE with NaN fitness: FAIL
+                failures[status] = failures.get(status, 0) + 1
         newborn = {i.uid for i in offspring}
         candidates = self.population + offspring
         if self.objectives is not None:
@@ -454,7 +455,7 @@ class Evolution:
         assert self.objectives is not None
         return front_order_key(ind.objective_means, self.objectives.signs, ind.uid)
 
-    def _row(self, evaluations: int, re_evaluations: int, clones_merged: int, failures: int,
+    def _row(self, evaluations: int, re_evaluations: int, clones_merged: int, failures: dict[str, int],
              counters: dict[str, int], wall_s: float) -> StatsRow:
         values = [i.fitness for i in self.population if not math.isnan(i.fitness)]
         nan = math.nan
@@ -465,7 +466,9 @@ class Evolution:
             best = min(valid, key=self._front_key) if valid else best
             extra = objective_columns([i.objective_means for i in valid], self.objectives)
         return StatsRow(
-            generation=self.generation, evaluations=evaluations, re_evaluations=re_evaluations, failures=failures,
+            generation=self.generation, evaluations=evaluations, re_evaluations=re_evaluations,
+            failures=sum(failures.values()), failures_fail=failures.get(FAIL, 0),
+            failures_timeout=failures.get(TIMEOUT, 0), failures_crash=failures.get(CRASH, 0),
             retries=counters["retries"], restarts=counters["restarts"], timeouts=counters["timeouts"],
             clones_merged=clones_merged, distinct_genomes=len({self._key(i) for i in self.population}),
             fitness_min=min(values) if values else nan, fitness_max=max(values) if values else nan,

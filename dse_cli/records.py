@@ -105,6 +105,9 @@ class StatsRow:
     evaluations: int  # evaluations run this generation (offspring + re-evaluations)
     re_evaluations: int
     failures: int  # evaluations whose result is not DONE (FAIL, TIMEOUT or CRASH; NaN fitness)
+    failures_fail: int  # of those, each status: FAIL (raised, sys.exit(), not a number)
+    failures_timeout: int  # TIMEOUT (past time_timeout in every attempt)
+    failures_crash: int  # CRASH (its process died in every attempt)
     retries: int  # evaluations re-run after their world hung or died
     restarts: int  # world processes restarted
     timeouts: int  # attempts that ran past time_timeout (retried until max_attempts; then a TIMEOUT result)

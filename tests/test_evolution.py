@@ -15,7 +15,7 @@ from dse_cli import config as cfgmod
 from dse_cli.errors import PluginError
 from dse_cli.evolution import Evolution, Individual, creation_count, effective_spec, load_evolver, rank_key
 from dse_cli.genome import genome_from_dict, genome_to_dict, operators
-from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
+from dse_cli.records import CRASH, DONE, FAIL, TIMEOUT, TIMING, EvalRequest, EvalResult
 from dse_cli.seeds import derive_seed
 from dse_cli.template import load_template
 
@@ -368,3 +368,14 @@ def test_a_checkpoint_of_an_older_dse_is_refused_with_one_line(tmp_path, tmpl):
     old.pop("novelty_archive")
     with pytest.raises(DseError, match="older dse .checkpoint version 3.*start a new run"):
         Evolution(make_cfg(tmp_path), tmpl, state=old)
+
+
+def test_stats_count_failures_by_status(tmp_path, tmpl):
+    class Mixed(FakeEvaluator):
+        def evaluate(self, requests):
+            ends = [FAIL, TIMEOUT, CRASH, CRASH]
+            return [EvalResult(r.uid, r.index, ends[k], message="injected") if k < len(ends) else
+                    EvalResult(r.uid, r.index, DONE, 1.0) for k, r in enumerate(requests)]
+
+    row = Evolution(make_cfg(tmp_path), tmpl).step(Mixed())
+    assert (row.failures, row.failures_fail, row.failures_timeout, row.failures_crash) == (4, 1, 1, 2)

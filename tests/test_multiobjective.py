@@ -26,7 +26,8 @@ from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
 from dse_cli.template import load_template
 
 # the files of a single-objective run (the multi-objective columns and keys are absent)
-SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "retries", "restarts", "timeouts",
+SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "failures_fail", "failures_timeout",
+             "failures_crash", "retries", "restarts", "timeouts",
              "clones_merged", "distinct_genomes",
              "fitness_min", "fitness_max", "fitness_mean", "fitness_std", "fitness_median", "best_uid", "best_age",
              "best_num_evals", "wall_s", "evals_per_s"]
