@@ -86,6 +86,7 @@ class EvalResult:
     history: tuple[tuple[float, dict[str, float]], ...] = ()  # (t, components) samples, when asked
     attempts: int = 1  # how many times it was started (a hung or dead world makes it start again)
     objectives: dict[str, float] = field(default_factory=dict)  # the fitness's objectives() at the end
+    end_xy_m: tuple[float, ...] = ()  # where the robot ended, (x, y) m; a swarm: every bot's, in bot order
     trace: tuple[tuple[Any, ...], ...] = ()  # when asked (EvalRequest.trace): one row per control cycle
     recorded: tuple[tuple[str, Any, int], ...] = ()  # when asked (EvalRequest.record): (topic, msg, t_ns)
 
@@ -104,6 +105,9 @@ class StatsRow:
     evaluations: int  # evaluations run this generation (offspring + re-evaluations)
     re_evaluations: int
     failures: int  # evaluations whose result is not DONE (FAIL, TIMEOUT or CRASH; NaN fitness)
+    failures_fail: int  # of those, each status: FAIL (raised, sys.exit(), not a number)
+    failures_timeout: int  # TIMEOUT (past time_timeout in every attempt)
+    failures_crash: int  # CRASH (its process died in every attempt)
     retries: int  # evaluations re-run after their world hung or died
     restarts: int  # world processes restarted
     timeouts: int  # attempts that ran past time_timeout (retried until max_attempts; then a TIMEOUT result)

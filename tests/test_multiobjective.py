@@ -26,7 +26,8 @@ from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
 from dse_cli.template import load_template
 
 # the files of a single-objective run (the multi-objective columns and keys are absent)
-SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "retries", "restarts", "timeouts",
+SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "failures_fail", "failures_timeout",
+             "failures_crash", "retries", "restarts", "timeouts",
              "clones_merged", "distinct_genomes",
              "fitness_min", "fitness_max", "fitness_mean", "fitness_std", "fitness_median", "best_uid", "best_age",
              "best_num_evals", "wall_s", "evals_per_s"]
@@ -139,9 +140,9 @@ def test_selection_order_front_then_crowding(tmpl):
     inds.append(Individual(6, {}, 0, [], failures=1))
     # fronts (max distance, min collision): {0, 2, 4, 5}, then {1} (5 dominates it), then {3} (1 dominates it);
     # within front 0 the extremes 2 and 4 (infinite crowding distance, then uid), then 5 (0.8) before 0 (0.7)
-    assert [i.uid for i in evo._nsga2(inds, 5)] == [2, 4, 5, 0, 1]
-    assert [i.uid for i in evo._nsga2(inds, 7)] == [2, 4, 5, 0, 1, 3, 6]  # no samples: last
-    assert [i.uid for i in evo._nsga2(inds, 3)] == [2, 4, 5]
+    assert [i.uid for i in evo._nsga2(inds, 5, evo._objective_values)] == [2, 4, 5, 0, 1]
+    assert [i.uid for i in evo._nsga2(inds, 7, evo._objective_values)] == [2, 4, 5, 0, 1, 3, 6]  # no samples: last
+    assert [i.uid for i in evo._nsga2(inds, 3, evo._objective_values)] == [2, 4, 5]
 
 
 def test_single_objective_files_keep_their_schema(tmpl):
