@@ -310,6 +310,8 @@ def number(value: Any, what: str) -> float:
 
         raise BadValue(f"the fitness plug-in set {what} to {shorten(repr(value), 60)} "
                         f"({type(value).__name__}); it must be a number")
+    if not math.isfinite(value):  # NaN or infinite: no mean, rank or crowding distance can use it
+        raise BadValue(f"the fitness plug-in set {what} to {float(value)}; it must be a finite number")
     return float(value)
 
 

@@ -57,10 +57,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import heapq
 import math
 import random
 import statistics
 import time
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 from deap import base, tools
@@ -136,12 +138,14 @@ class _Ranked:
         self.fitness = NSGA_FITNESS[len(values)](values)
 
 
-def novelty(points: list[list[float]], k: int) -> list[float]:
-    """Each point's novelty: the mean Euclidean distance to its k nearest other points (all, if fewer)."""
+def novelty(points: list[list[float]], k: int, archive: Sequence[list[float]] = ()) -> list[float]:
+    """Each point's novelty: the mean Euclidean distance to its k nearest among the other points and the
+    archive's (all of them, if fewer; 0.0 when there are none)."""
     out = []
     for a, pa in enumerate(points):
-        d = sorted(math.dist(pa, pb) for b, pb in enumerate(points) if b != a and len(pb) == len(pa))
-        out.append(statistics.fmean(d[:k]) if d else 0.0)
+        others = [pb for b, pb in enumerate(points) if b != a] + list(archive)
+        d = heapq.nsmallest(k, (math.dist(pa, pb) for pb in others if len(pb) == len(pa)))
+        out.append(statistics.fmean(d) if d else 0.0)
     return out
 
 
@@ -356,7 +360,7 @@ class Evolution:
         for r in results:
             ind = by_uid[r.uid]
             vector = [r.objectives.get(n, math.nan) for n in self.objectives.names] if self.objectives else []
-            if r.status == DONE and not math.isnan(r.fitness) and is_finite(vector):
+            if r.status == DONE and math.isfinite(r.fitness) and is_finite(vector):
                 ind.samples.append(float(r.fitness))
                 if self.objectives:
                     ind.objective_samples.append([float(v) for v in vector])
@@ -414,7 +418,7 @@ class Evolution:
     def _score_novelty(self, candidates: list[Individual]) -> None:
         """The novelty of each candidate's mean end position among the candidates' and the archive's."""
         placed = [i for i in candidates if i.end_samples]
-        scores = novelty([i.end_mean for i in placed] + self.archive, self.cfg.num_novelty_neighbours)
+        scores = novelty([i.end_mean for i in placed], self.cfg.num_novelty_neighbours, self.archive)
         self._novelty = {i.uid: v for i, v in zip(placed, scores)}
 
     def _archive_most_novel(self, offspring: list[Individual]) -> None:

@@ -10,9 +10,9 @@ Files in the run directory, each written atomically:
 
 * ``post_eval.json`` (version 2): every post-evaluation result, keyed by physics, seed, uid and k, as
   ``[fitness or null, components, status]`` (status DONE, FAIL, TIMEOUT or CRASH; a version 1 file,
-  without the status, is read as DONE where it has a fitness and FAIL where not, and written back as
-  version 2); what is there is not evaluated again, so a post-evaluation that was stopped resumes where
-  it stopped, and running it twice changes nothing.
+  dse 0.3's, simulation model 2, is refused with one line: its results are another physics'); what is
+  there is not evaluated again, so a post-evaluation that was stopped resumes where it stopped, and
+  running it twice changes nothing.
 * ``post_eval.csv``: one row per hall-of-fame individual (in its order): ``rank, uid, fitness_run,
   num_evals_run`` (the in-run mean and evaluations), ``fitness_post, std_post, num_post`` (fresh seeds,
   the run's physics: the DONE ones), ``num_fail_post, num_timeout_post, num_crash_post`` (the others, by
@@ -38,7 +38,6 @@ from .seeds import derive_seed
 from .storage import atomic_write_text, csv_text
 
 FORMAT, VERSION = "dse-post-eval", 2
-READS = (1, 2)  # version 1 had no status: see Store
 POST_STREAM = 2  # SeedSequence spawn_key of the post-evaluation seeds (the run's evaluations use none)
 
 
@@ -91,14 +90,12 @@ class Store:
         if self.path.exists():
             try:
                 data = json.loads(self.path.read_text())
-                if data.get("format") != FORMAT or data.get("version") not in READS or \
+                if isinstance(data, dict) and data.get("format") == FORMAT and data.get("version") == 1:
+                    raise DseError(f"{self.path}: written by dse 0.3 (simulation model 2), whose results cannot be "
+                                   "mixed with this dse's; delete it to post-evaluate afresh")
+                if data.get("format") != FORMAT or data.get("version") != VERSION or \
                         not isinstance(data.get("results"), dict):
                     raise ValueError(f'expected "format": "{FORMAT}", "version": {VERSION}')
-                for by_uid in data["results"].values():
-                    for results in by_uid.values():
-                        for r in results:
-                            if len(r) == 2:  # version 1: a result without its status
-                                r.append(DONE if r[0] is not None else FAIL)
             except (OSError, ValueError, AttributeError, TypeError) as exc:
                 raise DseError(f"{self.path}: cannot be read ({exc}); delete it to post-evaluate afresh") from None
             self.data = data | {"version": VERSION}

@@ -12,7 +12,7 @@ from typing import Any
 
 from . import config as cfgmod
 from .errors import DseError
-from .records import COUNTED, RESULTS, Event, Status
+from .records import COUNTED, Event, Status
 from .storage import atomic_write_text
 
 
@@ -26,17 +26,6 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
-
-
-def failed_by_status(run_dir: Path) -> dict[str, int]:
-    """How many evaluations of the run ended FAIL, TIMEOUT and CRASH (its events.jsonl "fail" lines; one
-    without a status, from an older dse, is a FAIL)."""
-    counts = {str(s): 0 for s in RESULTS if s != Status.DONE}
-    for e in _events(run_dir):
-        if e.get("event") == Event.FAIL:
-            status = str(e.get("status", Status.FAIL))
-            counts[status] = counts.get(status, 0) + 1
-    return counts
 
 
 def _events(run_dir: Path) -> list[dict[str, Any]]:

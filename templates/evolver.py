@@ -3,7 +3,7 @@
 dse uses ./evolver.py whenever it is in the working directory (or the file named by file_evolver /
 --evolver-file), and then says so on the header line of `dse evolve`; delete or rename the file to
 evolve with the built-in operators (they do the same as this class, with the configured
-prob_crossover, prob_mutation and ratio_mutation_atomic). Edit the class:
+prob_crossover, prob_mutation, ratio_mutation_atomic and enable_start_mutation). Edit the class:
 
 * ``start_genome(self)`` returns the genome of one new individual of generation 0: a genome dict
   (as in templates/example_genome.json) or a dse_cli.genome.Genome. Here: config.start_genome (the
@@ -43,7 +43,7 @@ class Evolver:
     def start_genome(self):
         genome = genome_from_dict(config.start_genome, self.spec, "start genome")
         for _ in range(3):
-            genome = operators.mutate(genome, self.spec, self.rng)
+            genome = operators.mutate(genome, self.spec, self.rng, start_states=config.enable_start_mutation)
         return genome_to_dict(genome)
 
     def reproduce(self, genomes):
@@ -51,4 +51,4 @@ class Evolver:
         if self.rng.random() < 0.5:
             child, _ = operators.crossover(child, genome_from_dict(genomes[1], self.spec, "parent 2"), self.spec,
                                            self.rng)
-        return genome_to_dict(operators.mutate(child, self.spec, self.rng))
+        return genome_to_dict(operators.mutate(child, self.spec, self.rng, start_states=config.enable_start_mutation))

@@ -328,27 +328,52 @@ def test_novelty_is_the_mean_distance_to_the_nearest_others():
     assert novelty(points, 2) == [7.5, 5.0, 7.5]
     assert novelty(points, 10) == [7.5, 5.0, 7.5]  # fewer others than k: all of them
     assert novelty([[1.0, 2.0]], 3) == [0.0]
+    assert novelty([[0.0, 0.0]], 1, archive=[[3.0, 4.0], [30.0, 40.0]]) == [5.0]  # the archive counts too
 
 
 def _placed(uid: int, fitness: float, xy: list[float]) -> Individual:
     return Individual(uid, {}, 0, [fitness], end_samples=[xy])
 
 
-@pytest.mark.parametrize("mode, kept", [("fitness", [0, 1]), ("novelty", [0, 3])])
-def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl, mode, kept):
-    evo = Evolution(make_cfg(tmp_path, mode_survival=mode, num_population=2, num_novelty_neighbours=2), tmpl)
-    # three robots end in one corner; the worst one (uid 3) got across the arena
+def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl):
+    evo = Evolution(make_cfg(tmp_path, num_population=2, num_novelty_neighbours=2), tmpl)
+    # three robots end in one corner; the worst one (uid 3) got across the arena; uid 4 failed
     inds = [_placed(0, 5.0, [-1.0, 1.0]), _placed(1, 4.0, [-1.0, 1.1]), _placed(2, 3.0, [-1.1, 1.0]),
             _placed(3, 1.0, [1.5, -1.0]), Individual(4, {}, 0, [], failures=1)]
-    if mode == "fitness":
-        survivors = sorted(inds, key=rank_key)[:2]
-    else:
-        evo._score_novelty(inds)
-        assert evo._novelty[3] > max(evo._novelty[u] for u in (0, 1, 2))
-        survivors = evo._nsga2(inds, 2, evo._novelty_values)
-        evo._archive_most_novel(inds[2:])  # the archive keeps the most novel newborn's end position
-        assert evo.archive == [[1.5, -1.0]]
-    assert [i.uid for i in survivors] == kept
+    evo._score_novelty(inds)
+    assert evo._novelty[3] > max(evo._novelty[u] for u in (0, 1, 2)) and 4 not in evo._novelty
+    assert [i.uid for i in evo._nsga2(inds, 2, evo._novelty_values)] == [0, 3]  # by fitness alone: 0, 1
+    assert [i.uid for i in evo._nsga2(inds, 5, evo._novelty_values)][-1] == 4  # no samples: last
+    evo._archive_most_novel(inds[2:])  # the archive keeps the most novel newborn's end position
+    assert evo.archive == [[1.5, -1.0]]
+    evo._score_novelty(inds)  # now the archive is a neighbour of uid 3
+    assert evo._novelty[3] == pytest.approx(math.dist([1.5, -1.0], [-1.0, 1.0]) / 2)
+
+
+class PlacedEvaluator(FakeEvaluator):
+    """FakeEvaluator's fitness, and an end position drawn from the evaluation's seed."""
+
+    def evaluate(self, requests):
+        return [dataclasses.replace(r, end_xy_m=((q.seed % 997) / 997.0, (q.seed % 991) / 991.0))
+                for q, r in zip(requests, super().evaluate(requests))]
+
+
+def test_novelty_runs_resume_exactly_with_their_archive(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path, num_generations=6)
+    whole = Evolution(cfg, tmpl)
+    while not whole.done:
+        whole.step(PlacedEvaluator())
+    assert len(whole.archive) == 7  # one per generation, generation 0 included
+    half = Evolution(cfg, tmpl)
+    for _ in range(3):
+        half.step(PlacedEvaluator())
+    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(half.checkpoint())))
+    while not resumed.done:
+        resumed.step(PlacedEvaluator())
+    assert {**resumed.checkpoint(), "rows": None} == {**whole.checkpoint(), "rows": None}  # archive included
+    assert comparable(resumed.rows) == comparable(whole.rows)  # the timing columns aside
+    assert resumed.hall_of_fame_json() == whole.hall_of_fame_json()
+    assert [i.uid for i in whole.population] != [i.uid for i in sorted(whole.population, key=rank_key)]
 
 
 def test_novelty_archive_survives_a_checkpoint(tmp_path, tmpl):

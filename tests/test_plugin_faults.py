@@ -154,8 +154,6 @@ def test_a_non_numeric_fitness_in_evolve_is_a_fail_not_a_world_crash(tmp_path):
 
 
 def test_a_plugin_that_ends_its_world_in_evolve_is_a_crash_in_events_and_summary(tmp_path):
-    from dse_cli.report import failed_by_status
-
     d = evolve_in_process(tmp_path / "run", file_fitness=plugin(tmp_path, "os._exit(3)", after_s=-1),
                           num_generations=1, num_population=2, num_worlds=1, time_eval=1.0, max_attempts=1,
                           max_failed_generations=0)
@@ -163,4 +161,4 @@ def test_a_plugin_that_ends_its_world_in_evolve_is_a_crash_in_events_and_summary
     assert all(e["status"] == "CRASH" and "exit code 3" in e["reason"] for e in fails)
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert len(fails) == sum(int(r["failures"]) for r in rows) == sum(int(r["evaluations"]) for r in rows) > 0
-    assert failed_by_status(d) == {"FAIL": 0, "TIMEOUT": 0, "CRASH": len(fails)}
+    assert [sum(int(r[f"failures_{s}"]) for r in rows) for s in ("fail", "timeout", "crash")] == [0, 0, len(fails)]

@@ -1,5 +1,5 @@
 """One vocabulary of how an evaluation ends (DONE, FAIL, TIMEOUT, CRASH) in results, exit codes,
-swarm results and post_eval files (old post_eval.json files still read)."""
+swarm results and post_eval files."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import csv
 import json
 import math
 
+import pytest
 from test_posteval import evolved
 
 from dse_cli import posteval, swarm
+from dse_cli.errors import DseError
 from dse_cli.records import CRASH, DONE, EXIT_CODES, FAIL, RESULTS, TIMEOUT, EvalRequest, EvalResult, worst
 
 
@@ -53,15 +55,17 @@ def test_post_eval_counts_each_status_and_reads_a_version_1_file(tmp_path):
     assert hof[0]["post_eval"]["kinematic"]["statuses"] == {"FAIL": 0, "TIMEOUT": 1, "CRASH": 1}
     store = json.loads((run_dir / "post_eval.json").read_text())
     assert store["version"] == 2
-    # the same results as a version 1 file wrote them (no status): read as DONE and FAIL, written back as 2
-    for by_uid in store["results"].values():
-        for results in by_uid.values():
-            for r in results:
-                del r[2]
+    # a version 1 file (dse 0.3: no status, simulation model 2) is refused, not mixed, and left as it was
     (run_dir / "post_eval.json").write_text(json.dumps(store | {"version": 1}))
-    rows = posteval.post_evaluate(run_dir, cfg, ["kinematic"], 4, None, lambda ph: Ending())
-    assert all((r["num_post"], r["num_fail_post"], r["num_timeout_post"]) == (2, 2, 0) for r in rows)
-    assert json.loads((run_dir / "post_eval.json").read_text())["version"] == 1  # nothing new: left as it was
-    rows = posteval.post_evaluate(run_dir, cfg, ["kinematic"], 5, None, lambda ph: Ending())
-    assert all((r["num_post"], r["num_fail_post"]) == (3, 2) for r in rows)
-    assert json.loads((run_dir / "post_eval.json").read_text())["version"] == 2
+    with pytest.raises(DseError, match="written by dse 0.3 .simulation model 2.*delete it"):
+        posteval.post_evaluate(run_dir, cfg, ["kinematic"], 4, None, lambda ph: Ending())
+    assert json.loads((run_dir / "post_eval.json").read_text())["version"] == 1
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_a_plugin_value_that_is_not_finite_is_its_bug_with_a_reason(value):
+    from dse_cli.episode import BadValue, number
+
+    with pytest.raises(BadValue, match="self.fitness to .*it must be a finite number"):
+        number(value, "self.fitness")
+    assert number(2, "self.fitness") == 2.0

@@ -57,14 +57,19 @@ class _Watcher:
 
 
 def _flags(extra: list[str]) -> dict[str, Any]:
-    """`--num-generations 300` → {"num_generations": 300} (values as TOML scalars)."""
+    """`--num-generations 300 --mode-survival fitness` → {"num_generations": 300, "mode_survival": "fitness"}:
+    a value is read as a TOML scalar (numbers, true/false), else kept as text."""
     import tomllib
 
+    if len(extra) % 2 or not all(f.startswith("--") for f in extra[::2]):
+        raise SystemExit(f"search: expected --key value pairs after the command, got: {' '.join(extra)}")
     out: dict[str, Any] = {}
     for flag, value in zip(extra[::2], extra[1::2]):
-        key = flag.removeprefix("--").replace("-", "_")
-        out[key] = tomllib.loads(f"v = {value}")["v"] if value[:1].isdigit() or value in ("true", "false") \
-            else value
+        try:
+            parsed: Any = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value
+        out[flag.removeprefix("--").replace("-", "_")] = parsed
     return out
 
 

@@ -86,9 +86,9 @@ def _evolve(**kw: Any) -> None:
                       f"{progress_scores(evo.rows[-1], obj)} against reference "
                       f"({', '.join(f'{r:g}' for r in obj.reference)}) · dse plot-front {p.run_dir}")
     failures = sum(r.failures for r in evo.rows)
-    from ..report import failed_by_status
-
-    how = ", ".join(f"{k} {n}" for k, n in failed_by_status(p.run_dir).items() if n) if failures else ""
+    by_status = {"FAIL": sum(r.failures_fail for r in evo.rows), "TIMEOUT": sum(r.failures_timeout for r in evo.rows),
+                 "CRASH": sum(r.failures_crash for r in evo.rows)}  # stats.csv's: the run's own evaluations
+    how = ", ".join(f"{k} {n}" for k, n in by_status.items() if n)
     table.add_row("failures / retries / restarts", f"{failures}{f' ({how})' if how else ''} / "
                   f"{sum(r.retries for r in evo.rows)} / {sum(r.restarts for r in evo.rows)} (events.jsonl)")
     from ..posteval import best

@@ -52,6 +52,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
           record: Callable[[str, Any, int], None] | None = None) -> int:
     """Run the robot until Ctrl-C / SIGTERM (KeyboardInterrupt reaches the caller) or opts.duration_s;
     returns the number of control cycles simulated. `record(topic, msg, t_ns)` sees every message."""
+    from ..episode import MOTOR_STREAM
     from ..sim import robot as rb
     from ..sim.world import build_world
 
@@ -64,7 +65,9 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
     try:
         bot = Robot(node, opts)
         x, y, th = spec.spawn[0]
-        world.reset_slot(0, x, y, th)
+        timing = np.random.default_rng([cfg.seed, MOTOR_STREAM])  # the command timing, as an Episode's
+        world.reset_slot(0, x, y, th, timing.random())
+        delay_max = spec.motor.delay_s(cfg.time_cycle) if spec.motor.delay_max_s > 0 else 0.0
         if on_ready is not None:
             on_ready(f"serving world {spec.name} ({cfg.physics} physics) as a ROS 2 TurtleBot3: "
                      f"{node.ros_name('scan')}, {node.ros_name('odom')}, /clock; obeying {node.ros_name('cmd_vel')} "
@@ -88,7 +91,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
                     record(bot.cmd.ros_topic, c, k * round(dt * 1e9))
             if opts.cmd_vel_timeout_s > 0 and time.monotonic() - last_cmd > opts.cmd_vel_timeout_s:
                 v = w = 0.0
-            world.drive(0, v, w)
+            world.drive(0, v, w, None, timing.uniform(0.0, delay_max) if delay_max > 0 else 0.0)
             k += 1
             stamp = M.Time.of(k * dt)
             odom = M.odom_message(world.odometry(0), stamp)

@@ -242,7 +242,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
         comps = {name: number(v, f"components()[{name!r}]") for name, v in ff.components().items()}
         objectives = {name: float(v) for name, v in ff.objectives().items()} if ff.OBJECTIVES else {}
         return EvalResult(request.uid, request.index, DONE, number(ff.fitness, "self.fitness"), comps, k * dt,
-                          time.perf_counter() - wall0, objectives=objectives)
+                          time.perf_counter() - wall0, objectives=objectives,
+                          end_xy_m=tuple(float(v) for v in ff.pose[:2]))  # in the arena frame, from odometry
     except DseError:
         raise
     except (Exception, SystemExit) as exc:  # a genome's or plug-in's failure is data, with its traceback
