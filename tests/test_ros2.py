@@ -267,6 +267,10 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
     bag = tmp_path / "pe_bag"
     proc = subprocess.Popen([DSE, "post-eval", str(run_dir), "--targets", file, "--repeats", "1", "--bag", str(bag)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    import threading
+
+    stuck = threading.Timer(TIMEOUT_S, proc.kill)  # a post-eval that never ends fails the test, not the suite
+    stuck.start()
     try:
         assert proc.stderr is not None
         prompts = 0
@@ -277,6 +281,7 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
                 ready.entity.write(M.Empty())
         out, _ = proc.communicate(timeout=TIMEOUT_S)
     finally:
+        stuck.cancel()
         if proc.poll() is None:
             proc.kill()
         helper.close()

@@ -28,9 +28,9 @@ PERIOD_S = 0.05
 
 def manual(link, notify: Callable[[str], None]) -> None:
     ready = link.node.ros_name("dse_ready")
+    link.ready.take()  # an old "ready" does not count: dropped before the prompt, so none said after it is
     notify(f"{link.target.name}: put the robot back at its start pose, then press Enter (or publish "
            f"std_msgs/msg/Empty on {ready})")
-    link.ready.take()  # an old "ready" does not count
     terminal = sys.stdin is not None and not sys.stdin.closed
     while True:
         if not terminal:  # no input to read (or it ended): only dse_ready can say it, waited for on DDS

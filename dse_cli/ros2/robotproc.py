@@ -88,7 +88,7 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
                     return
                 for slot, request in msg[1]:
                     conn.send(("result", slot, robot.evaluate([request])[0]))
-    except (EOFError, BrokenPipeError, ConnectionResetError, Interrupted):
+    except (EOFError, BrokenPipeError, ConnectionResetError, Interrupted, KeyboardInterrupt):  # SigTerm too
         return
     except DseError as exc:
         try:

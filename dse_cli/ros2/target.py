@@ -119,11 +119,17 @@ class Link:
         self.node.close()
 
 
+class SigTerm(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C: a BaseException, so a library's `except Exception` (cyclonedds
+    wraps what its serializer raises) cannot turn it into an error of its own; run() makes it
+    Interrupted once the robot is stopped."""
+
+
 @contextmanager
 def sigterm_stops() -> Iterator[None]:
-    """SIGTERM raises Interrupted (in the main thread), so the safety stop runs as for Ctrl-C."""
+    """SIGTERM raises SigTerm (in the main thread), so the safety stop runs as for Ctrl-C."""
     def handler(signum: int, frame: Any) -> None:
-        raise Interrupted("stopped by SIGTERM; the robot was sent zero velocity")
+        raise SigTerm()
 
     try:
         previous = signal.signal(signal.SIGTERM, handler)
@@ -162,6 +168,8 @@ def run(link: Link, setup: Setup, request: EvalRequest, world: Any = None) -> Ev
     try:
         with sigterm_stops():
             return _run(link, setup, request, world, wall0)
+    except SigTerm:
+        raise Interrupted("stopped by SIGTERM; the robot was sent zero velocity") from None
     finally:
         link.stop()
 
