@@ -81,13 +81,14 @@ def test_plugin_sees_its_neighbours(tmp_path):
         "from dse_cli.fitness import FitnessFunction\n"
         "class Near(FitnessFunction):\n"
         "    def fitness_updater(self):\n"
-        "        self.fitness = self.nearest_robot_m\n")
+        "        d = self.nearest_robot_m\n"
+        "        self.fitness = d if d != float('inf') else -1.0\n")  # alone: inf, not a fitness dse takes
     flags = {"file_fitness": str(tmp_path / "near.py"), "time_eval": 1.0, "seed": 1, "noise": False}
     prep = prepare(cfgmod.load(None, {**flags, "eval_mode": "swarm", "num_bots": 2}, cwd=Path("/x")))
     r = evaluate_genome(prep, load_genome(EXAMPLE, prep.template.spec), 1).results[0]
     assert math.isfinite(r.fitness) and 1.0 < r.fitness < 4.0  # spawn poses 0 and 1 are 2.8 m apart
     prep = prepare(cfgmod.load(None, flags, cwd=Path("/x")))
-    assert math.isinf(evaluate_genome(prep, load_genome(EXAMPLE, prep.template.spec), 1).results[0].fitness)
+    assert evaluate_genome(prep, load_genome(EXAMPLE, prep.template.spec), 1).results[0].fitness == -1.0  # alone
 
 
 @pytest.mark.sim
