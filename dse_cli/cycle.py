@@ -27,7 +27,7 @@ import numpy as np
 
 from .sim import kinematic as K
 from .sim.contact import MARGIN_M, clearance
-from .sim.kinematic import inline, jit
+from .sim.kinematic import bare, inline, jit
 from .sim.lidar import cast_dense, finish_into, ray_directions
 
 # episode float columns
@@ -257,6 +257,13 @@ def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges
     """World steps of the slots in `order` from cursor cur[0] (see the module's docstring):
     (pause code, slot), or (STEP_END, -1) after a whole step in which an episode ended, or after
     max_steps steps."""
+    # every array as a view without an owner (kinematic.bare): no atomic reference counts in the loop
+    order, cur, c, wf, wi, wm, wp = bare(order), bare(cur), bare(c), bare(wf), bare(wi), bare(wm), bare(wp)
+    ef, ei, vars_, raw, ranges, blocked = bare(ef), bare(ei), bare(vars_), bare(raw), bare(ranges), bare(blocked)
+    act, noise, beh_of, t_start, t_dst = bare(act), bare(noise), bare(beh_of), bare(t_start), bare(t_dst)
+    p_start, prog, b_cmd, b_dist, b_idx = bare(p_start), bare(prog), bare(b_cmd), bare(b_dist), bare(b_idx)
+    b_nmed, ca, sa, s_box, s_circ = bare(b_nmed), bare(ca), bare(sa), bare(s_box), bare(s_circ)
+    shapes, dxy, stack = bare(shapes), bare(dxy), bare(stack)
     steps = 0
     while True:
         while cur[0] < order.shape[0]:

@@ -27,6 +27,7 @@ from .fitness import GATE_HYSTERESIS_M, Driver, FitnessFunction, Gate, LaserScan
 from .records import DONE, FAIL, PROG, REST, TIMEOUT, WAIT, EvalRequest, EvalResult
 from .sim import kinematic as K
 from .sim import robot
+from .sim.lidar import normal_into
 from .sim.world import World
 from .spawn import start_pose
 
@@ -155,7 +156,7 @@ class Episode:
             if spec.motor.delay_max_s > 0:
                 batch.act[slot, :, 2] = timing.uniform(0.0, spec.motor.delay_s(cfg.time_cycle), self.n_cycles)
         if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
-            batch.act[slot, :, :2] = self.rng.normal(0.0, self.noise.wheel_slip, (self.n_cycles, 2))
+            normal_into(self.rng, self.noise.wheel_slip, batch.act[slot, :, :2])
         make = setup.make_fitness  # the built-ins are made for this configuration, a plug-in reads the view
         self.ff = ff = make(cfg=cfg) if make in (Driver, Gate) else make()
         ff.world = spec
@@ -212,7 +213,7 @@ class Episode:
 
     def draw_noise(self) -> None:
         b, i = self.batch, self.slot
-        b.noise[i] = self.rng.normal(0.0, b.lidar_sigma, b.noise.shape[1:])
+        normal_into(self.rng, b.lidar_sigma, b.noise[i])
         b.ei[i, C.NOISE_POS] = 0
 
     def _sync_fitness(self) -> None:

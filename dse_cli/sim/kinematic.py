@@ -23,6 +23,10 @@ import math
 
 import numba
 import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.core.errors import TypingError
+from numba.extending import intrinsic, overload
 
 from .robot import BOUND_RADIUS_M, WHEEL_SEPARATION_M
 
@@ -54,6 +58,29 @@ jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 # with array arguments costs their reference counting, more than the arithmetic of a cycle
 inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 T27 = 134217729.0  # 2**27 + 1, Dekker's split
+
+
+def bare(a: np.ndarray) -> np.ndarray:
+    """In compiled code: a view of the C-contiguous array `a` that holds no reference to it (the caller
+    keeps `a` alive). Numba counts references to an array it got from Python with atomic operations
+    wherever the array is passed on or bound to a variable, and the inlined control cycle binds ~40
+    of them every cycle: those counts were half an evaluation's CPU. On a view without an owner they
+    are a null test."""
+    raise TypeError("bare() is for compiled code only")
+
+
+@intrinsic
+def _address(typingctx, addr):  # the integer address as a void pointer
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], cgutils.voidptr_t)
+    return types.voidptr(addr), codegen
+
+
+@overload(bare, inline="always")
+def _bare(a):
+    if not isinstance(a, types.Array) or a.layout != "C":
+        raise TypingError(f"bare() takes a C-contiguous array, not {a}")
+    return lambda a: numba.carray(_address(a.ctypes.data), a.shape, a.dtype)
 
 
 @jit
