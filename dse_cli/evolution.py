@@ -202,10 +202,12 @@ class Evolution:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "seed": self.seed,
                 "generation": self.generation, "next_uid": self.next_uid,
                 "rng_state": _rng_to_json(self.rng.getstate()),
-                "population": [dataclasses.asdict(i) for i in self.population],
-                "hall_of_fame": [dataclasses.asdict(i) for i in self.hall_of_fame],
+                # the fields as they are (plain data): what dataclasses.asdict gives without its deep copy,
+                # which cost more than the rest of writing a generation's files
+                "population": [dict(vars(i)) for i in self.population],
+                "hall_of_fame": [dict(vars(i)) for i in self.hall_of_fame],
                 "novelty_archive": [list(p) for p in self.archive],
-                "rows": [dataclasses.asdict(r) for r in self.rows]}
+                "rows": [dict(vars(r)) for r in self.rows]}
 
     def _restore(self, state: dict[str, Any]) -> None:
         if isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT \

@@ -31,7 +31,7 @@ from .plugins import describe, load_evolver
 from .records import TIMING, Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .storage import atomic_write_text, csv_text
+from .storage import atomic_write_files, atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
@@ -255,11 +255,14 @@ def config_hash(cfg: Config) -> str:
 def write_outputs(p: Plan) -> None:
     """stats.csv, hall_of_fame.json, then the checkpoint (last: it is what a resume trusts)."""
     evo = p.evolution
-    atomic_write_text(p.run_dir / "stats.csv", stats_csv(evo.rows))
-    atomic_write_text(p.run_dir / "hall_of_fame.json", json.dumps(evo.hall_of_fame_json(), indent=1) + "\n")
-    checkpoint = {**evo.checkpoint(), "config_sha256": config_hash(p.cfg)}
-    checkpoint["sha256"] = content_hash(checkpoint)
-    atomic_write_text(p.run_dir / "checkpoint.json", json.dumps(checkpoint) + "\n")
+    # the checkpoint's text is the sorted JSON that content_hash hashes, with its hash added last: one
+    # encoding of the largest file instead of two
+    body = json.dumps({**evo.checkpoint(), "config_sha256": config_hash(p.cfg)}, sort_keys=True)
+    sha = hashlib.sha256(body.encode()).hexdigest()
+    hof = json.dumps(evo.hall_of_fame_json(), indent=1) + "\n"
+    atomic_write_files([(p.run_dir / "stats.csv", stats_csv(evo.rows).encode()),
+                        (p.run_dir / "hall_of_fame.json", hof.encode()),
+                        (p.run_dir / "checkpoint.json", (body[:-1] + f', "sha256": "{sha}"}}\n').encode())])
 
 
 def content_hash(state: dict[str, Any]) -> str:

@@ -19,11 +19,25 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to `path` so that a reader sees the old file or the new one, never a part; an
     OSError (no such folder, a file in the way, read-only, disk full) is a WriteError naming `path`,
     and the old file is left as it was."""
-    path = Path(path)
-    try:
-        _write(path, data)
-    except OSError as exc:
-        raise write_error(path, exc) from None
+    atomic_write_files([(Path(path), data)])
+
+
+def atomic_write_files(files: Sequence[tuple[Path, bytes]]) -> None:
+    """Each file written as atomic_write_bytes does, in this order, with one fsync of the folders at the
+    end instead of one per file (a run's outputs share a folder: 4 fsyncs a generation instead of 6)."""
+    folders: dict[Path, None] = {}
+    for path, data in files:
+        path = Path(path)
+        try:
+            _write(path, data)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+        folders[path.parent] = None
+    for folder in folders:
+        try:
+            _sync_dir(folder)
+        except OSError as exc:
+            raise write_error(folder, exc) from None
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -39,7 +53,11 @@ def _write(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
+
+
+def _sync_dir(folder: Path) -> None:
+    """The renames into `folder` made durable."""
+    dir_fd = os.open(folder, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
     finally:

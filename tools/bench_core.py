@@ -67,6 +67,73 @@ def cpu_per_eval(genomes: str | list, rounds: int, n: int = 40, fitness_file: st
     return best_cpu, best_wall
 
 
+def eval_split(n: int = 80, rounds: int = 3) -> dict[str, float]:
+    """CPU ms per 60-s evaluation (EA genomes, one world of 4 bots, as cpu_per_eval) split into the
+    compiled control cycles (Batch.advance), the lidar noise draws (Episode.draw_noise) and the rest
+    (Python: the episode's set-up from the genome dict, wheel-slip draws, its result, the Runner)."""
+    from dse_cli import episode
+
+    cfg = cfgmod.load(None, {"num_bots": 4, "seed": 1}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    rng = random.Random(3)
+    spec = prep.template.spec
+    reqs = [EvalRequest(i, genome_to_dict(mutate(create(spec, rng, 4), spec, rng)), derive_seed(1, i, 0), 0)
+            for i in range(n)]
+    spent = {"cycles": 0.0, "noise": 0.0}
+    advance, draw = episode.Batch.advance, episode.Episode.draw_noise
+
+    def timed(key: str, fn):
+        def wrapper(*args):
+            t = time.process_time()
+            try:
+                return fn(*args)
+            finally:
+                spent[key] += time.process_time() - t
+        return wrapper
+
+    world = World(prep.world, 4, "isolated", cfg.time_cycle, "analytic")
+    best: dict[str, float] = {}
+    try:
+        run_on_world(world, prep.setup, reqs[:4])
+        episode.Batch.advance, episode.Episode.draw_noise = timed("cycles", advance), timed("noise", draw)
+        for _ in range(rounds):
+            spent["cycles"] = spent["noise"] = 0.0
+            c0 = time.process_time()
+            run_on_world(world, prep.setup, reqs)
+            total = time.process_time() - c0
+            got = {"total": total, **spent, "rest": total - spent["cycles"] - spent["noise"]}
+            if not best or got["total"] < best["total"]:
+                best = got
+    finally:
+        episode.Batch.advance, episode.Episode.draw_noise = advance, draw
+        world.close()
+    return {k: v / n * 1e3 for k, v in best.items()}
+
+
+STARTUP = """
+import time, resource
+t = time.perf_counter()
+from dse_cli import config as cfgmod
+from dse_cli.coordinator import config_data
+from dse_cli.worldproc import open_world
+from pathlib import Path
+runner = open_world(config_data(cfgmod.load(None, {"num_bots": 4}, cwd=Path("/nonexistent"))), "bench")
+u = resource.getrusage(resource.RUSAGE_SELF)
+print(u.ru_utime + u.ru_stime, time.perf_counter() - t)
+"""
+
+
+def startup_cost(rounds: int) -> tuple[float, float]:
+    """(CPU s, wall s) of a world process's start: a fresh Python importing dse, Numba, PyBullet and
+    loading the compiled core, then building the default world of 4 bots (best of rounds)."""
+    import subprocess
+    import sys
+
+    got = [tuple(float(v) for v in subprocess.run([sys.executable, "-c", STARTUP], capture_output=True, text=True,
+                                                  check=True).stdout.split()) for _ in range(rounds)]
+    return min(g[0] for g in got), min(g[1] for g in got)
+
+
 def dynamic_rtf(num_bots: int, rounds: int, time_eval: float = 20.0) -> tuple[float, float]:
     """(simulated robot-s per CPU s, per wall s) of one dynamic-model world, example genome, arena_gate
     (best of rounds: the steadiest figure on a shared machine)."""
@@ -191,11 +258,18 @@ def bench_core(quick: bool) -> None:
                 Path(path).write_text(PLUGIN)
             cpu, wall = cpu_per_eval(genomes, rounds, fitness_file=path)
         print(f"{label:<30} {cpu:>11.2f} {wall:>12.2f} {60_000 / cpu:>18.0f}")
+    cpu, wall = startup_cost(rounds)
+    print(f"# a world process's start-up (imports, the compiled core loaded, default world built): {cpu:.2f} s CPU, "
+          f"{wall:.2f} s wall")
+    sp = eval_split(rounds=rounds)
+    print(f"# its split (EA genomes): {sp['total']:.2f} ms = compiled cycles {sp['cycles']:.2f} ms + lidar noise "
+          f"draws {sp['noise']:.2f} ms + Python (set-up, result, runner) {sp['rest']:.2f} ms")
     for bots in (1, 4):
         per_cpu, per_wall = dynamic_rtf(bots, rounds)
         print(f"# dynamic model, one world, {bots} bot(s), example genome in arena_gate: {per_cpu:.0f} simulated "
               f"robot-s per CPU s, {per_wall:.0f} per wall s")
     s = full_run(10 if quick else 30, time_eval=30.0, num_population=60, num_post_eval=0)
+    print(f"# load average {os.getloadavg()[0]:.1f} now")
     print(f"# the coordinator's limit: evaluations of 30 s simulated time, population 60, 2 worlds x 4 bots: "
           f"{s['n'] / max(s['evals'], 1e-9):.0f} evaluations/s, coordinator CPU {s['coord_cpu']:.1f} s "
           f"of {s['evals']:.1f} s ({s['n'] / max(s['coord_cpu'], 1e-9):.0f} evaluations per coordinator CPU s)")

@@ -36,8 +36,11 @@ CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
 KEEP_OUT_M = 0.001
 
 # world float columns (WF[slot, ...])
-X, Y, TH, OX, OY, OTH, BV, BW, BUDGET, ROBOT_D, NX, NY, NTH, QT, QD, QB, CL, CR, GL, GR = range(20)
-NWF = 20
+X, Y, TH, OX, OY, OTH, BV, BW, BUDGET, ROBOT_D, NX, NY, NTH, QT, QD, QB, CL, CR, GL, GR, \
+    SC_TH, S_TH, C_TH, SC_OTH, S_OTH, C_OTH, SC_NTH, S_NTH, C_NTH = range(29)
+NWF = 29
+# SC_TH, S_TH, C_TH: a heading and its sine and cosine, kept by drive_run (so for OTH and NTH); NaN: none
+SINE_CACHES = [SC_TH, SC_OTH, SC_NTH]
 # world int columns (WI[slot, ...])
 STEPS, SUB, QPH, STEADY, CONTACT, RCONTACT, PRESENT = range(7)
 NWI = 7
@@ -143,6 +146,33 @@ def arc(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[f
     return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), th2
 
 
+@inline
+def arc_sc(x: float, y: float, th: float, s: float, c: float, v: float, w: float,
+           dt: float) -> tuple[float, float, float, float, float]:
+    """arc() from a heading whose sine and cosine are known: the new pose, and its heading's sine and
+    cosine (the next step's), operation for operation what arc() computes."""
+    if abs(w) < 1e-12:
+        return x + v * dt * c, y + v * dt * s, th, s, c
+    th2 = th + w * dt
+    r = v / w
+    s2, c2 = math.sin(th2), math.cos(th2)
+    return x + r * (s2 - s), y - r * (c2 - c), th2, s2, c2
+
+
+@inline
+def same(a: float, b: float) -> bool:
+    """a and b are the same number, the sign of a zero included."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@inline
+def sin_cos(f: np.ndarray, i: int, at: int, th: float) -> tuple[float, float]:
+    """sin and cos of th, from f[i, at + 1], f[i, at + 2] when they belong to it (f[i, at] is th)."""
+    if same(f[i, at], th):
+        return f[i, at + 1], f[i, at + 2]
+    return math.sin(th), math.cos(th)
+
+
 @jit
 def wheel_speeds(v: float, w: float) -> tuple[float, float]:
     half = WHEEL_SEPARATION_M / 2
@@ -237,6 +267,10 @@ def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i:
     x, y, th, ox, oy, oth = f[X], f[Y], f[TH], f[OX], f[OY], f[OTH]
     bv, bw, budget, nx, ny, nth = f[BV], f[BW], f[BUDGET], f[NX], f[NY], f[NTH]
     sub, qph, steps, steady = n[SUB], n[QPH], n[STEPS], n[STEADY]
+    # the sines and cosines of the headings, carried from step to step (each is computed once)
+    sth, cth = sin_cos(wf, i, SC_TH, th)
+    soth, coth = sin_cos(wf, i, SC_OTH, oth)
+    snth, cnth = sin_cos(wf, i, SC_NTH, nth) if qph else (sth, cth)
     code = 0
     while sub < n_sub:
         if qph == 0:
@@ -246,13 +280,12 @@ def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i:
                 bv, bw = body_speeds(left * f[GL], right * f[GR])
             moving = bv != 0.0 or bw != 0.0
             if moving:
-                ox, oy, oth = arc(ox, oy, oth, bv, bw, dt)
+                nx, ny, nth, snth, cnth = arc_sc(x, y, th, sth, cth, bv, bw, dt)
+                ox, oy, oth, soth, coth = arc_sc(ox, oy, oth, soth, coth, bv, bw, dt)
+            else:
+                nx, ny, nth, snth, cnth = x, y, th, sth, cth
             travel = ((abs(bv) + abs(bw) * BOUND_RADIUS_M) + approach) * dt
             budget -= travel
-            if moving:
-                nx, ny, nth = arc(x, y, th, bv, bw, dt)
-            else:
-                nx, ny, nth = x, y, th
             if budget <= CONTACT_TOL_M:
                 f[QT] = steps * dt
                 qph = 1
@@ -275,10 +308,13 @@ def drive_run(wf: np.ndarray, wi: np.ndarray, wm: np.ndarray, wp: np.ndarray, i:
                 sub += 1
                 continue
             budget = f[QD]
-        x, y, th = nx, ny, nth
+        x, y, th, sth, cth = nx, ny, nth, snth, cnth
         qph = 0
         sub += 1
     f[X], f[Y], f[TH], f[OX], f[OY], f[OTH] = x, y, th, ox, oy, oth
+    f[SC_TH], f[S_TH], f[C_TH] = th, sth, cth
+    f[SC_OTH], f[S_OTH], f[C_OTH] = oth, soth, coth
+    f[SC_NTH], f[S_NTH], f[C_NTH] = nth, snth, cnth
     f[BV], f[BW], f[BUDGET], f[NX], f[NY], f[NTH] = bv, bw, budget, nx, ny, nth
     n[SUB], n[QPH], n[STEPS] = sub, qph, steps
     return code

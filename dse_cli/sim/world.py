@@ -84,6 +84,7 @@ class State:
 
     def __init__(self, num_bots: int, spec: WorldSpec, dt: float, n_sub: int):
         self.f = np.zeros((num_bots, K.NWF))
+        self.f[:, K.SINE_CACHES] = np.nan  # no sines known yet
         self.n = np.zeros((num_bots, K.NWI), dtype=np.int64)
         self.m = np.zeros((num_bots, K.NWM))
         self.p = np.zeros(K.NWP)
