@@ -19,7 +19,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from . import picture
 from .assembly import Prepared
@@ -27,7 +27,7 @@ from .episode import TRACE_HEADER
 from .errors import DseError, EvaluationFailed
 from .genome import Genome, genome_to_dict
 from .picture import Look
-from .records import DONE, EXIT_CODES, EvalRequest
+from .records import DONE, EXIT_CODES, EvalRequest, EvalResult
 from .seeds import derive_seed
 from .sim import robot
 from .sim.worldspec import Shape, WorldSpec
@@ -68,10 +68,14 @@ class Recording:
         return max((rows[-1][COL["time_s"]] for rows in self.bots if rows), default=0.0)
 
 
-def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False) -> Recording:
+def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
+           evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None = None) -> Recording:
     """Run `genome` once per bot on one world of `prep` (shared: num_bots bots together; isolated: one).
     A fitness plug-in runs in a world process of its own (evaluate.run_requests), unless `in_process`:
-    an evaluation that is not DONE raises EvaluationFailed with its status's exit code."""
+    an evaluation that is not DONE raises EvaluationFailed with its status's exit code. `evaluate`
+    (isolated only; a run's Coordinator.evaluate) runs the request on worlds that are already up instead:
+    the same result (a slot's evaluation does not depend on its world), without loading the compiled
+    core here."""
     from .assembly import uses_plugin
     from .evaluate import run_requests
 
@@ -82,11 +86,15 @@ def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False) 
     requests = [EvalRequest(0, data, s, i, trace=True) for i, s in enumerate(seeds)]
     one = dataclasses.replace(cfg, num_bots=n, eval_mode="individual")
     prep = dataclasses.replace(prep, cfg=one, setup=dataclasses.replace(prep.setup, cfg=one))
-    results = run_requests(prep, requests, apart=uses_plugin(prep) and not in_process)
+    if evaluate is not None and n == 1:
+        results = evaluate(requests)
+    else:
+        results = run_requests(prep, requests, apart=uses_plugin(prep) and not in_process)
     for i, r in enumerate(results):
         if r.status != DONE:
             raise EvaluationFailed(f"bot {i}: {r.line} (nothing drawn)", EXIT_CODES[r.status])
-    parsed = [[_parse_row(row) for row in r.trace] for r in results]
+    # bot = the request's place (a world's trace numbers the slot it ran in)
+    parsed = [[[i, *_parse_row(row)[1:]] for row in r.trace] for i, r in enumerate(results)]
     return Recording(prep.world, parsed, {s.name: s.behaviour for s in genome.states},
                      [r.fitness for r in results], cfg.time_cycle, seed, seeds, cfg.layout,
                      picture.fitness_name(cfg))

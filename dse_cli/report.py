@@ -8,11 +8,11 @@ import base64
 import html
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from . import config as cfgmod
 from .errors import DseError
-from .records import COUNTED, Event, Status
+from .records import COUNTED, EvalRequest, EvalResult, Event, Status
 from .storage import atomic_write_text
 
 
@@ -57,8 +57,10 @@ def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
     return text
 
 
-def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
-    """Write RUN_DIR/report/index.html and its pictures; returns the HTML path."""
+def write_report(run_dir: Path, time_eval: float | None = None,
+                 evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None = None) -> Path:
+    """Write RUN_DIR/report/index.html and its pictures; returns the HTML path. `evaluate`: where the
+    best's behaviour is simulated (behaviour_plot.record), e.g. the run's own worlds."""
     from .assembly import prepare
     from .behaviour_plot import plot_behaviour, record
     from .genome import genome_from_dict
@@ -100,7 +102,8 @@ def write_report(run_dir: Path, time_eval: float | None = None) -> Path:
             parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
         except MissingDotError as exc:
             parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
-        rec = record(prep, genome, cfg.seed)
+        same = cfg.layout == "isolated" and cfg.eval_mode == "individual" and time_eval in (None, cfg.time_eval)
+        rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None)  # on the run's worlds: as here
         parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']}")))
     physics = [k for k in (hof[0].get("post_eval", {}) if hof else {}) if k != "seed"]
     post_head = [h for ph in physics for h in (f"fresh seeds ({ph})", "std", "n")]

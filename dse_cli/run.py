@@ -300,9 +300,11 @@ class _FailWatch:
 
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
             on_start: Callable[[], None] | None = None,
-            on_post_eval: Callable[[int, int], None] | None = None) -> Evolution:
+            on_post_eval: Callable[[int, int], None] | None = None,
+            on_end: Callable[[Any], None] | None = None) -> Evolution:
     """Run (or continue) the plan's evolution to num_generations on world processes, then post-evaluate
-    its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval).
+    its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval); then
+    `on_end(coordinator)`, while the world processes still run.
 
     Ends early with EvaluationFailed (exit code 1) after max_failed_generations generations in a row
     in which every evaluation failed, with Interrupted on Ctrl-C or SIGTERM, and with WriteError when
@@ -358,6 +360,9 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
                                                  p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
                                                  on_progress=on_post_eval)
+            if on_end:  # the worlds still up: the CLI's report simulates the best on them
+                coordinator.use_robots = False
+                on_end(coordinator)
         events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
         _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": "interrupted"})

@@ -73,7 +73,16 @@ def _evolve(**kw: Any) -> None:
                 post_task = progress.add_task("post-eval", total=total, info="hall of fame on fresh seeds")
             progress.update(post_task, completed=done)
 
-        evo = run.execute(p, on_generation, on_post_eval=on_post_eval)
+        report: list[Any] = []
+
+        def on_end(coordinator: Any) -> None:  # the report, its best simulated on the run's worlds
+            if not no_report and p.evolution.hall_of_fame:
+                from ..report import write_report
+
+                progress.update(task, info="writing the report")
+                report.append(write_report(p.run_dir, evaluate=coordinator.evaluate))
+
+        evo = run.execute(p, on_generation, on_post_eval=on_post_eval, on_end=on_end)
     table = Table(box=None, show_header=False, pad_edge=False)
     table.add_row("run directory", str(p.run_dir))
     table.add_row("generations", f"{evo.generation} ({evo.generation - first} this time, "
@@ -97,10 +106,8 @@ def _evolve(**kw: Any) -> None:
     table.add_row("look at the best", f"dse test-eval {p.run_dir} --rank {top['rank'] if top else 1}")
     table.add_row("plot it", f"dse plot-stats {p.run_dir} · dse plot-fsm {p.run_dir} · "
                   f"dse plot-behaviour {p.run_dir}")
-    if not no_report and evo.hall_of_fame:
-        from ..report import write_report
-
-        table.add_row("report", str(write_report(p.run_dir)))
+    if report:
+        table.add_row("report", str(report[0]))
     if not quiet:
         out.print(table)
     out.print(str(p.run_dir))
