@@ -158,11 +158,11 @@ def dynamic_rtf(num_bots: int, rounds: int, time_eval: float = 20.0) -> tuple[fl
 
 
 def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
-    """The default evolve run as run.execute does it (world start-up, generations, post-evaluation),
-    then its report; wall seconds of each part (start-up: until every world said it is ready, from
+    """The default evolve run as dse evolve does it (world start-up, generations, post-evaluation, its
+    report while the worlds still run); wall seconds of each part (start-up: until every world said it is ready, from
     events.jsonl; within the generations: waiting for evaluations, writing the generation's files,
     and the rest, the EA's own work), the coordinator's CPU seconds and the world processes' CPU
-    seconds (all of it: start-up, evaluations, idling)."""
+    seconds (all of it: start-up, evaluations, the report's simulation, idling)."""
     from dse_cli import run
     from dse_cli.coordinator import Coordinator
     from dse_cli.report import write_report
@@ -201,10 +201,15 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
                 marks["post"], marks["eval_at_post"] = time.perf_counter(), spent["evaluate"]
             marks["n_post"] = total
 
+        def on_end(coordinator) -> None:  # as dse evolve: the report, its best simulated on the run's worlds
+            marks["post_end"] = time.perf_counter()
+            write_report(p.run_dir, evaluate=coordinator.evaluate)
+            marks["report_end"] = time.perf_counter()
+
         epoch0 = time.time() - (time.perf_counter() - t0)
         Coordinator.evaluate, run.write_outputs = timed("evaluate", evaluate), timed("outputs", write_outputs)
         try:
-            run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval)
+            run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval, on_end=on_end)
         finally:
             Coordinator.evaluate, run.write_outputs = evaluate, write_outputs
         t_end = time.perf_counter()
@@ -213,8 +218,7 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
                     for e in events if e["event"] == "world_start"]
         marks["ready"] = t0 + max(ready_at, default=marks.get("ready", t0) - t0)  # every world ready
         cpu1, kids1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-        write_report(p.run_dir)
-        t_report = time.perf_counter() - t_end
+        t_report = marks["report_end"] - marks["post_end"]
         hof = [h["genome"] for h in json.loads((p.run_dir / "hall_of_fame.json").read_text())["individuals"]]
     ready = marks.get("ready", t0)
     post = marks.get("post", t_end)
@@ -222,8 +226,8 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     # the first generation's wait includes the worlds' start-up
     wait = marks.get("eval_at_post", spent["evaluate"]) - max(0.0, ready - marks.get("first_evaluate", ready))
     return {"start": ready - t0, "evals": gens, "wait": wait, "outputs": spent["outputs"],
-            "ea": gens - wait - spent["outputs"], "post": t_end - post, "report": t_report,
-            "total": t_end - t0 + t_report, "n": evals[0], "n_post": int(marks.get("n_post", 0)),
+            "ea": gens - wait - spent["outputs"], "post": marks["post_end"] - post, "report": t_report,
+            "total": t_end - t0, "n": evals[0], "n_post": int(marks.get("n_post", 0)),
             "coord_cpu": (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime),
             "world_cpu": (kids1.ru_utime - kids0.ru_utime) + (kids1.ru_stime - kids0.ru_stime), "hof": hof}
 
