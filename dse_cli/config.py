@@ -104,6 +104,10 @@ class Config:
                                       "positions this far apart in time (a whole multiple of time_cycle), so "
                                       "vibrating on the spot earns nothing; 0: every control cycle, as the "
                                       "original", "s", lo=0.0, hi=3600.0, section="fitness")
+    dist_min_move: float = key(0.15, "the built-in fitnesses' distance counts a move only once the odometry "
+                               "position is this far from the last counted one (then the whole move), so "
+                               "wandering to and fro on the spot earns nothing; 0: every sample counts",
+                               "m", lo=0.0, hi=100.0, section="fitness")
     # --- evolution (the original's dist_ea and fsm_evolver: same names and defaults)
     num_generations: int = key(100, "number of generations", lo=0, hi=10**6, section="evolution")
     num_population: int = key(30, "number of individuals in the population", lo=2, hi=10**5,

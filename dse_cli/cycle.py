@@ -32,8 +32,8 @@ from .sim.lidar import cast_dense, finish_into, ray_directions
 
 # episode float columns
 E_V, E_W, DIST, TCOL, TRCOL, FIT, LASTX, LASTY, GBONUS, TLAST, PREVX, PREVY, PREVS, \
-    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN = range(22)
-NEF = 22
+    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN, MIN_MOVE = range(23)
+NEF = 23
 # episode int columns
 PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSCAN, CACC, RCACC, LIDCOL, \
     HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY = range(24)
@@ -145,8 +145,12 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
     if k == 1 or k % n[DIST_EVERY] == 0:  # a distance sample (fitness.Driver.odom_handler)
         ox, oy = wf[i, K.OX], wf[i, K.OY]
         if n[HASLAST]:
-            e[DIST] += K.hypot(ox - e[LASTX], oy - e[LASTY])
-        e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
+            d = K.hypot(ox - e[LASTX], oy - e[LASTY])
+            if d >= e[MIN_MOVE]:  # a move from the last counted position (dist_min_move)
+                e[DIST] += d
+                e[LASTX], e[LASTY] = ox, oy
+        else:
+            e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
     if n[FKIND] == F_GATE and n[HASGATE]:
         ax, ay, bx, by, length = e[GAX], e[GAY], e[GBX], e[GBY], e[GLEN]
         x, y = wf[i, K.X], wf[i, K.Y]

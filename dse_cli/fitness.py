@@ -14,8 +14,9 @@ Built-ins ("collision": physical contact, or any valid lidar return at or below 
 - ``driver``: f = distance − t_collision  (distance driven by odometry in m, t_collision in s); the
   distance is the path through the odometry positions of the first control cycle and then of every
   ``params["time_distance_sample"]`` seconds (config time_distance_sample; 0: every cycle, as the
-  original), so wheels that vibrate back and forth add no distance. odom_handler still sees every
-  cycle's message.
+  original), and a sample counts only once it lies ``params["dist_min_move"]`` m or more from the
+  last counted position (config dist_min_move; then the whole move counts), so wheels that vibrate
+  or wander to and fro on the spot add no distance. odom_handler still sees every cycle's message.
 - ``gate``:   f = distance − t_collision + gate_bonus; each passing of the world's gate adds
   val_gate_bonus · max(0, 1 − Δt / time_gate_bonus), Δt the time since the last passing (or the
   start), so the clock resets on each passing.
@@ -185,6 +186,7 @@ class Driver(FitnessFunction):
         self.params["time_cycle"] = self.cfg.time_cycle
         self.params["dist_collision"] = self.cfg.dist_collision
         self.params["time_distance_sample"] = self.cfg.time_distance_sample
+        self.params["dist_min_move"] = self.cfg.dist_min_move
         self.reset()
 
     def reset(self) -> None:
@@ -204,9 +206,13 @@ class Driver(FitnessFunction):
         if self._odom_count != 1 and self._odom_count % self.distance_every:
             return  # between distance samples (cycle.py _fitness does the same)
         p = msg.pose.pose.position
-        if self._last is not None:
-            self.distance += math.hypot(p.x - self._last[0], p.y - self._last[1])
-        self._last = (p.x, p.y)
+        if self._last is None:
+            self._last = (p.x, p.y)
+            return
+        d = math.hypot(p.x - self._last[0], p.y - self._last[1])
+        if d >= self.params["dist_min_move"]:  # a move from the last counted position (cycle.py does the same)
+            self.distance += d
+            self._last = (p.x, p.y)
 
     def fitness_updater(self) -> None:
         if self.running and (self.lidar_collision or self.contact):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -141,10 +142,11 @@ def test_time_distance_sample_must_be_a_multiple_of_the_cycle(value):
         cfgmod.load(None, {"time_distance_sample": value}, cwd=Path("/nonexistent"))
 
 
-def odometry_distance(xs: list[float], time_distance_sample: float) -> float:
+def odometry_distance(xs: list[float], time_distance_sample: float, dist_min_move: float = 0.0) -> float:
     from dse_cli.fitness import Driver, Odometry
 
-    cfg = cfgmod.load(None, {"time_distance_sample": time_distance_sample}, cwd=Path("/nonexistent"))
+    cfg = cfgmod.load(None, {"time_distance_sample": time_distance_sample, "dist_min_move": dist_min_move},
+                      cwd=Path("/nonexistent"))
     d, msg = Driver(cfg=cfg), Odometry()
     d.reset()
     for x in xs:
@@ -160,6 +162,18 @@ def test_distance_between_samples_does_not_pay_for_vibration():
     driving = [0.002 * k for k in range(6000)]  # 0.2 m/s straight: the same either way
     assert odometry_distance(driving, 0.5) == pytest.approx(odometry_distance(driving, 0.0))
     assert odometry_distance(driving, 0.5) == pytest.approx(0.002 * 5999)  # from the first message to the last
+
+
+def test_distance_counts_moves_not_wandering_on_the_spot():
+    rng = np.random.default_rng(3)
+    wandering = np.cumsum(rng.choice([-0.004, 0.004], 6000))  # to and fro, 4 mm a cycle, at random
+    spread = float(wandering.max() - wandering.min())
+    assert odometry_distance(list(wandering), 0.5) > 2.0  # the path between samples: metres (2.96)
+    assert odometry_distance(list(wandering), 0.5, 0.15) < spread  # in moves of 0.15 m: 0.34 (spread 0.52)
+    driving = [0.002 * k for k in range(6000)]  # 0.2 m/s straight: samples 0.1 m apart
+    assert odometry_distance(driving, 0.5, 0.15) == pytest.approx(0.002 * 5999)  # every other sample, to the last
+    shuttle = [0.002 * (k % 1000 if k // 1000 % 2 == 0 else 1000 - k % 1000) for k in range(6000)]  # 2 m legs
+    assert 11.998 - 6 * 0.15 < odometry_distance(shuttle, 0.5, 0.15) < 11.998  # at most one move per reversal
 
 
 # --- real PyBullet ---------------------------------------------------------------------------
@@ -189,7 +203,8 @@ def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
     assert err[1][0] < 0.05 and math.degrees(err[1][1]) < 5, err
     assert err[3][0] < 0.10 and math.degrees(err[3][1]) < 10, err
     travelled = math.hypot(*runs[0][3][:2])
-    assert kind == "random" or travelled > 0.5  # the comparison is not between two robots standing still
+    # the comparison is not between two robots standing still (the reversals wander: 0.23 m net)
+    assert kind == "random" or travelled > (0.5 if kind == "scripted" else 0.1)
 
 
 @pytest.mark.sim
@@ -197,8 +212,10 @@ def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
 def test_switching_every_cycle_scores_below_honest_controllers(physics):
     """Before the command timing (SIM_MODEL 2) the switcher scored 10.9 of the shuttle's 11.6: the motor
     sampled its reversals 2:1 one way, always the same. With a random motor phase and command delays
-    its wheels wander, and both switchers score about half of what the shuttle does (measured: chatter
-    3.7-4.0, switcher 5.9, shuttle 11.4, the example genome 7.2, seed 1, 4 evaluations)."""
+    its wheels wander to and fro, which the distance in moves of dist_min_move does not count: both
+    switchers score a fifth of what the shuttle does (measured, SIM_MODEL 4: chatter 1.4 / 1.6,
+    switcher 1.9 / 2.2, shuttle 11.4 / 11.4, the example genome 6.9 / 7.0, kinematic / dynamic, seed 1,
+    4 evaluations; SIM_MODEL 3: 4.0 / 3.7, 5.9 / 5.9, 11.4, 7.2)."""
     prep = prep_for(world="arena_gate", fitness="gate", physics=physics)
 
     def score(genome):
@@ -210,7 +227,7 @@ def test_switching_every_cycle_scores_below_honest_controllers(physics):
                  (("chatter", CHATTER), ("switcher", SWITCHER))]
     honest = [score(genome_from_dict(SHUTTLE, prep.template.spec, "shuttle")),
               score(load_genome(EXAMPLE, prep.template.spec))]
-    assert max(switchers) < 0.9 * min(honest), (switchers, honest)
+    assert max(switchers) < 0.4 * min(honest), (switchers, honest)
     assert min(honest) > 5.0, honest  # the honest ones do drive
 
 

@@ -146,12 +146,12 @@ def test_straight_and_turn_match_commanded_within_2_percent():
 
 
 def test_forward_behaviour_episode_drives_commanded_distance():
-    prep = prep_for(noise=False, time_eval=5.0)
+    prep = prep_for(noise=False, time_eval=5.0, dist_min_move=0.0)
     report, rows = trace_of(prep, fixed_behaviour_genome(prep, "forward"))
     x0, xe = -1.0, float(rows[-1]["x_m"])
-    # 5 s at 0.2 m/s, less the 0.2-s ramp at 1 m/s² (0.02 m) and the wait for the motor's first tick
+    # 5 s at 0.2 m/s, less the 0.08-s ramp at 2.5 m/s² (0.008 m) and the wait for the motor's first tick
     # (its random phase, up to 1/30 s, and the command's delay, up to 0.01 s: at most 0.009 m)
-    assert 0.971 <= xe - x0 <= 0.98
+    assert 0.983 <= xe - x0 <= 0.992
     assert report.results[0].components["distance"] == pytest.approx(xe - x0, abs=1e-3)
 
 

@@ -11,9 +11,14 @@ Motor figures and where they come from (defaults of a world file's ``[motor]`` t
 - rate_hz 30: the OpenCR firmware sets the Dynamixel wheel speeds at CONTROL_MOTOR_SPEED_FREQUENCY
   = 30 Hz (turtlebot3_core_config.h); the Gazebo burger model's diff-drive plugin updates at
   ``update_rate`` 30 (ROBOTIS-GIT/turtlebot3_simulations, turtlebot3_burger/model.sdf).
-- accel_mps2 1.0: that plugin's ``max_wheel_acceleration`` 1.0 (each wheel's rim speed moves
-  towards the command by at most 1.0 m/s² × the update period; gazebo_ros_diff_drive), and the
-  gz-sim model's ``max_linear_acceleration`` 1.0 m/s².
+- accel_mps2 2.5: ROBOTIS' own limit for the real burger in turtlebot3_navigation2
+  (param/burger.yaml: the controller's ``acc_lim_x`` 2.5 m/s² and the velocity smoother's
+  ``max_accel`` 2.5). The real robot's servos run without a velocity profile
+  (turtlebot3_node's ``motors.profile_acceleration`` 0.0), so only their torque and the tyres' grip
+  limit it: in the dynamic model the wheels slip above about 4.7 m/s² (grip 0.8 × g on the wheels'
+  share of the weight), where the two models part. The Gazebo burger model's diff-drive plugin has
+  ``max_wheel_acceleration`` 1.0 (and the gz-sim model ``max_linear_acceleration`` 1.0): a world
+  with ``[motor] accel_mps2 = 1.0`` drives as that model does.
 - max_torque_nm 1.4: the stall torque of the XL430-W250 wheel servo at 11.1 V (ROBOTIS e-manual);
   the Gazebo model's ``max_wheel_torque`` 20 is far above what the real servo gives.
 - delay_max_s 0.01 (one control cycle), with a random motor-clock phase: a ``cmd_vel`` reaches the
@@ -34,9 +39,10 @@ from typing import Any
 # the simulation's version, recorded in every run's versions.json: a resume with another is refused.
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2);
 # 3: command-delivery delays and a random motor-clock phase, and the built-in distance sampled every
-# time_distance_sample
-SIM_MODEL = 3
-SIM_MODEL_SUMMARY = "jittered command delivery to a motor model, distance between odometry samples"
+# time_distance_sample; 4: wheel acceleration 2.5 m/s² (was 1.0), the built-in distance in moves of at
+# least dist_min_move
+SIM_MODEL = 4
+SIM_MODEL_SUMMARY = "jittered command delivery to a 2.5 m/s² motor model, distance in moves between odometry samples"
 
 WHEEL_RADIUS_M = 0.033
 WHEEL_SEPARATION_M = 0.160

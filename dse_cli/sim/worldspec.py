@@ -138,7 +138,7 @@ class Noise:
 class Motor:
     """The wheel actuators (defaults and their sources: dse_cli/sim/robot.py)."""
 
-    accel_mps2: float = 1.0  # acceleration limit of each wheel's rim speed
+    accel_mps2: float = 2.5  # acceleration limit of each wheel's rim speed
     rate_hz: float = 30.0  # how often the motor controller takes a new command
     max_torque_nm: float = 1.4  # torque limit of each wheel motor (the dynamic model)
     # each control cycle's command reaches the motor controller after a delay drawn uniformly from
