@@ -336,7 +336,7 @@ def _placed(uid: int, fitness: float, xy: list[float]) -> Individual:
 
 
 def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl):
-    evo = Evolution(make_cfg(tmp_path, num_population=2, num_novelty_neighbours=2), tmpl)
+    evo = Evolution(make_cfg(tmp_path, num_population=2, num_novelty_neighbours=2, mode_survival="novelty"), tmpl)
     # three robots end in one corner; the worst one (uid 3) got across the arena; uid 4 failed
     inds = [_placed(0, 5.0, [-1.0, 1.0]), _placed(1, 4.0, [-1.0, 1.1]), _placed(2, 3.0, [-1.1, 1.0]),
             _placed(3, 1.0, [1.5, -1.0]), Individual(4, {}, 0, [], failures=1)]
@@ -359,7 +359,7 @@ class PlacedEvaluator(FakeEvaluator):
 
 
 def test_novelty_runs_resume_exactly_with_their_archive(tmp_path, tmpl):
-    cfg = make_cfg(tmp_path, num_generations=6)
+    cfg = make_cfg(tmp_path, num_generations=6, mode_survival="novelty")
     whole = Evolution(cfg, tmpl)
     while not whole.done:
         whole.step(PlacedEvaluator())
@@ -377,10 +377,11 @@ def test_novelty_runs_resume_exactly_with_their_archive(tmp_path, tmpl):
 
 
 def test_novelty_archive_survives_a_checkpoint(tmp_path, tmpl):
-    evo = Evolution(make_cfg(tmp_path), tmpl)
+    evo = Evolution(make_cfg(tmp_path, mode_survival="novelty"), tmpl)
     evo.step(FakeEvaluator())
     evo.archive = [[0.5, -0.25]]
-    again = Evolution(make_cfg(tmp_path), tmpl, state=json.loads(json.dumps(evo.checkpoint())))
+    again = Evolution(make_cfg(tmp_path, mode_survival="novelty"), tmpl,
+                      state=json.loads(json.dumps(evo.checkpoint())))
     assert again.archive == [[0.5, -0.25]] and again.checkpoint() == evo.checkpoint()
 
 

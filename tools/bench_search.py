@@ -31,8 +31,8 @@ from dse_cli.sim.world import World
 SETTINGS: dict[str, dict[str, Any]] = {
     "original": {"mode_survival": "fitness", "enable_start_mutation": False},
     "novelty": {"mode_survival": "novelty", "enable_start_mutation": False},
-    "start-states": {"mode_survival": "fitness", "enable_start_mutation": True},
-    "default (both)": {},
+    "start-states (default)": {},
+    "both": {"mode_survival": "novelty", "enable_start_mutation": True},
 }
 
 
