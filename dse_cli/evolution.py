@@ -8,8 +8,8 @@ The loop never touches processes or physics: each generation it hands a list of 
 * Every later generation breeds ``round(ratio_offspring * num_population)`` offspring from parents
   chosen by tournament selection (size ``num_tournament``), re-evaluates ``num_re_eval`` members of the
   current population, and keeps ``num_population`` of population + offspring:
-  - ``mode_survival = "fitness"`` (the original's): the best by mean fitness (rank_key);
-  - ``mode_survival = "novelty"`` (the default): NSGA-II (``deap.tools.selNSGA2``) over two values to
+  - ``mode_survival = "fitness"`` (the original's, and the default): the best by mean fitness (rank_key);
+  - ``mode_survival = "novelty"`` (the default of dse 0.4): NSGA-II (``deap.tools.selNSGA2``) over two values to
     maximise, the mean fitness and the *novelty* of where the robot ends (the mean of its samples' end
     positions ``EvalResult.end_xy_m``): the mean distance to its ``num_novelty_neighbours`` nearest
     among the candidates' and the archive's end positions. Each generation the archive gains the end
