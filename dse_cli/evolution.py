@@ -173,7 +173,14 @@ class Evolution:
         self.population: list[Individual] = []
         self.hall_of_fame: list[Individual] = []
         self.rows: list[StatsRow] = []
-        self._keys: dict[int, str] = {}  # canonical form of each living individual's genome, by uid
+        # each living individual's genome parsed once, and its canonical form, by uid: a genome dict never
+        # changes, so these stand for genome_from_dict(ind.genome) and its canonical_key (dropped with the
+        # individual); parsing and canonicalising again every generation was most of the EA's own work
+        self._genomes: dict[int, Genome] = {}
+        self._keys: dict[int, str] = {}
+        # statistics.variance and pstdev of an individual's samples, by (name, uid, number of samples):
+        # samples are only ever appended, so these name the same list of values
+        self._spread: dict[tuple[str, int, int], float] = {}
         self.archive: list[list[float]] = []  # mode_survival = novelty: end positions kept for novelty
         self._novelty: dict[int, float] = {}  # this generation's novelty of each candidate, by uid
         self.objectives: Objectives | None = None
@@ -232,56 +239,57 @@ class Evolution:
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
             for ind in self.population:
-                genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
+                self._genomes[ind.uid] = genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
         except (KeyError, TypeError, ValueError, AttributeError, IndexError, DseError) as exc:
             what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
             raise DseError(f"checkpoint.json is damaged ({what}); it cannot be resumed") from None
 
     # --- genomes
-    def _call_plugin(self, method: str, *args: Any) -> dict[str, Any]:
+    def _call_plugin(self, method: str, *args: Any) -> Genome:
         """The evolver plug-in's genome, validated and repaired into the spec's limits."""
         g = call_evolver(self.evolver, method, args, self._loose_spec)
-        return genome_to_dict(operators.repair(g, self.spec, self.rng, self.cfg.mode_genome_repair))
+        return operators.repair(g, self.spec, self.rng, self.cfg.mode_genome_repair)
 
     def _new(self, genome: dict[str, Any]) -> Individual:
         ind = Individual(self.next_uid, genome, self.generation)
         self.next_uid += 1
         return ind
 
-    def _tournament(self) -> Individual:
+    def _tournament(self, position: dict[int, int] | None) -> Individual:
         drawn = [self.rng.choice(self.population) for _ in range(self.cfg.num_tournament)]
-        if self._ordered:  # the population is in NSGA-II order: the earliest wins
-            position = {id(ind): k for k, ind in enumerate(self.population)}
+        if position is not None:  # the population is in NSGA-II order: the earliest wins
             return min(drawn, key=lambda ind: position[id(ind)])
         return min(drawn, key=rank_key)
 
-    def _offspring(self) -> list[dict[str, Any]]:
+    def _offspring(self) -> list[tuple[Genome, str | None]]:
+        """This generation's children, each with its canonical form when it is known already."""
         cfg, spec, rng = self.cfg, self.spec, self.rng
         n_off = round(cfg.ratio_offspring * cfg.num_population)
-        children: list[dict[str, Any]] = []
+        children: list[tuple[Genome, str | None]] = []
         seen = {self._key(i) for i in self.population}
+        position = {id(ind): k for k, ind in enumerate(self.population)} if self._ordered else None
         while len(children) < n_off:
-            a, b = self._tournament(), self._tournament()
+            a, b = self._tournament(position), self._tournament(position)
             if self.evolver is not None:
-                children.append(self._call_plugin("reproduce", _copy(a.genome), _copy(b.genome)))
+                children.append((self._call_plugin("reproduce", _copy(a.genome), _copy(b.genome)), None))
                 continue
-            g1 = genome_from_dict(a.genome, spec, f"individual {a.uid}")
-            g2 = genome_from_dict(b.genome, spec, f"individual {b.uid}")
+            g1, g2 = self._genome(a), self._genome(b)
             if rng.random() < cfg.prob_crossover:
                 g1, g2 = operators.crossover(g1, g2, spec, rng, cfg.mode_genome_repair)
             for g in (g1, g2):
                 if rng.random() < cfg.prob_mutation:
                     g = operators.mutate(g, spec, rng, cfg.ratio_mutation_atomic, cfg.enable_start_mutation)
                 g = operators.repair(g, spec, rng, cfg.mode_genome_repair)
+                key = None
                 if cfg.mode_clone == "mutate":
-                    g = self._unclone(g, seen)
-                children.append(genome_to_dict(g))
+                    g, key = self._unclone(g, seen)
+                children.append((g, key))
         return children[:n_off]
 
-    def _unclone(self, g: Genome, seen: set[str]) -> Genome:
+    def _unclone(self, g: Genome, seen: set[str]) -> tuple[Genome, str]:
         """mode_clone = mutate: a child that is the same machine as a member or an earlier child is
         mutated again (each time from the last try) until it is a new machine, at most
-        num_clone_mutations times; `seen` gains its canonical form."""
+        num_clone_mutations times; `seen` gains its canonical form. Returns it and its canonical form."""
         key = canonical_key(g)
         for _ in range(self.cfg.num_clone_mutations):
             if key not in seen:
@@ -291,27 +299,48 @@ class Evolution:
                                  self.spec, self.rng, self.cfg.mode_genome_repair)
             key = canonical_key(g)
         seen.add(key)
-        return g
+        return g, key
+
+    def _memo(self, name: str, ind: Individual, fn: Any) -> float:
+        key = (name, ind.uid, len(ind.samples))
+        if key not in self._spread:
+            self._spread[key] = fn(ind.samples)
+        return self._spread[key]
+
+    def _variance(self, ind: Individual) -> float:
+        return self._memo("variance", ind, statistics.variance)
+
+    def _std(self, ind: Individual) -> float:
+        return self._memo("pstdev", ind, statistics.pstdev) if ind.samples else 0.0
+
+    def _genome(self, ind: Individual) -> Genome:
+        """The individual's genome, parsed (once)."""
+        if ind.uid not in self._genomes:
+            self._genomes[ind.uid] = genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
+        return self._genomes[ind.uid]
 
     def _key(self, ind: Individual) -> str:
         if ind.uid not in self._keys:
-            self._keys[ind.uid] = canonical_key(genome_from_dict(ind.genome, self._loose_spec, f"individual {ind.uid}"))
+            g = self._genomes.get(ind.uid) or genome_from_dict(ind.genome, self._loose_spec, f"individual {ind.uid}")
+            self._keys[ind.uid] = canonical_key(g)
         return self._keys[ind.uid]
 
-    def _admit(self, genomes: list[dict[str, Any]]) -> tuple[list[Individual], list[Individual]]:
+    def _admit(self, genomes: list[tuple[Genome, str | None]]) -> tuple[list[Individual], list[Individual]]:
         """New individuals for the genomes that are new machines, and for each clone (the same
         canonical form as a member of the population or an earlier genome of this batch) the
-        individual whose extra sample it is."""
+        individual whose extra sample it is. A genome comes as the operators made it (with its
+        canonical form when known): genome_from_dict(genome_to_dict(g)) == g (expr.to_text is exact),
+        so it is what parsing its dict gives, without the parse."""
         known = {self._key(i): i for i in self.population}
         new: list[Individual] = []
         clones: list[Individual] = []
-        for g in genomes:
-            key = canonical_key(genome_from_dict(g, self._loose_spec, "genome"))
+        for g, key in genomes:
+            key = key if key is not None else canonical_key(g)
             if key in known:
                 clones.append(known[key])
                 continue
-            ind = self._new(g)
-            self._keys[ind.uid] = key
+            ind = self._new(genome_to_dict(g))
+            self._genomes[ind.uid], self._keys[ind.uid] = g, key
             known[key] = ind
             new.append(ind)
         return new, clones
@@ -337,13 +366,13 @@ class Evolution:
                 genomes = [self._call_plugin("start_genome") for _ in range(cfg.num_population)]
             else:
                 n = creation_count(cfg, self.tmpl)
-                genomes = [genome_to_dict(operators.create(self.spec, self.rng, n)) for _ in range(cfg.num_population)]
-            offspring, clones = self._admit(genomes)
+                genomes = [operators.create(self.spec, self.rng, n) for _ in range(cfg.num_population)]
+            offspring, clones = self._admit([(g, None) for g in genomes])
             re_eval: list[Individual] = []
         else:
             offspring, clones = self._admit(self._offspring())
             if self.objectives is None:
-                re_eval = choose_re_eval(self.population, cfg.num_re_eval)
+                re_eval = choose_re_eval(self.population, cfg.num_re_eval, self._variance)
             else:  # fewest evaluations first; stable: NSGA-II order
                 re_eval = sorted(self.population, key=lambda i: i.num_evals)[:cfg.num_re_eval]
         bots = cfg.num_bots if cfg.eval_mode == "swarm" else 1
@@ -393,6 +422,9 @@ class Evolution:
         self.population = survivors
         alive = {i.uid for i in survivors}
         self._keys = {uid: k for uid, k in self._keys.items() if uid in alive}
+        self._genomes = {uid: g for uid, g in self._genomes.items() if uid in alive}
+        current = {(i.uid, len(i.samples)) for i in survivors + self.hall_of_fame}
+        self._spread = {k: v for k, v in self._spread.items() if k[1:] in current}
         row = self._row(len(requests), len(re_eval), len(clones), failures,
                         {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS}, time.perf_counter() - t0)
         self.rows.append(row)
@@ -401,9 +433,11 @@ class Evolution:
 
     def _update_hall_of_fame(self, seen: list[Individual]) -> None:
         entries = {i.uid: i for i in self.hall_of_fame}
-        entries.update({i.uid: i.copy() for i in seen if not math.isnan(i.fitness)})
+        entries.update({i.uid: i for i in seen if not math.isnan(i.fitness)})
         n = self.min_evals
-        self.hall_of_fame = sorted(entries.values(), key=lambda i: evidence_key(i, n))[:self.cfg.size_hall_of_fame]
+        best = sorted(entries.values(), key=lambda i: evidence_key(i, n))[:self.cfg.size_hall_of_fame]
+        kept = {id(i) for i in self.hall_of_fame}  # entries already copied; a candidate is copied once it is in
+        self.hall_of_fame = [i if id(i) in kept else i.copy() for i in best]
 
     # --- NSGA-II: multi-objective runs, and single-objective runs with mode_survival = novelty
     def _objective_values(self, ind: Individual) -> list[float] | None:
@@ -484,9 +518,10 @@ class Evolution:
             best_uid=best.uid, best_age=best.age, best_num_evals=best.num_evals,
             wall_s=wall_s, evals_per_s=evaluations / wall_s if wall_s > 0 else 0.0, extra=extra)
 
-    def hall_of_fame_json(self) -> dict[str, Any]:
+    def hall_of_fame_json(self, shared: bool = False) -> dict[str, Any]:
         """Single objective: the best size_hall_of_fame. Multi-objective: the Pareto front, with the run's
-        objectives (name: direction) and, per entry, its objective means and samples."""
+        objectives (name: direction) and, per entry, its objective means and samples. `shared`: the
+        genomes are the hall of fame's own dicts, not copies (for encoding at once)."""
         obj = self.objectives
         head: dict[str, Any] = {"format": HALL_OF_FAME_FORMAT, "version": HALL_OF_FAME_VERSION}
         if obj is not None:
@@ -495,12 +530,12 @@ class Evolution:
         entries = []
         for i in self.hall_of_fame:
             e = {"uid": i.uid, "birth": i.birth, "age": i.age, "fitness": i.fitness,
-                 "std": statistics.pstdev(i.samples) if i.samples else 0.0, "num_evals": i.num_evals,
+                 "std": self._std(i), "num_evals": i.num_evals,
                  "samples": list(i.samples), "failures": i.failures}
             if obj is not None:
                 e["objectives"] = dict(zip(obj.names, i.objective_means))
                 e["objective_samples"] = [list(v) for v in i.objective_samples]
-            entries.append({**e, "genome": _copy(i.genome)})
+            entries.append({**e, "genome": i.genome if shared else _copy(i.genome)})
         return {**head, "individuals": entries}
 
 

@@ -25,7 +25,7 @@ import dataclasses
 import math
 import statistics
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 
 @dataclass
@@ -78,10 +78,15 @@ def evidence_key(ind: Individual, min_evals: int) -> tuple[int, tuple[int, float
     return (0 if len(ind.samples) >= min_evals else 1, rank_key(ind))
 
 
-def noise_sigma(population: list[Individual]) -> float:
+def sample_variance(ind: Individual) -> float:
+    return statistics.variance(ind.samples)
+
+
+def noise_sigma(population: list[Individual], variance: Callable[[Individual], float] = sample_variance) -> float:
     """The evaluation noise: pooled sample standard deviation of the members with >= 2 samples; else
-    the spread of the members' means; 1.0 when neither says anything."""
-    pairs = [(len(i.samples) - 1, statistics.variance(i.samples)) for i in population if len(i.samples) >= 2]
+    the spread of the members' means; 1.0 when neither says anything. `variance`: sample_variance,
+    or a memo of it (statistics.variance is exact, and slow on long sample lists)."""
+    pairs = [(len(i.samples) - 1, variance(i)) for i in population if len(i.samples) >= 2]
     dof = sum(d for d, _ in pairs)
     if dof > 0:
         sigma = math.sqrt(sum(d * v for d, v in pairs) / dof)
@@ -98,9 +103,10 @@ def re_eval_priority(ind: Individual, sigma: float) -> float:
     return ind.fitness + sigma * math.sqrt(2.0 * math.log(ind.age + 2) / len(ind.samples))
 
 
-def choose_re_eval(population: list[Individual], k: int) -> list[Individual]:
+def choose_re_eval(population: list[Individual], k: int,
+                   variance: Callable[[Individual], float] = sample_variance) -> list[Individual]:
     """The k members to evaluate again this generation (see the module docstring)."""
-    sigma = noise_sigma(population)
+    sigma = noise_sigma(population, variance)
     return sorted(population, key=lambda i: (-re_eval_priority(i, sigma), rank_key(i)))[:k]
 
 

@@ -27,8 +27,9 @@ from .assembly import Prepared, discover, prepare
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
+from .outputs import Encoder, Writer, stats_header
 from .plugins import describe, load_evolver
-from .records import TIMING, Event, StatsRow, Status
+from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
 from .storage import atomic_write_files, atomic_write_text, csv_text
@@ -79,9 +80,7 @@ def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
 def stats_csv(rows: list[StatsRow]) -> str:
     """The CSV of the rows: StatsRow's fields in order, a row's `extra` columns just before the timing
     columns (the same for every row of a run)."""
-    core = [f.name for f in dataclasses.fields(StatsRow) if f.name != "extra"]
-    extra = list(rows[0].extra) if rows else []
-    header = core[:-len(TIMING)] + extra + core[-len(TIMING):]
+    header = stats_header(rows)
     return csv_text(header, ([r.extra[h] if h in r.extra else getattr(r, h) for h in header] for r in rows))
 
 
@@ -125,6 +124,7 @@ class Plan:
     runs_root: Path = Path("runs")
     post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
     plugins: list[str] = dataclasses.field(default_factory=list)  # for the header: each plug-in and its origin
+    encoder: Encoder = dataclasses.field(default_factory=Encoder)  # the run's files, generation after generation
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -252,17 +252,16 @@ def config_hash(cfg: Config) -> str:
     return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def output_files(p: Plan) -> list[tuple[Path, bytes]]:
+    """stats.csv, hall_of_fame.json, then the checkpoint (last: it is what a resume trusts), encoded."""
+    if p.encoder.config is not p.cfg:  # the hash of the config, once (a ms a generation otherwise)
+        p.encoder.config, p.encoder.config_sha256 = p.cfg, config_hash(p.cfg)
+    return p.encoder.files(p.run_dir, p.evolution, p.encoder.config_sha256)
+
+
 def write_outputs(p: Plan) -> None:
-    """stats.csv, hall_of_fame.json, then the checkpoint (last: it is what a resume trusts)."""
-    evo = p.evolution
-    # the checkpoint's text is the sorted JSON that content_hash hashes, with its hash added last: one
-    # encoding of the largest file instead of two
-    body = json.dumps({**evo.checkpoint(), "config_sha256": config_hash(p.cfg)}, sort_keys=True)
-    sha = hashlib.sha256(body.encode()).hexdigest()
-    hof = json.dumps(evo.hall_of_fame_json(), indent=1) + "\n"
-    atomic_write_files([(p.run_dir / "stats.csv", stats_csv(evo.rows).encode()),
-                        (p.run_dir / "hall_of_fame.json", hof.encode()),
-                        (p.run_dir / "checkpoint.json", (body[:-1] + f', "sha256": "{sha}"}}\n').encode())])
+    """The generation's files, written now (execute writes them in a thread: outputs.Writer)."""
+    atomic_write_files(output_files(p))
 
 
 def content_hash(state: dict[str, Any]) -> str:
@@ -318,7 +317,8 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         raise write_error(p.run_dir, exc) from None
     evo = p.evolution
     again = resume_command(p.run_dir)
-    saved = evo.generation  # generations in the checkpoint on disk
+    writer = Writer()  # each generation's files, written while the next one breeds (its docstring: why safe)
+    writer.saved = evo.generation  # generations in the checkpoint on disk
     events: Events | None = None
     lock = _lock(p.run_dir)
     try:
@@ -337,14 +337,15 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
             if on_start:
                 on_start()
+            evaluator = _AfterWrite(coordinator, writer)
             while not evo.done:
-                row = evo.step(coordinator)
-                write_outputs(p)
-                saved = evo.generation
+                row = evo.step(evaluator)
+                writer.submit(output_files(p), evo.generation)
                 if on_generation:
                     on_generation(row, evo)
                 failed = failed_generations(evo.rows)
                 if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
+                    writer.wait()
                     events({"event": Event.STOP, "generation": evo.generation, "reason": "failed generations"})
                     raise EvaluationFailed(
                         f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
@@ -352,6 +353,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                         f"{shorten(watch.reason or 'unknown', 200)}; "
                         f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
                         f"tracebacks); fix the cause, then continue with {again}")
+            writer.wait()
             if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
                 from . import posteval
 
@@ -365,18 +367,35 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 on_end(coordinator)
         events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
+        _try(writer.wait)  # the generation being written is saved before the run stops
         _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": "interrupted"})
+        saved = writer.saved
         done = f"after generation {saved - 1}" if saved else "before its first generation"
         raise Interrupted(f"interrupted {done}; continue with: {again}") from None
     except WriteError as exc:
         _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": str(exc)})
+        saved = writer.saved
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
         raise WriteError(f"{exc}; {kept}; free space or fix the permissions, then continue with: {again}") from None
     finally:
+        _try(writer.wait)  # any other way out: the last generation's files are whole before the lock goes
         if events is not None:
             _try(events.close)
         lock.close()
     return evo
+
+
+class _AfterWrite:
+    """The coordinator as the EA's evaluator: a generation's evaluations go out only once the files of the
+    generation before it are on disk (outputs.Writer: what keeps a killed run's loss to one generation)."""
+
+    def __init__(self, coordinator: Any, writer: Writer):
+        self.coordinator, self.writer = coordinator, writer
+        self.counters: dict[str, int] = coordinator.counters  # the same dict: the coordinator counts in it
+
+    def evaluate(self, requests: list[Any]) -> list[Any]:
+        self.writer.wait()
+        return self.coordinator.evaluate(requests)
 
 
 def _try(fn: Callable[..., Any] | None, *args: Any) -> None:

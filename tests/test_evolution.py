@@ -315,7 +315,7 @@ def test_an_evolver_plugin_draws_from_the_runs_rng(tmp_path, monkeypatch):
     def starts(seed):
         cfg = cfgmod.load(None, {"seed": seed, "num_population": 8, "file_evolver": "evolver.py"}, cwd=tmp_path)
         evo = Evolution(cfg, load_template(), load_evolver(cfg))
-        return [evo._call_plugin("start_genome")["start"] for _ in range(8)]
+        return [evo._call_plugin("start_genome").start for _ in range(8)]
 
     assert starts(1) == starts(1) and starts(1) != starts(2)
 

@@ -104,10 +104,10 @@ def test_a_clone_is_one_more_sample_of_the_existing_individual(tmpl):
                      [("a", "b", "front < 0.5"), ("a", "c", "min < 0.2"), ("b", "a", "front > 1"),
                       ("c", "b", "time_state > 2")])
     other = genome(tmpl, start, states, trans[:3])
-    new, clones = evo._admit([genome_to_dict(x) for x in (g, renamed, other, g)])
+    new, clones = evo._admit([(x, None) for x in (g, renamed, other, g)])
     assert [i.uid for i in new] == [0, 1] and [i.uid for i in clones] == [0, 0]
     evo.population = new
-    again, clones = evo._admit([genome_to_dict(renamed)])
+    again, clones = evo._admit([(renamed, None)])
     assert again == [] and [i.uid for i in clones] == [0]
 
 

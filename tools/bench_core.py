@@ -165,6 +165,7 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     seconds (all of it: start-up, evaluations, the report's simulation, idling)."""
     from dse_cli import run
     from dse_cli.coordinator import Coordinator
+    from dse_cli.outputs import Writer
     from dse_cli.report import write_report
 
     cfg = cfgmod.load(None, {"num_worlds": 2, "num_bots": 4, "seed": 1, "num_generations": generations, **flags},
@@ -182,7 +183,7 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
                 spent[key] += time.perf_counter() - t
         return wrapper
 
-    evaluate, write_outputs = Coordinator.evaluate, run.write_outputs
+    evaluate, output_files, wait = Coordinator.evaluate, run.output_files, Writer.wait
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         cpu0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -207,11 +208,13 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
             marks["report_end"] = time.perf_counter()
 
         epoch0 = time.time() - (time.perf_counter() - t0)
-        Coordinator.evaluate, run.write_outputs = timed("evaluate", evaluate), timed("outputs", write_outputs)
+        # writing outputs: encoding them, and waiting for the writer thread (its writes beside the breeding are hidden)
+        Coordinator.evaluate, run.output_files = timed("evaluate", evaluate), timed("outputs", output_files)
+        Writer.wait = timed("outputs", wait)
         try:
             run.execute(p, on_generation=on_generation, on_start=on_start, on_post_eval=on_post_eval, on_end=on_end)
         finally:
-            Coordinator.evaluate, run.write_outputs = evaluate, write_outputs
+            Coordinator.evaluate, run.output_files, Writer.wait = evaluate, output_files, wait
         t_end = time.perf_counter()
         events = [json.loads(line) for line in (p.run_dir / "events.jsonl").read_text().splitlines()]
         ready_at = [datetime.fromisoformat(e["time"]).timestamp() - epoch0
@@ -230,6 +233,62 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
             "total": t_end - t0, "n": evals[0], "n_post": int(marks.get("n_post", 0)),
             "coord_cpu": (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime),
             "world_cpu": (kids1.ru_utime - kids0.ru_utime) + (kids1.ru_stime - kids0.ru_stime), "hof": hof}
+
+
+class StandIn:
+    """An evaluator without worlds for the coordinator's own work: a fitness from a hash of the genome and a
+    seeded noise, and an end position (what the EA reads of a result)."""
+
+    counters = {"retries": 0, "restarts": 0, "timeouts": 0}
+
+    def __init__(self) -> None:
+        self.spent = 0.0
+
+    def evaluate(self, requests):
+        import hashlib
+
+        from dse_cli.records import DONE, EvalResult
+
+        t = time.process_time()
+        out = []
+        for r in requests:
+            h = int(hashlib.sha256(json.dumps(r.genome, sort_keys=True).encode()).hexdigest()[:8], 16)
+            rng = random.Random(r.seed)
+            out.append(EvalResult(r.uid, r.index, DONE, (h % 1000) / 100 + rng.gauss(0, 1),
+                                  end_xy_m=(rng.random(), rng.random())))
+        self.spent += time.process_time() - t
+        return out
+
+
+def coordinator_work(generations: int = 100, **flags: object) -> dict[str, float]:
+    """CPU ms per generation of the coordinator's serial work in the default run (population 30), with a
+    stand-in evaluator instead of worlds: the EA's step (breeding, survivors, hall of fame, stats row),
+    encoding the generation's three files, and writing them (temp file, fsync, rename; the fsyncs' wait is
+    not CPU: wall ms too)."""
+    from dse_cli import run
+    from dse_cli.storage import atomic_write_files
+
+    cfg = cfgmod.load(None, {"num_worlds": 2, "num_bots": 4, "seed": 1, "num_generations": generations, **flags},
+                      cwd=Path("/nonexistent"))
+    got = {"ea": 0.0, "encode": 0.0, "write": 0.0, "write_wall": 0.0}
+    with tempfile.TemporaryDirectory() as tmp:
+        p = run.plan(cfg, Path(tmp) / "run")
+        p.run_dir.mkdir()
+        ev = StandIn()
+        while not p.evolution.done:
+            t = time.process_time()
+            p.evolution.step(ev)
+            t1 = time.process_time()
+            files = run.output_files(p)
+            t2, w2 = time.process_time(), time.perf_counter()
+            atomic_write_files(files)
+            got["ea"] += t1 - t
+            got["encode"] += t2 - t1
+            got["write"] += time.process_time() - t2
+            got["write_wall"] += time.perf_counter() - w2
+        got["ea"] -= ev.spent
+        n = p.evolution.generation
+    return {k: v / n * 1e3 for k, v in got.items()}
 
 
 def bench_core(quick: bool) -> None:
@@ -251,6 +310,10 @@ def bench_core(quick: bool) -> None:
           f"start-up and idling included), coordinator {r['coord_cpu']:.1f} s; "
           f"{n_all * 60 / max(r['evals'] + r['post'], 1e-9):.0f} simulated robot-s per wall s in the evaluations, "
           f"{n_all * 60 / r['total']:.0f} over the whole run, {r['n'] / max(r['evals'], 1e-9):.1f} evaluations/s")
+    c = coordinator_work(20 if quick else 100)
+    print(f"# the coordinator's serial work per generation (default run, stand-in evaluator): EA {c['ea']:.1f} ms CPU, "
+          f"encoding the files {c['encode']:.1f} ms CPU, writing them {c['write']:.1f} ms CPU / {c['write_wall']:.1f} ms "
+          "wall (in dse evolve a thread writes them while the next generation breeds)")
     print("# one 60-s evaluation in one world process (4 bots, isolated, arena_empty, 360-ray lidar at 5 Hz, noise)")
     print(f"{'genomes':<30} {'CPU ms/eval':>11} {'wall ms/eval':>12} {'robot-s per CPU s':>18}")
     for label, genomes, plugin in (("EA (create+mutate)", "ea", False), ("example genome", "example", False),
