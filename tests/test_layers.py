@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
                 "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture",
                 "studystats"}),
-    ("evolution", {"evolution"}),
+    ("evolution", {"evolution", "outputs"}),
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.rosmap", "sim.meshes",
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
                             "sim.fidelity", "sim.worldcheck", "sim.kinematic", "sim.contact", "spawn", "swarm", "cycle",
