@@ -104,10 +104,13 @@ class Config:
                                       "positions this far apart in time (a whole multiple of time_cycle), so "
                                       "vibrating on the spot earns nothing; 0: every control cycle, as the "
                                       "original", "s", lo=0.0, hi=3600.0, section="fitness")
-    dist_min_move: float = key(0.15, "the built-in fitnesses' distance counts a move only once the odometry "
-                               "position is this far from the last counted one (then the whole move), so "
-                               "wandering to and fro on the spot earns nothing; 0: every sample counts",
-                               "m", lo=0.0, hi=100.0, section="fitness")
+    dist_min_move: float = key(0.3, "the built-in fitnesses' distance counts the odometry path of moves only: "
+                               "a stretch counts once the robot gets this far from where it was at most "
+                               "time_move_max before, so vibrating, wandering to and fro or creeping earn "
+                               "nothing; 0: every sample counts", "m", lo=0.0, hi=100.0, section="fitness")
+    time_move_max: float = key(2.0, "the longest a move of dist_min_move may take (a whole multiple of the "
+                               "distance samples, at most 32 of them): 0.3 m in 2 s is a net 0.15 m/s",
+                               "s", lo=0.0, hi=3600.0, section="fitness")
     # --- evolution (the original's dist_ea and fsm_evolver: same names and defaults)
     num_generations: int = key(100, "number of generations", lo=0, hi=10**6, section="evolution")
     num_population: int = key(30, "number of individuals in the population", lo=2, hi=10**5,
@@ -227,7 +230,7 @@ def validate(cfg: Config, source: str) -> Config:
             raise ConfigError(f"{source}: {name}: '{shorten(str(value), 80)}' is not one of "
                               f"{', '.join(m['choices'])}{closest(value, m['choices'])}")
     _check_objectives(cfg, source)
-    distance_every(cfg.time_distance_sample, cfg.time_cycle, source)
+    move_samples(cfg.dist_min_move, cfg.time_move_max, cfg.time_distance_sample, cfg.time_cycle, source)
     spawn_region(cfg, source)
     for pname, pvalue in cfg.fitness_params.items():
         if not isinstance(pvalue, (bool, int, float, str)):
@@ -244,6 +247,23 @@ def distance_every(time_distance_sample: float, time_cycle: float, source: str =
         raise ConfigError(f"{source}: time_distance_sample: {time_distance_sample:g} s is not a whole multiple of "
                           f"time_cycle {time_cycle:g} s; choose a multiple, or 0 for every cycle")
     return round(every)
+
+
+MOVE_SAMPLES_MAX = 32  # the compiled core keeps the last this-many-plus-one distance samples of a robot
+
+
+def move_samples(dist_min_move: float, time_move_max: float, time_distance_sample: float, time_cycle: float,
+                 source: str = "config") -> int:
+    """Distance samples a move of dist_min_move may span (time_move_max); 1 when dist_min_move is 0."""
+    period = distance_every(time_distance_sample, time_cycle, source) * time_cycle
+    if dist_min_move == 0:
+        return 1
+    n = time_move_max / period
+    if abs(n - round(n)) > 1e-6 or not 1 <= round(n) <= MOVE_SAMPLES_MAX:
+        raise ConfigError(f"{source}: time_move_max: {time_move_max:g} s is not 1 to {MOVE_SAMPLES_MAX} distance "
+                          f"samples of {period:g} s (time_distance_sample); choose a whole multiple in that range, "
+                          "or dist_min_move = 0 to count every sample")
+    return round(n)
 
 
 MAX_OBJECTIVES = 5

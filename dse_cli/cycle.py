@@ -25,19 +25,21 @@ import math
 
 import numpy as np
 
+from .config import MOVE_SAMPLES_MAX
 from .sim import kinematic as K
 from .sim.contact import MARGIN_M, clearance
 from .sim.kinematic import bare, inline, jit
 from .sim.lidar import cast_dense, finish_into, ray_directions
 
 # episode float columns
-E_V, E_W, DIST, TCOL, TRCOL, FIT, LASTX, LASTY, GBONUS, TLAST, PREVX, PREVY, PREVS, \
-    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN, MIN_MOVE = range(23)
-NEF = 23
+E_V, E_W, DIST, TCOL, TRCOL, FIT, GBONUS, TLAST, PREVX, PREVY, PREVS, \
+    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN, MIN_MOVE, RING = range(22)
+MOVE_RING = MOVE_SAMPLES_MAX + 1  # the last distance samples (x, y, path up to it): ef[RING + 3 * (j % MOVE_RING)]
+NEF = RING + 3 * MOVE_RING
 # episode int columns
 PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSCAN, CACC, RCACC, LIDCOL, \
-    HASLAST, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY = range(24)
-NEI = 24
+    NSAMP, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY, COUNTED, MOVE_W = range(26)
+NEI = 26
 # world constants (c[...])
 C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST, C_CONTACT = range(10)
 NC = 10
@@ -135,6 +137,26 @@ def _scan_done(i, c, ef, ei, vars_, raw, ranges, blocked, noise, b_dist, b_idx, 
 
 
 @inline
+def _distance_sample(e, n, ox, oy) -> None:
+    """The distance in moves (fitness.Driver.odom_handler, operation for operation): the path up to this
+    sample counts from the earliest of the last MOVE_W samples the robot is now dist_min_move from."""
+    j, w = n[NSAMP], n[MOVE_W]
+    path = 0.0
+    if j > 0:
+        q = RING + 3 * ((j - 1) % MOVE_RING)
+        path = e[q + 2] + K.hypot(ox - e[q], oy - e[q + 1])
+    r = RING + 3 * (j % MOVE_RING)
+    e[r], e[r + 1], e[r + 2] = ox, oy, path
+    n[NSAMP] = j + 1
+    for i in range(max(0, j - w), j):
+        q = RING + 3 * (i % MOVE_RING)
+        if K.hypot(ox - e[q], oy - e[q + 1]) >= e[MIN_MOVE]:
+            e[DIST] += path - e[RING + 3 * (max(i, n[COUNTED]) % MOVE_RING) + 2]
+            n[COUNTED] = j
+            break
+
+
+@inline
 def _fitness(i, c, ef, ei, wf, wi, k) -> None:
     """The built-in fitnesses' odom_handler and fitness_updater (fitness.Driver, fitness.Gate)."""
     e, n = ef[i], ei[i]
@@ -143,14 +165,7 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
     if n[SHARED]:
         n[RCACC] = n[RCACC] or wi[i, K.RCONTACT]
     if k == 1 or k % n[DIST_EVERY] == 0:  # a distance sample (fitness.Driver.odom_handler)
-        ox, oy = wf[i, K.OX], wf[i, K.OY]
-        if n[HASLAST]:
-            d = K.hypot(ox - e[LASTX], oy - e[LASTY])
-            if d >= e[MIN_MOVE]:  # a move from the last counted position (dist_min_move)
-                e[DIST] += d
-                e[LASTX], e[LASTY] = ox, oy
-        else:
-            e[LASTX], e[LASTY], n[HASLAST] = ox, oy, 1
+        _distance_sample(e, n, wf[i, K.OX], wf[i, K.OY])
     if n[FKIND] == F_GATE and n[HASGATE]:
         ax, ay, bx, by, length = e[GAX], e[GAY], e[GBX], e[GBY], e[GLEN]
         x, y = wf[i, K.X], wf[i, K.Y]

@@ -199,7 +199,7 @@ class Episode:
         if self.kind != C.F_PLUGIN:
             e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
             assert isinstance(ff, Driver)
-            n[C.DIST_EVERY] = ff.distance_every
+            n[C.DIST_EVERY], n[C.MOVE_W] = ff.distance_every, ff.move_samples
             e[C.MIN_MOVE] = ff.params["dist_min_move"]
         if self.kind == C.F_GATE:
             e[C.VGB], e[C.TGB] = ff.params["val_gate_bonus"], ff.params["time_gate_bonus"]

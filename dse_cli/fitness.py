@@ -14,9 +14,11 @@ Built-ins ("collision": physical contact, or any valid lidar return at or below 
 - ``driver``: f = distance − t_collision  (distance driven by odometry in m, t_collision in s); the
   distance is the path through the odometry positions of the first control cycle and then of every
   ``params["time_distance_sample"]`` seconds (config time_distance_sample; 0: every cycle, as the
-  original), and a sample counts only once it lies ``params["dist_min_move"]`` m or more from the
-  last counted position (config dist_min_move; then the whole move counts), so wheels that vibrate
-  or wander to and fro on the spot add no distance. odom_handler still sees every cycle's message.
+  original), counted in moves: the path up to a sample counts once the robot lies
+  ``params["dist_min_move"]`` m or more from where it was at a sample at most
+  ``params["time_move_max"]`` s before (config dist_min_move, time_move_max; then the path from that
+  sample on counts, each stretch once), so wheels that vibrate, wander to and fro on the spot or creep
+  add no distance. odom_handler still sees every cycle's message.
 - ``gate``:   f = distance − t_collision + gate_bonus; each passing of the world's gate adds
   val_gate_bonus · max(0, 1 − Δt / time_gate_bonus), Δt the time since the last passing (or the
   start), so the clock resets on each passing.
@@ -35,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config, config, distance_every
+from .config import Config, config, distance_every, move_samples
 
 
 class Vector3:
@@ -187,15 +189,22 @@ class Driver(FitnessFunction):
         self.params["dist_collision"] = self.cfg.dist_collision
         self.params["time_distance_sample"] = self.cfg.time_distance_sample
         self.params["dist_min_move"] = self.cfg.dist_min_move
+        self.params["time_move_max"] = self.cfg.time_move_max
         self.reset()
 
     def reset(self) -> None:
         self.fitness = self.distance = self.t_collision = self.t_robot_collision = 0.0
         self.lidar_collision = False
-        self._last: tuple[float, float] | None = None
         self._odom_count = 0
-        self.distance_every = distance_every(self.params.get("time_distance_sample", self.cfg.time_distance_sample),
-                                             self.cfg.time_cycle)
+        p = {key: self.params.get(key, getattr(self.cfg, key))
+             for key in ("time_distance_sample", "dist_min_move", "time_move_max")}
+        self.distance_every = distance_every(p["time_distance_sample"], self.cfg.time_cycle)
+        self.move_samples = move_samples(p["dist_min_move"], p["time_move_max"], p["time_distance_sample"],
+                                         self.cfg.time_cycle)
+        # the last move_samples + 1 distance samples: position and the path up to it; and the sample
+        # up to which the path is counted
+        self._samples: list[tuple[float, float, float]] = []
+        self._n_samples = self._counted = 0
 
     def scan_handler(self, msg: LaserScan) -> None:
         r = msg.ranges
@@ -206,13 +215,17 @@ class Driver(FitnessFunction):
         if self._odom_count != 1 and self._odom_count % self.distance_every:
             return  # between distance samples (cycle.py _fitness does the same)
         p = msg.pose.pose.position
-        if self._last is None:
-            self._last = (p.x, p.y)
-            return
-        d = math.hypot(p.x - self._last[0], p.y - self._last[1])
-        if d >= self.params["dist_min_move"]:  # a move from the last counted position (cycle.py does the same)
-            self.distance += d
-            self._last = (p.x, p.y)
+        j, w, hist = self._n_samples, self.move_samples, self._samples
+        path = hist[-1][2] + math.hypot(p.x - hist[-1][0], p.y - hist[-1][1]) if hist else 0.0
+        hist.append((p.x, p.y, path))
+        del hist[:-w - 1]
+        self._n_samples += 1
+        for i in range(max(0, j - w), j):  # the earliest sample this move started from (cycle.py does the same)
+            s = hist[i - j - 1]
+            if math.hypot(p.x - s[0], p.y - s[1]) >= self.params["dist_min_move"]:
+                self.distance += path - hist[max(i, self._counted) - j - 1][2]
+                self._counted = j
+                break
 
     def fitness_updater(self) -> None:
         if self.running and (self.lidar_collision or self.contact):

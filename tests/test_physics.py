@@ -142,11 +142,12 @@ def test_time_distance_sample_must_be_a_multiple_of_the_cycle(value):
         cfgmod.load(None, {"time_distance_sample": value}, cwd=Path("/nonexistent"))
 
 
-def odometry_distance(xs: list[float], time_distance_sample: float, dist_min_move: float = 0.0) -> float:
+def odometry_distance(xs: list[float], time_distance_sample: float, dist_min_move: float = 0.0,
+                      time_move_max: float = 2.0) -> float:
     from dse_cli.fitness import Driver, Odometry
 
-    cfg = cfgmod.load(None, {"time_distance_sample": time_distance_sample, "dist_min_move": dist_min_move},
-                      cwd=Path("/nonexistent"))
+    cfg = cfgmod.load(None, {"time_distance_sample": time_distance_sample, "dist_min_move": dist_min_move,
+                             "time_move_max": time_move_max}, cwd=Path("/nonexistent"))
     d, msg = Driver(cfg=cfg), Odometry()
     d.reset()
     for x in xs:
@@ -166,14 +167,25 @@ def test_distance_between_samples_does_not_pay_for_vibration():
 
 def test_distance_counts_moves_not_wandering_on_the_spot():
     rng = np.random.default_rng(3)
-    wandering = np.cumsum(rng.choice([-0.004, 0.004], 6000))  # to and fro, 4 mm a cycle, at random
-    spread = float(wandering.max() - wandering.min())
-    assert odometry_distance(list(wandering), 0.5) > 2.0  # the path between samples: metres (2.96)
-    assert odometry_distance(list(wandering), 0.5, 0.15) < spread  # in moves of 0.15 m: 0.34 (spread 0.52)
+    wandering = list(np.cumsum(rng.choice([-0.004, 0.004], 6000)))  # to and fro, 4 mm a cycle, at random
+    assert odometry_distance(wandering, 0.5) > 2.0  # the path between samples: metres (2.96)
+    assert odometry_distance(wandering, 0.5, 0.3) < 0.1 * odometry_distance(wandering, 0.5)
     driving = [0.002 * k for k in range(6000)]  # 0.2 m/s straight: samples 0.1 m apart
-    assert odometry_distance(driving, 0.5, 0.15) == pytest.approx(0.002 * 5999)  # every other sample, to the last
+    assert odometry_distance(driving, 0.5, 0.3) == pytest.approx(0.002 * 5999)  # to the last sample
     shuttle = [0.002 * (k % 1000 if k // 1000 % 2 == 0 else 1000 - k % 1000) for k in range(6000)]  # 2 m legs
-    assert 11.998 - 6 * 0.15 < odometry_distance(shuttle, 0.5, 0.15) < 11.998  # at most one move per reversal
+    assert odometry_distance(shuttle, 0.5, 0.3) == pytest.approx(odometry_distance(shuttle, 0.5))  # reversals too
+    fast = [0.0016 * k for k in range(6000)]  # 0.16 m/s: 0.32 m in 2 s, every stretch is part of a move
+    assert odometry_distance(fast, 0.5, 0.3) == pytest.approx(0.0016 * 5999)
+    creeping = [0.001 * k for k in range(6000)]  # 0.1 m/s: 0.2 m in 2 s, never a move of 0.3 m
+    assert odometry_distance(creeping, 0.5, 0.3) == 0.0
+    assert odometry_distance(creeping, 0.5, 0.3, 4.0) == pytest.approx(0.001 * 5999)  # 0.3 m in 4 s is a move
+
+
+@pytest.mark.parametrize("time_move_max", [0.0, 0.7, 16.5])
+def test_time_move_max_must_be_whole_distance_samples(time_move_max):
+    with pytest.raises(ConfigError, match="time_move_max: .* distance samples of 0.5 s"):
+        cfgmod.load(None, {"time_move_max": time_move_max}, cwd=Path("/nonexistent"))
+    cfgmod.load(None, {"time_move_max": time_move_max, "dist_min_move": 0.0}, cwd=Path("/nonexistent"))
 
 
 # --- real PyBullet ---------------------------------------------------------------------------
@@ -212,23 +224,25 @@ def test_kinematic_and_dynamic_trajectories_agree(kind, seed):
 def test_switching_every_cycle_scores_below_honest_controllers(physics):
     """Before the command timing (SIM_MODEL 2) the switcher scored 10.9 of the shuttle's 11.6: the motor
     sampled its reversals 2:1 one way, always the same. With a random motor phase and command delays
-    its wheels wander to and fro, which the distance in moves of dist_min_move does not count: both
-    switchers score a fifth of what the shuttle does (measured, SIM_MODEL 4: chatter 1.4 / 1.6,
-    switcher 1.9 / 2.2, shuttle 11.4 / 11.4, the example genome 6.9 / 7.0, kinematic / dynamic, seed 1,
-    4 evaluations; SIM_MODEL 3: 4.0 / 3.7, 5.9 / 5.9, 11.4, 7.2)."""
+    its wheels wander to and fro, which the distance in fast moves (dist_min_move within time_move_max)
+    does not count: both switchers drive less than 1 m in 60 s and score a tenth of the shuttle
+    (measured, SIM_MODEL 5, kinematic, 40 evaluations from seed 101: distance chatter 0.06 m (at most
+    0.38), switcher 0.07 m (0.38), shuttle 11.38, example genome 6.99; SIM_MODEL 4, moves of 0.15 m
+    from the last counted position: chatter 1.6 / 1.9 m, switcher 1.9 / 2.2 m, seed 1)."""
     prep = prep_for(world="arena_gate", fitness="gate", physics=physics)
 
     def score(genome):
         report = evaluate_genome(prep, genome, 1, 4)
         assert {r.status for r in report.results} == {"DONE"}
-        return report.mean_std()[0]
+        return report.mean_std()[0], float(np.mean([r.components["distance"] for r in report.results]))
 
     switchers = [score(genome_from_dict(g, prep.template.spec, name)) for name, g in
                  (("chatter", CHATTER), ("switcher", SWITCHER))]
     honest = [score(genome_from_dict(SHUTTLE, prep.template.spec, "shuttle")),
               score(load_genome(EXAMPLE, prep.template.spec))]
-    assert max(switchers) < 0.4 * min(honest), (switchers, honest)
-    assert min(honest) > 5.0, honest  # the honest ones do drive
+    assert max(distance for _, distance in switchers) < 1.0, switchers  # mean distance in 60 s
+    assert max(f for f, _ in switchers) < 0.1 * min(f for f, _ in honest), (switchers, honest)
+    assert min(f for f, _ in honest) > 5.0, honest  # the honest ones do drive
 
 
 @pytest.mark.sim

@@ -40,9 +40,10 @@ from typing import Any
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2);
 # 3: command-delivery delays and a random motor-clock phase, and the built-in distance sampled every
 # time_distance_sample; 4: wheel acceleration 2.5 m/s² (was 1.0), the built-in distance in moves of at
-# least dist_min_move
-SIM_MODEL = 4
-SIM_MODEL_SUMMARY = "jittered command delivery to a 2.5 m/s² motor model, distance in moves between odometry samples"
+# least dist_min_move; 5: a counted move must be made within time_move_max (1.5 s)
+SIM_MODEL = 5
+SIM_MODEL_SUMMARY = ("jittered command delivery to a 2.5 m/s² motor model, distance in moves between odometry "
+                     "samples made within time_move_max")
 
 WHEEL_RADIUS_M = 0.033
 WHEEL_SEPARATION_M = 0.160
