@@ -7,6 +7,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -57,14 +58,45 @@ def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
     return text
 
 
+def _best_section(run_dir: Path, out: Path, cfg: Any, hof: list[dict[str, Any]], time_eval: float | None,
+                  evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None, stats: Future[Path]) -> list[str]:
+    """The best individual's parts of the page: its FSM drawn, its behaviour simulated and drawn (once
+    `stats`, the stats plot drawn in another thread, is done: matplotlib draws in one thread at a time)."""
+    from .assembly import prepare
+    from .behaviour_plot import plot_behaviour, record
+    from .genome import genome_from_dict
+    from .plots import MissingDotError, plot_fsm
+
+    if not hof:
+        return []
+    parts = []
+    fresh = [e for e in hof if e.get("post_eval", {}).get(cfg.physics, {}).get("num_evals")]
+    best = max(fresh, key=lambda e: e["post_eval"][cfg.physics]["fitness"]) if fresh else hof[0]
+    prep = prepare(cfg.replace(num_worlds=1, time_eval=time_eval or cfg.time_eval,
+                               num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
+    genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank 1]")
+    title = (f"best individual: uid {best['uid']}, in-run fitness {best['fitness']:.3f} over {best['num_evals']} "
+             "evaluations")
+    if fresh:
+        pe = best["post_eval"][cfg.physics]
+        title += f"; on {pe['num_evals']} fresh seeds {pe['fitness']:.3f} ± {pe['std']:.3f}"
+    parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p>")
+    try:
+        parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
+    except MissingDotError as exc:
+        parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
+    same = cfg.layout == "isolated" and cfg.eval_mode == "individual" and time_eval in (None, cfg.time_eval)
+    rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None)  # on the run's worlds: as here
+    stats.result()
+    parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']}")))
+    return parts
+
+
 def write_report(run_dir: Path, time_eval: float | None = None,
                  evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None = None) -> Path:
     """Write RUN_DIR/report/index.html and its pictures; returns the HTML path. `evaluate`: where the
     best's behaviour is simulated (behaviour_plot.record), e.g. the run's own worlds."""
-    from .assembly import prepare
-    from .behaviour_plot import plot_behaviour, record
-    from .genome import genome_from_dict
-    from .plots import MissingDotError, plot_fsm, plot_stats
+    from .plots import plot_stats
 
     run_dir = Path(run_dir)
     for name in ("config.toml", "stats.csv", "hall_of_fame.json"):
@@ -82,29 +114,17 @@ def write_report(run_dir: Path, time_eval: float | None = None,
         raise DseError(f"{run_dir}/hall_of_fame.json: not a dse hall of fame ({exc}); rewrite it with dse evolve "
                        "--resume") from None
     parts = [f"<h1>dse run {html.escape(run_dir.name)}</h1>"]
-    parts.append("<h2>Fitness over generations</h2>" + _img(plot_stats([run_dir], out / "stats.png")))
+    # the stats plot (and matplotlib's import, ~1 s) in a thread, while this one draws the FSM (dot, a
+    # subprocess) and waits for the best's behaviour to be simulated; the behaviour plot (matplotlib
+    # again) waits for it, so only one thread draws with matplotlib at a time
+    with ThreadPoolExecutor(1, thread_name_prefix="dse-report") as pool:
+        stats = pool.submit(plot_stats, [run_dir], out / "stats.png")
+        behaviour = _best_section(run_dir, out, cfg, hof, time_eval, evaluate, stats)
+        parts.append("<h2>Fitness over generations</h2>" + _img(stats.result()))
     objectives = json.loads((run_dir / "hall_of_fame.json").read_text()).get("objectives")
     if isinstance(objectives, dict) and objectives and hof:
         parts.append(_front_section(run_dir, out, objectives))
-    if hof:
-        fresh = [e for e in hof if e.get("post_eval", {}).get(cfg.physics, {}).get("num_evals")]
-        best = max(fresh, key=lambda e: e["post_eval"][cfg.physics]["fitness"]) if fresh else hof[0]
-        prep = prepare(cfg.replace(num_worlds=1, time_eval=time_eval or cfg.time_eval,
-                                   num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
-        genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank 1]")
-        title = (f"best individual: uid {best['uid']}, in-run fitness {best['fitness']:.3f} over {best['num_evals']} "
-                 "evaluations")
-        if fresh:
-            pe = best["post_eval"][cfg.physics]
-            title += f"; on {pe['num_evals']} fresh seeds {pe['fitness']:.3f} ± {pe['std']:.3f}"
-        parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p>")
-        try:
-            parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
-        except MissingDotError as exc:
-            parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
-        same = cfg.layout == "isolated" and cfg.eval_mode == "individual" and time_eval in (None, cfg.time_eval)
-        rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None)  # on the run's worlds: as here
-        parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']}")))
+    parts += behaviour
     physics = [k for k in (hof[0].get("post_eval", {}) if hof else {}) if k != "seed"]
     post_head = [h for ph in physics for h in (f"fresh seeds ({ph})", "std", "n")]
 

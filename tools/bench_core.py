@@ -311,9 +311,9 @@ def bench_core(quick: bool) -> None:
           f"{n_all * 60 / max(r['evals'] + r['post'], 1e-9):.0f} simulated robot-s per wall s in the evaluations, "
           f"{n_all * 60 / r['total']:.0f} over the whole run, {r['n'] / max(r['evals'], 1e-9):.1f} evaluations/s")
     c = coordinator_work(20 if quick else 100)
-    print(f"# the coordinator's serial work per generation (default run, stand-in evaluator): EA {c['ea']:.1f} ms CPU, "
-          f"encoding the files {c['encode']:.1f} ms CPU, writing them {c['write']:.1f} ms CPU / {c['write_wall']:.1f} ms "
-          "wall (in dse evolve a thread writes them while the next generation breeds)")
+    print(f"# the coordinator's serial work per generation (default run, stand-in evaluator): EA {c['ea']:.1f} ms "
+          f"CPU, encoding the files {c['encode']:.1f} ms CPU, writing them {c['write']:.1f} ms CPU / "
+          f"{c['write_wall']:.1f} ms wall (in dse evolve a thread writes them while the next generation breeds)")
     print("# one 60-s evaluation in one world process (4 bots, isolated, arena_empty, 360-ray lidar at 5 Hz, noise)")
     print(f"{'genomes':<30} {'CPU ms/eval':>11} {'wall ms/eval':>12} {'robot-s per CPU s':>18}")
     for label, genomes, plugin in (("EA (create+mutate)", "ea", False), ("example genome", "example", False),
