@@ -4,7 +4,7 @@
     python tools/bench.py            # world: real-time factor for num_bots 1, 2, 4, 8, both layouts
     python tools/bench.py --quick    # fewer repeats
     python tools/bench.py imported   # only world's last part: imported SDF / map / mesh worlds vs arena_gate
-    python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run
+    python tools/bench.py evolve     # a shortened default evolve run; projects the original's full run; its wall split
     python tools/bench.py ray        # the Ray backend against the local one, its start-up, the scheduler's limit
     python tools/bench.py physics    # kinematic vs dynamic: trajectory agreement and real-time factor of both
     python tools/bench.py gate       # the headline: 10 default runs in arena_gate, their bests on fresh seeds
@@ -232,6 +232,10 @@ def bench_evolve(quick: bool) -> None:
         print(f"{worlds:>6} {bots:>4} {r['eps']:>8.1f} {r['rtf_world']:>9.0f} {r['coord_share'] * 100:>8.2f}% "
               f"{full / 60:>7.2f} m {r['rss_world']:>8.0f} MB {r['rss_coord']:>8.0f} MB"
               f"   ({r['eps'] / base:.2f}x one world)")
+    from bench_core import full_run, print_full_run  # beside this file
+
+    print_full_run(full_run(gens, world="arena_gate"), f"the same run as dse evolve does it ({gens} generations, "
+                   "arena_gate, 2 worlds x 4 bots")
 
 
 def bench_ray(quick: bool) -> None:

@@ -235,6 +235,20 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
             "world_cpu": (kids1.ru_utime - kids0.ru_utime) + (kids1.ru_stime - kids0.ru_stime), "hof": hof}
 
 
+def print_full_run(r: dict[str, float], what: str) -> None:
+    """full_run's breakdown: wall seconds of each part, CPU seconds, simulated robot-seconds per wall second."""
+    n_all = r["n"] + r["n_post"]
+    print(f"# {what}, {r['n']} evaluations of 60 s and {r['n_post']} of post-evaluation, report); load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"wall {r['total']:.1f} s = start-up {r['start']:.1f} s + generations {r['evals']:.1f} s "
+          f"(waiting for evaluations {r['wait']:.1f} s, writing outputs {r['outputs']:.1f} s, EA {r['ea']:.1f} s) "
+          f"+ post-evaluation {r['post']:.1f} s + report {r['report']:.1f} s")
+    print(f"CPU: world processes {r['world_cpu']:.1f} s ({r['world_cpu'] / n_all * 1e3:.1f} ms per evaluation, "
+          f"start-up and idling included), coordinator {r['coord_cpu']:.1f} s; "
+          f"{n_all * 60 / max(r['evals'] + r['post'], 1e-9):.0f} simulated robot-s per wall s in the evaluations, "
+          f"{n_all * 60 / r['total']:.0f} over the whole run, {r['n'] / max(r['evals'], 1e-9):.1f} evaluations/s")
+
+
 class StandIn:
     """An evaluator without worlds for the coordinator's own work: a fitness from a hash of the genome and a
     seeded noise, and an end position (what the EA reads of a result)."""
@@ -300,16 +314,7 @@ def bench_core(quick: bool) -> None:
     print(f"# make setup's precompile step (python -m dse_cli.worldproc): {time.perf_counter() - t:.1f} s "
           "(compiles only when the sources changed since the last time)")
     r = full_run(10 if quick else 100)
-    n_all = r["n"] + r["n_post"]
-    print(f"# the full default run (make evolve: 2 worlds x 4 bots, {r['n']} evaluations of 60 s and "
-          f"{r['n_post']} of post-evaluation, report); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"wall {r['total']:.1f} s = start-up {r['start']:.1f} s + generations {r['evals']:.1f} s "
-          f"(waiting for evaluations {r['wait']:.1f} s, writing outputs {r['outputs']:.1f} s, EA {r['ea']:.1f} s) "
-          f"+ post-evaluation {r['post']:.1f} s + report {r['report']:.1f} s")
-    print(f"CPU: world processes {r['world_cpu']:.1f} s ({r['world_cpu'] / n_all * 1e3:.1f} ms per evaluation, "
-          f"start-up and idling included), coordinator {r['coord_cpu']:.1f} s; "
-          f"{n_all * 60 / max(r['evals'] + r['post'], 1e-9):.0f} simulated robot-s per wall s in the evaluations, "
-          f"{n_all * 60 / r['total']:.0f} over the whole run, {r['n'] / max(r['evals'], 1e-9):.1f} evaluations/s")
+    print_full_run(r, "the full default run (make evolve: 2 worlds x 4 bots")
     c = coordinator_work(20 if quick else 100)
     print(f"# the coordinator's serial work per generation (default run, stand-in evaluator): EA {c['ea']:.1f} ms "
           f"CPU, encoding the files {c['encode']:.1f} ms CPU, writing them {c['write']:.1f} ms CPU / "
