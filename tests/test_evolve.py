@@ -140,10 +140,17 @@ def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
                   num_generations=8, time_eval=10.0)
 
 
-def test_stopped_world_is_killed_at_the_deadline(long_reference, tmp_path):
+@pytest.fixture(scope="module")
+def longer_reference(tmp_path_factory) -> Path:
+    """Enough generations (~25 ms each) that a world stopped after the second is still needed by the
+    generations, not only by the post-evaluation: 8 of them can end before the second world has started."""
+    return evolve_in_process(tmp_path_factory.mktemp("longerref") / "run", num_generations=60, time_eval=10.0)
+
+
+def test_stopped_world_is_killed_at_the_deadline(longer_reference, tmp_path):
     d = tmp_path / "run"
-    fault_a_world(d, long_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
-                  num_generations=8, time_eval=10.0, time_timeout=5.0)  # healthy ones well within it, under load too
+    fault_a_world(d, longer_reference, signal.SIGSTOP, 1, ("timeout", "restart"),
+                  num_generations=60, time_eval=10.0, time_timeout=5.0)  # healthy ones well within it, under load too
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert sum(int(r["timeouts"]) for r in rows) >= 1 and sum(int(r["restarts"]) for r in rows) >= 1
 
