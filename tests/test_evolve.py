@@ -157,11 +157,11 @@ def test_failing_fitness_plugin_fails_those_evaluations_and_the_run_goes_on(tmp_
                       "        self.checked = False\n"
                       "    def fitness_updater(self):\n"
                       "        super().fitness_updater()\n"
-                      "        if not self.checked and self.time_s > 1.0:\n"
+                      "        if not self.checked and self.time_s > 3.0:\n"
                       "            self.checked = True\n"
                       "            if self.distance < 0.1:\n"
                       "                raise ValueError('this robot does not move')\n")
-    d = evolve_in_process(tmp_path / "run", file_fitness=str(plugin), num_generations=2)
+    d = evolve_in_process(tmp_path / "run", file_fitness=str(plugin), num_generations=2, time_eval=6.0)
     rows = list(csv.DictReader((d / "stats.csv").open()))
     assert sum(int(r["failures"]) for r in rows) > 0
     fails = [e for e in events(d) if e["event"] == "fail"]
