@@ -1,6 +1,6 @@
 """dse: driving swarm evolution — evolve FSM controllers for TurtleBot3 robots in headless PyBullet."""
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 
 
 def main() -> None:
