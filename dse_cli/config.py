@@ -103,7 +103,8 @@ class Config:
     time_distance_sample: float = key(0.5, "the built-in fitnesses' distance is the path between odometry "
                                       "positions this far apart in time (a whole multiple of time_cycle), so "
                                       "vibrating on the spot earns nothing; 0: every control cycle, as the "
-                                      "original", "s", lo=0.0, hi=3600.0, section="fitness")
+                                      "original (then also dist_min_move = 0, or a time_move_max of at most "
+                                      "32 cycles)", "s", lo=0.0, hi=3600.0, section="fitness")
     dist_min_move: float = key(0.3, "the built-in fitnesses' distance counts the odometry path of moves only: "
                                "a stretch counts once the robot gets this far from where it was at most "
                                "time_move_max before, so vibrating, wandering to and fro or creeping earn "
@@ -261,8 +262,9 @@ def move_samples(dist_min_move: float, time_move_max: float, time_distance_sampl
     n = time_move_max / period
     if abs(n - round(n)) > 1e-6 or not 1 <= round(n) <= MOVE_SAMPLES_MAX:
         raise ConfigError(f"{source}: time_move_max: {time_move_max:g} s is not 1 to {MOVE_SAMPLES_MAX} distance "
-                          f"samples of {period:g} s (time_distance_sample); choose a whole multiple in that range, "
-                          "or dist_min_move = 0 to count every sample")
+                          f"samples of {period:g} s (time_distance_sample); choose time_move_max a whole multiple "
+                          "of it in that range, a time_distance_sample that divides it, or dist_min_move = 0 to "
+                          "count every sample")
     return round(n)
 
 

@@ -141,17 +141,18 @@ def _distance_sample(e, n, ox, oy) -> None:
     """The distance in moves (fitness.Driver.odom_handler, operation for operation): the path up to this
     sample counts from the earliest of the last MOVE_W samples the robot is now dist_min_move from."""
     j, w = n[NSAMP], n[MOVE_W]
+    ring = (e.shape[0] - RING) // 3  # MOVE_RING, read from the array: the cached compiled code keeps no copy
     path = 0.0
     if j > 0:
-        q = RING + 3 * ((j - 1) % MOVE_RING)
+        q = RING + 3 * ((j - 1) % ring)
         path = e[q + 2] + K.hypot(ox - e[q], oy - e[q + 1])
-    r = RING + 3 * (j % MOVE_RING)
+    r = RING + 3 * (j % ring)
     e[r], e[r + 1], e[r + 2] = ox, oy, path
     n[NSAMP] = j + 1
     for i in range(max(0, j - w), j):
-        q = RING + 3 * (i % MOVE_RING)
+        q = RING + 3 * (i % ring)
         if K.hypot(ox - e[q], oy - e[q + 1]) >= e[MIN_MOVE]:
-            e[DIST] += path - e[RING + 3 * (max(i, n[COUNTED]) % MOVE_RING) + 2]
+            e[DIST] += path - e[RING + 3 * (max(i, n[COUNTED]) % ring) + 2]
             n[COUNTED] = j
             break
 

@@ -201,6 +201,7 @@ class Driver(FitnessFunction):
         self.distance_every = distance_every(p["time_distance_sample"], self.cfg.time_cycle)
         self.move_samples = move_samples(p["dist_min_move"], p["time_move_max"], p["time_distance_sample"],
                                          self.cfg.time_cycle)
+        self._min_move = p["dist_min_move"]  # read once, as the compiled core does when an episode loads
         # the last move_samples + 1 distance samples: position and the path up to it; and the sample
         # up to which the path is counted
         self._samples: list[tuple[float, float, float]] = []
@@ -222,7 +223,7 @@ class Driver(FitnessFunction):
         self._n_samples += 1
         for i in range(max(0, j - w), j):  # the earliest sample this move started from (cycle.py does the same)
             s = hist[i - j - 1]
-            if math.hypot(p.x - s[0], p.y - s[1]) >= self.params["dist_min_move"]:
+            if math.hypot(p.x - s[0], p.y - s[1]) >= self._min_move:
                 self.distance += path - hist[max(i, self._counted) - j - 1][2]
                 self._counted = j
                 break

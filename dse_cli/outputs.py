@@ -139,7 +139,8 @@ class Writer:
 
     Why a killed run still loses at most the generation in flight: the run waits for the write of
     generation g (`wait`) before it sends out any evaluation of generation g+1 (run.execute gives the
-    EA an evaluator that waits first), and before it reports g done, stops, post-evaluates or ends.
+    EA an evaluator that waits first), and before it stops, post-evaluates or ends (the progress
+    line may show g done a moment before its files are on disk).
     So while g's files are being written, nothing but breeding (pure computation, redone the same
     from g's checkpoint on resume) has happened since g's evaluations: a kill then loses g, as a
     kill during a write that was not in a thread did; a kill later finds g's files whole on disk.

@@ -11,13 +11,11 @@ World -> coordinator: ("ready", pid), ("result", slot, EvalResult), ("error", me
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import os
 import signal
 import sys
 import time
-from collections.abc import Iterator
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -31,20 +29,19 @@ def _die_with_parent() -> None:
         pass
 
 
-@contextlib.contextmanager
-def _no_blas_probe() -> Iterator[None]:
-    """Numba, when it loads its first compiled function, imports scipy.linalg only to learn whether np.dot
-    and the like may use BLAS (numba.np.arraymath._check_blas): 0.35 s of a world's 1.2-s start-up
-    (bench.py core), for functions the compiled core does not call. While the core loads, that import
-    fails at once; afterwards scipy.linalg imports as usual (a plug-in may use it; only a plug-in's own
-    Numba code calling np.dot would find no BLAS in a world process)."""
+def _numba_without_blas_probe() -> None:
+    """Numba, when it loads its first compiled function, imports numba.np.arraymath, which imports
+    scipy.linalg only to learn whether np.dot and the like may use BLAS (`_HAVE_BLAS`): 0.35 s of a
+    world's 1.2-s start-up (bench.py core), for functions the compiled core does not call. That one
+    import is made here with scipy.linalg.cython_blas blocked, so the probe fails at once; nothing
+    else is blocked: scipy (and trimesh's use of it) imports as usual afterwards, in dse and in a
+    plug-in. Only a plug-in's own Numba code calling np.dot would find no BLAS in a world process."""
     name = "scipy.linalg.cython_blas"
-    if name in sys.modules:
-        yield
+    if name in sys.modules or "numba.np.arraymath" in sys.modules:
         return
     sys.modules[name] = None  # type: ignore[assignment]
     try:
-        yield
+        import numba.np.arraymath  # noqa: F401  (its BLAS probe runs now, and fails fast)
     finally:
         if name in sys.modules and sys.modules[name] is None:
             del sys.modules[name]
@@ -53,16 +50,16 @@ def _no_blas_probe() -> Iterator[None]:
 def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     """The configuration loaded in this process, and a Runner over a new world built from it: what a
     world process and a Ray world actor both start with."""
-    with _no_blas_probe():
-        from . import config as cfgmod
-        from .assembly import prepare
-        from .episode import Runner
-        from .sim.world import build_world
+    _numba_without_blas_probe()
+    from . import config as cfgmod
+    from .assembly import prepare
+    from .episode import Runner
+    from .sim.world import build_world
 
-        cfg = cfgmod.from_mapping(cfg_data, source)
-        cfgmod.set_current(cfg)
-        prep = prepare(cfg)
-        return Runner(build_world(prep.world, cfg), prep.setup)
+    cfg = cfgmod.from_mapping(cfg_data, source)
+    cfgmod.set_current(cfg)
+    prep = prepare(cfg)
+    return Runner(build_world(prep.world, cfg), prep.setup)
 
 
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:

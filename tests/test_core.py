@@ -76,9 +76,15 @@ def results(tmp_path: Path, world: str, plugin: bool, n: int = 4, **flags):
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("world", ["arena_empty", "arena_gate"])
-def test_compiled_fitness_equals_its_python_class(tmp_path, world):
-    fast, slow = results(tmp_path, world, False), results(tmp_path, world, True)
+@pytest.mark.parametrize("world,distance", [
+    ("arena_empty", {}), ("arena_gate", {}),
+    ("arena_gate", {"time_move_max": 16.0}),  # the longest window: 32 samples, the ring of 33 wraps
+    ("arena_gate", {"dist_min_move": 0.0}),  # every sample counts
+    ("arena_gate", {"time_distance_sample": 0.0, "dist_min_move": 0.0}),  # the original's every-cycle path
+    ("arena_gate", {"time_distance_sample": 0.01, "time_move_max": 0.3, "dist_min_move": 0.05}),
+])
+def test_compiled_fitness_equals_its_python_class(tmp_path, world, distance):
+    fast, slow = results(tmp_path, world, False, **distance), results(tmp_path, world, True, **distance)
     assert [r.status for r in fast] == ["DONE"] * 4
     assert [(r.fitness, r.components) for r in fast] == [(r.fitness, r.components) for r in slow]
     assert len({r.fitness for r in fast}) > 1

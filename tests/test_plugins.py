@@ -516,3 +516,23 @@ def test_a_run_loads_its_fitness_plugin_once(in_tmp):
                   getattr(m, "__file__", "") == str(path))
     assert module.made == [1]  # instantiated once, to check it, in this process
     assert p.evolution.objectives is not None and p.evolution.objectives.names == ("steps", "idle")
+
+
+@pytest.mark.sim
+def test_a_plugin_that_imports_scipy_loads_in_a_fresh_world_process(tmp_path):
+    """World processes skip Numba's BLAS probe (worldproc._numba_without_blas_probe); a plug-in's own
+    scipy imports must still work there."""
+    import subprocess
+    import sys
+
+    path = plugin(tmp_path, "from scipy.spatial import cKDTree\nimport scipy.linalg\n"
+                            "from dse_cli.fitness import Driver\nclass Tree(Driver):\n    pass\n")
+    code = ("import sys\nfrom dse_cli import config as cfgmod\nfrom dse_cli.coordinator import config_data\n"
+            "from dse_cli.worldproc import open_world\n"
+            f"cfg = cfgmod.load(None, {{'file_fitness': {str(path)!r}, 'world': 'arena_empty'}})\n"
+            "runner = open_world(config_data(cfg), 'test')\n"
+            "import numba.np.arraymath as a\n"  # loaded by open_world: was its probe skipped?
+            "print(type(runner).__name__, a._HAVE_BLAS, 'scipy.spatial' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["Runner", "False", "True"], out.stdout

@@ -40,7 +40,7 @@ from typing import Any
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2);
 # 3: command-delivery delays and a random motor-clock phase, and the built-in distance sampled every
 # time_distance_sample; 4: wheel acceleration 2.5 m/s² (was 1.0), the built-in distance in moves of at
-# least dist_min_move; 5: a counted move must be made within time_move_max (1.5 s)
+# least dist_min_move; 5: the distance in fast moves (dist_min_move 0.3 m within time_move_max 2 s)
 SIM_MODEL = 5
 SIM_MODEL_SUMMARY = ("jittered command delivery to a 2.5 m/s² motor model, distance in moves between odometry "
                      "samples made within time_move_max")
