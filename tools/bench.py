@@ -275,6 +275,34 @@ def physics_rtf(physics: str, num_bots: int, time_eval: float, rounds: int) -> f
     return statistics.median(rates)
 
 
+def dynamic_step_split(layout: str, num_bots: int = 4, cycles: int = 300) -> tuple[float, float, int]:
+    """Wall seconds of `cycles` control cycles of `num_bots` dynamic robots driving arcs in arena_empty,
+    and the part of it spent in stepSimulation (how many calls): one client per robot (isolated) or all
+    robots in one client stepped once per physics step (shared; it also checks robot-robot contact)."""
+    from dse_cli.sim.dynamic import DynamicWorld
+    from dse_cli.sim.worldspec import load_world
+
+    world = DynamicWorld(load_world("arena_empty").without_noise(), num_bots, layout, 0.01)
+    stepping = [0.0, 0]
+    for g in world.groups:
+        def timed(step=g.client.stepSimulation) -> None:
+            t = time.perf_counter()
+            step()
+            stepping[0] += time.perf_counter() - t
+            stepping[1] += 1
+        g.client.__dict__["stepSimulation"] = timed  # BulletClient looks methods up in __getattr__
+    try:
+        for i in range(num_bots):
+            world.reset_slot(i, -1.5 + 1.0 * i, -1.0 + 2.0 * (i % 2), 0.3 * i)
+        t0 = time.perf_counter()
+        for k in range(cycles):
+            for i in range(num_bots):
+                world.drive(i, 0.1 if (k // 100) % 2 == 0 else -0.1, 0.3)
+        return time.perf_counter() - t0, stepping[0], int(stepping[1])
+    finally:
+        world.close()
+
+
 def bench_physics(quick: bool) -> None:
     import math
 
@@ -303,6 +331,11 @@ def bench_physics(quick: bool) -> None:
     full_min = FULL_EVALS * 60 / (2 * dyn) / 60
     print(f"dynamic / kinematic cost: {rtf['kinematic', 1] / rtf['dynamic', 1]:.1f}x; the original's full run "
           f"({FULL_EVALS} evaluations of 60 s) in dynamic physics on 2 worlds: ~{full_min:.0f} min")
+    print("# the dynamic model's physics alone, 4 robots, 3 s: one client each vs one client stepped once for all")
+    for layout in ("isolated", "shared"):
+        wall, step, calls = dynamic_step_split(layout)
+        print(f"{layout:<9} {4 * 3.0 / wall:6.1f} robot-s per wall s; stepSimulation {step / wall:4.0%} of it "
+              f"({calls} calls, {1e6 * step / calls:.0f} us each), the rest {wall - step:.3f} s")
 
 
 def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]:
