@@ -43,7 +43,7 @@ def stats_header(rows: list[StatsRow]) -> list[str]:
     return core[:-len(TIMING)] + extra + core[-len(TIMING):]
 
 
-def _row_values(row: StatsRow, header: list[str]) -> list[Any]:
+def row_values(row: StatsRow, header: list[str]) -> list[Any]:
     return [row.extra[h] if h in row.extra else getattr(row, h) for h in header]
 
 
@@ -77,7 +77,7 @@ class Encoder:
         del self._rows[keep:]
         self._header = header
         for row in rows[len(self._rows):]:
-            self._rows.append((row, csv_line(_row_values(row, header)), json.dumps(dict(vars(row)), sort_keys=True)))
+            self._rows.append((row, csv_line(row_values(row, header)), json.dumps(dict(vars(row)), sort_keys=True)))
 
     def stats_csv(self, rows: list[StatsRow]) -> str:
         self._sync_rows(rows)

@@ -27,7 +27,7 @@ from .assembly import Prepared, discover, prepare
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
-from .outputs import Encoder, Writer, stats_header
+from .outputs import Encoder, Writer, row_values, stats_header
 from .plugins import describe, load_evolver
 from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
@@ -81,7 +81,7 @@ def stats_csv(rows: list[StatsRow]) -> str:
     """The CSV of the rows: StatsRow's fields in order, a row's `extra` columns just before the timing
     columns (the same for every row of a run)."""
     header = stats_header(rows)
-    return csv_text(header, ([r.extra[h] if h in r.extra else getattr(r, h) for h in header] for r in rows))
+    return csv_text(header, (row_values(r, header) for r in rows))
 
 
 class Events:
