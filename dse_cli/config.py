@@ -140,9 +140,15 @@ class Config:
     enable_start_mutation: bool = key(True, "altering mutations may add a new start state (a manoeuvre, then the old "
                                       "machine: add_start_state); false: the original's four", section="evolution")
     mode_survival: str = key("fitness", "survivor selection: fitness (the original's: the best num_population of "
-                             "population and offspring) or novelty (NSGA-II over fitness and the novelty of where "
-                             "the robot ends, so a population keeps exploring the world)",
-                             choices=("fitness", "novelty"), section="evolution")
+                             "population and offspring), novelty (NSGA-II over fitness and the novelty of where "
+                             "the robot ends, so a population keeps exploring the world) or niches (local "
+                             "competition: the best of each dist_niche-wide square cell of where the robot ends "
+                             "first, then the second best of each, …, so a robot that got somewhere new survives "
+                             "while its fitness is still low)",
+                             choices=("fitness", "novelty", "niches"), section="evolution")
+    dist_niche: float = key(1.0, "side of a cell of mode_survival = niches: robots whose mean end positions lie in "
+                            "one cell compete for survival with each other first", "m", lo=0.01, hi=1e4,
+                            section="evolution")
     num_novelty_neighbours: int = key(10, "novelty of an individual: the mean distance of its end position to "
                                       "this many nearest others (population, offspring, archive)", lo=1,
                                       hi=10**4, section="evolution")

@@ -17,6 +17,14 @@ The loop never touches processes or physics: each generation it hands a list of 
     fitness is always on the first front at an extreme, so it always survives. The population is kept
     in NSGA-II order and tournaments pick the earliest drawn, as in multi-objective runs (where
     mode_survival does not apply).
+  - ``mode_survival = "niches"``: local competition over where the robot ends. The plane is cut into
+    square cells ``dist_niche`` wide; a candidate belongs to the cell of its mean end position. The
+    best of each cell (by rank_key) survive first, in rank_key order, then the second best of each
+    cell, and so on, until there are ``num_population``; candidates without an end position come last.
+    So the one robot that got somewhere new (through a gate, say) survives while its fitness is still
+    below the crowd's, and its line can improve there, while the best of the whole run is always the
+    first survivor. The population is kept in that order and tournaments pick the earliest drawn,
+    so a cell's best is a likelier parent than the runners-up of a crowded cell.
 * Mutation may add a new start state (``enable_start_mutation``: the altering mutation
   ``add_start_state``, a manoeuvre before the old machine takes over; see genome.operators).
 * Clones: a child (or a generation-0 genome) whose canonical form (dse_cli.genome.canonical) equals a
@@ -79,7 +87,8 @@ from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, StatsR
 from .seeds import derive_seed
 from .template import Template
 
-__all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "rank_key"]
+__all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "niches",
+           "rank_key"]
 
 CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 4
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
@@ -147,6 +156,23 @@ def novelty(points: list[list[float]], k: int, archive: Sequence[list[float]] = 
         d = heapq.nsmallest(k, (math.dist(pa, pb) for pb in others if len(pb) == len(pa)))
         out.append(statistics.fmean(d) if d else 0.0)
     return out
+
+
+def niches(candidates: list[Individual], k: int, size: float) -> list[Individual]:
+    """The k survivors of mode_survival = niches, in their order: the best of each cell (square, `size`
+    wide, of the mean end position) in rank_key order, then the second best of each cell, …; those
+    without an end position or a valid sample after them, in rank_key order."""
+    cells: dict[tuple[int, ...], int] = {}  # how many of each cell are ranked already
+    placed: list[tuple[int, tuple[int, float, int], Individual]] = []
+    rest = []
+    for ind in sorted(candidates, key=rank_key):
+        if not ind.end_samples or not ind.samples:
+            rest.append(ind)
+            continue
+        cell = tuple(math.floor(v / size) for v in ind.end_mean)
+        placed.append((cells.get(cell, 0), rank_key(ind), ind))
+        cells[cell] = cells.get(cell, 0) + 1
+    return ([ind for _, _, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
 
 
 def _rng_to_json(state: tuple) -> list:
@@ -348,7 +374,7 @@ class Evolution:
     @property
     def _ordered(self) -> bool:
         """Survivors are chosen by NSGA-II (multi-objective, or mode_survival = novelty) and kept in its order."""
-        return self.objectives is not None or self.cfg.mode_survival == "novelty"
+        return self.objectives is not None or self.cfg.mode_survival in ("novelty", "niches")
 
     @property
     def min_evals(self) -> int:
@@ -409,6 +435,8 @@ class Evolution:
             self._score_novelty(candidates)
             survivors = self._nsga2(candidates, cfg.num_population, self._novelty_values)
             self._archive_most_novel(offspring)
+        elif cfg.mode_survival == "niches":
+            survivors = niches(candidates, cfg.num_population, cfg.dist_niche)
         else:
             survivors = sorted(candidates, key=rank_key)[:cfg.num_population]
         for ind in survivors:

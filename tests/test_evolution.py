@@ -350,6 +350,41 @@ def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_pat
     assert evo._novelty[3] == pytest.approx(math.dist([1.5, -1.0], [-1.0, 1.0]) / 2)
 
 
+def test_niches_keep_the_best_of_each_cell_before_the_runners_up_of_a_crowded_one():
+    from dse_cli.evolution import niches
+
+    # four robots end in one corner cell; uid 4, the worst, got through to the other side
+    crowd = [_placed(0, 5.0, [-1.5, 1.2]), _placed(1, 4.0, [-1.2, 1.5]), _placed(2, 3.0, [-1.9, 1.1]),
+             _placed(3, 2.0, [-1.1, 1.9])]
+    lone, failed = _placed(4, -30.0, [1.5, -1.0]), Individual(5, {}, 0, [], failures=1)
+    inds = crowd + [lone, failed]
+    assert [i.uid for i in niches(inds, 2, 1.0)] == [0, 4]  # by fitness alone: 0, 1
+    assert [i.uid for i in niches(inds, 6, 1.0)] == [0, 4, 1, 2, 3, 5]  # the runners-up by fitness, then no sample
+    near = _placed(7, -30.0, [-1.5, 1.9])  # as bad, but in the crowd's cell: fitness decides
+    assert [i.uid for i in niches(crowd + [near], 2, 1.0)] == [0, 1]
+    # the cell is that of the mean end position: uid 6 ended once where uid 4 did, but on average
+    # in the crowd's cell, where it is now the best
+    wanderer = Individual(6, {}, 0, [9.0, 2.0], end_samples=[[1.5, -1.0], [-4.5, 3.4]])
+    assert [i.uid for i in niches(crowd + [lone, wanderer], 3, 1.0)] == [6, 4, 0]
+
+
+def test_niche_survival_keeps_a_lone_explorer_that_fitness_survival_drops(tmp_path, tmpl):
+    class Corner(FakeEvaluator):  # every robot ends in one cell, except uid 3's, which scores worst
+        def evaluate(self, requests):
+            return [dataclasses.replace(r, fitness=-100.0 if q.uid == 3 else r.fitness,
+                                        end_xy_m=(1.5, -1.0) if q.uid == 3 else (-1.5, 1.0))
+                    for q, r in zip(requests, super().evaluate(requests))]
+
+    survivors = {}
+    for mode in ("fitness", "niches"):
+        evo = Evolution(make_cfg(tmp_path, mode_survival=mode, num_generations=3), tmpl)
+        while not evo.done:
+            evo.step(Corner())
+        survivors[mode] = [i.uid for i in evo.population]
+    assert 3 not in survivors["fitness"] and 3 in survivors["niches"]
+    assert survivors["niches"][1] == 3  # the best of its cell, second only to the best of the crowd's
+
+
 class PlacedEvaluator(FakeEvaluator):
     """FakeEvaluator's fitness, and an end position drawn from the evaluation's seed."""
 
@@ -358,12 +393,13 @@ class PlacedEvaluator(FakeEvaluator):
                 for q, r in zip(requests, super().evaluate(requests))]
 
 
-def test_novelty_runs_resume_exactly_with_their_archive(tmp_path, tmpl):
-    cfg = make_cfg(tmp_path, num_generations=6, mode_survival="novelty")
+@pytest.mark.parametrize("mode", ["novelty", "niches"])
+def test_novelty_and_niche_runs_resume_exactly(tmp_path, tmpl, mode):
+    cfg = make_cfg(tmp_path, num_generations=6, mode_survival=mode, dist_niche=0.5)  # ends in [0, 1)²
     whole = Evolution(cfg, tmpl)
     while not whole.done:
         whole.step(PlacedEvaluator())
-    assert len(whole.archive) == 7  # one per generation, generation 0 included
+    assert len(whole.archive) == (7 if mode == "novelty" else 0)  # one per generation, generation 0 included
     half = Evolution(cfg, tmpl)
     for _ in range(3):
         half.step(PlacedEvaluator())

@@ -115,6 +115,14 @@ def test_same_seed_same_files_whatever_num_worlds_and_num_bots(reference, tmp_pa
     assert results_of(other) == results_of(reference)
 
 
+def test_niche_runs_are_the_same_whatever_num_worlds_and_num_bots(tmp_path):
+    flags = {"mode_survival": "niches", "dist_niche": 0.1, "num_generations": 4}  # 3-s runs end close together
+    one = evolve_in_process(tmp_path / "one", **flags)
+    other = evolve_in_process(tmp_path / "other", num_worlds=2, num_bots=3, **flags)
+    assert results_of(other) == results_of(one)
+    assert results_of(one) != results_of(evolve_in_process(tmp_path / "fit", num_generations=4))
+
+
 def test_hall_of_fame_loads_in_test_eval(reference):
     res = CliRunner().invoke(app, ["test-eval", str(reference / "hall_of_fame.json"), "--rank", "1",
                                    "--world", "arena_gate", "--time-eval", "3", "--seed", "1"])
