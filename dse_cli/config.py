@@ -139,7 +139,7 @@ class Config:
                                    lo=1, hi=10**4, section="evolution")
     enable_start_mutation: bool = key(True, "altering mutations may add a new start state (a manoeuvre, then the old "
                                       "machine: add_start_state); false: the original's four", section="evolution")
-    mode_survival: str = key("fitness", "survivor selection: fitness (the original's: the best num_population of "
+    mode_survival: str = key("niches", "survivor selection: fitness (the original's: the best num_population of "
                              "population and offspring), novelty (NSGA-II over fitness and the novelty of where "
                              "the robot ends, so a population keeps exploring the world) or niches (local "
                              "competition: the best of each dist_niche-wide square cell of where the robot ends "
