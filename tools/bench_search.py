@@ -9,8 +9,8 @@ this process on one 4-bot world, and prints what the run's own evaluations saw:
 - best passer: the highest fitness of one of those evaluations;
 - best: the run's best (hall of fame rank 1: mean, samples).
 
-The settings: the original's EA (fitness survival, the original's four altering mutations), and each
-of the two search changes of dse 0.4 alone and together (the default). Extra `--key value` flags
+The settings: the original's EA (fitness survival, the original's four altering mutations), each
+of the two search changes of dse 0.4 alone and together, and the default (niches and start states). Extra `--key value` flags
 after the command set config keys for every setting (e.g. `--num-generations 300`).
 """
 
@@ -31,8 +31,9 @@ from dse_cli.sim.world import World
 SETTINGS: dict[str, dict[str, Any]] = {
     "original": {"mode_survival": "fitness", "enable_start_mutation": False},
     "novelty": {"mode_survival": "novelty", "enable_start_mutation": False},
-    "start-states (default)": {},
+    "start-states": {"mode_survival": "fitness"},
     "both": {"mode_survival": "novelty", "enable_start_mutation": True},
+    "niches (default)": {},
 }
 
 
