@@ -10,8 +10,9 @@ this process on one 4-bot world, and prints what the run's own evaluations saw:
 - best: the run's best (hall of fame rank 1: mean, samples).
 
 The settings: the original's EA (fitness survival, the original's four altering mutations), each
-of the two search changes of dse 0.4 alone and together, and the default (niches and start states). Extra `--key value` flags
-after the command set config keys for every setting (e.g. `--num-generations 300`).
+of the two search changes of dse 0.4 alone and together, and the default (niches and start states).
+Extra `--key value` flags after the command set config keys for every setting (e.g.
+`--num-generations 300`).
 """
 
 from __future__ import annotations
