@@ -8,7 +8,8 @@ The loop never touches processes or physics: each generation it hands a list of 
 * Every later generation breeds ``round(ratio_offspring * num_population)`` offspring from parents
   chosen by tournament selection (size ``num_tournament``), re-evaluates ``num_re_eval`` members of the
   current population, and keeps ``num_population`` of population + offspring:
-  - ``mode_survival = "fitness"`` (the original's, and the default): the best by mean fitness (rank_key);
+  - ``mode_survival = "fitness"`` (the original's; the default of dse 0.5–0.6): the best by mean fitness
+    (rank_key);
   - ``mode_survival = "novelty"`` (the default of dse 0.4): NSGA-II (``deap.tools.selNSGA2``) over two values to
     maximise, the mean fitness and the *novelty* of where the robot ends (the mean of its samples' end
     positions ``EvalResult.end_xy_m``): the mean distance to its ``num_novelty_neighbours`` nearest
@@ -161,15 +162,16 @@ def novelty(points: list[list[float]], k: int, archive: Sequence[list[float]] = 
 def niches(candidates: list[Individual], k: int, size: float) -> list[Individual]:
     """The k survivors of mode_survival = niches, in their order: the best of each cell (square, `size`
     wide, of the mean end position) in rank_key order, then the second best of each cell, …; those
-    without an end position or a valid sample after them, in rank_key order."""
+    without a finite end position or a valid sample after them, in rank_key order."""
     cells: dict[tuple[int, ...], int] = {}  # how many of each cell are ranked already
     placed: list[tuple[int, tuple[int, float, int], Individual]] = []
     rest = []
     for ind in sorted(candidates, key=rank_key):
-        if not ind.end_samples or not ind.samples:
+        mean = ind.end_mean
+        if not ind.samples or not mean or not all(math.isfinite(v) for v in mean):
             rest.append(ind)
             continue
-        cell = tuple(math.floor(v / size) for v in ind.end_mean)
+        cell = tuple(math.floor(v / size) for v in mean)
         placed.append((cells.get(cell, 0), rank_key(ind), ind))
         cells[cell] = cells.get(cell, 0) + 1
     return ([ind for _, _, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
@@ -264,8 +266,14 @@ class Evolution:
             self.archive = [[float(v) for v in p] for p in state["novelty_archive"]]
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
+            # the checkpoint stores its objects with sorted keys; each genome dict gets back the key order
+            # genome_to_dict writes, so that a resumed run's hall_of_fame.json is byte for byte an
+            # uninterrupted one's
             for ind in self.population:
                 self._genomes[ind.uid] = genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
+                ind.genome = genome_to_dict(self._genomes[ind.uid])
+            for ind in self.hall_of_fame:
+                ind.genome = genome_to_dict(genome_from_dict(ind.genome, self._loose_spec, f"individual {ind.uid}"))
         except (KeyError, TypeError, ValueError, AttributeError, IndexError, DseError) as exc:
             what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
             raise DseError(f"checkpoint.json is damaged ({what}); it cannot be resumed") from None
@@ -283,7 +291,7 @@ class Evolution:
 
     def _tournament(self, position: dict[int, int] | None) -> Individual:
         drawn = [self.rng.choice(self.population) for _ in range(self.cfg.num_tournament)]
-        if position is not None:  # the population is in NSGA-II order: the earliest wins
+        if position is not None:  # the population is in NSGA-II (or niches) order: the earliest wins
             return min(drawn, key=lambda ind: position[id(ind)])
         return min(drawn, key=rank_key)
 
@@ -373,7 +381,8 @@ class Evolution:
 
     @property
     def _ordered(self) -> bool:
-        """Survivors are chosen by NSGA-II (multi-objective, or mode_survival = novelty) and kept in its order."""
+        """Survivors are chosen by NSGA-II (multi-objective, or mode_survival = novelty) or by niches, and kept
+        in that order."""
         return self.objectives is not None or self.cfg.mode_survival in ("novelty", "niches")
 
     @property

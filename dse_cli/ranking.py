@@ -2,7 +2,8 @@
 evidence (the hall of fame and "the best"), and who is re-evaluated.
 
 * ``rank_key``: a valid fitness before NaN, higher mean first, then older (smaller uid) first. This is
-  the original's ranking; survivor selection and tournaments use it.
+  the original's ranking; survivor selection and tournaments use it (with mode_survival = niches,
+  within each cell of end positions; see dse_cli.evolution).
 * ``evidence_key``: the same, except that an individual with fewer than ``min_evals`` valid samples
   comes after every individual that has them. The hall of fame and the best of a generation use it,
   so a newborn with one lucky sample does not outrank an elite with ten.

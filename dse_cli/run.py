@@ -37,6 +37,10 @@ from .storage import atomic_write_files, atomic_write_text, csv_text
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
              "ray_address", "num_post_eval", "post_eval_physics"}
+# keys added since the oldest dse whose runs can still be resumed (checkpoint version 4, simulation
+# model 5: dse 0.6): a checkpoint of such a run hashed a config without them, which is the same run
+# as long as they keep their default (a run that does not use niches never reads dist_niche)
+KEYS_ADDED = ("dist_niche",)  # dse 0.7
 FILES = ("config.toml", "versions.json", "stats.csv", "hall_of_fame.json", "checkpoint.json", "events.jsonl")
 
 
@@ -227,7 +231,7 @@ def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
         raise DseError(f"{path} was changed since dse wrote it (its sha256 does not match its content); "
                        "restore it, or start a new run")
     recorded = state.get("config_sha256")
-    if recorded is not None and recorded != config_hash(cfg):
+    if recorded is not None and recorded not in (config_hash(cfg), config_hash(cfg, _at_default(cfg, KEYS_ADDED))):
         raise DseError(f"{run_dir}/config.toml was edited since the run began (a key that changes the results "
                        f"differs); restore it, or start a new run (only {', '.join(sorted(RESUMABLE))} may change "
                        "on resume, as flags)")
@@ -245,11 +249,15 @@ def _resume_config(run_dir: Path, given: dict[str, Any]) -> Config:
     return stored.replace(**{k: v for k, v in given.items() if k in RESUMABLE and v is not None})
 
 
-def config_hash(cfg: Config) -> str:
-    """SHA-256 of the keys that decide a run's results (all but RESUMABLE): the checkpoint stores it,
-    so that a resume can tell an edited config.toml from the one the run began with."""
-    kept = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in RESUMABLE}
+def config_hash(cfg: Config, without: tuple[str, ...] = ()) -> str:
+    """SHA-256 of the keys that decide a run's results (all but RESUMABLE, and `without`): the checkpoint
+    stores it, so that a resume can tell an edited config.toml from the one the run began with."""
+    kept = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in RESUMABLE and k not in without}
     return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _at_default(cfg: Config, keys: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(k for k in keys if getattr(cfg, k) == getattr(cfgmod.DEFAULTS, k))
 
 
 def output_files(p: Plan) -> list[tuple[Path, bytes]]:

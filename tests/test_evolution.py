@@ -366,6 +366,12 @@ def test_niches_keep_the_best_of_each_cell_before_the_runners_up_of_a_crowded_on
     # in the crowd's cell, where it is now the best
     wanderer = Individual(6, {}, 0, [9.0, 2.0], end_samples=[[1.5, -1.0], [-4.5, 3.4]])
     assert [i.uid for i in niches(crowd + [lone, wanderer], 3, 1.0)] == [6, 4, 0]
+    # cells are floor(x / size): -0.5 and 0.5 are two cells (int() would make them one)
+    pair = [_placed(8, 2.0, [-0.5, 0.2]), _placed(9, 1.0, [0.5, 0.2]), _placed(10, 1.5, [-0.6, 0.3])]
+    assert [i.uid for i in niches(pair, 2, 1.0)] == [8, 9]
+    # an end position that is not finite (a physics blow-up) places nobody: such individuals come last
+    broken = [_placed(11, 50.0, [math.nan, 0.0]), _placed(12, 40.0, [math.inf, 1.0])]
+    assert [i.uid for i in niches(broken + [lone], 3, 1.0)] == [4, 11, 12]
 
 
 def test_niche_survival_keeps_a_lone_explorer_that_fitness_survival_drops(tmp_path, tmpl):

@@ -30,10 +30,11 @@ def evolve_in_process(run_dir: Path, **flags) -> Path:
     return run_dir
 
 
-def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], dict]:
-    """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame."""
+def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], str]:
+    """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame's text
+    (byte for byte: a resumed run's too)."""
     rows = [{k: v for k, v in r.items() if k not in ignore} for r in csv.DictReader((run_dir / "stats.csv").open())]
-    return rows, json.loads((run_dir / "hall_of_fame.json").read_text())
+    return rows, (run_dir / "hall_of_fame.json").read_text()
 
 
 def events(run_dir: Path) -> list[dict]:
@@ -120,7 +121,8 @@ def test_niche_runs_are_the_same_whatever_num_worlds_and_num_bots(tmp_path):
     one = evolve_in_process(tmp_path / "one", **flags)
     other = evolve_in_process(tmp_path / "other", num_worlds=2, num_bots=3, **flags)
     assert results_of(other) == results_of(one)
-    assert results_of(one) != results_of(evolve_in_process(tmp_path / "fit", num_generations=4))
+    fit = evolve_in_process(tmp_path / "fit", mode_survival="fitness", num_generations=4)
+    assert results_of(one) != results_of(fit)
 
 
 def test_hall_of_fame_loads_in_test_eval(reference):
@@ -369,7 +371,7 @@ def test_a_run_directory_in_use_is_refused(reference, tmp_path):
 
 def test_hall_of_fame_ages_match_the_stats(reference):
     rows, hof = results_of(reference)
-    best = {e["uid"]: e for e in hof["individuals"]}
+    best = {e["uid"]: e for e in json.loads(hof)["individuals"]}
     last = rows[-1]
     if int(last["best_uid"]) in best:
         assert best[int(last["best_uid"])]["age"] == int(last["best_age"])

@@ -200,6 +200,33 @@ def test_resume_summary_counts_the_generations_of_this_time(reference, tmp_path)
     assert "6 (2 this time" in res.output
 
 
+def test_a_run_of_dse_0_6_resumes_while_the_new_key_keeps_its_default(reference, tmp_path):
+    """dse 0.6 hashed a config without dist_niche (new in 0.7), and wrote no dist_niche into config.toml."""
+    from dse_cli import config as cfgmod
+    from dse_cli import run as runmod
+
+    d = copy_of(reference, tmp_path)
+    text = (d / "config.toml").read_text()
+    assert "dist_niche = 1.0\n" in text
+    state = json.loads((d / "checkpoint.json").read_text())
+    state["config_sha256"] = runmod.config_hash(cfgmod.from_mapping(cfgmod.read_toml(d / "config.toml"), "run"),
+                                                ("dist_niche",))
+    state["sha256"] = runmod.content_hash(state)
+    (d / "checkpoint.json").write_text(json.dumps(state))
+
+    def resume() -> object:
+        return CliRunner().invoke(app, ["evolve", "--quiet", "--no-report", "--resume", str(d), "--num-generations",
+                                        "5"])
+
+    (d / "config.toml").write_text(text.replace("dist_niche = 1.0\n", "dist_niche = 2.0\n"))
+    res = resume()
+    assert res.exit_code == 2 and "config.toml was edited" in one_line(res)  # not the run 0.6 began
+    (d / "config.toml").write_text(text.replace("dist_niche = 1.0\n", ""))
+    res = resume()
+    assert res.exit_code == 0, res.output
+    assert generations_done(d) == 6
+
+
 # --- resumes that must be refused
 
 
