@@ -177,6 +177,14 @@ def niches(candidates: list[Individual], k: int, size: float) -> list[Individual
     return ([ind for _, _, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
 
 
+def _in_order(ind: Individual) -> dict[str, Any]:
+    """The individual's genome dict with its states in state_order (when it names exactly them)."""
+    states = ind.genome.get("states") if isinstance(ind.genome, dict) else None
+    if not isinstance(states, dict) or sorted(ind.state_order) != sorted(states):
+        return ind.genome
+    return {**ind.genome, "states": {name: states[name] for name in ind.state_order}}
+
+
 def _rng_to_json(state: tuple) -> list:
     version, internal, gauss = state
     return [version, list(internal), gauss]
@@ -266,14 +274,14 @@ class Evolution:
             self.archive = [[float(v) for v in p] for p in state["novelty_archive"]]
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
-            # the checkpoint stores its objects with sorted keys; each genome dict gets back the key order
-            # genome_to_dict writes, so that a resumed run's hall_of_fame.json is byte for byte an
-            # uninterrupted one's
+            # the checkpoint stores its objects with sorted keys: each genome gets back the order of its
+            # states (state_order; the operators' choices depend on it) and the key order genome_to_dict
+            # writes, so that a resumed run continues exactly and writes the same bytes
             for ind in self.population:
-                self._genomes[ind.uid] = genome_from_dict(ind.genome, self.spec, f"individual {ind.uid}")
+                self._genomes[ind.uid] = genome_from_dict(_in_order(ind), self.spec, f"individual {ind.uid}")
                 ind.genome = genome_to_dict(self._genomes[ind.uid])
             for ind in self.hall_of_fame:
-                ind.genome = genome_to_dict(genome_from_dict(ind.genome, self._loose_spec, f"individual {ind.uid}"))
+                ind.genome = genome_to_dict(genome_from_dict(_in_order(ind), self._loose_spec, f"individual {ind.uid}"))
         except (KeyError, TypeError, ValueError, AttributeError, IndexError, DseError) as exc:
             what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
             raise DseError(f"checkpoint.json is damaged ({what}); it cannot be resumed") from None
@@ -285,7 +293,7 @@ class Evolution:
         return operators.repair(g, self.spec, self.rng, self.cfg.mode_genome_repair)
 
     def _new(self, genome: dict[str, Any]) -> Individual:
-        ind = Individual(self.next_uid, genome, self.generation)
+        ind = Individual(self.next_uid, genome, self.generation, state_order=list(genome.get("states", {})))
         self.next_uid += 1
         return ind
 

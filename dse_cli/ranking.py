@@ -39,6 +39,9 @@ class Individual:
     age: int = 0
     objective_samples: list[list[float]] = field(default_factory=list)  # one vector per valid evaluation
     end_samples: list[list[float]] = field(default_factory=list)  # where it ended (x, y m), per valid evaluation
+    # the order of the genome's states, which the operators' choices depend on: the checkpoint is JSON
+    # with sorted keys, which loses the order of the genome's "states" object (empty: as the dict has it)
+    state_order: list[str] = field(default_factory=list)
 
     @property
     def fitness(self) -> float:

@@ -86,7 +86,7 @@ def test_resume_through_json_continues_exactly(tmp_path, tmpl):
     cfg = make_cfg(tmp_path)
     whole = run(cfg, tmpl, 5)
     first = run(cfg, tmpl, 2)
-    state = json.loads(json.dumps(first.checkpoint()))
+    state = json.loads(json.dumps(first.checkpoint(), sort_keys=True))
     resumed = Evolution(cfg, tmpl, state=state)
     assert resumed.generation == 2 and resumed.rng.getstate() == first.rng.getstate()
     ev = FakeEvaluator()
@@ -409,13 +409,37 @@ def test_novelty_and_niche_runs_resume_exactly(tmp_path, tmpl, mode):
     half = Evolution(cfg, tmpl)
     for _ in range(3):
         half.step(PlacedEvaluator())
-    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(half.checkpoint())))
+    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(half.checkpoint(), sort_keys=True)))
     while not resumed.done:
         resumed.step(PlacedEvaluator())
     assert {**resumed.checkpoint(), "rows": None} == {**whole.checkpoint(), "rows": None}  # archive included
     assert comparable(resumed.rows) == comparable(whole.rows)  # the timing columns aside
     assert resumed.hall_of_fame_json() == whole.hall_of_fame_json()
     assert [i.uid for i in whole.population] != [i.uid for i in sorted(whole.population, key=rank_key)]
+
+
+def test_a_resumed_run_keeps_the_order_of_each_genomes_states(tmp_path, tmpl):
+    cfg = make_cfg(tmp_path, num_generations=8)
+    whole = Evolution(cfg, tmpl)
+    whole.step(FakeEvaluator())
+    # a member whose states are not in name order (remove_state, then add_state, makes such genomes);
+    # the operators' choices follow that order, and checkpoint.json is written with sorted keys
+    old = whole.population[0]
+    genome = {**old.genome, "states": dict(reversed(list(old.genome["states"].items())))}
+    assert list(genome["states"]) != sorted(genome["states"])
+    twin = whole._new(genome)
+    twin.samples, twin.end_samples = list(old.samples), list(old.end_samples)
+    whole.population[0] = twin
+    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(whole.checkpoint(), sort_keys=True)))
+    assert list(resumed.population[0].genome["states"]) == list(genome["states"])
+    assert [s.name for s in resumed._genome(resumed.population[0]).states] == list(genome["states"])
+    assert json.dumps(resumed.checkpoint()) == json.dumps(whole.checkpoint())  # key order included
+    while not whole.done:
+        whole.step(FakeEvaluator())
+        resumed.step(FakeEvaluator())
+    assert json.dumps(resumed.hall_of_fame_json()) == json.dumps(whole.hall_of_fame_json())
+    assert {**resumed.checkpoint(), "rows": None} == {**whole.checkpoint(), "rows": None}
+    assert comparable(resumed.rows) == comparable(whole.rows)  # the timing columns aside
 
 
 def test_novelty_archive_survives_a_checkpoint(tmp_path, tmpl):

@@ -117,7 +117,7 @@ def test_multi_objective_run_is_deterministic_and_resumes_exactly(tmpl):
     assert a.hall_of_fame_json() == b.hall_of_fame_json()
     assert [r.extra for r in a.rows] == [r.extra for r in b.rows]
     first = evolve(cfg, tmpl, gens=3)
-    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(first.checkpoint())))
+    resumed = Evolution(cfg, tmpl, state=json.loads(json.dumps(first.checkpoint(), sort_keys=True)))
     for _ in range(4):
         resumed.step(FrontEvaluator())
     assert resumed.hall_of_fame_json() == a.hall_of_fame_json()

@@ -72,7 +72,8 @@ def test_an_encoder_starts_over_when_the_rows_change(tmp_path):
     for _ in range(3):
         p.evolution.step(Noisy())
         enc.files(p.run_dir, p.evolution, "x")
-    p.evolution = Evolution(cfg, load_template(), state=json.loads(json.dumps(p.evolution.checkpoint())))
+    state = json.loads(json.dumps(p.evolution.checkpoint(), sort_keys=True))
+    p.evolution = Evolution(cfg, load_template(), state=state)
     p.evolution.rows = p.evolution.rows[:2]
     assert enc.stats_csv(p.evolution.rows) == run.stats_csv(p.evolution.rows)
     assert enc.stats_csv([]) == run.stats_csv([])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -108,4 +109,4 @@ def test_short_swarm_evolution_is_deterministic_across_worlds(tmp_path):
     b = evolve_in_process(tmp_path / "b", num_worlds=2, **flags)
     assert results_of(a) == results_of(b)
     rows, hof = results_of(a)
-    assert int(rows[0]["evaluations"]) == 4 and hof["individuals"]
+    assert int(rows[0]["evaluations"]) == 4 and json.loads(hof)["individuals"]
