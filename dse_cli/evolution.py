@@ -23,8 +23,8 @@ The loop never touches processes or physics: each generation it hands a list of 
     best of each cell (by rank_key) survive first, in rank_key order, then the second best of each
     cell, and so on, until there are ``num_population``; candidates without an end position come last.
     So the one robot that got somewhere new (through a gate, say) survives while its fitness is still
-    below the crowd's, and its line can improve there, while the best of the whole run is always the
-    first survivor. The population is kept in that order and tournaments pick the earliest drawn,
+    below the crowd's, and its line can improve there, while the best candidate (with an end position)
+    is always the first survivor. The population is kept in that order and tournaments pick the earliest drawn,
     so a cell's best is a likelier parent than the runners-up of a crowded cell.
 * Mutation may add a new start state (``enable_start_mutation``: the altering mutation
   ``add_start_state``, a manoeuvre before the old machine takes over; see genome.operators).
