@@ -163,18 +163,18 @@ def niches(candidates: list[Individual], k: int, size: float) -> list[Individual
     """The k survivors of mode_survival = niches, in their order: the best of each cell (square, `size`
     wide, of the mean end position) in rank_key order, then the second best of each cell, …; those
     without a finite end position or a valid sample after them, in rank_key order."""
-    cells: dict[tuple[int, ...], int] = {}  # how many of each cell are ranked already
-    placed: list[tuple[int, tuple[int, float, int], Individual]] = []
+    seen: dict[tuple[int, ...], int] = {}  # how many of each cell are placed already
+    placed: list[tuple[int, int, Individual]] = []  # (place in its cell, place in rank_key order, individual)
     rest = []
-    for ind in sorted(candidates, key=rank_key):
+    for position, ind in enumerate(sorted(candidates, key=rank_key)):
         mean = ind.end_mean
         if not ind.samples or not mean or not all(math.isfinite(v) for v in mean):
             rest.append(ind)
             continue
         cell = tuple(math.floor(v / size) for v in mean)
-        placed.append((cells.get(cell, 0), rank_key(ind), ind))
-        cells[cell] = cells.get(cell, 0) + 1
-    return ([ind for _, _, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
+        seen[cell] = seen.get(cell, 0) + 1
+        placed.append((seen[cell], position, ind))
+    return ([ind for *_, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
 
 
 def _in_order(ind: Individual) -> dict[str, Any]:
