@@ -117,6 +117,7 @@ class WorldHandle:
     last_words: str = ""  # what a Ray actor said when it died
     gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
     robot: str = ""  # a ros2 robot (its target name): one slot, real time, no deadline kill
+    lost: bool = False  # a robot that went silent: never restarted, never given work again
 
     @property
     def conn(self) -> Connection:
@@ -288,14 +289,15 @@ class Coordinator:
             now = time.monotonic()
             times = [job.started + deadline - now for w in self.worlds if not w.robot for job in w.busy.values()]
             timeout = max(0.0, min(times + [1.0]))
-            handles: dict[Any, WorldHandle] = {w.conn: w for w in self.worlds}
-            handles |= {w.world.sentinel: w for w in self.worlds if w.world.sentinel is not None}
+            live = [w for w in self.worlds if not w.lost]
+            handles: dict[Any, WorldHandle] = {w.conn: w for w in live}
+            handles |= {w.world.sentinel: w for w in live if w.world.sentinel is not None}
             for ready in wait(list(handles), timeout):
                 w = handles[ready]
                 if self.worlds[w.index] is not w:
                     continue  # already restarted in this round
                 self._receive(w, queue, results)  # results it sent before dying still count
-                if w.world.dead() and self.worlds[w.index] is w:
+                if w.world.dead() and self.worlds[w.index] is w and not w.lost:
                     self.on_event({"event": Event.CRASH, "world": w.index, "pid": w.pid,
                                    "exitcode": getattr(getattr(w.world, "process", None), "exitcode", None)})
                     self._restart(w, "died", queue, set())
@@ -334,6 +336,15 @@ class Coordinator:
                         self.on_event({"event": Event.FAIL, "uid": result.uid, "index": result.index,
                                        "status": result.status, "reason": result.message,
                                        "traceback": result.traceback})
+                elif msg[0] == "lost":  # its evaluation is not the genome's fault: it runs on a world
+                    job = w.busy.pop(msg[1])
+                    job.attempts -= 1
+                    job.requeued = True
+                    queue.appendleft(job)
+                    w.gone = w.lost = True
+                    self.on_event({"event": Event.ROBOT_LOST, "target": w.robot, "uid": job.request.uid,
+                                   "index": job.request.index, "reason": msg[2]})
+                    break
                 elif msg[0] == "error":
                     raise DseError(msg[1] if w.robot else f"world process {w.index}: {msg[1]}")
                 elif msg[0] == "died":  # a Ray actor is gone; dead() now says so

@@ -44,6 +44,12 @@ class Setup:
     make_controller: Callable[[dict[str, Any]], Controller]
     make_fitness: Callable[[], FitnessFunction]
 
+    def new_fitness(self) -> FitnessFunction:
+        """A fresh fitness function: a built-in made for this configuration (its dist_collision,
+        val_gate_bonus, …), a plug-in made as the user wrote it (it reads the documented config view)."""
+        make: Any = self.make_fitness
+        return make(cfg=self.cfg) if make in (Driver, Gate) else make()
+
 
 class Batch:
     """The arrays of the compiled control cycle (dse_cli/cycle.py) for all slots of one world."""
@@ -157,8 +163,7 @@ class Episode:
                 batch.act[slot, :, 2] = timing.uniform(0.0, spec.motor.delay_s(cfg.time_cycle), self.n_cycles)
         if self.noise.wheel_slip > 0:  # then the lidar noise, as the scans need it (Batch.NOISE_ROWS at a time)
             normal_into(self.rng, self.noise.wheel_slip, batch.act[slot, :, :2])
-        make = setup.make_fitness  # the built-ins are made for this configuration, a plug-in reads the view
-        self.ff = ff = make(cfg=cfg) if make in (Driver, Gate) else make()
+        self.ff = ff = setup.new_fitness()
         ff.world = spec
         period = ff.params.get("time_cycle", cfg.time_cycle)
         every = period / cfg.time_cycle

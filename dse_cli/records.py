@@ -52,6 +52,7 @@ class Event(StrEnum):
     FINISH = "finish"  # a run reached num_generations
     POST_EVAL = "post_eval"  # the hall of fame's post-evaluation began
     ROBOT_EVAL = "robot_eval"  # an evaluation ran on a ros2 robot (not reproducible from its seed)
+    ROBOT_LOST = "robot_lost"  # a ros2 robot went silent (died, left the network): the run goes on without it
 
 
 # the stats.csv column that counts each fault event

@@ -33,3 +33,42 @@ def in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """Run the test in an empty working directory (no ./config.toml, no ./fitness.py)."""
     monkeypatch.chdir(tmp_path)
     return tmp_path
+
+
+class ServeRos2:
+    """`dse serve-ros2` in a process of its own (arena_gate, seed 1, no noise), ready once it has
+    printed its 'serving' line: an event, not a guess. stop() ends it with SIGTERM and returns its stderr."""
+
+    def __init__(self, domain_id: int, namespace: str, *extra: str, env: dict[str, str] | None = None):
+        import subprocess
+        import sys
+
+        dse = str(Path(sys.executable).parent / "dse")
+        self.proc = subprocess.Popen([dse, "serve-ros2", "--world", "arena_gate", "--namespace", namespace,
+                                      "--domain-id", str(domain_id), "--seed", "1", "--no-noise", *extra],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        assert self.proc.stderr is not None
+        self.ready_line = self.proc.stderr.readline()  # blocks until the server is up (or has died)
+        assert self.ready_line.startswith("serving world arena_gate"), self.ready_line + self.proc.stderr.read()
+
+    def stop(self) -> str:
+        import signal
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        _, err = self.proc.communicate(timeout=120)
+        return err
+
+
+@pytest.fixture
+def server():
+    """Start serve-ros2 processes (server(domain_id, namespace, *flags)); all are stopped at the end."""
+    servers: list[ServeRos2] = []
+
+    def start(domain_id: int, namespace: str, *extra: str) -> ServeRos2:
+        servers.append(ServeRos2(domain_id, namespace, *extra))
+        return servers[-1]
+
+    yield start
+    for s in servers:
+        s.stop()

@@ -37,37 +37,6 @@ TIMEOUT_S = 120
 U = f"_{os.getpid()}"  # in every namespace: two test runs on one machine never share a topic
 
 
-class Server:
-    """`dse serve-ros2` in a process of its own, ready once it has printed its 'serving' line."""
-
-    def __init__(self, domain_id: int, namespace: str, *extra: str):
-        self.proc = subprocess.Popen([DSE, "serve-ros2", "--world", "arena_gate", "--namespace", namespace,
-                                      "--domain-id", str(domain_id), "--seed", "1", "--no-noise", *extra],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert self.proc.stderr is not None
-        line = self.proc.stderr.readline()  # blocks until the server is up (or has died)
-        assert line.startswith("serving world arena_gate"), line + self.proc.stderr.read()
-
-    def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        _, err = self.proc.communicate(timeout=TIMEOUT_S)
-        return err
-
-
-@pytest.fixture
-def server(request):
-    servers: list[Server] = []
-
-    def start(domain_id: int, namespace: str, *extra: str) -> Server:
-        servers.append(Server(domain_id, namespace, *extra))
-        return servers[-1]
-
-    yield start
-    for s in servers:
-        s.stop()
-
-
 def targets_file(path: Path, *entries: dict) -> str:
     path.write_text(json.dumps(list(entries)))
     return str(path)
@@ -117,7 +86,7 @@ def test_serve_ros2_bag_round_trips(tmp_path):
     with Reader(bag) as reader:  # an ordinary rosbag2: rosbags reads its metadata and types
         assert {c.topic: c.msgtype for c in reader.connections} == {
             "/scan": "sensor_msgs/msg/LaserScan", "/odom": "nav_msgs/msg/Odometry"}
-        assert reader.message_count == 10 + 200  # 2 s of sim time: scans at 5 Hz, odometry every 10 ms cycle
+        assert reader.message_count == 10 + 60  # 2 s of sim time: scans at 5 Hz, odometry at 30 Hz (turtlebot3_node's)
     msgs = read_bag(bag)
     odoms = [(ns, m) for t, ns, m in msgs if t == "/odom"]
     assert odoms[-1][0] == 2_000_000_000 and odoms[-1][1].header.stamp == M.Time(2, 0)  # sim time
@@ -367,3 +336,54 @@ print(res.stderr, file=sys.stderr)
     assert "RC 0" in res.stdout, res.stdout + res.stderr
     bot = [line.split() for line in res.stdout.splitlines() if line.split()[:1] == ["bot"]]
     assert bot and float(bot[0][2]) > 0.1, res.stdout  # the genome drove the served robot
+
+
+def _drive_until_moving(watcher: Node, cmd, proc: subprocess.Popen) -> None:
+    """Wait (on samples, not on luck) until dse sends the robot a non-zero command."""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        m = watcher.wait_sample(cmd, 1.0)
+        if m is not None and (m.linear.x or m.angular.z):
+            return
+    raise AssertionError("dse never drove the robot")
+
+
+@pytest.mark.parametrize("command", ["test-eval", "post-eval"])
+def test_a_killed_serve_ros2_is_one_fail_line(server, tmp_path, command):
+    """SIGKILL of the robot (here serve-ros2: a TurtleBot3 out of Wi-Fi range is the same to dse) while
+    dse drives it: one FAIL line that says the robot went silent and that the stop was not
+    acknowledged, exit code 1, no traceback; post-eval writes what it has and runs nothing more on it."""
+    d = 172 if command == "test-eval" else 173
+    srv = server(d, f"/kill{U}")
+    file = targets_file(tmp_path / "t.json", {"name": "bot", "type": "ros2", "namespace": f"/kill{U}",
+                                              "domain_id": d, "reset": "none"})
+    run_dir = tmp_path / "run"
+    if command == "test-eval":
+        args = [GENOME, "--targets", file, "--time-eval", "30", "--seed", "1"]
+    else:
+        subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
+                        "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2", "--time-eval",
+                        "30", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
+                       check=True, capture_output=True, timeout=TIMEOUT_S)  # 30-s evaluations: killed in the first
+        args = [str(run_dir), "--targets", file, "--repeats", "1", "--target-repeats", "2"]
+    watcher = Node(d, "loopback", namespace=f"/kill{U}")
+    cmd = watcher.reader("cmd_vel", M.Twist, "reliable", 1000)
+    proc = subprocess.Popen([DSE, command, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _drive_until_moving(watcher, cmd, proc)
+        srv.proc.kill()
+        out, err = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        watcher.close()
+    assert proc.returncode == 1 and "Traceback" not in err, out + err
+    fails = [line for line in err.splitlines() if "robot silent" in line]
+    assert fails and "NOT acknowledged" in fails[0], err
+    if command == "post-eval":
+        assert len([line for line in err.splitlines() if "evaluation" in line and "real time" in line]) == 1, err
+        import csv
+
+        rows = list(csv.DictReader((run_dir / "post_eval.csv").open()))
+        assert len(rows) == 2 and all(r["num_post_ros2_bot"] == "0" for r in rows), rows

@@ -144,7 +144,34 @@ BAD_TARGETS = [
      "t.json: targets[1]: unknown key 'domian_id' (did you mean 'domain_id'?)"),
     ({"name": "b", "type": "ros2", "namespace": "/b", "domain_id": "3"},
      "t.json: targets[1].domain_id: expected a whole number, got '3'"),
+    ({"name": "b", "type": "ros2", "namespace": "/" + "n" * 100_000},  # once a segfault in the DDS library
+     "t.json: targets[1].namespace: 100001 characters is too long; ROS 2 topic names stop at 247 characters"),
+    ({"name": "b", "type": "ros2", "namespace": "/b", "watchdog_s": float("nan")},
+     "t.json: targets[1].watchdog_s: nan is out of range 0.05-3600 s"),
 ]
+
+
+def test_a_namespace_is_read_as_ros_2_reads_it():
+    """ROS 2's tools take 'tb3_0' for /tb3_0; dse's longest topic under a namespace stays within ROS 2's
+    247-character limit."""
+    from dse_cli.ros2.targets import MAX_NAMESPACE, parse
+
+    assert parse({"name": "b", "type": "ros2", "namespace": "tb3_0"}, "t").namespace == "/tb3_0"
+    assert parse({"name": "b", "type": "ros2", "namespace": "tb3_0/front"}, "t").namespace == "/tb3_0/front"
+    longest = "/" + "n" * (MAX_NAMESPACE - 1)
+    assert len(parse({"name": "b", "type": "ros2", "namespace": longest}, "t").namespace + "/dse_state") == 247
+
+
+@pytest.mark.parametrize("flag", ["--duration-s", "--cmd-vel-timeout-s"])
+def test_serve_ros2_refuses_an_endless_duration_in_one_line(flag):
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    r = CliRunner().invoke(app, ["serve-ros2", "--domain-id", "201", flag, "inf"])
+    assert r.exit_code == 2 and r.exception is None or isinstance(r.exception, SystemExit), r.output
+    assert r.stderr.strip().splitlines() == [f"error: {flag}: inf is not a number of seconds; give a finite one "
+                                             "(0 means none)"], r.stderr
 
 
 @pytest.mark.parametrize("entry,expect", BAD_TARGETS, ids=[e[1].split(": ", 2)[-1][:40] for e in BAD_TARGETS])

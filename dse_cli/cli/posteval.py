@@ -62,7 +62,8 @@ def post_eval_cmd(
     if bag is not None and targets is None:
         raise ConfigError("--bag records the ros2 robots of post-eval: give it with --targets")
     recording: dict[str, Any] = {}  # the bag's record(), once it is open
-    robots = _robots(targets, cfg, recording) if targets is not None else {}
+    opened: list[Any] = []  # the robots' evaluators, to tell afterwards whether one was lost
+    robots = _robots(targets, cfg, recording, opened) if targets is not None else {}
     phs += list(robots)
     counts = {ph: target_repeats if ph in robots else k for ph in phs}
     from ..ros2.bag import check_free, open_bag
@@ -102,11 +103,17 @@ def post_eval_cmd(
         out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
                   f"{f(top['std_post'])} (n={top['num_post']})")
     out.print(f"wrote {run_dir / 'post_eval.csv'}")
+    lost = [robot.lost for robot in opened if robot.lost]
+    if lost:  # said when it happened; the exit code of a FAIL (the README's table)
+        from ..records import EXIT_CODES, FAIL
+
+        raise typer.Exit(EXIT_CODES[FAIL])
 
 
-def _robots(targets: Path, cfg: object, recording: dict[str, Any]) -> dict[str, Any]:
-    """The ros2 robots of an eval_targets.json as post-eval "physics" ros2_NAME -> opener of its evaluator;
-    its sim entries are left out (post-eval evaluates the run's own world)."""
+def _robots(targets: Path, cfg: object, recording: dict[str, Any], opened: list[Any]) -> dict[str, Any]:
+    """The ros2 robots of an eval_targets.json as post-eval "physics" ros2_NAME -> opener of its evaluator
+    (each evaluator it opens is appended to `opened`); its sim entries are left out (post-eval evaluates
+    the run's own world)."""
     from ..errors import ConfigError
     from ..evaluate import load_targets, prepare
     from .app import err
@@ -126,8 +133,9 @@ def _robots(targets: Path, cfg: object, recording: dict[str, Any]) -> dict[str, 
         def opener(target: Any = t["ros2"]) -> Any:
             from ..ros2.target import RobotEvaluator
 
-            return RobotEvaluator(prepare(cfg), target, lambda line: err.print(line, markup=False),  # type: ignore
-                                  recording.get("record"))
+            opened.append(RobotEvaluator(prepare(cfg), target,  # type: ignore[arg-type]
+                                         lambda line: err.print(line, markup=False), recording.get("record")))
+            return opened[-1]
 
         robots[key] = opener
     if not robots:

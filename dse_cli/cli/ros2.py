@@ -3,6 +3,7 @@ TurtleBot3 that ROS 2 nodes can drive, far faster to start than Gazebo)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -54,6 +55,9 @@ def serve_ros2(
     from ..ros2.bag import check_free
 
     check_free(bag)
+    for flag, value in (("--duration-s", duration_s), ("--cmd-vel-timeout-s", cmd_vel_timeout_s)):
+        if not math.isfinite(value):
+            raise ConfigError(f"{flag}: {value} is not a number of seconds; give a finite one (0 means none)")
     target: Ros2Target = parse({"name": "serve-ros2", "type": "ros2", "namespace": namespace, "domain_id": domain_id,
                                 "network": network, "interface": interface, "cmd_vel": cmd_vel}, "serve-ros2")
     factor = parse_rate(rate)
@@ -65,10 +69,14 @@ def serve_ros2(
                         cmd_vel_timeout_s, duration_s)
     from ..ros2.target import sigterm_stops
 
+    def say(line: str) -> None:
+        err.print(line, markup=False, soft_wrap=True)
+
     with open_bag(bag) as record, sigterm_stops():
         try:
-            steps = serve(prep, opts, on_ready=lambda line: err.print(line, markup=False), record=record)
+            steps, slips = serve(prep, opts, on_ready=say, record=record, notify=say)
         except (KeyboardInterrupt, Interrupted):
-            err.print("serve-ros2: stopped")
+            say("serve-ros2: stopped")
             return
-    err.print(f"serve-ros2: simulated {steps * prep.cfg.time_cycle:g} s", markup=False)
+    behind = f" ({slips} time(s) more than a cycle behind real time: the machine is busy)" if slips else ""
+    say(f"serve-ros2: simulated {steps * prep.cfg.time_cycle:g} s{behind}")

@@ -87,7 +87,11 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
                 if msg[0] == "stop":
                     return
                 for slot, request in msg[1]:
-                    conn.send(("result", slot, robot.evaluate([request])[0]))
+                    result = robot.evaluate([request])[0]
+                    if robot.lost:  # the coordinator runs it on a world and goes on without the robot
+                        conn.send(("lost", slot, robot.lost))
+                        return
+                    conn.send(("result", slot, result))
     except (EOFError, BrokenPipeError, ConnectionResetError, Interrupted, KeyboardInterrupt):  # SigTerm too
         return
     except DseError as exc:

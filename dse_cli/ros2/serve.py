@@ -3,9 +3,13 @@
 It publishes ``<ns>/scan`` (best-effort, as the LDS driver), ``<ns>/odom`` (reliable, wheel-encoder
 odometry from (0, 0, 0) at the start, as turtlebot3_node) and ``/clock`` (simulated time), and obeys
 ``<ns>/cmd_vel`` (read reliable, as the TurtleBot3 reads it), through the same world, motor model,
-lidar and physics as an evaluation. The simulation steps one control cycle (time_cycle) at a time,
-paced at `rate` simulated seconds per wall second; a cmd_vel is held until the next one arrives, or
-until cmd_vel_timeout_s passes without one (0: held for ever, as Gazebo's diff drive holds it).
+lidar and physics as an evaluation: scan at the lidar's rate (5 Hz), odometry and /clock at 30 Hz
+(turtlebot3_node's rate), frames base_scan and odom -> base_footprint. The simulation steps one
+control cycle (time_cycle) at a time, paced at `rate` simulated seconds per wall second; a loop that
+falls more than a cycle behind (CPU load) slips: it goes on from where it is and never runs the lost
+time in a burst, so a controller never sees its robot move faster than `rate`. A cmd_vel is held
+until the next one arrives, or until cmd_vel_timeout_s passes without one (0: held for ever, as
+Gazebo's diff drive holds it).
 """
 
 from __future__ import annotations
@@ -18,7 +22,9 @@ from typing import Any, Callable
 import numpy as np
 
 from . import messages as M
-from .transport import Node
+from .transport import Endpoint, Node, Ros2Error, mismatch
+
+ODOM_HZ = 30  # turtlebot3_node's odometry rate; /clock goes with it
 
 
 @dataclass(frozen=True)
@@ -49,9 +55,12 @@ class Robot:
 
 
 def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | None = None,
-          record: Callable[[str, Any, int], None] | None = None) -> int:
+          record: Callable[[str, Any, int], None] | None = None,
+          notify: Callable[[str], None] | None = None) -> tuple[int, int]:
     """Run the robot until Ctrl-C / SIGTERM (KeyboardInterrupt reaches the caller) or opts.duration_s;
-    returns the number of control cycles simulated. `record(topic, msg, t_ns)` sees every message."""
+    returns the control cycles simulated and how often the loop slipped behind its schedule.
+    `record(topic, msg, t_ns)` sees every message; `notify` gets a line when a cmd_vel publisher is
+    refused (incompatible QoS)."""
     from ..episode import MOTOR_STREAM
     from ..sim import robot as rb
     from ..sim.world import build_world
@@ -68,41 +77,69 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
         timing = np.random.default_rng([cfg.seed, MOTOR_STREAM])  # the command timing, as an Episode's
         world.reset_slot(0, x, y, th, timing.random())
         delay_max = spec.motor.delay_s(cfg.time_cycle) if spec.motor.delay_max_s > 0 else 0.0
+        dt, k, v, w = cfg.time_cycle, 0, 0.0, 0.0
+        per_s = round(1.0 / dt)  # control cycles per simulated second
+        refused = Refusals(bot.cmd, notify)
+        scan: Any = world.scan(0, noise.lidar_range_m, rng)  # the first scan (its compiled code) before the clock
         if on_ready is not None:
             on_ready(f"serving world {spec.name} ({cfg.physics} physics) as a ROS 2 TurtleBot3: "
-                     f"{node.ros_name('scan')}, {node.ros_name('odom')}, /clock; obeying {node.ros_name('cmd_vel')} "
-                     f"({node.where()}); Ctrl-C stops")
-        dt, k, v, w = cfg.time_cycle, 0, 0.0, 0.0
-        last_cmd = time.monotonic()
+                     f"{node.ros_name('scan')} ({spec.lidar.rate_hz:g} Hz), {node.ros_name('odom')} ({ODOM_HZ} Hz), "
+                     f"/clock; obeying {node.ros_name('cmd_vel')} ({node.where()}); Ctrl-C stops")
         n_max = round(opts.duration_s / dt) if opts.duration_s > 0 else -1
-        t0 = time.monotonic()
+        t0, slips = time.monotonic(), 0  # cycle k is due at t0 + k * dt / rate; an overrun moves t0 (slips)
+        last_cmd = t0
         while k != n_max:
-            stamp = M.Time.of(k * dt)
+            t_ns = k * round(dt * 1e9)
             if k % world.scan_every == 0:
-                msg = M.scan_message(world.scan(0, noise.lidar_range_m, rng), spec.lidar, stamp)
+                if scan is None:
+                    scan = world.scan(0, noise.lidar_range_m, rng)
+                msg = M.scan_message(scan, spec.lidar, M.Time.of(k * dt))
                 bot.scan.entity.write(msg)
                 if record is not None:
-                    record(bot.scan.ros_topic, msg, k * round(dt * 1e9))
+                    record(bot.scan.ros_topic, msg, t_ns)
+                scan = None
             for c in bot.commands():
                 t = c.twist if isinstance(c, M.TwistStamped) else c
                 v, w = rb.clamp_command(t.linear.x, t.angular.z)
                 last_cmd = time.monotonic()
                 if record is not None:
-                    record(bot.cmd.ros_topic, c, k * round(dt * 1e9))
+                    record(bot.cmd.ros_topic, c, t_ns)
+            if k % per_s == 0:
+                refused.check()
             if opts.cmd_vel_timeout_s > 0 and time.monotonic() - last_cmd > opts.cmd_vel_timeout_s:
                 v = w = 0.0
             world.drive(0, v, w, None, timing.uniform(0.0, delay_max) if delay_max > 0 else 0.0)
             k += 1
-            stamp = M.Time.of(k * dt)
-            odom = M.odom_message(world.odometry(0), stamp)
-            bot.odom.entity.write(odom)
-            bot.clock.entity.write(M.Clock(stamp))
-            if record is not None:
-                record(bot.odom.ros_topic, odom, k * round(dt * 1e9))
+            if k * ODOM_HZ // per_s != (k - 1) * ODOM_HZ // per_s:  # odometry and /clock at ODOM_HZ
+                stamp = M.Time.of(k * dt)
+                odom = M.odom_message(world.odometry(0), stamp)
+                bot.odom.entity.write(odom)
+                bot.clock.entity.write(M.Clock(stamp))
+                if record is not None:
+                    record(bot.odom.ros_topic, odom, k * round(dt * 1e9))
             lag = t0 + k * dt / opts.rate - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
-        return k
+            elif lag < -dt / opts.rate:  # behind by more than a cycle: go on from now, never catch up in a burst
+                t0 -= lag
+                slips += 1
+        return k, slips
     finally:
         world.close()
         node.close()
+
+
+class Refusals:
+    """Says once per refusal (in one line) that a cmd_vel publisher was refused for incompatible QoS."""
+
+    def __init__(self, endpoint: Endpoint, notify: Callable[[str], None] | None):
+        self.endpoint, self.notify, self.seen = endpoint, notify, 0
+
+    def check(self) -> None:
+        count = self.endpoint.entity.get_requested_incompatible_qos_status().total_count
+        if count > self.seen and self.notify is not None:
+            try:
+                mismatch(self.endpoint)
+            except Ros2Error as exc:
+                self.notify(f"serve-ros2: {exc} (serve-ros2 reads cmd_vel reliable, as a TurtleBot3 does)")
+        self.seen = count

@@ -19,6 +19,7 @@ is always False (a robot has no contact sensor; the lidar counts collisions).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import time
@@ -35,11 +36,12 @@ from ..records import DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, Status
 from ..sim import robot as rb
 from . import messages as M
 from .targets import Ros2Target
-from .transport import Node, Ros2Error
+from .transport import Node, Ros2Error, acknowledged
 
 STOP_REPEATS = 5  # zero-velocity commands sent when an evaluation ends, STOP_GAP_S apart
 STOP_GAP_S = 0.02
 ACK_TIMEOUT_S = 1.0
+SILENT = "robot silent"  # the FAIL of a robot that stopped sending anything: it died or left the network
 
 
 class Link:
@@ -93,16 +95,16 @@ class Link:
         if self.record is not None:
             self.record(self.state.ros_topic, msg, self.now_ns())
 
-    def stop(self) -> None:
-        """Zero velocity, several times, acknowledged by every reliable reader (or ACK_TIMEOUT_S); a
-        second Ctrl-C or SIGTERM waits until it is done."""
+    def stop(self) -> bool:
+        """Zero velocity, several times, then wait until every reliable reader acknowledged it (at most
+        ACK_TIMEOUT_S); whether it did. A second Ctrl-C or SIGTERM waits until it is done."""
         held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         try:
             for i in range(STOP_REPEATS):
                 self.send(0.0, 0.0)
                 if i + 1 < STOP_REPEATS:
                     time.sleep(STOP_GAP_S)
-            self.cmd.entity.wait_for_acks(round(ACK_TIMEOUT_S * 1e9))
+            return acknowledged(self.cmd, ACK_TIMEOUT_S)
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
@@ -163,15 +165,40 @@ def arena_pose(spawn: tuple[float, float, float] | None, odom: M.Odometry) -> tu
 
 def run(link: Link, setup: Setup, request: EvalRequest, world: Any = None) -> EvalResult:
     """One evaluation on a connected robot. A plug-in's exception is a FAIL result; Ctrl-C, SIGTERM
-    and errors of ours propagate. The robot is sent zero velocity on every way out."""
+    and errors of ours propagate. The robot is sent zero velocity on every way out; a FAIL says
+    whether the robot acknowledged it."""
     wall0 = time.perf_counter()
+    result: EvalResult | None = None
     try:
         with sigterm_stops():
-            return _run(link, setup, request, world, wall0)
+            result = _run(link, setup, request, world, wall0)
     except SigTerm:
         raise Interrupted("stopped by SIGTERM; the robot was sent zero velocity") from None
     finally:
-        link.stop()
+        acked = link.stop()
+    assert result is not None  # _run returned (or the exception above propagates)
+    if result.status != DONE:
+        said = "acknowledged" if acked else f"NOT acknowledged within {ACK_TIMEOUT_S:g} s: the robot may still move"
+        result = dataclasses.replace(result, message=f"{result.message} (the zero-velocity stop was {said})")
+    return result
+
+
+def silent(result: EvalResult) -> bool:
+    """Whether the robot went silent in this evaluation (not the genome's doing)."""
+    return result.status == FAIL and result.message.startswith(SILENT)
+
+
+def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360) -> None:
+    """Run once what a control cycle runs (the compiled scan sectors, the obstacle stops, every guard),
+    before the real-time clock starts: in a new process the compiled code loads (or compiles) on its
+    first call, which inside the loop stalled the first cycle for seconds."""
+    r = np.full(n_rays, 1.0)
+    x = guard_variables(r, 0.12, 3.5) + [0.0]
+    for b in behaviours:
+        b.sees_obstacle(r, b.indices(n_rays))
+    for ts in ctrl.transitions:
+        for guard, _ in ts:
+            guard(x)
 
 
 def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:
@@ -179,7 +206,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
     scan, odom = link.connect()  # the robot's own messages (Any: the plug-ins see them duck-typed)
     try:
         ctrl = setup.make_controller(request.genome)
-        ff = setup.make_fitness()
+        ff = setup.new_fitness()
         ff.world = world
         every = ff.params.get("time_cycle", cfg.time_cycle) / cfg.time_cycle
         fit_every = max(1, round(every))
@@ -196,8 +223,9 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
     idx: list[np.ndarray] = []
     n_rays = -1
     state, k_enter = ctrl.start, 0
+    warm_up(ctrl, behaviours, len(scan.ranges) or 360)
     link.say_state(ctrl.state_names[state])
-    t_start = time.monotonic()
+    t_start = time.monotonic()  # cycle k is due at t_start + k * dt; an overrun moves it (slips), never bursts
     last_scan = last_odom = t_start
     k = 0
 
@@ -217,6 +245,9 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                 scan.ranges = r
                 ff.scan_handler(scan)
                 last_scan, scan = now, None
+            if now - last_scan > t.watchdog_s and now - last_odom > t.watchdog_s:
+                return fail(f"{SILENT}: no scan on {link.scan.ros_topic} and no odometry on "
+                            f"{link.odom.ros_topic} for {t.watchdog_s:g} s (it stopped, died or left the network)")
             if now - last_scan > t.watchdog_s:
                 return fail(f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s")
             if now - last_odom > t.watchdog_s:
@@ -242,6 +273,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
             lag = t_start + k * dt - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
+            elif lag < -dt:  # overran by more than a cycle: slip (the next command a cycle from now)
+                t_start -= lag
             scan = link.latest(link.scan)
             fresh = link.latest(link.odom)
             if fresh is not None:
@@ -260,7 +293,9 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
 
 class RobotEvaluator:
     """A ros2 robot as an evaluator: requests run one after the other in real time, the robot reset
-    (target.reset) before every evaluation but its first; the link stays open until close()."""
+    (target.reset) before every evaluation but its first; the link stays open until close(). A robot
+    that goes silent (dies, leaves the network) is `lost`: its evaluation is a FAIL that says so, and
+    the requests after it are FAILs that are not run."""
 
     def __init__(self, prep: Any, target: Ros2Target, notify: Callable[[str], None],
                  record: Callable[[str, Any, int], None] | None = None):
@@ -271,6 +306,7 @@ class RobotEvaluator:
             if target.world else None
         self.link = Link(target, record)
         self.count = 0
+        self.lost = ""  # why the robot is gone, once it is
         self.link.node.wait_matched([self.link.scan, self.link.odom, self.link.cmd], target.discovery_timeout_s,
                                     target.name)
 
@@ -279,13 +315,24 @@ class RobotEvaluator:
 
         cfg, t, results = self.prep.cfg, self.target, []
         for req in requests:
+            if self.lost:
+                results.append(EvalResult(req.uid, req.index, FAIL, math.nan, message=f"not run: {self.lost}"))
+                continue
             if self.count and t.reset == "manual":
                 reset.manual(self.link, self.notify)
             elif self.count and t.reset == "drive_back" and self.link.start is not None:
                 reset.drive_back(self.link, self.link.start, cfg.time_timeout, self.notify)
             self.count += 1
             self.notify(f"{t.name}: evaluation {self.count} ({cfg.time_eval:g} s, real time)")
-            results.append(run(self.link, self.prep.setup, req, self.world))
+            try:
+                result = run(self.link, self.prep.setup, req, self.world)
+            except Ros2Error as exc:  # it was there for the first evaluation: it went away since
+                why = str(exc).removeprefix(f"{t.name}: ")
+                result = EvalResult(req.uid, req.index, FAIL, math.nan, message=f"{SILENT}: {why}")
+            if silent(result):
+                self.lost = f"{t.name}: {result.message}"
+                self.notify(f"FAIL: {self.lost}")
+            results.append(result)
         return results
 
     def close(self) -> None:

@@ -23,6 +23,9 @@ RESETS = ("manual", "drive_back", "none")
 ZERO_RANGES = ("near", "far")
 MAX_DOMAIN_ID = 232  # the highest DDS domain id whose UDP ports fit; ROS 2 suggests 0-101
 NAMESPACE = re.compile(r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")
+# ROS 2 limits a full topic name to 247 characters (rmw's 255 - 8); dse's longest topic under the
+# namespace is <ns>/dse_state
+MAX_NAMESPACE = 247 - len("/dse_state")
 KEYS = ("name", "type", "namespace", "domain_id", "network", "interface", "cmd_vel", "reset", "scan_qos",
         "odom_qos", "cmd_vel_qos", "world", "discovery_timeout_s", "watchdog_s", "zero_range")
 
@@ -79,10 +82,16 @@ def parse(entry: dict[str, Any], where: str) -> Ros2Target:
         if want == "str" and not isinstance(v, str):
             raise ConfigError(f"{where}.{k}: expected a string, got {v!r}")
         values[k] = float(v) if want == "float" else v
+    if isinstance(values.get("namespace"), str) and not values["namespace"].startswith("/"):
+        values["namespace"] = "/" + values["namespace"]  # 'tb3_0' is /tb3_0, as ROS 2's tools take it
     t = Ros2Target(**values)
+    if len(t.namespace) > MAX_NAMESPACE:
+        raise ConfigError(f"{where}.namespace: {len(t.namespace)} characters is too long; ROS 2 topic names "
+                          f"stop at 247 characters, so a namespace here has at most {MAX_NAMESPACE}")
     if not NAMESPACE.match(t.namespace):
-        raise ConfigError(f"{where}.namespace: '{t.namespace}' is not a ROS 2 namespace; write it like "
-                          "\"/tb3_0\" (letters, digits, _ and /, starting with /)")
+        raise ConfigError(f"{where}.namespace: '{entry.get('namespace', t.namespace)}' is not a ROS 2 namespace; "
+                          "write it like "
+                          "\"/tb3_0\" or \"tb3_0\" (letters, digits, _ and /)")
     if not 0 <= t.domain_id <= MAX_DOMAIN_ID:
         raise ConfigError(f"{where}.domain_id: {t.domain_id} is out of range 0-{MAX_DOMAIN_ID} (ROS 2 suggests "
                           "0-101; use the robot's ROS_DOMAIN_ID)")

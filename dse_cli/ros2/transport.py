@@ -41,11 +41,20 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
 from ..errors import ConfigError, DseError
+from . import messages as M
 from .targets import MAX_DOMAIN_ID, NETWORKS, check_interface
 
 # Cyclone DDS's numbers of the QoS policies a mismatch names (dds_qos_policy_id_t)
 POLICY_NAMES = {2: "durability", 4: "deadline", 5: "latency budget", 6: "ownership", 8: "liveliness",
                 10: "partition", 11: "reliability", 12: "destination order", 23: "data representation"}
+
+
+# Fast DDS 3 (ROS 2 Kilted) sends XTypes type objects for every type with a sequence or array member
+# (LaserScan, Odometry) that Cyclone DDS rejects ("ddsi_xt_type_init_impl with invalid type object"),
+# so those topics never match. Cyclone's documented compatibility switch makes it ignore the type
+# information of that vendor (eProsima's DDS vendor id, 1.15) and match on type names, as ROS 2 does;
+# tests/test_ros2_interop.py checks Kilted and Jazzy (Fast DDS 2) against a real rclpy both ways.
+IGNORE_TYPE_INFORMATION = "1.15"
 
 
 class Ros2Error(DseError):
@@ -66,6 +75,7 @@ def cyclone_config(network: str, interface: str = "") -> str:
         raise ConfigError(f"network: '{network}' is not a network profile; use one of {', '.join(NETWORKS)}")
     return ("<CycloneDDS xmlns=\"https://cdds.io/config\"><Domain Id=\"any\">"
             f"<General>{general}</General><Discovery>{discovery}</Discovery>"
+            f"<Compatibility><IgnoreTypeInformation>{IGNORE_TYPE_INFORMATION}</IgnoreTypeInformation></Compatibility>"
             "<Tracing><Verbosity>severe</Verbosity></Tracing></Domain></CycloneDDS>")
 
 
@@ -163,12 +173,41 @@ class Node:
                 return
             left = deadline - time.monotonic()
             if left <= 0:
-                e = pending[0]
-                peer = "publisher" if e.kind == "reader" else "subscriber"
-                raise Ros2Error(f"{prefix}no {peer} of {e.ros_topic} within {timeout_s:g} s ({self.where()}); "
-                                "check that the robot (or dse serve-ros2) runs, with this domain id and namespace, "
-                                "on a network this machine reaches")
+                raise Ros2Error(prefix + self.unmatched(pending[0], timeout_s))
             ws.wait(duration(seconds=min(left, 0.5)))
+
+    def unmatched(self, e: Endpoint, timeout_s: float) -> str:
+        """Why endpoint e matched nobody: nobody on its topic, or (from DDS discovery) peers on it that
+        did not match, with the type they use."""
+        peer = "publisher" if e.kind == "reader" else "subscriber"
+        theirs = self.peer_types(e)
+        ours = M.ROS_TYPES.get(e.msg_type, e.msg_type.__name__)
+        if not theirs:
+            return (f"no {peer} of {e.ros_topic} within {timeout_s:g} s ({self.where()}); check that the robot "
+                    "(or dse serve-ros2) runs, with this domain id and namespace, on a network this machine reaches")
+        if ours not in theirs:
+            hint = "; set the target's cmd_vel to " + ("twist_stamped" if "TwistStamped" in theirs[0] else "twist") \
+                if e.ros_topic.endswith("cmd_vel") else ""
+            return (f"a {peer} of {e.ros_topic} is there but did not match within {timeout_s:g} s: it "
+                    f"{'publishes' if peer == 'publisher' else 'reads'} {', '.join(theirs)}, dse "
+                    f"{'reads' if e.kind == 'reader' else 'publishes'} {ours}{hint}")
+        return (f"a {peer} of {e.ros_topic} ({ours}) is there but did not match within {timeout_s:g} s "
+                f"({self.where()}): its type information or QoS disagree with dse's {e.kind} "
+                f"({e.qos_kind}); check its QoS and DDS vendor")
+
+    def peer_types(self, e: Endpoint) -> list[str]:
+        """The ROS 2 types of the other participants' publishers (for a reader) or subscribers (for a
+        writer) on e's topic, as DDS discovery knows them, matched or not."""
+        from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication, BuiltinTopicDcpsSubscription
+
+        kind = BuiltinTopicDcpsPublication if e.kind == "reader" else BuiltinTopicDcpsSubscription
+        reader = BuiltinDataReader(self.participant, kind)
+        try:
+            own = self.participant.get_guid()
+            return sorted({ros_type(s.type_name) for s in reader.take(N=1000)
+                           if s.topic_name == "rt" + e.ros_topic and s.participant_key != own})
+        finally:
+            reader.__del__()
 
     def wait_sample(self, e: Endpoint, timeout_s: float) -> Any | None:
         """The newest sample on reader `e` once one is there (waiting on a WaitSet), None after timeout_s."""
@@ -197,6 +236,14 @@ class Node:
                 obj.__del__()
 
 
+def ros_type(dds_type: str) -> str:
+    """'sensor_msgs::msg::dds_::LaserScan_' -> 'sensor_msgs/msg/LaserScan' (other names as they are)."""
+    parts = dds_type.split("::")
+    if len(parts) == 4 and parts[2] == "dds_" and parts[3].endswith("_"):
+        return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
+    return dds_type
+
+
 def matched_count(e: Endpoint) -> int:
     if e.kind == "reader":
         return int(e.entity.get_subscription_matched_status().current_count)
@@ -218,3 +265,11 @@ def mismatch(e: Endpoint, prefix: str = "") -> None:
             if policy == "reliability" else "align the QoS of both sides")
     raise Ros2Error(f"{prefix}QoS mismatch on {e.ros_topic}: a {peer} was refused for incompatible "
                     f"{policy} (dse's {e.kind} is {e.qos_kind}); {hint}")
+
+
+def acknowledged(e: Endpoint, timeout_s: float) -> bool:
+    """Whether every matched reliable reader acknowledged what writer e wrote, within timeout_s. The
+    C call's return code is read directly: cyclonedds-python 11.0.1's DataWriter.wait_for_acks raises
+    AttributeError on a timeout (it compares with a non-existent Exception.DDS_RETCODE_TIMEOUT), which
+    is exactly the case of a robot that died or left the network."""
+    return int(e.entity._wait_for_acks(e.entity._ref, round(timeout_s * 1e9))) == 0
