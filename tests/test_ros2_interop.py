@@ -121,6 +121,7 @@ def test_rclpy_drives_serve_ros2_like_a_turtlebot3(distro, server, tmp_path):
     assert got["stopped"] and 0.25 < got["front_min"] < 0.36, got
     assert 0.5 < got["odom_last"][0] - got["odom_first"][0] < 0.75 and abs(got["odom_last"][1]) < 0.01, got
     assert got["sim_ahead_s"] <= 0.15, got  # never a burst of catch-up steps
+    assert f"/drv{U}/dse_serve_ros2" in got["nodes"], got  # dse is a node of the ROS graph
 
 
 @pytest.mark.parametrize("distro", DISTROS)
@@ -155,6 +156,7 @@ def test_test_eval_drives_a_rclpy_turtlebot3_to_the_end(distro, tmp_path):
     assert float(row[2]) > 0.1, res.stdout  # it drove (the example genome's distance term)
     cmds = got["commands"]
     assert cmds[-5:] == [[0.0, 0.0]] * 5 and got["moved_m"] > 0.2, got
+    assert f"/tb{U}/dse_bot" in got["nodes"], got["nodes"]  # the controller is a node of the ROS graph
     assert 300 - 10 <= len(cmds) <= 300 + 5 + 2, len(cmds)  # 3 s of 10-ms cycles, then the safety stop
     assert max_in_window(got["times"], 0.1) <= 14, "commands came in a burst"
 
@@ -366,13 +368,13 @@ print(json.dumps({{"before": before, "after": after, "control": control, "report
 def test_an_overrunning_cycle_slips_and_never_bursts(tmp_path):
     """A control cycle that overruns (a fitness plug-in that takes 0.5 s once, as a loaded machine may)
     slips: the robot gets one command, then the next a cycle later, never the lost cycles in a burst."""
-    d = domain(199, "kilted")
+    d = domain(178, "jazzy")
     (tmp_path / "fitness.py").write_text(
         "import time\nfrom dse_cli.fitness import Driver\n\n\nclass Slow(Driver):\n"
         "    def fitness_updater(self):\n        super().fitness_updater()\n"
         "        if self.time_s >= 1.0 and not getattr(self, 'slept', False):\n"
         "            self.slept = True\n            time.sleep(0.5)\n")
-    robot = Peer("kilted", d, "robot", f"/slip{U}", tmp_path / "robot.json")
+    robot = Peer("jazzy", d, "robot", f"/slip{U}", tmp_path / "robot.json")
     res = dse("test-eval", GENOME, "--targets", targets_file(tmp_path / "t.json", namespace=f"/slip{U}", domain_id=d),
               "--time-eval", "3", "--fitness-file", str(tmp_path / "fitness.py"))
     got = robot.stop()

@@ -153,6 +153,30 @@ class LaserScan(IdlStruct, typename=dds_name("sensor_msgs/msg/LaserScan")):
     intensities: sequence[float32] = field(default_factory=list)  # type: ignore
 
 
+# rmw's graph information (rmw_dds_common, ROS 2 Iron and later): what each participant says on the DDS
+# topic ros_discovery_info about the ROS nodes it holds, so that `ros2 node list` and rclpy show them
+@final
+@dataclass
+class Gid(IdlStruct, typename=dds_name("rmw_dds_common/msg/Gid")):
+    data: array[uint8, 16] = field(default_factory=lambda: [0] * 16)  # type: ignore
+
+
+@final
+@dataclass
+class NodeEntitiesInfo(IdlStruct, typename=dds_name("rmw_dds_common/msg/NodeEntitiesInfo")):
+    node_namespace: str = ""
+    node_name: str = ""
+    reader_gid_seq: sequence[Gid] = field(default_factory=list)  # type: ignore
+    writer_gid_seq: sequence[Gid] = field(default_factory=list)  # type: ignore
+
+
+@final
+@dataclass
+class ParticipantEntitiesInfo(IdlStruct, typename=dds_name("rmw_dds_common/msg/ParticipantEntitiesInfo")):
+    gid: Gid = field(default_factory=Gid)
+    node_entities_info_seq: sequence[NodeEntitiesInfo] = field(default_factory=list)  # type: ignore
+
+
 # the ROS 2 name of each type (for bags and messages)
 ROS_TYPES: dict[type, str] = {
     Time: "builtin_interfaces/msg/Time", Header: "std_msgs/msg/Header", String: "std_msgs/msg/String",

@@ -49,6 +49,7 @@ class Robot:
         self.clock = node.writer("/clock", M.Clock, "reliable", 1)
         self.cmd_type: type = M.TwistStamped if opts.cmd_vel == "twist_stamped" else M.Twist
         self.cmd = node.reader("cmd_vel", self.cmd_type, "reliable", 10)
+        node.announce("dse_serve_ros2")
 
     def commands(self) -> list[Any]:
         return self.cmd.take()

@@ -56,6 +56,7 @@ class Link:
         self.cmd = self.node.writer("cmd_vel", self.cmd_type, target.cmd_vel_qos, 10)
         self.state = self.node.writer("dse_state", M.String, "reliable", 10)
         self.ready = self.node.reader("dse_ready", M.Empty, "reliable", 1)
+        self.node.announce(node_name(f"dse_{target.name}"))
         self.sent: list[tuple[float, float]] = []  # every command sent
         self.start: tuple[float, float, float] | None = None  # odometry pose at the first evaluation's start
 
@@ -181,6 +182,12 @@ def run(link: Link, setup: Setup, request: EvalRequest, world: Any = None) -> Ev
         said = "acknowledged" if acked else f"NOT acknowledged within {ACK_TIMEOUT_S:g} s: the robot may still move"
         result = dataclasses.replace(result, message=f"{result.message} (the zero-velocity stop was {said})")
     return result
+
+
+def node_name(text: str) -> str:
+    """A valid ROS 2 node name from `text` (letters, digits and _, not starting with a digit)."""
+    name = "".join(c if c.isascii() and (c.isalnum() or c == "_") else "_" for c in text)
+    return name if name[:1].isalpha() or name[:1] == "_" else "_" + name
 
 
 def silent(result: EvalResult) -> bool:

@@ -100,7 +100,7 @@ class Endpoint:
 
     entity: Any
     ros_topic: str
-    kind: str  # "reader" or "writer"
+    kind: str  # "reader", "writer", or "graph" (the ros_discovery_info writer)
     qos_kind: str
     msg_type: type
 
@@ -124,7 +124,8 @@ class Node:
             self.domain: Domain | None = Domain(domain_id, cyclone_config(network, interface))
         except DDSException:  # this process has the domain already (two nodes of one test): share it
             self.domain = None
-        self.participant = DomainParticipant(domain_id)
+        # the USER_DATA every ROS 2 participant carries (rmw reads the security enclave from it)
+        self.participant = DomainParticipant(domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
         self.publisher = Publisher(self.participant)
         self._topics: dict[str, Topic] = {}
         self._endpoints: list[Endpoint] = []
@@ -149,6 +150,23 @@ class Node:
         w.set_status_mask(DDSStatus.PublicationMatched | DDSStatus.OfferedIncompatibleQos)
         self._endpoints.append(Endpoint(w, self.ros_name(name), "writer", qos_kind, msg_type))
         return self._endpoints[-1]
+
+    def announce(self, node_name: str) -> None:
+        """Show this participant in the ROS graph as the node <namespace>/<node_name> (`ros2 node list`,
+        rclpy's get_node_names_and_namespaces), with the readers and writers made so far: what rmw
+        publishes on ros_discovery_info (reliable, transient-local, the last message kept)."""
+        def gid(entity: Any) -> M.Gid:
+            return M.Gid(list(entity.get_guid().bytes))
+
+        node = M.NodeEntitiesInfo(self.namespace if self.namespace.startswith("/") else "/" + self.namespace,
+                                  node_name, [gid(e.entity) for e in self._endpoints if e.kind == "reader"],
+                                  [gid(e.entity) for e in self._endpoints if e.kind == "writer"])
+        topic = Topic(self.participant, "ros_discovery_info", M.ParticipantEntitiesInfo)
+        self._topics["ros_discovery_info"] = topic
+        w = DataWriter(self.publisher, topic, Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+                                                  Policy.Durability.TransientLocal, Policy.History.KeepLast(1)))
+        self._endpoints.append(Endpoint(w, "ros_discovery_info", "graph", "reliable", M.ParticipantEntitiesInfo))
+        w.write(M.ParticipantEntitiesInfo(gid(self.participant), [node]))
 
     def where(self) -> str:
         via = f"network {self.network}" + (f" on {self.interface}" if self.interface else "")

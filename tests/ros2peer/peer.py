@@ -116,7 +116,7 @@ def drive(node, args) -> dict:
 
     node.create_timer(0.1, tick)
     spin(node, args.duration_s)
-    names = sorted(f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces())
+    names = sorted(graph(node))
     t = got["scan_t"]
     return {"scans": len(t), "scan_hz": rate(t), "odoms": len(got["odom_t"]), "odom_hz": rate(got["odom_t"]),
             "clock": got["clock"], "scan_frames": sorted(got["scan_frames"]), "beams": sorted(got["beams"]),
@@ -124,6 +124,11 @@ def drive(node, args) -> dict:
             "odom_last": got["odom_last"], "front_min": got["front_min"], "stopped": got["stop_t"] is not None,
             "reliable_scans": got["reliable_scans"], "reliable_refused": got["reliable_refused"], "nodes": names,
             "sim_ahead_s": got["sim_ahead_s"]}
+
+
+def graph(node) -> set[str]:
+    """The full names of the nodes in the ROS graph, as `ros2 node list` shows them."""
+    return {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
 
 
 def rate(t: list[float]) -> float:
@@ -198,9 +203,11 @@ def robot(node, args) -> dict:
             scan_pub.publish(sc)
         k[0] += 1
 
+    seen: set[str] = set()  # the ROS graph's nodes while it runs (dse's controller among them)
     node.create_timer(dt, tick)
+    node.create_timer(0.5, lambda: seen.update(graph(node)))
     spin(node, args.duration_s)
-    return {"commands": [[v, w] for _, v, w in got], "times": [t for t, _, _ in got],
+    return {"commands": [[v, w] for _, v, w in got], "times": [t for t, _, _ in got], "nodes": sorted(seen),
             "moved_m": math.hypot(pose[0] - start[0], pose[1] - start[1])}
 
 
