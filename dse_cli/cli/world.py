@@ -52,6 +52,7 @@ def describe(spec: Any) -> list[str]:
         (ax, ay), (bx, by) = spec.gate
         lines.append(f"gate    ({ax:.3f}, {ay:.3f}) - ({bx:.3f}, {by:.3f})")
     lines += [f"from    {p}" for p in spec.parts]
+    lines += [f"note    {n}" for n in spec.notes]
     lines += [f"warning {w}" for w in spec.warnings]
     return lines
 
@@ -86,6 +87,8 @@ def check(world: WorldArg, config: ConfigOpt = None, worlds_dir: WorldsDirOpt = 
     spec = _spec(world, config, worlds_dir=worlds_dir, models_path=models_path,
                  map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict)
     problems = check_world(spec)
+    for n in spec.notes:
+        out.print(f"note: {n}", markup=False)
     for p in problems:
         out.print(f"problem: {p}", markup=False)
     if problems:

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 from typing import Sequence
 
+from ..errors import WorldError
 from .worldspec import ImportOptions, Lidar, Mesh, Noise, Shape, WorldSpec
 
 DEFAULT_SIZE_M = (4.0, 3.0)
@@ -35,6 +36,26 @@ def _bounds(shapes: Sequence[Shape], meshes: Sequence[Mesh],
     return (min(xs), min(ys), max(xs), max(ys)) if xs else None
 
 
+def fits_pybullet(path: Path, shapes: Sequence[Shape], meshes: Sequence[Mesh]) -> None:
+    """Refuse a world whose meshes, with the boxes beyond PyBullet's shape capacity (which become
+    triangles of the same mesh: bodies.py), exceed what one PyBullet mesh shape holds."""
+    from .bodies import MAX_ARRAY, MAX_LINKS
+    from .meshes import MAX_TRIANGLES, MAX_VERTICES, too_big
+
+    over = max(0, len(shapes) - MAX_ARRAY * MAX_LINKS)
+    nv = sum(len(m.vertices) for m in meshes) + 8 * over
+    nt = sum(len(m.faces) for m in meshes) + 12 * over
+    if nv > MAX_VERTICES or nt > MAX_TRIANGLES:
+        what = f"{path}: {len(meshes)} mesh(es)" + (f" and {len(shapes)} boxes ({over} of them as triangles)"
+                                                    if over else "")
+        if path.suffix.lower() in (".yaml", ".yml"):
+            raise WorldError(f"{path}: the map's walls are {len(shapes)} separate boxes; PyBullet holds about "
+                             f"{MAX_ARRAY * MAX_LINKS + min(MAX_VERTICES // 8, MAX_TRIANGLES // 12)} (the first {MAX_ARRAY * MAX_LINKS} as "
+                             "shapes, the rest as triangles); clean the map of speckle (single occupied cells) "
+                             "or give it a coarser resolution")
+        raise WorldError(too_big(what, nv, nt))
+
+
 def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
     """A Gazebo SDF world or a ROS map, with dse's default physics step, lidar and noise."""
     opts = opts or ImportOptions()
@@ -43,14 +64,15 @@ def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
 
         m = read_map(path, opts)
         shapes, meshes, spawn = m["shapes"], [], [m["spawn"]]
-        parts, warnings, digest = m["parts"], [], m["sha256"]
+        parts, warnings, notes, digest = m["parts"], [], [], m["sha256"]
         x0, y0, x1, y1 = m["bounds"]
         description = f"ROS map {path.name}"
     else:
         from .sdf import read_sdf
 
         sdf = read_sdf(path, opts)
-        shapes, meshes, spawn, parts, warnings = sdf.shapes, sdf.meshes, sdf.spawn, sdf.parts, sdf.warnings
+        shapes, meshes, spawn, parts, warnings, notes = sdf.shapes, sdf.meshes, sdf.spawn, sdf.parts, sdf.warnings, \
+            sdf.notes
         digest = hashlib.sha256("".join(f"{k}\n{v}\n" for k, v in sorted(sdf.files.items())).encode()).hexdigest()
         b = _bounds(shapes, meshes, spawn)
         x0, y0, x1, y1 = b if b else (-DEFAULT_SIZE_M[0] / 2, -DEFAULT_SIZE_M[1] / 2, *[d / 2 for d in DEFAULT_SIZE_M])
@@ -59,11 +81,12 @@ def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
         spawn = [((x0 + x1) / 2, (y0 + y1) / 2, 0.0)]
         parts = [*parts, f"{path}: no TurtleBot3 included: one spawn pose at the centre of the bounds"]
     num_tri = sum(len(m.faces) for m in meshes)
+    fits_pybullet(path, shapes, meshes)
     summary = f"{path}: {len(shapes)} primitive(s), {len(meshes)} mesh(es) of {num_tri} triangle(s)"
     x0, y0, x1, y1 = x0 - PAD_M, y0 - PAD_M, x1 + PAD_M, y1 + PAD_M  # spawn poses at the edge lie inside
     size = (x1 - x0, y1 - y0)
     return WorldSpec(path.stem, path, digest, description, 0.005, size, tuple(shapes), (),
                      tuple((float(x), float(y), float(t)) for x, y, t in spawn), None, Lidar(), Noise(),
                      meshes=tuple(meshes), center_m=((x0 + x1) / 2, (y0 + y1) / 2), parts=tuple([summary, *parts]),
-                     warnings=tuple(warnings))
+                     warnings=tuple(warnings), notes=tuple(notes))
 

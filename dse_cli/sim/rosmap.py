@@ -16,21 +16,42 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import WorldError
+from ..errors import WorldError, shorten
 from .worldspec import ImportOptions, Shape
 
+MAX_YAML_BYTES = 1024 * 1024
+MAX_MAP_CELLS = 64_000_000  # 8000 x 8000 cells: 400 x 400 m at 5 cm; larger headers are refused before decoding
 SPAWN_CLEARANCE_M = 0.25  # the default spawn pose has free cells at least this far around it
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+def read_yaml(path: Path, what: str = "ROS map") -> Any:
+    """A small YAML file (PyYAML's safe loader), refused with one line when it is not a regular file,
+    is larger than MAX_YAML_BYTES, or uses aliases (`*name`: a map file never needs them, and nested
+    ones make a 1-KB file expand to gigabytes: the "billion laughs")."""
     import yaml
 
     try:
-        data = yaml.safe_load(path.read_text())
+        if not path.is_file():
+            raise WorldError(f"{path}: not a regular file; give the {what} .yaml file itself")
+        if path.stat().st_size > MAX_YAML_BYTES:
+            raise WorldError(f"{path}: {path.stat().st_size} bytes; a {what} file is at most "
+                             f"{MAX_YAML_BYTES // 1024} KB")
+        text = path.read_bytes().decode("utf-8")
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(event, yaml.AliasEvent):
+                raise WorldError(f"{path}: uses a YAML alias (*{shorten(str(event.anchor), 40)}); dse reads "
+                                 f"{what} files without aliases: write the value out")
+        return yaml.safe_load(text)
     except OSError as exc:
         raise WorldError(f"{path}: cannot be read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise WorldError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except yaml.YAMLError as exc:
         raise WorldError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    data = read_yaml(path)
     if not isinstance(data, dict) or "image" not in data:
         raise WorldError(f"{path}: a ROS map file needs at least image, resolution and origin keys")
     return data
@@ -42,7 +63,7 @@ def _num(data: dict[str, Any], key: str, path: Path, default: float | None = Non
     if v is None:
         raise WorldError(f"{path}: {key}: missing")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-        raise WorldError(f"{path}: {key}: expected a number in {lo:g}..{hi:g}, got {v!r}")
+        raise WorldError(f"{path}: {key}: expected a number in {lo:g}..{hi:g}, got {shorten(repr(v))}")
     return float(v)
 
 
@@ -50,26 +71,32 @@ def occupancy(path: Path, data: dict[str, Any]) -> tuple[np.ndarray, np.ndarray,
     """(occupied, unknown) boolean grids, row 0 at the bottom (the map's origin), and the image file."""
     from PIL import Image, UnidentifiedImageError
 
-    image = path.parent / str(data["image"])
+    if not isinstance(data["image"], str):
+        raise WorldError(f"{path}: image: expected the name of a .pgm or .png file, got {shorten(repr(data['image']))}")
+    image = path.parent / data["image"]
     if not image.is_file():
-        raise WorldError(f"{path}: image: {data['image']} not found (looked for {image})")
+        raise WorldError(f"{path}: image: {shorten(data['image'])} not found (looked for {shorten(str(image))})")
     occ_th = _num(data, "occupied_thresh", path, 0.65, 0.0, 1.0)
     free_th = _num(data, "free_thresh", path, 0.196, 0.0, 1.0)
     if free_th >= occ_th:
         raise WorldError(f"{path}: free_thresh {free_th} must be below occupied_thresh {occ_th}")
     negate = data.get("negate", 0)
     if negate not in (0, 1, True, False):
-        raise WorldError(f"{path}: negate: expected 0 or 1, got {negate!r}")
+        raise WorldError(f"{path}: negate: expected 0 or 1, got {shorten(repr(negate))}")
     mode = data.get("mode", "trinary")
     if mode not in ("trinary", "scale", "raw"):
-        raise WorldError(f"{path}: mode: expected trinary, scale or raw, got {mode!r}")
+        raise WorldError(f"{path}: mode: expected trinary, scale or raw, got {shorten(repr(mode))}")
     try:
         with Image.open(image) as img:
+            w, h = img.size
+            if w * h > MAX_MAP_CELLS:
+                raise WorldError(f"{path}: image: {image.name} says it is {w} x {h} pixels; dse reads maps of up "
+                                 f"to {MAX_MAP_CELLS:,} cells (crop the map, or save it at a coarser resolution)")
             img.load()
             alpha = np.asarray(img.getchannel("A")) if "A" in img.getbands() else None
             grey = np.asarray(img.convert("L" if img.mode in ("L", "LA", "P", "1") else "RGB"), dtype=float)
-    except (OSError, UnidentifiedImageError) as exc:
-        raise WorldError(f"{path}: image: {image} cannot be read: {exc}") from None
+    except (OSError, UnidentifiedImageError, Image.DecompressionBombError, ValueError) as exc:
+        raise WorldError(f"{path}: image: {image} cannot be read: {shorten(str(exc))}") from None
     if grey.ndim == 3:
         grey = grey.mean(axis=2)  # map_server averages the colour channels
     if mode == "raw":
@@ -126,7 +153,7 @@ def read_map(path: Path, opts: ImportOptions) -> dict[str, Any]:
     origin = data.get("origin", [0.0, 0.0, 0.0])
     if not isinstance(origin, list) or len(origin) != 3 or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin):
-        raise WorldError(f"{path}: origin: expected [x, y, yaw], got {origin!r}")
+        raise WorldError(f"{path}: origin: expected [x, y, yaw], got {shorten(repr(origin))}")
     ox, oy, oyaw = (float(v) for v in origin)
     occupied, unknown, image = occupancy(path, data)
     walls = occupied | unknown if opts.map_unknown == "wall" else occupied

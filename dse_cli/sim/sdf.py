@@ -1,33 +1,69 @@
-"""Gazebo SDF worlds (SDF 1.4 to 1.9) as dse worlds.
+"""Gazebo SDF worlds (SDF 1.4 to 1.9) as dse worlds, where Gazebo puts their models.
 
 The XML is read with defusedxml over the standard library's parser: a DTD, and so any entity,
 is rejected. A ``<world>`` (or a file holding one ``<model>``) is walked with its models, nested
-models and ``<include>``s; ``model://NAME`` is looked up along ``models_path``, then
-GAZEBO_MODEL_PATH and GZ_SIM_RESOURCE_PATH, then beside the file. Every ``<collision>`` becomes
-geometry in the world frame (poses composed, ``relative_to`` resolved in the model's scope): upright
-boxes, cylinders and spheres stay exact primitives, tilted ones and ``<mesh>``es become triangle
-meshes, planes are the ground. An included ``turtlebot3_*`` model is a spawn pose, not an obstacle.
+models and ``<include>``s (``model://``, Fuel and file URIs: sdfpaths.py, which lists the search
+order); includes and nesting are bounded (a cycle, or nesting deeper than MAX_DEPTH, is one line).
+Every ``<collision>`` becomes geometry in the world frame (poses composed, ``relative_to`` resolved
+in the model's scope, ``::``-scoped names as SDF scopes them): upright boxes, cylinders and spheres
+stay exact primitives, tilted ones and ``<mesh>``es become triangle meshes (meshes.py applies a
+Collada file's ``<unit>``), planes are the ground. The world's ``<state>`` (a GUI-saved world's
+poses and scales) is applied as Gazebo classic's ``World::Load`` applies it (sdfstate.py).
+
+Robots become spawn poses, not obstacles: a model named ``turtlebot3_burger``, ``turtlebot3_waffle``
+or ``turtlebot3_waffle_pi`` (or included from a folder of that name), and any model that is a robot
+by its content (a wheel joint, or a differential-drive plugin). Every other model keeps its geometry,
+whatever its name (ROBOTIS name their environments ``turtlebot3_world``, ``turtlebot3_house``, …).
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import WorldError
-from . import meshes
+from ..errors import WorldError, shorten
+from . import meshes, sdfpaths
+from .sdfstate import ModelState, moved, read_state, scaled
 from .worldspec import ImportOptions, Mesh, Shape
 
-ROBOT_PREFIX = "turtlebot3"
+ROBOT_NAMES = ("turtlebot3_burger", "turtlebot3_waffle", "turtlebot3_waffle_pi")
 BUILTIN_MODELS = ("ground_plane", "sun")  # Gazebo's own: the floor and a light
 SUPPORTED_VERSIONS = ("1.4", "1.5", "1.6", "1.7", "1.8", "1.9")
 UPRIGHT_TOL = 1e-9
+MAX_DEPTH = 32  # models and includes nested deeper than this are refused (a real world nests 2-4)
+MAX_XML_BYTES = 64 * 2**20  # an SDF or model.config file larger than this is refused
+NO_SCALE = (1.0, 1.0, 1.0)
+# plugins of the simulator itself (physics, GUI, sensors, ROS bridges): dse does their work its own way
+SYSTEM_PLUGINS = ("physics", "user-commands", "usercommands", "scene-broadcaster", "scenebroadcaster", "sensors",
+                  "imu", "contact", "gazebo_ros_init", "gazebo_ros_factory", "gazebo_ros_state",
+                  "gazebo_ros_properties", "forcetorque", "navsat", "magnetometer", "altimeter")
+
+
+def sdf_bool(text: str | None) -> bool | None:
+    """An SDF boolean: true/1 or false/0 (as sdformat reads them); None when absent or not a boolean."""
+    t = (text or "").strip().lower()
+    return True if t in ("true", "1") else False if t in ("false", "0") else None
+
+
+def is_robot(el: Any, name: str) -> bool:
+    """Whether a <model> is a robot: a TurtleBot3 by name, or a model with a wheel joint or a
+    differential-drive plugin."""
+    if name in ROBOT_NAMES:
+        return True
+    for plugin in el.iter("plugin"):
+        what = f"{plugin.get('filename', '')} {plugin.get('name', '')}".lower()
+        if "diff_drive" in what or "diffdrive" in what or "diff-drive" in what:
+            return True
+    for joint in el.iter("joint"):
+        if (joint.get("type") or "").lower() in ("revolute", "continuous") and "wheel" in (
+                f"{joint.get('name', '')} {joint.findtext('child') or ''}".lower()):
+            return True
+    return False
 
 
 @dataclass
@@ -39,6 +75,7 @@ class Imported:
     spawn: list[tuple[float, float, float]] = field(default_factory=list)
     parts: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what changed or was left out, and is no problem
     files: dict[str, str] = field(default_factory=dict)  # path -> sha256 of every file read
 
 
@@ -50,6 +87,11 @@ def read_xml(path: Path, what: str = "SDF") -> Any:
     import defusedxml.ElementTree as SafeET
 
     try:
+        if not path.is_file():
+            raise WorldError(f"{path}: not a regular file; give the {what} file itself")
+        if path.stat().st_size > MAX_XML_BYTES:
+            raise WorldError(f"{path}: {path.stat().st_size} bytes; dse reads {what} files up to "
+                             f"{MAX_XML_BYTES // 2**20} MB")
         raw = path.read_bytes()
     except OSError as exc:
         raise WorldError(f"{path}: cannot be read: {exc.strerror}") from None
@@ -123,7 +165,16 @@ class _Scope:
             return self.cache[name]
         if name in stack:
             raise WorldError(f"{self.where}: relative_to frames form a cycle: {' -> '.join(stack + (name,))}")
-        head, _, rest = name.partition("::")
+        if len(stack) > MAX_DEPTH:
+            raise WorldError(f"{self.where}: relative_to frames chain deeper than {MAX_DEPTH}: "
+                             f"{shorten(' -> '.join(stack))}")
+        head, rest = name, ""
+        if name not in self.items:  # a scoped name: the longest prefix that names a child here, then inside it
+            cuts = [i for i in range(len(name)) if name.startswith("::", i)]
+            for i in reversed(cuts):
+                if name[:i] in self.items:
+                    head, rest = name[:i], name[i + 2:]
+                    break
         el = self.items.get(head)
         if el is None:
             raise WorldError(f"{self.where}: relative_to '{name}' names no link, model or frame here; "
@@ -143,6 +194,7 @@ class _Scope:
 class _Reader:
     opts: ImportOptions
     out: Imported
+    stack: list[Path] = field(default_factory=list)  # the files being read, outermost first
 
     def skip(self, msg: str) -> None:
         """An element dse cannot use: an error under strict, else a warning."""
@@ -151,30 +203,19 @@ class _Reader:
         self.out.warnings.append(f"{msg}; skipped")
 
     # --- files and URIs ------------------------------------------------------------------------
-    def search_paths(self, beside: Path) -> list[Path]:
-        env = [os.environ.get(k, "") for k in ("GAZEBO_MODEL_PATH", "GZ_SIM_RESOURCE_PATH")]
-        dirs = list(self.opts.models_path) + [d for e in env for d in e.split(os.pathsep)]
-        return [Path(d) for d in dirs if d] + [beside, beside / "models"]
-
     def resolve(self, uri: str, beside: Path, where: str) -> Path | None:
-        """The file or folder a URI names; None for model://NAME not found (the caller decides)."""
+        """The file or folder a model:// or file URI names; None for model://NAME not found."""
         uri = uri.strip()
         if uri.startswith("model://"):
-            name, _, rest = uri[len("model://"):].partition("/")
-            paths = self.search_paths(beside)
-            for d in paths:
-                if (d / name).is_dir():
-                    return d / name / rest if rest else d / name
-            return None
+            return sdfpaths.find_model(uri, self.opts.models_path, beside, where)
         if uri.startswith(("http://", "https://")):
-            raise WorldError(f"{where}: {uri}: dse does not download models; fetch it once and name its folder "
-                             "with --models-path DIR")
-        path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
-        return path if path.is_absolute() else beside / path
+            raise WorldError(f"{where}: {uri}: dse does not download files; put the file beside the world and "
+                             "name it by a relative path, or use model://")
+        return sdfpaths.plain_path(uri, beside)
 
     def not_found(self, uri: str, beside: Path, where: str) -> WorldError:
-        paths = ", ".join(str(p) for p in self.search_paths(beside))
-        return WorldError(f"{where}: {uri} not found; searched {paths} (add the folder that holds it with "
+        paths = ", ".join(str(p) for p in sdfpaths.search_paths(self.opts.models_path, beside))
+        return WorldError(f"{where} not found; searched {paths} (add the folder that holds it with "
                           "--models-path DIR or GAZEBO_MODEL_PATH)")
 
     def model_file(self, folder: Path, where: str) -> Path:
@@ -187,7 +228,10 @@ class _Reader:
             self.out.files[str(cfg)] = digest
             entries = [(e.get("version") or "0", (e.text or "").strip()) for e in root.iter("sdf") if e.text]
             if entries:
-                return folder / max(entries, key=lambda e: [int(x) for x in e[0].split(".") if x.isdigit()])[1]
+                best = max(entries, key=lambda e: [int(x) for x in e[0].split(".") if x.isdigit()])[1]
+                if Path(best).is_absolute() or ".." in Path(best).parts:
+                    raise WorldError(f"{cfg}: <sdf>{best}</sdf> leaves the model folder; name a file inside it")
+                return folder / best
         if (folder / "model.sdf").is_file():
             return folder / "model.sdf"
         raise WorldError(f"{where}: {folder} holds no model.config naming an SDF file, and no model.sdf")
@@ -196,6 +240,7 @@ class _Reader:
     def read_file(self, path: Path) -> None:
         root, digest = read_xml(path)
         self.out.files[str(path)] = digest
+        self.stack.append(path.resolve())
         if root.tag != "sdf":
             raise WorldError(f"{path}: the root element is <{root.tag}>; an SDF file starts with <sdf version=…>")
         version = (root.get("version") or "").strip()
@@ -205,40 +250,87 @@ class _Reader:
         scope_el = world if world is not None else root
         if world is None and root.find("model") is None:
             raise WorldError(f"{path}: holds neither a <world> nor a <model>")
+        states: dict[str, ModelState] = {}
+        if world is not None:
+            states, skipped = read_state(world, path, _pose)
+            for msg in skipped:
+                self.skip(msg)
+            for plugin in world.findall("plugin"):
+                self.plugin(plugin, f"{path}: world", world_level=True)
         scope = _Scope(scope_el, np.eye(4), "world")
         for el in scope_el:
-            self.child(el, scope, path, "", static=False)
+            self.child(el, scope, path, "", False, states, 1)
+        for name, st in states.items():
+            if not st.used:
+                self.out.warnings.append(f"{path}: <state> names model '{name}', which the world does not hold "
+                                         "(Gazebo ignores it too)")
         for tag in ("actor", "population", "road"):
             for el in scope_el.iter(tag):
                 self.skip(f"{path}: <{tag} name=\"{el.get('name', '')}\"> is not supported")
 
-    def child(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool) -> None:
+    def plugin(self, el: Any, where: str, world_level: bool = False) -> None:
+        """One line for a <plugin> dse does not run: a note for the simulator's own, else a warning."""
+        what = f"<plugin name=\"{el.get('name', '')}\" filename=\"{el.get('filename', '')}\">"
+        text = f"{el.get('filename', '')} {el.get('name', '')}".lower()
+        if world_level and any(k in text for k in SYSTEM_PLUGINS):
+            self.out.notes.append(f"{where} {what} not run: dse simulates physics and sensors itself")
+        else:
+            self.out.warnings.append(f"{where} {what} dropped: moving obstacles driven by this plugin stand "
+                                     "still; model them as [[moving]] in a world .toml over this one")
+
+    def child(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool,
+              states: dict[str, ModelState], depth: int) -> None:
+        if el.tag not in ("model", "include"):
+            return
+        if depth > MAX_DEPTH:
+            raise WorldError(f"{path}: models and includes nest deeper than {MAX_DEPTH} levels at "
+                             f"'{shorten(prefix)}'; flatten the world")
         if el.tag == "model":
             T, rel = _pose(el, f"{path}: model '{prefix}{el.get('name')}'")
-            self.model(el, scope.frame(rel or "__model__") @ T, path, prefix, static)
-        elif el.tag == "include":
-            self.include(el, scope, path, prefix, static)
+            self.model(el, scope.frame(rel or "__model__") @ T, path, prefix, static, depth,
+                       state=states.get(el.get("name", "")))
+        else:
+            self.include(el, scope, path, prefix, static, states, depth)
 
-    def include(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool) -> None:
+    def include(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool,
+                states: dict[str, ModelState], depth: int) -> None:
         uri = (el.findtext("uri") or "").strip()
         name = (el.findtext("name") or "").strip()
         where = f"{path}: <include> {uri or '(no uri)'}"
         if not uri:
             raise WorldError(f"{where}: an <include> needs a <uri>")
-        model_name = uri.rstrip("/").rsplit("/", 1)[-1]
+        fuel = uri.startswith(("http://", "https://"))
+        model_name = sdfpaths.fuel_parts(uri)[2] if fuel else uri.rstrip("/").rsplit("/", 1)[-1]
         T_inc, rel = _pose(el, where)
         has_pose = el.find("pose") is not None
-        if model_name.startswith(ROBOT_PREFIX) or name.startswith(ROBOT_PREFIX):
-            T = scope.frame(rel or "__model__") @ T_inc
+        if model_name in ROBOT_NAMES or name in ROBOT_NAMES:  # no need to find the robot's files
+            st = states.get(name or model_name)
+            T = st.T if st is not None else scope.frame(rel or "__model__") @ T_inc
+            if st is not None:
+                st.used = True
             self.spawn(T, f"{path}: include {uri}")
             return
-        target = self.resolve(uri, path.parent, where)
-        if target is None and model_name in BUILTIN_MODELS:
+        if fuel:
+            builtin = sdfpaths.BUILTIN_FUEL.get(sdfpaths.fold(model_name))
+            target = None if builtin else sdfpaths.find_fuel(uri, self.opts.models_path, path.parent)
+            if builtin:
+                self.out.parts.append(f"{path}: include of Fuel model '{model_name}': Gazebo's own "
+                                      f"{builtin}, known offline, nothing to collide with")
+                return
+            if target is None:
+                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, path.parent, str(path))
+        else:
+            target = self.resolve(uri, path.parent, where)
+        if target is None and sdfpaths.fold(model_name) in (sdfpaths.fold(b) for b in BUILTIN_MODELS):
             self.out.parts.append(f"{path}: include {uri}: Gazebo's own {model_name}, nothing to collide with")
             return
         if target is None or not target.exists():
             raise self.not_found(uri, path.parent, where)
         sdf = self.model_file(target, where)
+        if sdf.resolve() in self.stack:
+            chain = " -> ".join(p.name for p in self.stack[self.stack.index(sdf.resolve()):])
+            raise WorldError(f"{where}: includes form a cycle ({chain} -> {sdf.name}); remove the include "
+                             "that leads back")
         root, digest = read_xml(sdf)
         self.out.files[str(sdf)] = digest
         model = root.find("model")
@@ -246,37 +338,59 @@ class _Reader:
             raise WorldError(f"{sdf}: included by {path} but holds no <model>")
         if not has_pose:
             T_inc, rel = _pose(model, f"{sdf}: model '{model.get('name')}'")
-        st = (el.findtext("static") or "").strip().lower()
-        model_static = st == "true" or (not st and (model.findtext("static") or "").strip().lower() == "true")
-        self.model(model, scope.frame(rel or "__model__") @ T_inc, sdf, prefix, static or model_static,
-                   name or model.get("name") or model_name, included_from=path)
+        model_static = sdf_bool(el.findtext("static"))
+        if model_static is None:
+            model_static = bool(sdf_bool(model.findtext("static")))
+        full_name = name or model.get("name") or model_name
+        robot = is_robot(model, full_name)
+        if not robot:
+            for plugin in el.findall("plugin"):
+                self.plugin(plugin, f"{path}: <include> of model '{prefix}{full_name}'")
+        self.stack.append(sdf.resolve())
+        try:
+            self.model(model, scope.frame(rel or "__model__") @ T_inc, sdf, prefix, static or model_static,
+                       depth, full_name, included_from=path, state=states.get(full_name), robot=robot)
+        finally:
+            self.stack.pop()
 
     def spawn(self, T: np.ndarray, what: str) -> None:
         x, y = float(T[0, 3]), float(T[1, 3])
         yaw = math.atan2(T[1, 0], T[0, 0])
         self.out.spawn.append((x, y, yaw))
-        self.out.parts.append(f"{what}: a TurtleBot3, spawn pose ({x:.3f}, {y:.3f}, {yaw:.3f})")
+        self.out.parts.append(f"{what}: a robot, spawn pose ({x:.3f}, {y:.3f}, {yaw:.3f})")
 
-    def model(self, el: Any, T: np.ndarray, path: Path, prefix: str, static: bool, name: str | None = None,
-              included_from: Path | None = None) -> None:
+    def model(self, el: Any, T: np.ndarray, path: Path, prefix: str, static: bool, depth: int,
+              name: str | None = None, included_from: Path | None = None, state: ModelState | None = None,
+              robot: bool | None = None) -> None:
         name = name or el.get("name") or "(unnamed)"
         full = f"{prefix}{name}"
-        if name.startswith(ROBOT_PREFIX):
+        scale = NO_SCALE
+        if state is not None:
+            state.used = True
+            line = moved(full, T, state.T, state.scale)
+            if line:
+                self.out.notes.append(f"{path}: {line}")
+            T, scale = state.T, state.scale
+        if robot if robot is not None else is_robot(el, name):
             self.spawn(T, f"{path}: model '{full}'")
             return
-        static = static or (el.findtext("static") or "").strip().lower() == "true"
+        static = static or bool(sdf_bool(el.findtext("static")))
+        for plugin in el.findall("plugin"):
+            self.plugin(plugin, f"{path}: model '{full}'")
         scope = _Scope(el, T, f"{path}: model '{full}'")
         before = len(self.out.shapes) + len(self.out.meshes)
         for link in el.findall("link"):
             lname = link.get("name", "")
-            T_link = scope.frame(lname) if lname else T @ _pose(link, scope.where)[0]
+            T_link = state.link(lname) if state is not None else None
+            if T_link is None:
+                T_link = scope.frame(lname) if lname else T @ _pose(link, scope.where)[0]
             for col in link.findall("collision"):
                 where = f"{path}: model '{full}' link '{lname}' collision '{col.get('name', '')}'"
                 T_c, rel = _pose(col, where)
-                self.geometry(col.find("geometry"), (scope.frame(rel) if rel else T_link) @ T_c, path, where)
+                self.geometry(col.find("geometry"), (scope.frame(rel) if rel else T_link) @ T_c, path, where, scale)
         made = len(self.out.shapes) + len(self.out.meshes) - before
         for sub in el:
-            self.child(sub, scope, path, f"{full}::", static)
+            self.child(sub, scope, path, f"{full}::", static, state.models if state else {}, depth + 1)
         if made:
             self.out.parts.append(f"{path}: model '{full}': {made} collision part(s)"
                                   + (f" (included by {included_from.name})" if included_from else ""))
@@ -284,7 +398,7 @@ class _Reader:
                 self.out.parts.append(f"{path}: model '{full}' is not static: dse keeps it as an obstacle "
                                       "at its initial pose")
 
-    def geometry(self, g: Any, T: np.ndarray, path: Path, where: str) -> None:
+    def geometry(self, g: Any, T: np.ndarray, path: Path, where: str, scale: tuple[float, float, float]) -> None:
         if g is None or len(g) == 0:
             self.skip(f"{where}: no <geometry>")
             return
@@ -295,7 +409,7 @@ class _Reader:
                 self.skip(f"{where}: a <plane> that is not horizontal is not supported")
             return  # the ground
         if kind == "mesh":
-            self.mesh(el, T, path, where)
+            self.mesh(el, T, path, where, scale)
             return
         dims_of = {"box": lambda: _floats(el.findtext("size"), 3, f"{where} <box><size>"),
                    "cylinder": lambda: [self.num(el, "radius", where), self.num(el, "length", where)],
@@ -308,7 +422,7 @@ class _Reader:
         dims = dims_of[kind]()
         if min(dims) <= 0:
             raise WorldError(f"{where}: <{kind}> sizes must be > 0, got {dims}")
-        self.primitive(kind, dims, T, where)
+        self.primitive(kind, scaled(kind, dims, scale), T, where)
 
     @staticmethod
     def num(el: Any, tag: str, where: str) -> float:
@@ -333,18 +447,19 @@ class _Reader:
             return
         self.out.shapes.append(shape)
 
-    def mesh(self, el: Any, T: np.ndarray, path: Path, where: str) -> None:
+    def mesh(self, el: Any, T: np.ndarray, path: Path, where: str, scale: tuple[float, float, float]) -> None:
         uri = (el.findtext("uri") or "").strip()
         if not uri:
             raise WorldError(f"{where}: <mesh> needs a <uri>")
         if el.find("submesh") is not None:
             self.skip(f"{where}: <submesh> is not supported (the whole mesh is used)")
-        target = self.resolve(uri, path.parent, where)
+        target = self.resolve(uri, path.parent, f"{where} <mesh> {uri}")
         if target is None or not target.is_file():
-            raise self.not_found(uri, path.parent, where)
-        scale = _floats(el.findtext("scale") or "1 1 1", 3, f"{where} <mesh><scale>")
-        m = meshes.load_mesh_file(target, scale, T, where, where)
+            raise self.not_found(uri, path.parent, f"{where} <mesh> {uri}")
+        own = _floats(el.findtext("scale") or "1 1 1", 3, f"{where} <mesh><scale>")
+        m, notes = meshes.load_mesh_file(target, [a * b for a, b in zip(own, scale)], T, where, where)
         self.out.files[str(target)] = hashlib.sha256(target.read_bytes()).hexdigest()
+        self.out.parts.extend(notes)
         self.add_mesh(m, where)
 
     def add_mesh(self, m: Mesh, where: str) -> None:

@@ -172,6 +172,7 @@ class WorldSpec:
     center_m: tuple[float, float] = (0.0, 0.0)  # the arena's centre; (0, 0) for dse worlds
     parts: tuple[str, ...] = ()  # where the geometry came from, one line per source
     warnings: tuple[str, ...] = ()  # what an import skipped or changed
+    notes: tuple[str, ...] = ()  # what an import changed or left out that is no problem (a <state> applied)
 
     def contains(self, x: float, y: float) -> bool:
         """Whether (x, y) lies strictly inside the arena's bounds."""
@@ -402,7 +403,7 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
     raw = path.read_bytes() + (imported.sha256.encode() if imported else b"")
     extra: dict[str, Any] = {}
     if imported is not None:
-        extra = {"meshes": imported.meshes, "center_m": center, "warnings": imported.warnings,
+        extra = {"meshes": imported.meshes, "center_m": center, "warnings": imported.warnings, "notes": imported.notes,
                  "parts": imported.parts + (f"{path}: {'the arena, ' if own_arena else ''}"
                                             f"{len(static) - len(imported.static)} shape(s), spawn, gate and "
                                             "settings over the base",)}
