@@ -48,16 +48,25 @@ def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
 
     check_physics(world, cfg.physics)
     check_rates(world, cfg.time_cycle)
-    if cfg.spawn:
-        poses = swarm.parse_spawn(cfg.spawn)
+    if cfg.spawn and cfg.spawn_file:
+        raise ConfigError("spawn and spawn_file both give spawn poses; keep one of them")
+    if cfg.spawn or cfg.spawn_file:
+        from pathlib import Path
+
+        from .sim.placement import read_pose_file
+        from .sim.worldspec import arena_bounds, check_spawn
+
+        key = "spawn" if cfg.spawn else "spawn_file"
+        try:
+            poses = swarm.parse_spawn(cfg.spawn) if cfg.spawn else read_pose_file(Path(cfg.spawn_file), key)
+        except DseError as exc:
+            raise ConfigError(str(exc)) from None
         for i, (x, y, _) in enumerate(poses):
             if not world.contains(x, y):
-                raise ConfigError(f"spawn: pose {i + 1} ({x}, {y}) lies outside the {world.size_m[0]} x "
-                                  f"{world.size_m[1]} m arena of world '{world.name}'")
-        from .sim.worldspec import check_spawn
-
+                raise ConfigError(f"{key}: pose {i + 1} ({x:g}, {y:g}) lies outside the arena of world "
+                                  f"'{world.name}' ({arena_bounds(world)})")
         try:
-            check_spawn(poses, world.static, world.moving, lambda i: f"spawn: pose {i + 1}")
+            check_spawn(poses, world.static, world.moving, lambda i: f"{key}: pose {i + 1}")
         except DseError as exc:
             raise ConfigError(f"{exc} (world '{world.name}')") from None
         world = dataclasses.replace(world, spawn=poses)

@@ -61,6 +61,8 @@ class Config:
     swarm_aggregate: str = key("mean", "how a swarm evaluation's fitness comes from its bots'",
                                choices=("mean", "min", "sum"))
     spawn: str = key("", "spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) instead of the world file's")
+    spawn_file: str = key("", "a YAML file of spawn poses instead of the world file's: a list of [x, y, yaw] "
+                          "(m, m, rad), or of {x, y, yaw} mappings as launch files pass them; not with spawn")
     spawn_mode: str = key("fixed", "start pose of an evaluation: fixed (the world's first spawn pose, as the "
                           "original), spawns (one of the world's spawn poses) or random (a random free pose in "
                           "spawn_region); drawn from the evaluation's seed; isolated layout only",

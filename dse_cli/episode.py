@@ -29,7 +29,7 @@ from .sim import kinematic as K
 from .sim import robot
 from .sim.lidar import normal_into
 from .sim.world import World
-from .spawn import start_pose
+from .spawn import clearance_of, jittered, start_pose
 
 MOTOR_STREAM = 0x6D6F746F72  # "motor": the seed's second stream, for the command timing
 TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
@@ -145,10 +145,7 @@ class Episode:
         x, y, th = spec.spawn[spawn % len(spec.spawn)]
         if world.layout != "shared":  # spawn variety (spawn_mode); a shared arena keeps each bot's own pose
             x, y, th = start_pose(spec, cfg, request.seed, (x, y, th))
-        jitter = self.rng.normal(0.0, 1.0, 3)
-        x += jitter[0] * self.noise.spawn_xy_m
-        y += jitter[1] * self.noise.spawn_xy_m
-        th += jitter[2] * self.noise.spawn_yaw_rad
+        x, y, th = jittered((x, y, th), self.rng.normal(0.0, 1.0, 3), self.noise, clearance_of(world, slot))
         timing = np.random.default_rng([request.seed, MOTOR_STREAM])
         world.reset_slot(slot, x, y, th, timing.random())
         if batch.act.shape[1]:

@@ -7,23 +7,29 @@
   ``FREE_M`` beyond the robot's bounding circle, and a uniformly random heading.
 
 The draws come from their own stream of the evaluation's seed, so ``fixed`` leaves every other draw
-(spawn jitter, wheel slip, lidar noise) as it was. The world's spawn jitter is applied on top.
+(spawn jitter, wheel slip, lidar noise) as it was. The world's spawn jitter is applied on top
+(`jittered`): each of its three normal draws is cut at JITTER_MAX_SIGMA standard deviations, and a
+jittered pose that would put the robot inside an obstacle (deeper than the pose itself already is)
+is pulled back towards the pose, by halves, down to no jitter at all.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 
 from .config import Config, spawn_region
 from .errors import ConfigError
 from .sim import robot
-from .sim.worldspec import Shape, WorldSpec
+from .sim.worldspec import Noise, Shape, WorldSpec
 
 FREE_M = 0.25  # clearance of a random pose: beyond dist_collision's 0.2 m, so no start is a collision
 MAX_DRAWS = 1000
 SPAWN_STREAM = 1  # SeedSequence spawn_key of the start-pose draws
+JITTER_MAX_SIGMA = 3.0  # a spawn jitter draw is cut at this many standard deviations
+JITTER_FRACTIONS = (1.0, 0.5, 0.25, 0.125)  # of the drawn jitter, tried in turn; then none
 
 
 def _distance(shape: Shape, x: float, y: float) -> float:
@@ -78,4 +84,40 @@ def start_pose(spec: WorldSpec, cfg: Config, seed: int, default: tuple[float, fl
     pose = _draw_free(spec, _region(spec, cfg), rng)
     if pose is None:  # check() found free poses in this region: so unlikely that it is worth one clear line
         raise ConfigError(f"spawn_region: no free pose found in {MAX_DRAWS} draws for seed {seed}")
+    return pose
+
+
+Pose = tuple[float, float, float]
+
+
+def clearance_of(world: Any, slot: int) -> Callable[[float, float, float], float]:
+    """The robot's clearance to the arena's obstacles at a pose (negative: inside one), for `jittered`.
+    An isolated slot asks its world (walls, meshes, its moving bodies at t = 0); a shared arena checks
+    the static boxes, cylinders and moving bodies only, so the other robots, wherever their last
+    evaluation left them, never change a start pose."""
+    if world.layout != "shared":
+        return lambda x, y, th: float(world.clearance(slot, x, y, th, 0.0))
+    from .sim.placement import blocked_by
+
+    shapes = list(world.spec.static) + [m.shape for m in world.spec.moving]
+    return lambda x, y, th: -1.0 if blocked_by((x, y, th), shapes) is not None else 0.0
+
+
+def jittered(pose: Pose, draws: np.ndarray, noise: Noise, clearance: Callable[[float, float, float], float]) -> Pose:
+    """The spawn pose moved by its jitter: `draws` (3 standard normals) scaled by the noise's
+    spawn_xy_m / spawn_yaw_rad, each cut at JITTER_MAX_SIGMA; checked against the obstacles after the
+    draw, and pulled back towards `pose` while it lies deeper inside an obstacle than `pose` does."""
+    x0, y0, t0 = pose
+    d = np.clip(np.asarray(draws, dtype=float), -JITTER_MAX_SIGMA, JITTER_MAX_SIGMA)
+    if noise.spawn_xy_m == 0.0 and noise.spawn_yaw_rad == 0.0:
+        return pose
+    own: float | None = None
+    for f in JITTER_FRACTIONS:
+        p = (x0 + f * d[0] * noise.spawn_xy_m, y0 + f * d[1] * noise.spawn_xy_m, t0 + f * d[2] * noise.spawn_yaw_rad)
+        c = clearance(*p)
+        if c >= 0.0:
+            return p
+        own = clearance(x0, y0, t0) if own is None else own
+        if c >= own:
+            return p
     return pose

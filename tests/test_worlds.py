@@ -254,7 +254,7 @@ def test_wrong_table_shapes(tmp_path):
 
 def test_spawn_outside_arena(tmp_path):
     msg = load_bad(tmp_path, HEAD + "[[spawn]]\npose = [2.5, 0.0, 0.0]\n")
-    assert "spawn[0].pose: (2.5, 0.0) lies outside the 4.0 x 3.0 m arena" in msg
+    assert "spawn[0].pose: (2.5, 0) lies outside the arena (x -2.000 .. 2.000 m, y -1.500 .. 1.500 m)" in msg
     msg = load_bad(tmp_path, HEAD + "[[spawn]]\npose = [0.0, 0.0, 0.0]\n[[spawn]]\npose = [0.0, -1.5, 0.0]\n")
     assert "spawn[1].pose" in msg and "outside" in msg
 

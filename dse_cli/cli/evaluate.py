@@ -121,6 +121,8 @@ def eval_genome(
                                                            "or sum [default: mean]")] = None,
     spawn: Annotated[Optional[str], typer.Option(help="spawn poses 'x,y,yaw; x,y,yaw; …' (m, m, rad) "
                                                  "[default: the world's]")] = None,
+    spawn_file: Annotated[Optional[str], typer.Option(help="a YAML file of spawn poses: a list of [x, y, yaw], "
+                                                      "or {x, y, yaw} mappings as launch files pass them")] = None,
     models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
     map_unknown: MapUnknownOpt = None, strict: StrictOpt = None,
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
@@ -144,9 +146,9 @@ def eval_genome(
                                time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
                                fitness=fitness, file_fitness=file_fitness, file_template=file_template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
-                               spawn=spawn, models_path=models_path, map_wall_height_m=map_wall_height_m,
-                               map_unknown=map_unknown, strict=strict, time_timeout=time_timeout,
-                               spawn_mode=spawn_mode)
+                               spawn=spawn, spawn_file=spawn_file, models_path=models_path,
+                               map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,
+                               time_timeout=time_timeout, spawn_mode=spawn_mode)
     path, label = _genome_label(found, rank)
     g = load_genome_file(path, prep.template, _rank_or_best(path, rank))
     cfg = prep.cfg

@@ -28,13 +28,26 @@ WorldArg = Annotated[str, typer.Argument(help="a world name (see worlds/), a wor
                                          "or a ROS map .yaml")]
 
 
+SpawnFileOpt = Annotated[Optional[Path], typer.Option(
+    "--spawn-file", help="a YAML file of spawn poses (a list of [x, y, yaw], or {x, y, yaw} mappings as launch "
+    "files pass them) to show or check instead of the world's")]
+
+
 def _spec(world: str, config: Optional[Path], **flags: Any) -> Any:
+    import dataclasses
+
     from .. import config as cfgmod
+    from ..sim.placement import read_pose_file
     from ..sim.worldspec import ImportOptions, load_world
 
     join_models_path(flags)
+    if flags.get("spawn_file") is not None:
+        flags["spawn_file"] = str(flags["spawn_file"])
     cfg = cfgmod.load(config, {"world": world, **flags})
-    return load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
+    spec = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
+    if cfg.spawn_file:
+        spec = dataclasses.replace(spec, spawn=read_pose_file(Path(cfg.spawn_file), "--spawn-file"))
+    return spec
 
 
 def describe(spec: Any) -> list[str]:
@@ -63,10 +76,10 @@ def show(world: WorldArg, output: Annotated[Optional[Path], typer.Option(
         "--output", "-o", help="also draw it from above (.png, .svg, .pdf)")] = None,
          config: ConfigOpt = None, worlds_dir: WorldsDirOpt = None, models_path: ModelsPathOpt = None,
          map_wall_height_m: MapWallHeightOpt = None, map_unknown: MapUnknownOpt = None,
-         strict: StrictOpt = None) -> None:
+         strict: StrictOpt = None, spawn_file: SpawnFileOpt = None) -> None:
     """Print a world's bounds, obstacles, spawn poses and where each part came from; -o draws it."""
     spec = _spec(world, config, worlds_dir=worlds_dir, models_path=models_path,
-                 map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict)
+                 map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict, spawn_file=spawn_file)
     for line in describe(spec):
         out.print(line, markup=False)
     if output is not None:
@@ -79,13 +92,14 @@ def show(world: WorldArg, output: Annotated[Optional[Path], typer.Option(
 @user_errors
 def check(world: WorldArg, config: ConfigOpt = None, worlds_dir: WorldsDirOpt = None,
           models_path: ModelsPathOpt = None, map_wall_height_m: MapWallHeightOpt = None,
-          map_unknown: MapUnknownOpt = None, strict: StrictOpt = None) -> None:
-    """Report a world's problems: skipped elements, spawn poses in obstacles, an arena that is not
-    closed. Exit code 1 when it finds any."""
+          map_unknown: MapUnknownOpt = None, strict: StrictOpt = None, spawn_file: SpawnFileOpt = None) -> None:
+    """Report a world's problems: skipped elements and dropped plugins, spawn poses outside the
+    arena or in obstacles, an arena that is not closed. Exit code 1 when it finds any. Notes (a
+    <state> that moved models, simulator plugins not run) are printed too, and are no problem."""
     from ..sim.worldcheck import check_world
 
     spec = _spec(world, config, worlds_dir=worlds_dir, models_path=models_path,
-                 map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict)
+                 map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict, spawn_file=spawn_file)
     problems = check_world(spec)
     for n in spec.notes:
         out.print(f"note: {n}", markup=False)

@@ -42,7 +42,8 @@ def fits_pybullet(path: Path, shapes: Sequence[Shape], meshes: Sequence[Mesh]) -
     from .bodies import MAX_ARRAY, MAX_LINKS
     from .meshes import MAX_TRIANGLES, MAX_VERTICES, too_big
 
-    over = max(0, len(shapes) - MAX_ARRAY * MAX_LINKS)
+    capacity = MAX_ARRAY * MAX_LINKS
+    over = max(0, len(shapes) - capacity)
     nv = sum(len(m.vertices) for m in meshes) + 8 * over
     nt = sum(len(m.faces) for m in meshes) + 12 * over
     if nv > MAX_VERTICES or nt > MAX_TRIANGLES:
@@ -50,7 +51,7 @@ def fits_pybullet(path: Path, shapes: Sequence[Shape], meshes: Sequence[Mesh]) -
                                                     if over else "")
         if path.suffix.lower() in (".yaml", ".yml"):
             raise WorldError(f"{path}: the map's walls are {len(shapes)} separate boxes; PyBullet holds about "
-                             f"{MAX_ARRAY * MAX_LINKS + min(MAX_VERTICES // 8, MAX_TRIANGLES // 12)} (the first {MAX_ARRAY * MAX_LINKS} as "
+                             f"{capacity + min(MAX_VERTICES // 8, MAX_TRIANGLES // 12)} (the first {capacity} as "
                              "shapes, the rest as triangles); clean the map of speckle (single occupied cells) "
                              "or give it a coarser resolution")
         raise WorldError(too_big(what, nv, nt))

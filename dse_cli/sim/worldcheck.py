@@ -10,7 +10,7 @@ import numpy as np
 from . import robot
 from .lidar import AnalyticCaster
 from .world import CONTACT_TOL_M, World
-from .worldspec import Lidar, WorldSpec
+from .worldspec import Lidar, WorldSpec, arena_bounds
 
 NUM_PROBE_RAYS = 720
 
@@ -41,7 +41,7 @@ def check_world(spec: WorldSpec) -> list[str]:
         for i, (x, y, th) in enumerate(spec.spawn):
             where = f"{spec.path}: spawn pose {i} ({x:.3f}, {y:.3f}, {th:.3f})"
             if not spec.contains(x, y):
-                problems.append(f"{where} lies outside the world's bounds")
+                problems.append(f"{where} lies outside the arena ({arena_bounds(spec)})")
             d = world.clearance(0, x, y, th, 0.0)
             if d < 0:
                 problems.append(f"{where}: the robot lies inside an obstacle ({-d:.3f} m deep)")

@@ -259,7 +259,13 @@ def _read_with_base(path: Path, worlds_dir: str | Path | None, seen: set[Path],
 
 
 TOP_KEYS = {"format", "version", "description", "fitness", "step_s", "lidar", "noise", "motor", "arena", "boxes",
-            "cylinders", "spawn", "gate", "moving"}
+            "cylinders", "spawn", "spawn_file", "gate", "moving"}
+
+
+def arena_bounds(spec: "WorldSpec") -> str:
+    """The arena's bounds as a user reads them: x and y ranges in the world's own frame."""
+    (cx, cy), (sx, sy) = spec.center_m, spec.size_m
+    return f"x {cx - sx / 2:.3f} .. {cx + sx / 2:.3f} m, y {cy - sy / 2:.3f} .. {cy + sy / 2:.3f} m"
 
 
 class _Table:
@@ -387,12 +393,24 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
                              mt.num("speed_mps", positive=True), mt.num("wait_s", 0.0, lo=0, hi=1e6),
                              mode == "loop"))
     spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
-                  for i, s in enumerate(top.list_of_tables("spawn"))) or (imported.spawn if imported else ()) \
-        or ((0.0, 0.0, 0.0),)
+                  for i, s in enumerate(top.list_of_tables("spawn")))
+    where: Callable[[int], str] = lambda i: f"{path}: spawn[{i}].pose"  # noqa: E731
+    if "spawn_file" in data:
+        if spawn:
+            raise WorldError(f"{path}: spawn_file and [[spawn]] both give spawn poses; keep one of them")
+        if not isinstance(data["spawn_file"], str) or not data["spawn_file"]:
+            raise WorldError(f"{path}: spawn_file: expected the path of a YAML file of poses (beside this file)")
+        from .placement import read_pose_file
+
+        spawn = read_pose_file(path.parent / data["spawn_file"], f"{path}: spawn_file")
+        where = lambda i: f"{path}: spawn_file {data['spawn_file']}: pose {i + 1}"  # noqa: E731
+    spawn = spawn or (imported.spawn if imported else ()) or ((0.0, 0.0, 0.0),)
     for i, (x, y, _) in enumerate(spawn):
         if abs(x - center[0]) >= sx / 2 or abs(y - center[1]) >= sy / 2:
-            raise WorldError(f"{path}: spawn[{i}].pose: ({x}, {y}) lies outside the {sx} x {sy} m arena")
-    check_spawn(spawn, static, moving, lambda i: f"{path}: spawn[{i}].pose", len(walls))
+            lo_x, hi_x, lo_y, hi_y = center[0] - sx / 2, center[0] + sx / 2, center[1] - sy / 2, center[1] + sy / 2
+            raise WorldError(f"{where(i)}: ({x:g}, {y:g}) lies outside the arena (x {lo_x:.3f} .. {hi_x:.3f} m, "
+                             f"y {lo_y:.3f} .. {hi_y:.3f} m)")
+    check_spawn(spawn, static, moving, where, len(walls))
     gate = None
     if "gate" in data:
         gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
