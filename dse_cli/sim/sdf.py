@@ -195,6 +195,10 @@ class _Reader:
     opts: ImportOptions
     out: Imported
     stack: list[Path] = field(default_factory=list)  # the files being read, outermost first
+    extra: list[Path] = field(default_factory=list)  # more folders for model://: the world file's, where models were
+
+    def more(self) -> tuple[Path, ...]:
+        return tuple(self.extra)
 
     def skip(self, msg: str) -> None:
         """An element dse cannot use: an error under strict, else a warning."""
@@ -207,14 +211,19 @@ class _Reader:
         """The file or folder a model:// or file URI names; None for model://NAME not found."""
         uri = uri.strip()
         if uri.startswith("model://"):
-            return sdfpaths.find_model(uri, self.opts.models_path, beside, where)
+            found = sdfpaths.find_model(uri, self.opts.models_path, beside, where, self.more())
+            if found is None:
+                return None
+            if found[1] not in self.extra:
+                self.extra.append(found[1])
+            return found[0]
         if uri.startswith(("http://", "https://")):
             raise WorldError(f"{where}: {uri}: dse does not download files; put the file beside the world and "
                              "name it by a relative path, or use model://")
         return sdfpaths.plain_path(uri, beside)
 
     def not_found(self, uri: str, beside: Path, where: str) -> WorldError:
-        paths = ", ".join(str(p) for p in sdfpaths.search_paths(self.opts.models_path, beside))
+        paths = ", ".join(str(p) for p in sdfpaths.search_paths(self.opts.models_path, beside, self.more()))
         return WorldError(f"{where} not found; searched {paths} (add the folder that holds it with "
                           "--models-path DIR or GAZEBO_MODEL_PATH)")
 
@@ -241,6 +250,7 @@ class _Reader:
         root, digest = read_xml(path)
         self.out.files[str(path)] = digest
         self.stack.append(path.resolve())
+        self.extra += [path.parent, path.parent / "models", path.parent.parent / "models"]
         if root.tag != "sdf":
             raise WorldError(f"{path}: the root element is <{root.tag}>; an SDF file starts with <sdf version=…>")
         version = (root.get("version") or "").strip()
@@ -312,13 +322,13 @@ class _Reader:
             return
         if fuel:
             builtin = sdfpaths.BUILTIN_FUEL.get(sdfpaths.fold(model_name))
-            target = None if builtin else sdfpaths.find_fuel(uri, self.opts.models_path, path.parent)
+            target = None if builtin else sdfpaths.find_fuel(uri, self.opts.models_path, path.parent, self.more())
             if builtin:
                 self.out.parts.append(f"{path}: include of Fuel model '{model_name}': Gazebo's own "
                                       f"{builtin}, known offline, nothing to collide with")
                 return
             if target is None:
-                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, path.parent, str(path))
+                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, path.parent, str(path), self.more())
         else:
             target = self.resolve(uri, path.parent, where)
         if target is None and sdfpaths.fold(model_name) in (sdfpaths.fold(b) for b in BUILTIN_MODELS):

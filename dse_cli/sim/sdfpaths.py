@@ -7,7 +7,9 @@ The search order for ``model://NAME`` (the first folder that holds NAME wins):
 2. ``GAZEBO_MODEL_PATH``, then ``GZ_SIM_RESOURCE_PATH``, then ``IGN_GAZEBO_RESOURCE_PATH``
    (Gazebo classic's, gz-sim's and Ignition's variables, each a ``:``-separated list);
 3. the folder of the file that names it, its ``models/`` subfolder, and the ``models/`` folder
-   beside it (a ROS package keeps ``models/`` next to ``worlds/``).
+   beside it (a ROS package keeps ``models/`` next to ``worlds/``);
+4. the same three for the world file itself, and every folder an earlier model:// was found in
+   (a model's own meshes, ``model://turtlebot3_world/meshes/…``, are found where the model was).
 
 A ``model://`` URI never leaves the folder it was found in: ``model://../x`` and a file part that
 climbs out with ``..`` are refused.
@@ -37,10 +39,14 @@ def fold(name: str) -> str:
     return "".join(c for c in name.lower() if c not in " _")
 
 
-def search_paths(models_path: tuple[str, ...], beside: Path) -> list[Path]:
+def search_paths(models_path: tuple[str, ...], beside: Path, extra: tuple[Path, ...] = ()) -> list[Path]:
+    """The folders searched for model://NAME, in order (`extra`: the world file's own, and those
+    earlier models were found in, searched after `beside`'s), without repeats."""
     env = [os.environ.get(k, "") for k in ENV_PATHS]
-    dirs = list(models_path) + [d for e in env for d in e.split(os.pathsep)]
-    return [Path(d) for d in dirs if d] + [beside, beside / "models", beside.parent / "models"]
+    dirs = [Path(d) for d in list(models_path) + [d for e in env for d in e.split(os.pathsep)] if d]
+    dirs += [beside, beside / "models", beside.parent / "models", *extra]
+    seen: set[Path] = set()
+    return [d for d in dirs if not (d in seen or seen.add(d))]  # type: ignore[func-returns-value]
 
 
 def _inside(path: Path, root: Path, uri: str, where: str) -> Path:
@@ -50,15 +56,17 @@ def _inside(path: Path, root: Path, uri: str, where: str) -> Path:
     return path
 
 
-def find_model(uri: str, models_path: tuple[str, ...], beside: Path, where: str) -> Path | None:
-    """The folder (or the file inside it) that model://NAME[/FILE] names; None when no folder holds NAME."""
+def find_model(uri: str, models_path: tuple[str, ...], beside: Path, where: str,
+               extra: tuple[Path, ...] = ()) -> tuple[Path, Path] | None:
+    """The folder (or the file inside it) that model://NAME[/FILE] names, and the search folder that
+    holds NAME; None when no folder holds NAME."""
     name, _, rest = uri[len("model://"):].partition("/")
     if not name or name in (".", "..") or "\\" in name:
         raise WorldError(f"{where}: {uri}: a model:// URI starts with the name of a model folder "
                          "(no '.', '..' or '\\')")
-    for d in search_paths(models_path, beside):
+    for d in search_paths(models_path, beside, extra):
         if (d / name).is_dir():
-            return _inside(d / name / rest, d / name, uri, where) if rest else d / name
+            return (_inside(d / name / rest, d / name, uri, where) if rest else d / name), d
     return None
 
 
@@ -84,15 +92,15 @@ def _child(folder: Path, name: str) -> Path | None:
     return None
 
 
-def fuel_places(uri: str, models_path: tuple[str, ...], beside: Path) -> list[Path]:
+def fuel_places(uri: str, models_path: tuple[str, ...], beside: Path, extra: tuple[Path, ...] = ()) -> list[Path]:
     """Where a Fuel model may lie on this machine, in the order searched."""
     host, owner, name, _ = fuel_parts(uri)
     home = Path.home()
     caches = [home / c / host / owner / "models" / name for c in FUEL_CACHES]
-    return caches + [d / name for d in search_paths(models_path, beside)]
+    return caches + [d / name for d in search_paths(models_path, beside, extra)]
 
 
-def find_fuel(uri: str, models_path: tuple[str, ...], beside: Path) -> Path | None:
+def find_fuel(uri: str, models_path: tuple[str, ...], beside: Path, extra: tuple[Path, ...] = ()) -> Path | None:
     """The local folder of a Fuel model: its newest (or named) version in a Fuel cache, else a folder
     named like the model along the model search path; None when there is none."""
     host, owner, name, version = fuel_parts(uri)
@@ -112,18 +120,19 @@ def find_fuel(uri: str, models_path: tuple[str, ...], beside: Path) -> Path | No
                 return versions[-1]
             if (folder / "model.sdf").is_file() or (folder / "model.config").is_file():
                 return folder
-    for d in search_paths(models_path, beside):
+    for d in search_paths(models_path, beside, extra):
         for candidate in (name, name.replace(" ", "_"), name.lower().replace(" ", "_")):
             if (d / candidate).is_dir():
                 return d / candidate
     return None
 
 
-def fuel_not_found(uri: str, models_path: tuple[str, ...], beside: Path, where: str) -> WorldError:
+def fuel_not_found(uri: str, models_path: tuple[str, ...], beside: Path, where: str,
+                   extra: tuple[Path, ...] = ()) -> WorldError:
     """The one-line error for a Fuel model found nowhere; `where` names the file, not the URI (it is
     given once, in the fix)."""
     _, owner, name, _ = fuel_parts(uri)
-    places = ", ".join(str(p) for p in fuel_places(uri, models_path, beside))
+    places = ", ".join(str(p) for p in fuel_places(uri, models_path, beside, extra))
     return WorldError(f"{where}: <include> of Fuel model '{name}'{f' by {owner}' if owner else ''}: not on this "
                       f"machine (dse never downloads); searched {places}; fix: download it once with "
                       f"`gz fuel download -u \"{uri}\"` (it lands in ~/.gz/fuel), or put its folder, named "
