@@ -86,7 +86,7 @@ def load_mesh_file(path: Path, scale: Sequence[float], transform: np.ndarray, na
         notes.append(f"{where}: mesh {path.name}: Collada unit {unit:g} m, applied as Gazebo applies it")
     try:
         with _quiet_trimesh():
-            tm = trimesh.load(str(path), force="mesh")
+            tm = trimesh.load(str(path), force="mesh", process=False)  # processing drops NaN vertices unseen
     except Exception as exc:  # trimesh and pycollada raise many kinds for a broken file
         raise WorldError(f"{where}: mesh {path}: cannot be read: {type(exc).__name__}: {exc}") from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
@@ -94,6 +94,8 @@ def load_mesh_file(path: Path, scale: Sequence[float], transform: np.ndarray, na
     if not np.isfinite(np.asarray(tm.vertices)).all():
         raise WorldError(f"{where}: mesh {path}: has vertices that are not finite numbers (NaN or inf); "
                          "fix or re-export the mesh")
+    with _quiet_trimesh():
+        tm.process()  # what trimesh.load does by default: merge duplicate vertices
     if len(tm.faces) > MAX_TRIANGLES or len(tm.vertices) > MAX_VERTICES:
         raise WorldError(too_big(f"{where}: mesh {path.name}", len(tm.vertices), len(tm.faces)))
     s = np.diag([*(unit * k for k in scale), 1.0])
