@@ -185,7 +185,8 @@ def test_yaml_alias_bomb_in_a_map_is_refused_quickly_without_expanding_it(tmp_pa
 
 
 def test_pgm_header_claiming_a_huge_image_is_one_line(tmp_path):
-    path = _map(tmp_path, "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n", b"P5\n100000 100000\n255\n" + bytes(64))
+    path = _map(tmp_path, "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n",
+                b"P5\n100000 100000\n255\n" + bytes(64))
     line = one_line_error("world", "check", path)
     assert "m.pgm" in line and "100000" in line
 
