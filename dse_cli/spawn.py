@@ -92,10 +92,13 @@ Pose = tuple[float, float, float]
 
 def clearance_of(world: Any, slot: int) -> Callable[[float, float, float], float]:
     """The robot's clearance to the arena's obstacles at a pose (negative: inside one), for `jittered`.
-    An isolated slot asks its world (walls, meshes, its moving bodies at t = 0); a shared arena checks
-    the static boxes, cylinders and moving bodies only, so the other robots, wherever their last
-    evaluation left them, never change a start pose."""
-    if world.layout != "shared":
+    An isolated slot of the kinematic world asks its world (walls, meshes, its moving bodies at t = 0);
+    a shared arena, and the dynamic physics (whose bodies belong to its stepping), check the static
+    boxes, cylinders and moving bodies only, so the other robots, wherever their last evaluation left
+    them, never change a start pose."""
+    from .sim.world import World
+
+    if world.layout != "shared" and type(world) is World:
         return lambda x, y, th: float(world.clearance(slot, x, y, th, 0.0))
     from .sim.placement import blocked_by
 

@@ -58,16 +58,14 @@ def write_model(folder: Path, body: str) -> None:
 
 
 # --- model:// search order and roots -----------------------------------------------------------------
-def test_model_uri_is_found_in_the_ros_package_models_folder_next_to_worlds(tmp_path):
+def test_model_uri_search_order_ends_with_the_ros_package_models_folder_next_to_worlds(tmp_path, monkeypatch):
     write_model(tmp_path / "pkg" / "models" / "crate", BOX.format(name="crate", x=0.5, y=0, s=0.2))
-    w = load_world(write_world(tmp_path / "pkg" / "worlds" / "w.world", "<include><uri>model://crate</uri></include>"))
-    assert [(s.x, s.y) for s in w.static] == [(0.5, 0.0)]
-
-
-def test_models_path_comes_before_the_package_folder(tmp_path):
-    write_model(tmp_path / "pkg" / "models" / "crate", BOX.format(name="crate", x=0.5, y=0, s=0.2))
-    write_model(tmp_path / "mine" / "crate", BOX.format(name="crate", x=-0.5, y=0, s=0.2))
     path = write_world(tmp_path / "pkg" / "worlds" / "w.world", "<include><uri>model://crate</uri></include>")
+    assert [(s.x, s.y) for s in load_world(path).static] == [(0.5, 0.0)]
+    write_model(tmp_path / "gz" / "crate", BOX.format(name="crate", x=0.0, y=0.5, s=0.2))
+    monkeypatch.setenv("GAZEBO_MODEL_PATH", str(tmp_path / "gz"))
+    assert [(s.x, s.y) for s in load_world(path).static] == [(0.0, 0.5)]
+    write_model(tmp_path / "mine" / "crate", BOX.format(name="crate", x=-0.5, y=0, s=0.2))
     w = load_world(path, opts=ImportOptions(models_path=(str(tmp_path / "mine"),)))
     assert [(s.x, s.y) for s in w.static] == [(-0.5, 0.0)]
 
