@@ -53,7 +53,7 @@ def _mesh(name: str, tm, transform: np.ndarray) -> Mesh:
 
 def collada_unit(path: Path, where: str) -> float:
     """The metres per unit of a Collada file's <asset><unit meter="…">; 1 when it gives none."""
-    from .sdf import read_xml
+    from .sdfframes import read_xml
 
     root, _ = read_xml(path, "Collada")
     for el in root.iter():

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import WorldError, shorten
 from . import meshes, sdfpaths
+from .sdfframes import MAX_DEPTH, Scope, floats, pose_of, read_xml
 from .sdfstate import ModelState, moved, read_state, scaled
 from .worldspec import ImportOptions, Mesh, Shape
 
@@ -35,8 +36,6 @@ ROBOT_NAMES = ("turtlebot3_burger", "turtlebot3_waffle", "turtlebot3_waffle_pi")
 BUILTIN_MODELS = ("ground_plane", "sun")  # Gazebo's own: the floor and a light
 SUPPORTED_VERSIONS = ("1.4", "1.5", "1.6", "1.7", "1.8", "1.9")
 UPRIGHT_TOL = 1e-9
-MAX_DEPTH = 32  # models and includes nested deeper than this are refused (a real world nests 2-4)
-MAX_XML_BYTES = 64 * 2**20  # an SDF or model.config file larger than this is refused
 NO_SCALE = (1.0, 1.0, 1.0)
 # plugins of the simulator itself (physics, GUI, sensors, ROS bridges): dse does their work its own way
 SYSTEM_PLUGINS = ("physics", "user-commands", "usercommands", "scene-broadcaster", "scenebroadcaster", "sensors",
@@ -77,117 +76,6 @@ class Imported:
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # what changed or was left out, and is no problem
     files: dict[str, str] = field(default_factory=dict)  # path -> sha256 of every file read
-
-
-def read_xml(path: Path, what: str = "SDF") -> Any:
-    """The root element of an XML file; malformed XML and any DTD or entity are one-line errors."""
-    import xml.etree.ElementTree as ET
-
-    import defusedxml
-    import defusedxml.ElementTree as SafeET
-
-    try:
-        if not path.is_file():
-            raise WorldError(f"{path}: not a regular file; give the {what} file itself")
-        if path.stat().st_size > MAX_XML_BYTES:
-            raise WorldError(f"{path}: {path.stat().st_size} bytes; dse reads {what} files up to "
-                             f"{MAX_XML_BYTES // 2**20} MB")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot be read: {exc.strerror}") from None
-    try:
-        root = SafeET.fromstring(raw, forbid_dtd=True)
-    except defusedxml.DefusedXmlException:
-        raise WorldError(f"{path}: the {what} file declares a DTD or entities, which dse never reads; "
-                         "remove the <!DOCTYPE …> / <!ENTITY …> lines") from None
-    except ET.ParseError as exc:
-        raise WorldError(f"{path}: not valid XML: {exc}") from None
-    return root, hashlib.sha256(raw).hexdigest()
-
-
-def _floats(text: str | None, n: int, where: str) -> list[float]:
-    try:
-        vals = [float(x) for x in (text or "").split()]
-    except ValueError:
-        vals = []
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise WorldError(f"{where}: expected {n} numbers, got {text!r}")
-    return vals
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def _pose(el: Any, where: str) -> tuple[np.ndarray, str | None]:
-    """The 4 x 4 transform of a <pose> child of `el` (identity when absent) and its relative_to."""
-    pe = el.find("pose") if el is not None else None
-    T = np.eye(4)
-    if pe is None:
-        return T, None
-    where = f"{where} <pose>"
-    if (pe.get("rotation_format") or "euler_rpy") == "quat_xyzw":
-        x, y, z, qx, qy, qz, qw = _floats(pe.text, 7, where)
-        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw) or 1.0
-        qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
-        T[:3, :3] = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-                     [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-                     [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]]
-    else:
-        x, y, z, r, p, yw = _floats(pe.text, 6, where)
-        if (pe.get("degrees") or "").strip().lower() == "true":
-            r, p, yw = math.radians(r), math.radians(p), math.radians(yw)
-        T[:3, :3] = rpy_matrix(r, p, yw)
-    T[:3, 3] = (x, y, z)
-    return T, (pe.get("relative_to") or pe.get("frame") or None)
-
-
-class _Scope:
-    """The frames of one model (or the world): its own frame __model__ and its named children."""
-
-    def __init__(self, el: Any, T: np.ndarray, where: str):
-        self.T, self.where = T, where
-        self.items = {c.get("name"): c for c in el if c.tag in ("link", "model", "frame", "include")
-                      and c.get("name")}
-        for c in el:  # an include's name may be given inside it
-            if c.tag == "include" and c.find("name") is not None:
-                self.items[(c.findtext("name") or "").strip()] = c
-        self.cache: dict[str, np.ndarray] = {"__model__": T}
-        if where == "world":
-            self.cache["world"] = T
-
-    def frame(self, name: str, stack: tuple[str, ...] = ()) -> np.ndarray:
-        if name in self.cache:
-            return self.cache[name]
-        if name in stack:
-            raise WorldError(f"{self.where}: relative_to frames form a cycle: {' -> '.join(stack + (name,))}")
-        if len(stack) > MAX_DEPTH:
-            raise WorldError(f"{self.where}: relative_to frames chain deeper than {MAX_DEPTH}: "
-                             f"{shorten(' -> '.join(stack))}")
-        head, rest = name, ""
-        if name not in self.items:  # a scoped name: the longest prefix that names a child here, then inside it
-            cuts = [i for i in range(len(name)) if name.startswith("::", i)]
-            for i in reversed(cuts):
-                if name[:i] in self.items:
-                    head, rest = name[:i], name[i + 2:]
-                    break
-        el = self.items.get(head)
-        if el is None:
-            raise WorldError(f"{self.where}: relative_to '{name}' names no link, model or frame here; "
-                             f"known: {', '.join(sorted(self.items)) or '(none)'}")
-        T, rel = _pose(el, f"{self.where} {el.tag} '{head}'")
-        rel = rel or (el.get("attached_to") if el.tag == "frame" else None) or "__model__"
-        T = self.frame(rel, stack + (name,)) @ T
-        if rest:
-            if el.tag != "model":
-                raise WorldError(f"{self.where}: relative_to '{name}': '{head}' is not a nested model")
-            return _Scope(el, T, f"{self.where}::{head}").frame(rest, stack + (name,))
-        self.cache[name] = T
-        return T
 
 
 @dataclass
@@ -262,12 +150,12 @@ class _Reader:
             raise WorldError(f"{path}: holds neither a <world> nor a <model>")
         states: dict[str, ModelState] = {}
         if world is not None:
-            states, skipped = read_state(world, path, _pose)
+            states, skipped = read_state(world, path, pose_of)
             for msg in skipped:
                 self.skip(msg)
             for plugin in world.findall("plugin"):
                 self.plugin(plugin, f"{path}: world", world_level=True)
-        scope = _Scope(scope_el, np.eye(4), "world")
+        scope = Scope(scope_el, np.eye(4), "world")
         for el in scope_el:
             self.child(el, scope, path, "", False, states, 1)
         for name, st in states.items():
@@ -288,7 +176,7 @@ class _Reader:
             self.out.warnings.append(f"{where} {what} dropped: moving obstacles driven by this plugin stand "
                                      "still; model them as [[moving]] in a world .toml over this one")
 
-    def child(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool,
+    def child(self, el: Any, scope: Scope, path: Path, prefix: str, static: bool,
               states: dict[str, ModelState], depth: int) -> None:
         if el.tag not in ("model", "include"):
             return
@@ -296,13 +184,13 @@ class _Reader:
             raise WorldError(f"{path}: models and includes nest deeper than {MAX_DEPTH} levels at "
                              f"'{shorten(prefix)}'; flatten the world")
         if el.tag == "model":
-            T, rel = _pose(el, f"{path}: model '{prefix}{el.get('name')}'")
+            T, rel = pose_of(el, f"{path}: model '{prefix}{el.get('name')}'")
             self.model(el, scope.frame(rel or "__model__") @ T, path, prefix, static, depth,
                        state=states.get(el.get("name", "")))
         else:
             self.include(el, scope, path, prefix, static, states, depth)
 
-    def include(self, el: Any, scope: _Scope, path: Path, prefix: str, static: bool,
+    def include(self, el: Any, scope: Scope, path: Path, prefix: str, static: bool,
                 states: dict[str, ModelState], depth: int) -> None:
         uri = (el.findtext("uri") or "").strip()
         name = (el.findtext("name") or "").strip()
@@ -311,7 +199,7 @@ class _Reader:
             raise WorldError(f"{where}: an <include> needs a <uri>")
         fuel = uri.startswith(("http://", "https://"))
         model_name = sdfpaths.fuel_parts(uri)[2] if fuel else uri.rstrip("/").rsplit("/", 1)[-1]
-        T_inc, rel = _pose(el, where)
+        T_inc, rel = pose_of(el, where)
         has_pose = el.find("pose") is not None
         if model_name in ROBOT_NAMES or name in ROBOT_NAMES:  # no need to find the robot's files
             st = states.get(name or model_name)
@@ -347,7 +235,7 @@ class _Reader:
         if model is None:
             raise WorldError(f"{sdf}: included by {path} but holds no <model>")
         if not has_pose:
-            T_inc, rel = _pose(model, f"{sdf}: model '{model.get('name')}'")
+            T_inc, rel = pose_of(model, f"{sdf}: model '{model.get('name')}'")
         model_static = sdf_bool(el.findtext("static"))
         if model_static is None:
             model_static = bool(sdf_bool(model.findtext("static")))
@@ -387,16 +275,16 @@ class _Reader:
         static = static or bool(sdf_bool(el.findtext("static")))
         for plugin in el.findall("plugin"):
             self.plugin(plugin, f"{path}: model '{full}'")
-        scope = _Scope(el, T, f"{path}: model '{full}'")
+        scope = Scope(el, T, f"{path}: model '{full}'")
         before = len(self.out.shapes) + len(self.out.meshes)
         for link in el.findall("link"):
             lname = link.get("name", "")
             T_link = state.link(lname) if state is not None else None
             if T_link is None:
-                T_link = scope.frame(lname) if lname else T @ _pose(link, scope.where)[0]
+                T_link = scope.frame(lname) if lname else T @ pose_of(link, scope.where)[0]
             for col in link.findall("collision"):
                 where = f"{path}: model '{full}' link '{lname}' collision '{col.get('name', '')}'"
-                T_c, rel = _pose(col, where)
+                T_c, rel = pose_of(col, where)
                 self.geometry(col.find("geometry"), (scope.frame(rel) if rel else T_link) @ T_c, path, where, scale)
         made = len(self.out.shapes) + len(self.out.meshes) - before
         for sub in el:
@@ -414,18 +302,18 @@ class _Reader:
             return
         kind, el = g[0].tag, g[0]
         if kind == "plane":
-            n = _floats(el.findtext("normal") or "0 0 1", 3, f"{where} <plane><normal>")
+            n = floats(el.findtext("normal") or "0 0 1", 3, f"{where} <plane><normal>")
             if abs(abs((T[:3, :3] @ np.asarray(n))[2]) - np.linalg.norm(n)) > 1e-6:
                 self.skip(f"{where}: a <plane> that is not horizontal is not supported")
             return  # the ground
         if kind == "mesh":
             self.mesh(el, T, path, where, scale)
             return
-        dims_of = {"box": lambda: _floats(el.findtext("size"), 3, f"{where} <box><size>"),
+        dims_of = {"box": lambda: floats(el.findtext("size"), 3, f"{where} <box><size>"),
                    "cylinder": lambda: [self.num(el, "radius", where), self.num(el, "length", where)],
                    "sphere": lambda: [self.num(el, "radius", where)],
                    "capsule": lambda: [self.num(el, "radius", where), self.num(el, "length", where)],
-                   "ellipsoid": lambda: _floats(el.findtext("radii"), 3, f"{where} <ellipsoid><radii>")}
+                   "ellipsoid": lambda: floats(el.findtext("radii"), 3, f"{where} <ellipsoid><radii>")}
         if kind not in dims_of:
             self.skip(f"{where}: geometry <{kind}> is not supported")
             return
@@ -436,7 +324,7 @@ class _Reader:
 
     @staticmethod
     def num(el: Any, tag: str, where: str) -> float:
-        return _floats(el.findtext(tag), 1, f"{where} <{el.tag}><{tag}>")[0]
+        return floats(el.findtext(tag), 1, f"{where} <{el.tag}><{tag}>")[0]
 
     def primitive(self, kind: str, dims: list[float], T: np.ndarray, where: str) -> None:
         x, y, z = (float(v) for v in T[:3, 3])
@@ -466,7 +354,7 @@ class _Reader:
         target = self.resolve(uri, path.parent, f"{where} <mesh> {uri}")
         if target is None or not target.is_file():
             raise self.not_found(uri, path.parent, f"{where} <mesh> {uri}")
-        own = _floats(el.findtext("scale") or "1 1 1", 3, f"{where} <mesh><scale>")
+        own = floats(el.findtext("scale") or "1 1 1", 3, f"{where} <mesh><scale>")
         m, notes = meshes.load_mesh_file(target, [a * b for a, b in zip(own, scale)], T, where, where)
         self.out.files[str(target)] = hashlib.sha256(target.read_bytes()).hexdigest()
         self.out.parts.extend(notes)
