@@ -171,3 +171,30 @@ def test_mesh_units_and_scales_with_stl_in_metres(tmp_path):
     assert dae.vertices[:, 2].max() == pytest.approx(20 * INCH * 0.5, abs=TOL_M)
     assert stl.vertices[:, 0].max() == pytest.approx(1.0, abs=TOL_M)  # 0.5 m x 2: STL numbers are metres
     assert stl.vertices[:, 2].max() == pytest.approx(0.2, abs=TOL_M)
+
+
+def test_a_map2gazebo_mesh_world_saved_from_the_gui_moves_with_its_state(tmp_path):
+    """map2gazebo writes model://map (one static link, an STL mesh) included without a pose; a world
+    saved from the GUI after the map was moved into place holds the move only in <state>."""
+    import trimesh
+
+    (tmp_path / "models" / "map" / "meshes").mkdir(parents=True)
+    (tmp_path / "models" / "map" / "model.config").write_text('<model><sdf version="1.4">model.sdf</sdf></model>')
+    (tmp_path / "models" / "map" / "model.sdf").write_text(
+        '<sdf version="1.4"><model name="map"><link name="link"><collision name="collision"><pose>0 0 0 0 0 0</pose>'
+        '<geometry><mesh><uri>model://map/meshes/map.stl</uri></mesh></geometry></collision></link>'
+        '<static>1</static></model></sdf>')
+    wall = trimesh.creation.box(extents=(4.0, 0.1, 0.5)).apply_translation((2.0, 0.0, 0.25))
+    wall.export(tmp_path / "models" / "map" / "meshes" / "map.stl")
+    pose = "1.33 -0.45 0 0 -0 0.1"
+    (tmp_path / "saved.world").write_text(
+        "<sdf version='1.6'><world name='default'><include><uri>model://ground_plane</uri></include>"
+        "<include><uri>model://map</uri></include><state world_name='default'><sim_time>10 0</sim_time>"
+        f"<model name='map'><pose frame=''>{pose}</pose><scale>1 1 1</scale><link name='link'>"
+        f"<pose frame=''>{pose}</pose><velocity>0 0 0 0 -0 0</velocity></link></model></state></world></sdf>")
+    w = load_world(str(tmp_path / "saved.world"))
+    (m,) = w.meshes
+    c, s = math.cos(0.1), math.sin(0.1)
+    for lx, ly in ((0.0, -0.05), (4.0, 0.05), (4.0, -0.05), (0.0, 0.05)):  # the wall's corners, moved
+        gx, gy = 1.33 + c * lx - s * ly, -0.45 + s * lx + c * ly
+        assert np.min(np.hypot(m.vertices[:, 0] - gx, m.vertices[:, 1] - gy)) <= TOL_M, (gx, gy)
