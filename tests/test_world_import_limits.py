@@ -223,3 +223,21 @@ def test_mesh_vertices_that_are_not_finite_are_refused(tmp_path, bad):
     (tmp_path / "bad.obj").write_text(f"v 0 0 0\nv 1 0 0.5\nv 0 {bad} 1\nv 0 1 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\n")
     line = one_line_error("world", "show", _mesh_world(tmp_path, "bad.obj"))
     assert "not finite" in line
+
+
+def test_a_mesh_named_by_its_fuel_file_uri_comes_from_the_fuel_cache(tmp_path, monkeypatch):
+    import trimesh
+
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    model = tmp_path / "home" / ".gz" / "fuel" / "fuel.gazebosim.org" / "openrobotics" / "models" / "cafe table"
+    (model / "2" / "meshes").mkdir(parents=True)
+    box = trimesh.creation.box(extents=(0.8, 0.8, 0.8)).apply_translation((0, 0, 0.4))
+    box.export(model / "2" / "meshes" / "t.stl")
+    uri = FUEL.format("Cafe Table") + "/2/files/meshes/t.stl"
+    w = load_world(_mesh_world(tmp_path, uri))
+    assert len(w.meshes) == 1 and w.meshes[0].vertices[:, 2].max() == pytest.approx(0.8)
+    gone = FUEL.format("Cafe Table") + "/2/files/meshes/gone.stl"
+    assert "not found" in one_line_error("world", "show", _mesh_world(tmp_path, gone))
+    monkeypatch.setenv("HOME", str(tmp_path / "elsewhere"))
+    line = one_line_error("world", "show", _mesh_world(tmp_path, uri))
+    assert line.count(uri) == 1 and f'gz fuel download -u "{FUEL.format("Cafe Table")}"' in line

@@ -105,9 +105,12 @@ class _Reader:
             if found[1] not in self.extra:
                 self.extra.append(found[1])
             return found[0]
-        if uri.startswith(("http://", "https://")):
-            raise WorldError(f"{where}: {uri}: dse does not download files; put the file beside the world and "
-                             "name it by a relative path, or use model://")
+        if uri.startswith(("http://", "https://")):  # a file of a Fuel model, e.g. its mesh: from the cache
+            rest = sdfpaths.fuel_file(uri)
+            folder = sdfpaths.find_fuel(uri, self.opts.models_path, beside, self.more()) if rest else None
+            if folder is None:
+                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, beside, where, self.more())
+            return sdfpaths.inside(folder / rest, folder, uri, where)
         return sdfpaths.plain_path(uri, beside)
 
     def not_found(self, uri: str, beside: Path, where: str) -> WorldError:
@@ -216,7 +219,8 @@ class _Reader:
                                       f"{builtin}, known offline, nothing to collide with")
                 return
             if target is None:
-                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, path.parent, str(path), self.more())
+                raise sdfpaths.fuel_not_found(uri, self.opts.models_path, path.parent, f"{path}: <include>",
+                                              self.more())
         else:
             target = self.resolve(uri, path.parent, where)
         if target is None and sdfpaths.fold(model_name) in (sdfpaths.fold(b) for b in BUILTIN_MODELS):

@@ -49,7 +49,7 @@ def search_paths(models_path: tuple[str, ...], beside: Path, extra: tuple[Path, 
     return [d for d in dirs if not (d in seen or seen.add(d))]  # type: ignore[func-returns-value]
 
 
-def _inside(path: Path, root: Path, uri: str, where: str) -> Path:
+def inside(path: Path, root: Path, uri: str, where: str) -> Path:
     if not path.resolve().is_relative_to(root.resolve()):
         raise WorldError(f"{where}: {uri} leaves the folder {root} it was found in; a model:// URI names a "
                          "model folder and a file inside it (no '..')")
@@ -66,7 +66,7 @@ def find_model(uri: str, models_path: tuple[str, ...], beside: Path, where: str,
                          "(no '.', '..' or '\\')")
     for d in search_paths(models_path, beside, extra):
         if (d / name).is_dir():
-            return (_inside(d / name / rest, d / name, uri, where) if rest else d / name), d
+            return (inside(d / name / rest, d / name, uri, where) if rest else d / name), d
     return None
 
 
@@ -79,6 +79,16 @@ def fuel_parts(uri: str) -> tuple[str, str, str, str | None]:
     k = parts.index("models")
     version = parts[k + 2] if len(parts) > k + 2 and parts[k + 2].isdigit() else None
     return u.netloc, parts[k - 1], parts[k + 1], version
+
+
+def fuel_file(uri: str) -> str:
+    """The file part of a Fuel file URI (…/models/NAME/VERSION|tip/files/REST): REST, or '' for a model."""
+    parts = [unquote(p) for p in urlparse(uri).path.split("/") if p]
+    if "models" in parts:
+        k = parts.index("models")
+        if len(parts) > k + 4 and parts[k + 3] == "files":
+            return "/".join(parts[k + 4:])
+    return ""
 
 
 def _child(folder: Path, name: str) -> Path | None:
@@ -133,9 +143,11 @@ def fuel_not_found(uri: str, models_path: tuple[str, ...], beside: Path, where: 
     given once, in the fix)."""
     _, owner, name, _ = fuel_parts(uri)
     places = ", ".join(str(p) for p in fuel_places(uri, models_path, beside, extra))
-    return WorldError(f"{where}: <include> of Fuel model '{name}'{f' by {owner}' if owner else ''}: not on this "
+    head, sep, tail = uri.partition("/models/")
+    model_uri = f"{head}{sep}{tail.split('/', 1)[0]}" if sep else uri  # a file's model: what gz fuel downloads
+    return WorldError(f"{where}: Fuel model '{name}'{f' by {owner}' if owner else ''}: not on this "
                       f"machine (dse never downloads); searched {places}; fix: download it once with "
-                      f"`gz fuel download -u \"{uri}\"` (it lands in ~/.gz/fuel), or put its folder, named "
+                      f"`gz fuel download -u \"{model_uri}\"` (it lands in ~/.gz/fuel), or put its folder, named "
                       f"'{name}', in a folder you give with --models-path DIR")
 
 
