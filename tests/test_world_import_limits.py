@@ -134,7 +134,8 @@ def test_include_cycle_and_self_include_are_one_line(tmp_path):
     for name in ("a", "me"):
         path = write_world(tmp_path / f"{name}.world", f"<include><uri>model://{name}</uri></include>")
         for cmd in ("show", "check"):
-            assert "includes form a cycle" in one_line_error("world", cmd, path)
+            line = one_line_error("world", cmd, path, "--models-path", str(tmp_path / "models"))
+            assert "includes form a cycle" in line
 
 
 def test_deep_nesting_is_one_line(tmp_path):
@@ -150,8 +151,10 @@ def test_deep_nesting_is_one_line(tmp_path):
     assert "nest deeper than" in one_line_error("world", "show", path)
 
 
-def test_test_eval_through_a_world_toml_whose_base_includes_itself(tmp_path):
+def test_test_eval_through_a_world_toml_whose_base_includes_itself(tmp_path, monkeypatch):
     from dse_cli.resources import template
+
+    monkeypatch.setenv("GAZEBO_MODEL_PATH", str(tmp_path / "models"))
 
     write_model(tmp_path / "models" / "me", '<model name="me"><include><uri>model://me</uri></include></model>')
     write_world(tmp_path / "loop.world", "<include><uri>model://me</uri></include>")
