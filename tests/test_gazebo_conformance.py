@@ -82,6 +82,7 @@ def test_gui_saved_world_takes_the_poses_and_scales_of_its_state():
     assert np.allclose(w.spawn, [(-1.5, -1.0, 1.0)], atol=1e-9)
 
 
+@pytest.mark.sim
 def test_world_show_and_check_say_that_the_state_moved_models():
     r = cli("world", "show", str(GZ / "gui_saved.world"))
     assert r.exit_code == 0, r.output
@@ -125,6 +126,7 @@ def test_inch_unit_collada_walls_are_metre_sized_and_stand_on_z():
     assert w.size_m[0] < 3.0 and w.size_m[1] < 4.2  # not 39.4 times too big
 
 
+@pytest.mark.sim
 def test_fuel_ground_plane_and_sun_load_offline_and_plugins_are_named(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path))  # no Fuel cache at all
     r = cli("world", "check", str(TB3 / "worlds" / "tb3_like.world"))
