@@ -200,3 +200,16 @@ def test_a_map2gazebo_mesh_world_saved_from_the_gui_moves_with_its_state(tmp_pat
     for lx, ly in ((0.0, -0.05), (4.0, 0.05), (4.0, -0.05), (0.0, 0.05)):  # the wall's corners, moved
         gx, gy = 1.33 + c * lx - s * ly, -0.45 + s * lx + c * ly
         assert np.min(np.hypot(m.vertices[:, 0] - gx, m.vertices[:, 1] - gy)) <= TOL_M, (gx, gy)
+
+
+def test_a_lab_model_holding_a_robot_keeps_its_walls_and_the_robot_spawns(tmp_path):
+    lab = (GZ / "tb3_package" / "models" / "rover" / "model.sdf").read_text()
+    rover = lab[lab.index("<model"):lab.rindex("</model>") + len("</model>")].replace(
+        '<model name="rover">', '<model name="rover"><pose>0.5 0.5 0 0 0 0</pose>')
+    path = tmp_path / "lab.world"
+    path.write_text('<sdf version="1.8"><world name="w"><model name="lab"><static>1</static><link name="walls">'
+                    '<collision name="c"><pose>2 0 0.25 0 0 0</pose><geometry><box><size>0.1 4 0.5</size></box>'
+                    f'</geometry></collision></link>{rover}</model></world></sdf>')
+    w = load_world(str(path))
+    box_at(w.static, 2.0, 0.0, 0.0, (0.1, 4.0, 0.5), 0.0)
+    assert len(w.static) == 1 and np.allclose(w.spawn, [(0.5, 0.5, 0.0)])

@@ -54,11 +54,11 @@ def is_robot(el: Any, name: str) -> bool:
     differential-drive plugin."""
     if name in ROBOT_NAMES:
         return True
-    for plugin in el.iter("plugin"):
+    for plugin in el.findall("plugin"):  # its own, not a nested model's: a lab holding a robot stays a lab
         what = f"{plugin.get('filename', '')} {plugin.get('name', '')}".lower()
         if "diff_drive" in what or "diffdrive" in what or "diff-drive" in what:
             return True
-    for joint in el.iter("joint"):
+    for joint in el.findall("joint"):
         if (joint.get("type") or "").lower() in ("revolute", "continuous") and "wheel" in (
                 f"{joint.get('name', '')} {joint.findtext('child') or ''}".lower()):
             return True
