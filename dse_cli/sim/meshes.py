@@ -17,7 +17,7 @@ import contextlib
 import logging
 import math
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -56,8 +56,13 @@ def collada_unit(path: Path, where: str) -> float:
     from .sdfframes import read_xml
 
     root, _ = read_xml(path, "Collada")
-    for el in root.iter():
-        if el.tag.rsplit("}", 1)[-1] == "unit" and el.get("meter") is not None:
+
+    def local(el: Any) -> str:
+        return str(el.tag).rsplit("}", 1)[-1]
+
+    units = [u for a in root if local(a) == "asset" for u in a if local(u) == "unit"]  # <COLLADA><asset><unit>
+    for el in units[:1]:
+        if el.get("meter") is not None:
             try:
                 meter = float(el.get("meter") or "")
             except ValueError:

@@ -290,6 +290,12 @@ class _Reader:
                 where = f"{path}: model '{full}' link '{lname}' collision '{col.get('name', '')}'"
                 T_c, rel = pose_of(col, where)
                 self.geometry(col.find("geometry"), (scope.frame(rel) if rel else T_link) @ T_c, path, where, scale)
+        if state is not None:
+            have = {link.get("name", "") for link in el.findall("link")}
+            for lname in state.links:
+                if lname not in have and lname.rsplit("::", 1)[-1] not in {h.rsplit("::", 1)[-1] for h in have}:
+                    self.out.warnings.append(f"{path}: <state> gives link '{lname}' of model '{full}', which has "
+                                             "no such link (Gazebo ignores it too)")
         made = len(self.out.shapes) + len(self.out.meshes) - before
         for sub in el:
             self.child(sub, scope, path, f"{full}::", static, state.models if state else {}, depth + 1)
