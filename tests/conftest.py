@@ -72,3 +72,33 @@ def server():
     yield start
     for s in servers:
         s.stop()
+
+
+def private_netns_works() -> bool:
+    """Whether this process may make a network namespace of its own (`unshare --net`: root, or user
+    namespaces), for the tests that prove nothing leaves the machine."""
+    import subprocess
+
+    try:
+        return subprocess.run(["unshare", "--net", "true"], capture_output=True, timeout=30).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def cli(*args: str):
+    """dse's Typer app run in this process (CliRunner), for the tests of its messages and exit codes."""
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def one_line_error(*args: str) -> str:
+    """The one `error:` line of a command that must refuse its input with exit code 2 and no traceback."""
+    r = cli(*args)
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    return lines[0]

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from conftest import cli, one_line_error
 
 from dse_cli import config as cfgmod
-from dse_cli.cli import app
 from dse_cli.errors import WorldError
 from dse_cli.sim.worldspec import ImportOptions, load_world
 
@@ -23,17 +22,6 @@ ROOM, MAP = str(FIX / "room.world"), str(FIX / "lab_map.yaml")
 FRONT_M = 0.037  # the body's front face lies this far ahead of the axle (0.069 - 0.032)
 
 
-def cli(*args: str):
-    return CliRunner().invoke(app, list(args))
-
-
-def one_line_error(*args: str) -> str:
-    r = cli(*args)
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    return lines[0]
 
 
 def sdf(tmp_path: Path, body: str, name: str = "w.world", head: str = "") -> str:

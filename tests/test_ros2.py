@@ -21,6 +21,8 @@ import pytest
 pytest.importorskip("cyclonedds")
 pytest.importorskip("rosbags")
 
+from conftest import private_netns_works  # noqa: E402
+
 from dse_cli import config as cfgmod  # noqa: E402
 from dse_cli.evaluate import prepare  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
@@ -300,14 +302,8 @@ def test_drive_back_returns_to_the_start_pose(server):
     assert any("driving back" in line for line in said)
 
 
-def _private_netns_works() -> bool:
-    try:
-        return subprocess.run(["unshare", "--net", "true"], capture_output=True, timeout=30).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
 
-
-@pytest.mark.skipif(not _private_netns_works(), reason="needs root (or user namespaces) for `unshare --net`")
+@pytest.mark.skipif(not private_netns_works(), reason="needs root (or user namespaces) for `unshare --net`")
 def test_evaluation_inside_a_private_network_namespace(tmp_path):
     """serve-ros2 and a ros2 target in a network namespace of their own that has only `lo`: the
     evaluation works there, so nothing it needs can have left the machine."""

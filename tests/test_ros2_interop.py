@@ -22,7 +22,7 @@ import pytest
 
 pytest.importorskip("cyclonedds")
 
-from conftest import ServeRos2  # noqa: E402
+from conftest import ServeRos2, private_netns_works  # noqa: E402
 
 from dse_cli.resources import template  # noqa: E402
 
@@ -233,22 +233,29 @@ def test_evolve_and_post_eval_on_a_rclpy_turtlebot3(distro, tmp_path):
     assert got["commands"][-5:] == [[0.0, 0.0]] * 5
 
 
+def kill_once_driven(robot: Peer, *args: str) -> tuple[subprocess.Popen, str, str]:
+    """Run `dse ARGS`, SIGKILL the robot once dse drives it (its first non-zero command: an event),
+    and return the finished process with its output."""
+    proc = subprocess.Popen([DSE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert robot.wait_for("moving")
+        robot.kill()
+        out, err = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc, out, err
+
+
 @pytest.mark.parametrize("distro", DISTROS)
 def test_a_robot_killed_mid_evaluation_is_one_fail_line(distro, tmp_path):
     """SIGKILL of the rclpy robot while dse drives it: one FAIL line that says the robot went silent
     and that the stop was not acknowledged, exit code 1 (FAIL), no traceback."""
     d = domain(192, distro)
     robot = Peer(distro, d, "robot", f"/k{U}", tmp_path / "robot.json")
-    proc = subprocess.Popen([DSE, "test-eval", GENOME, "--targets", targets_file(tmp_path / "t.json",
-                             namespace=f"/k{U}", domain_id=d), "--time-eval", "30"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        assert robot.wait_for("moving")  # dse drives it now
-        robot.kill()
-        out, err = proc.communicate(timeout=TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc, out, err = kill_once_driven(robot, "test-eval", GENOME, "--targets", targets_file(
+        tmp_path / "t.json", namespace=f"/k{U}", domain_id=d), "--time-eval", "30")
     assert proc.returncode == 1 and "Traceback" not in err, out + err
     fails = [line for line in (out + err).splitlines() if "robot silent" in line]
     assert fails and "NOT acknowledged" in fails[0], out + err
@@ -261,17 +268,10 @@ def test_evolve_goes_on_when_its_robot_dies(tmp_path):
     robot = Peer("kilted", d, "robot", f"/ed{U}", tmp_path / "robot.json")
     file = targets_file(tmp_path / "t.json", namespace=f"/ed{U}", domain_id=d, reset="none")
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world",
-                             "arena_empty", "--num-population", "6", "--num-generations", "2", "--time-eval", "5",
-                             "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1", "--targets", file],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert robot.wait_for("moving")
-        robot.kill()
-        out, err = proc.communicate(timeout=TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc, out, err = kill_once_driven(robot, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir),
+                                      "--world", "arena_empty", "--num-population", "6", "--num-generations", "2",
+                                      "--time-eval", "5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1",
+                                      "--targets", file)
     assert proc.returncode == 0 and "Traceback" not in err, out + err
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     lost = [e for e in events if e["event"] == "robot_lost"]
@@ -316,14 +316,8 @@ def test_a_dse_bag_decodes_with_the_distro_s_type_support(distro, tmp_path):
             assert len(msg["pose"]["covariance"]) == 36
 
 
-def _private_netns_works() -> bool:
-    try:
-        return subprocess.run(["unshare", "--net", "true"], capture_output=True, timeout=30).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
 
-
-@pytest.mark.skipif(not _private_netns_works(), reason="needs root (or user namespaces) for `unshare --net`")
+@pytest.mark.skipif(not private_netns_works(), reason="needs root (or user namespaces) for `unshare --net`")
 def test_nothing_leaves_the_loopback_interface(tmp_path):
     """serve-ros2 (dse's loopback profile) and a rclpy controller (the peer's Fast DDS profile) in a
     network namespace with lo and a second interface that holds the default route: the controller

@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from conftest import cli, one_line_error
 
-from dse_cli.cli import app
 from dse_cli.sim.worldspec import ImportOptions, load_world
 
 BOX = ('<model name="{name}"><static>true</static><pose>{x} {y} 0 0 0 0</pose><link name="l"><collision name="c">'
@@ -22,17 +21,6 @@ BOX = ('<model name="{name}"><static>true</static><pose>{x} {y} 0 0 0 0</pose><l
        '</model>')
 
 
-def cli(*args: str):
-    return CliRunner().invoke(app, list(args))
-
-
-def one_line_error(*args: str) -> str:
-    r = cli(*args)
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    return lines[0]
 
 
 def dse_subprocess(args: list[str], timeout: float, **env: str) -> subprocess.CompletedProcess:

@@ -156,17 +156,18 @@ class Node:
         rclpy's get_node_names_and_namespaces), with the readers and writers made so far: what rmw
         publishes on ros_discovery_info (reliable, transient-local, the last message kept)."""
         def gid(entity: Any) -> M.Gid:
-            return M.Gid(list(entity.get_guid().bytes))
+            return M.Gid(list(entity.get_guid().bytes))  # type: ignore[arg-type]  # (IDL types: plain lists)
 
+        readers: Any = [gid(e.entity) for e in self._endpoints if e.kind == "reader"]
+        writers: Any = [gid(e.entity) for e in self._endpoints if e.kind == "writer"]
         node = M.NodeEntitiesInfo(self.namespace if self.namespace.startswith("/") else "/" + self.namespace,
-                                  node_name, [gid(e.entity) for e in self._endpoints if e.kind == "reader"],
-                                  [gid(e.entity) for e in self._endpoints if e.kind == "writer"])
+                                  node_name, readers, writers)
         topic = Topic(self.participant, "ros_discovery_info", M.ParticipantEntitiesInfo)
         self._topics["ros_discovery_info"] = topic
         w = DataWriter(self.publisher, topic, Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
                                                   Policy.Durability.TransientLocal, Policy.History.KeepLast(1)))
         self._endpoints.append(Endpoint(w, "ros_discovery_info", "graph", "reliable", M.ParticipantEntitiesInfo))
-        w.write(M.ParticipantEntitiesInfo(gid(self.participant), [node]))
+        w.write(M.ParticipantEntitiesInfo(gid(self.participant), [node]))  # type: ignore[arg-type]
 
     def where(self) -> str:
         via = f"network {self.network}" + (f" on {self.interface}" if self.interface else "")
