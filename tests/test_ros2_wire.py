@@ -275,3 +275,17 @@ def test_a_simulated_evaluation_is_recorded_as_a_bag_in_sim_time(tmp_path):
     assert again.exit_code == 0, again.output  # the same bag without a trace (which also pauses every cycle)
     assert [(t, ns, m.serialize()) for t, ns, m in read_bag(tmp_path / "b2")] == \
         [(t, ns, m.serialize()) for t, ns, m in msgs]
+
+
+@pytest.mark.parametrize("network,interface", [("loopback", ""), ("lan", "lo")])
+def test_both_network_profiles_ignore_fast_dds_type_information(network, interface):
+    """ROS 2 Kilted's Fast DDS 3 sends type information Cyclone rejects: both profiles match on type
+    names instead (tests/test_ros2_interop.py shows LaserScan and Odometry arriving both ways)."""
+    import xml.etree.ElementTree as ET
+
+    from dse_cli.ros2.transport import cyclone_config
+
+    root = ET.fromstring(cyclone_config(network, interface))
+    ns = {"c": "https://cdds.io/config"}
+    [ignored] = root.findall("c:Domain/c:Compatibility/c:IgnoreTypeInformation", ns)
+    assert ignored.text == "1.15"  # eProsima's DDS vendor id
