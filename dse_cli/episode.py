@@ -522,9 +522,8 @@ def run_on_world(world: World, setup: Setup, requests: list[EvalRequest], *, tim
     t_wall0, sim_t = time.perf_counter(), 0.0
     while queue or runner.active:
         if world.layout != "shared" or not runner.active:
-            for slot in runner.free_slots():
-                if not queue:
-                    break
+            while queue and runner.free_slots():  # asked again each time: a swarm request takes every slot
+                slot = runner.free_slots()[0]
                 pos, req = queue.pop(0)
                 position[slot] = pos
                 runner.start(slot, req, traces.setdefault(pos, []) if traces is not None else None,

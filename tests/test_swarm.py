@@ -102,6 +102,19 @@ def test_test_eval_swarm_prints_every_bot():
 
 
 @pytest.mark.sim
+def test_swarm_repeats_each_run_whole_on_one_world():
+    """`test-eval --eval-mode swarm --repeats 2` (a KeyError once: the second repeat was started on a
+    slot the first swarm held): each repeat takes all the bots, and scores what it scores alone."""
+    flags = {"world": "arena_empty", "eval_mode": "swarm", "num_bots": 2, "time_eval": 3.0, "seed": 5}
+    prep = prepare(cfgmod.load(None, flags, cwd=Path("/x")))
+    genome = load_genome(EXAMPLE, prep.template.spec)
+    both = evaluate_genome(prep, genome, 5, repeats=2)
+    assert [r.status for r in both.results] == [DONE, DONE]
+    assert all({"fitness_bot0", "fitness_bot1"} <= set(r.components) for r in both.results)
+    assert both.results[0].fitness == evaluate_genome(prep, genome, 5).results[0].fitness  # as alone
+
+
+@pytest.mark.sim
 def test_short_swarm_evolution_is_deterministic_across_worlds(tmp_path):
     flags = {"world": "arena_empty", "eval_mode": "swarm", "num_bots": 3, "num_population": 4,
              "num_generations": 2, "time_eval": 3.0}
