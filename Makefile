@@ -20,10 +20,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
 	@touch $(STAMP)
 
-# the compiled core (Numba, cached in __pycache__), compiled at set-up rather than in the first run's
-# world processes; again whenever its sources change
+# the compiled core (Numba, cached in __pycache__), compiled at set-up rather than by the first run
+# (dse_cli/corecache.py, which prints its own progress line); again whenever its sources change
 $(COMPILED): $(STAMP) $(wildcard dse_cli/*.py dse_cli/sim/*.py)
-	@echo "compiling the simulation core (Numba; once per install, ~20-50 s)"
 	$(BIN)/python -m dse_cli.worldproc
 	@touch $(COMPILED)
 

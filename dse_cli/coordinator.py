@@ -116,6 +116,7 @@ class WorldHandle:
     busy: dict[int, Job] = field(default_factory=dict)
     last_words: str = ""  # what a Ray actor said when it died
     gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
+    compiling: bool = False  # it compiles the core (a missing cache): no deadline holds until it is done
     robot: str = ""  # a ros2 robot (its target name): one slot, real time, no deadline kill
 
     @property
@@ -148,9 +149,10 @@ class Coordinator:
     """The one scheduler, over local world processes or (backend "ray") Ray actors."""
 
     def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None,
-                 robots: list[dict[str, Any]] | None = None):
+                 robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None):
         """`robots`: ros2 targets (dse_cli.ros2.targets.Ros2Target as dicts), each a world of one slot
-        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); use_robots False keeps them idle."""
+        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); use_robots False keeps them idle.
+        `say`: where the line "compiling the simulation core, once per install" goes (default stderr)."""
         self.cfg = cfg
         self.robots = robots or []
         self.use_robots = True
@@ -163,6 +165,10 @@ class Coordinator:
 
             self.backend = raybackend.RayBackend(cfg)
         self.worlds: list[WorldHandle] = []
+        if cfg.num_worlds:  # compiled once, here, before any world starts (their deadlines count from now)
+            from .corecache import ensure_compiled
+
+            ensure_compiled(say)
         self.failed_starts = [0] * (cfg.num_worlds + len(self.robots))
         try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
             for k in range(cfg.num_worlds + len(self.robots)):
@@ -286,7 +292,8 @@ class Coordinator:
             if len(results) == len(requests):
                 break
             now = time.monotonic()
-            times = [job.started + deadline - now for w in self.worlds if not w.robot for job in w.busy.values()]
+            times = [job.started + deadline - now for w in self.worlds if not w.robot and not w.compiling
+                     for job in w.busy.values()]
             timeout = max(0.0, min(times + [1.0]))
             handles: dict[Any, WorldHandle] = {w.conn: w for w in self.worlds}
             handles |= {w.world.sentinel: w for w in self.worlds if w.world.sentinel is not None}
@@ -301,7 +308,8 @@ class Coordinator:
                     self._restart(w, "died", queue, set())
             now = time.monotonic()
             for w in list(self.worlds):
-                late = {job.pos for job in w.busy.values() if now - job.started > deadline and not w.robot}
+                late = {job.pos for job in w.busy.values()
+                        if now - job.started > deadline and not w.robot and not w.compiling}
                 if late:
                     self.counters["timeouts"] += len(late)
                     for job in w.busy.values():
@@ -309,7 +317,7 @@ class Coordinator:
                             self.on_event({"event": Event.TIMEOUT, "uid": job.request.uid, "index": job.request.index,
                                            "world": w.index, "pid": w.pid, "deadline_s": deadline})
                     self._restart(w, "hung", queue, late)
-                elif not w.ready and now - w.started > START_TIMEOUT_S:
+                elif not w.ready and not w.compiling and now - w.started > START_TIMEOUT_S:
                     self._restart(w, "did not start", queue, set())
         return [results[i] for i in range(len(requests))]
 
@@ -321,6 +329,12 @@ class Coordinator:
                     w.ready, w.pid = True, msg[1]
                     self.failed_starts[w.index] = 0
                     self.on_event({"event": Event.WORLD_START, "world": w.index, "pid": w.pid})
+                elif msg[0] == "compiling":
+                    w.compiling = True
+                elif msg[0] == "compiled":  # its deadlines count from the end of the compilation
+                    w.compiling, w.started = False, time.monotonic()
+                    for job in w.busy.values():
+                        job.started = w.started
                 elif msg[0] == "result":
                     job = w.busy.pop(msg[1])
                     job.suspect = False

@@ -6,7 +6,9 @@ data (a FAIL result); the process itself only ends when told to, or when its par
 asks the kernel for SIGKILL on the parent's death and also watches its parent's pid.
 
 Messages, coordinator -> world: ("eval", [(slot, EvalRequest), ...]) and ("stop",).
-World -> coordinator: ("ready", pid), ("result", slot, EvalResult), ("error", message).
+World -> coordinator: ("ready", pid), ("result", slot, EvalResult), ("error", message), and
+("compiling",) / ("compiled",) around any compilation of the core (Numba's "numba:compile" events: a
+cache that is missing or stale), so that the coordinator's deadlines leave a compiling world alone.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ def _numba_without_blas_probe() -> None:
 def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     """The configuration loaded in this process, and a Runner over a new world built from it: what a
     world process and a Ray world actor both start with."""
+    from .corecache import configure
+
+    configure()  # NUMBA_CACHE_DIR, inherited from the coordinator; decided afresh on another Ray node
     _numba_without_blas_probe()
     from . import config as cfgmod
     from .assembly import prepare
@@ -62,6 +67,26 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     return Runner(build_world(prep.world, cfg), prep.setup)
 
 
+def _report_compiling(conn: Connection) -> None:
+    """Tell the coordinator when Numba starts and ends compiling (outermost events only)."""
+    from numba.core import event
+
+    class Reporter(event.Listener):
+        depth = 0
+
+        def on_start(self, ev: Any) -> None:
+            self.depth += 1
+            if self.depth == 1:
+                conn.send(("compiling",))
+
+        def on_end(self, ev: Any) -> None:
+            self.depth -= 1
+            if self.depth == 0:
+                conn.send(("compiled",))
+
+    event.register("numba:compile", Reporter())
+
+
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
     """Entry point of a spawned world process."""
     _die_with_parent()
@@ -72,6 +97,10 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
     from .errors import DseError
 
     try:
+        from .corecache import configure
+
+        configure()
+        _report_compiling(conn)
         runner = open_world(cfg_data, "world process")
         world = runner.world
     except Exception as exc:  # it cannot start: say why, rather than die and be restarted for ever
@@ -108,11 +137,14 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
 
 
 def precompile() -> None:
-    """Compile (or load from Numba's cache, in __pycache__) the compiled core by running what a world
-    runs once: `make setup` calls it, so that the first `dse evolve` after an install does not pay
-    the compilation (~20–50 s) in its world processes."""
+    """Compile (or load from Numba's cache, see corecache) the compiled core by running what a world
+    runs once, in this process: corecache.ensure_compiled calls it (under its lock) before any world
+    starts, and `make setup` through it, so that world processes find the core compiled."""
     from pathlib import Path
 
+    from .corecache import configure
+
+    configure()
     from . import config as cfgmod
     from .assembly import prepare
     from .cycle import guard_variables
@@ -136,5 +168,7 @@ def precompile() -> None:
         world.close()
 
 
-if __name__ == "__main__":
-    precompile()
+if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
+    from .corecache import ensure_compiled
+
+    ensure_compiled()

@@ -31,7 +31,11 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                                 help="print the version and exit")] = False) -> None:
-    pass
+    from ..corecache import configure
+
+    _, note = configure()  # where the compiled core is cached, decided before anything imports Numba
+    if note:
+        err.print(f"note: {note}", markup=False)
 
 
 def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -1,0 +1,199 @@
+"""The compiled simulation core: cached where it can be written, compiled once per install before any
+world starts, and a world that compiles is never killed as "did not start"."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import time
+from pathlib import Path
+
+import pytest
+
+from dse_cli import corecache
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def busy_cores():
+    """Both cores of the test machine kept busy (two spinning processes, ended by their pid)."""
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    yield
+    for p in spinners:
+        p.kill()
+        p.wait()
+
+
+def blocked_dir(tmp_path: Path, name: str) -> Path:
+    """A folder path that cannot be made, even by root: its parent is a regular file."""
+    (tmp_path / f"{name}-file").write_text("")
+    return tmp_path / f"{name}-file" / name
+
+
+def package_with_unwritable_caches(tmp_path: Path) -> Path:
+    """A copy of the package whose __pycache__ places are regular files (a read-only install, for root too)."""
+    pkg = tmp_path / "pkg"
+    for sub in (".", "sim"):
+        (pkg / sub).mkdir(parents=True, exist_ok=True)
+        (pkg / sub / "__pycache__").write_text("")
+    return pkg
+
+
+# --- where the cache lives -----------------------------------------------------------------------------
+def test_the_install_s_own_folders_when_they_are_writable(tmp_path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sim").mkdir(parents=True)
+    assert corecache.choose({"HOME": str(tmp_path)}, pkg) == (None, "")
+
+
+def test_a_read_only_install_falls_back_to_the_user_cache_with_one_line(tmp_path):
+    pkg = package_with_unwritable_caches(tmp_path)
+    folder, note = corecache.choose({"HOME": str(tmp_path / "home")}, pkg)
+    assert folder == tmp_path / "home" / ".cache" / "dse" and folder.is_dir()
+    assert str(folder) in note and "\n" not in note
+    folder, _ = corecache.choose({"HOME": str(tmp_path / "home"), "XDG_CACHE_HOME": str(tmp_path / "xdg")}, pkg)
+    assert folder == tmp_path / "xdg" / "dse"
+
+
+def test_nowhere_to_cache_falls_back_to_a_private_temporary_folder(tmp_path):
+    pkg = package_with_unwritable_caches(tmp_path)
+    env = {"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp_path)}
+    folder, note = corecache.choose(env, pkg)
+    assert folder is not None and folder.parent == tmp_path and folder.is_dir()
+    assert folder.stat().st_mode & 0o777 == 0o700 and "lost at reboot" in note and "NUMBA_CACHE_DIR" in note
+    assert corecache.choose(env, pkg)[0] == folder  # the same folder next time: compiled once per boot
+
+
+def test_a_temporary_folder_someone_else_could_write_is_not_used(tmp_path):
+    pkg = package_with_unwritable_caches(tmp_path)
+    shared = tmp_path / f"dse-core-cache-{os.getuid()}"
+    shared.mkdir()
+    shared.chmod(0o777)  # another user could plant pickled code in it
+    folder, _ = corecache.choose({"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp_path)}, pkg)
+    assert folder is not None and folder != shared and folder.parent == tmp_path
+
+
+def test_an_unwritable_numba_cache_dir_is_said_and_replaced(tmp_path):
+    env = {"NUMBA_CACHE_DIR": str(blocked_dir(tmp_path, "cache")), "HOME": str(tmp_path)}
+    pkg = package_with_unwritable_caches(tmp_path)
+    folder, note = corecache.choose(env, pkg)
+    assert folder == tmp_path / ".cache" / "dse" and note.startswith("NUMBA_CACHE_DIR=")
+
+
+def test_configure_sets_the_variable_numba_reads_and_children_inherit_the_decision(tmp_path, monkeypatch):
+    monkeypatch.setattr(corecache, "PACKAGE", package_with_unwritable_caches(tmp_path))
+    env = {"HOME": str(tmp_path / "home")}
+    folder, note = corecache.configure(env)
+    assert env["NUMBA_CACHE_DIR"] == str(folder) and note
+    child = dict(env, HOME=str(blocked_dir(tmp_path, "elsewhere")))  # decided once: a child keeps it
+    assert corecache.configure(child) == (folder, note)
+
+
+# --- once per install ---------------------------------------------------------------------------------
+COMPILE_PROBE = """
+import sys, time
+from pathlib import Path
+from dse_cli import corecache
+log = Path(sys.argv[1])
+def fake_compile():
+    with log.open("a") as fh:
+        fh.write("compiled\\n")
+    time.sleep(1.0)
+print(corecache.ensure_compiled(lambda line: print(line, flush=True), fake_compile))
+"""
+
+
+def test_two_processes_at_once_compile_once(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop(corecache.NOTE_ENV, None)
+    log = tmp_path / "log"
+    procs = [subprocess.Popen([sys.executable, "-c", COMPILE_PROBE, str(log)], env=env, stdout=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    assert log.read_text() == "compiled\n", outs
+    assert sorted(o.splitlines()[-1] for o in outs) == ["False", "True"], outs
+    assert all(corecache.COMPILING in o for o in outs)  # the one that waited said so
+    again = subprocess.run([sys.executable, "-c", COMPILE_PROBE, str(log)], env=env, capture_output=True,
+                           text=True, timeout=120)
+    assert again.stdout == "False\n" and log.read_text() == "compiled\n"  # the stamp: no line, no compile
+
+
+# --- the real thing: a fresh install on a busy machine with nowhere to cache ---------------------------
+@pytest.mark.slow
+@pytest.mark.sim
+def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp_path, busy_cores):
+    """`pip install .` into a fresh venv, both cores busy, its install and HOME not writable: dse evolve
+    --num-worlds 2 says where it caches (one line), compiles the core once (Numba's own cache log:
+    one save of each compiled function, in all processes together) and finishes."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               check=True, capture_output=True, text=True).stdout.strip())
+    (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    src = tmp_path / "src"
+    src.mkdir()
+    for d in ("dse_cli", "worlds", "templates", "pyproject.toml", "README.md"):
+        subprocess.run(["cp", "-r", str(ROOT / d), str(src)], check=True)
+    subprocess.run(["find", str(src), "-name", "__pycache__", "-prune", "-exec", "rm", "-rf", "{}", ";"], check=True)
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-compile", str(src)], check=True,
+                   cwd=tmp_path)
+    for sub in ("dse_cli", "dse_cli/sim"):  # a read-only install (for root too): no __pycache__ can be made
+        (site / sub / "__pycache__").write_text("")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_", "XDG_"))}
+    env |= {"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp), "NUMBA_DEBUG_CACHE": "1"}
+    run_dir = tmp_path / "run"
+    t0 = time.monotonic()
+    res = subprocess.run([str(venv / "bin" / "dse"), "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir),
+                          "--num-worlds", "2", "--num-bots", "2", "--num-population", "4", "--num-generations", "1",
+                          "--time-eval", "2", "--seed", "5"], env=env, cwd=tmp_path, capture_output=True,
+                         text=True, timeout=1500)
+    took = time.monotonic() - t0
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Traceback" not in res.stderr
+    notes = [ln for ln in res.stderr.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and str(tmp) in notes[0] and "lost at reboot" in notes[0], res.stderr
+    assert res.stderr.count(f"{corecache.COMPILING}: ~") == 1, res.stderr
+    saves = [ln for ln in res.stdout.splitlines() if ln.startswith("[cache] data saved to")]
+    hypot = [ln for ln in saves if "kinematic.hypot" in ln]
+    assert len(hypot) == 1, f"{len(hypot)} compilations of kinematic.hypot:\n" + "\n".join(saves)
+    assert len(saves) == len(set(saves)), "a function was compiled twice"
+    assert all(str(tmp) in ln for ln in saves)
+    starts = [json.loads(ln) for ln in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert not [e for e in starts if e["event"] in ("restart", "crash")], starts
+    print(f"fresh install, 2 busy loops: evolve with compile took {took:.0f} s")
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_a_world_that_compiles_is_not_killed_as_did_not_start(tmp_path, monkeypatch):
+    """The compile-once step skipped and an empty cache: the world compiles the core itself, far longer
+    than a start deadline of 8 s (20-50 s on an idle machine; its imports take ~1 s); it is left to finish
+    and its evaluation counts."""
+    from dse_cli import config as cfgmod
+    from dse_cli import coordinator as co
+    from dse_cli.genome import genome_to_dict, load_genome
+    from dse_cli.records import DONE, EvalRequest
+    from dse_cli.resources import template
+    from dse_cli.template import load_template
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv(corecache.NOTE_ENV, "")
+    monkeypatch.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: False)
+    monkeypatch.setattr(co, "START_TIMEOUT_S", 8.0)
+    cfg = cfgmod.load(None, {"time_eval": 1.0, "num_worlds": 1}, cwd=Path("/nonexistent"))
+    genome = genome_to_dict(load_genome(template("example_genome.json"), load_template().spec))
+    events: list[dict] = []
+    with co.Coordinator(cfg, on_event=events.append) as c:
+        t0 = time.monotonic()
+        [result] = c.evaluate([EvalRequest(0, genome, 1, 0)])
+        took = time.monotonic() - t0
+    assert result.status == DONE, result.message
+    assert not [e for e in events if e["event"] in ("restart", "crash")], events
+    assert took > 8.0, f"the world started in {took:.1f} s: it did not compile (the test proves nothing)"
