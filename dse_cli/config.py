@@ -14,12 +14,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import ConfigError, closest, shorten
+from .errors import ConfigError, DseError, closest, shorten
 
 
 def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
@@ -194,16 +193,15 @@ class Config:
     @property
     def start_genome(self) -> dict:
         """The genome dict of file_start_genome (what the original's config.start_genome was)."""
-        import json
-
         from .resources import template
 
         path = Path(self.file_start_genome) if self.file_start_genome else template("example_genome.json")
+        from .reading import read_json
+
         try:
-            data: dict = json.loads(path.read_text())
-        except (OSError, ValueError, RecursionError) as exc:
-            raise ConfigError(f"file_start_genome: {path}: cannot be read as JSON: "
-                              f"{'nested too deeply' if isinstance(exc, RecursionError) else exc}") from None
+            data: dict = read_json(path, "genome JSON file")
+        except DseError as exc:
+            raise ConfigError(f"file_start_genome: {exc}") from None
         return data
 
     def replace(self, **changes: Any) -> "Config":
@@ -316,16 +314,10 @@ def spawn_region(cfg: Config, source: str = "config") -> tuple[float, float, flo
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a dict, with one-line errors for a missing or malformed file."""
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot be read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    """A TOML file as a dict, with one-line errors for a missing, malformed or irregular file (reading.py)."""
+    from .reading import read_toml as read
+
+    return read(path, "TOML file", error=ConfigError)
 
 
 def from_mapping(data: Mapping[str, Any], source: str, base: Config = DEFAULTS) -> Config:

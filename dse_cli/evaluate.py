@@ -178,14 +178,9 @@ def load_targets(path: Path) -> list[dict[str, Any]]:
     """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "ros2" | "real", …}; a
     ros2 entry (or "real", a ros2 one with defaults) is checked whole here and carried as its "ros2" key."""
     from .ros2 import targets as ros2_targets
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: not valid JSON: nested too deeply") from None
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    from .reading import read_json
+
+    data = read_json(path, "targets file", error=ConfigError)
     targets = data.get("targets") if isinstance(data, dict) else data
     if not isinstance(targets, list) or not targets:
         raise ConfigError(f"{path}: expected a non-empty list of targets (or {{\"targets\": [...]}})")

@@ -35,6 +35,7 @@ from .config import Config
 from .errors import DseError
 from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult
 from .seeds import derive_seed
+from .reading import read_json
 from .storage import atomic_write_text, csv_text
 
 FORMAT, VERSION = "dse-post-eval", 2
@@ -68,15 +69,14 @@ def fresh_seeds(run_seed: int, seed: int, uid: int, num_evals: int, repeats: int
 
 def read_hall_of_fame(run_dir: Path) -> dict[str, Any]:
     path = run_dir / "hall_of_fame.json"
+    if not path.exists() and not path.is_symlink():
+        raise DseError(f"{run_dir}: no hall_of_fame.json; post-eval needs a run directory written by dse evolve")
+    data = read_json(path, "hall of fame")
     try:
-        data = json.loads(path.read_text())
         entries = data["individuals"]
         for e in entries:
             _ = (int(e["uid"]), float(e["fitness"]), int(e["num_evals"]), e["genome"]["states"])
-    except FileNotFoundError:
-        raise DseError(f"{run_dir}: no hall_of_fame.json; post-eval needs a run directory written by dse evolve") \
-            from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError) as exc:
         raise DseError(f"{path}: not a dse hall of fame ({exc}); rewrite it with dse evolve --resume") from None
     return data
 
@@ -87,16 +87,19 @@ class Store:
     def __init__(self, run_dir: Path):
         self.path = run_dir / "post_eval.json"
         self.data: dict[str, Any] = {"format": FORMAT, "version": VERSION, "results": {}}
-        if self.path.exists():
+        if self.path.exists() or self.path.is_symlink():
             try:
-                data = json.loads(self.path.read_text())
+                data = read_json(self.path, "post_eval.json")
+            except DseError as exc:
+                raise DseError(f"{exc}; delete it to post-evaluate afresh") from None
+            try:
                 if isinstance(data, dict) and data.get("format") == FORMAT and data.get("version") == 1:
                     raise DseError(f"{self.path}: written by dse 0.3 (simulation model 2), whose results cannot be "
                                    "mixed with this dse's; delete it to post-evaluate afresh")
                 if data.get("format") != FORMAT or data.get("version") != VERSION or \
                         not isinstance(data.get("results"), dict):
                     raise ValueError(f'expected "format": "{FORMAT}", "version": {VERSION}')
-            except (OSError, ValueError, AttributeError, TypeError) as exc:
+            except (ValueError, AttributeError, TypeError) as exc:
                 raise DseError(f"{self.path}: cannot be read ({exc}); delete it to post-evaluate afresh") from None
             self.data = data | {"version": VERSION}
 

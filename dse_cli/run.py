@@ -32,6 +32,7 @@ from .plugins import describe, load_evolver
 from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
+from .reading import read_json, read_text
 from .storage import atomic_write_files, atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
@@ -93,8 +94,8 @@ class Events:
 
     def __init__(self, path: Path):
         self.path = path
-        if path.exists():  # a line cut off by a kill is dropped
-            text = path.read_text()
+        if path.exists() or path.is_symlink():  # a line cut off by a kill is dropped
+            text = read_text(path, "events.jsonl")
             if text and not text.endswith("\n"):
                 atomic_write_text(path, text[: text.rfind("\n") + 1])
         self.fh = path.open("a")
@@ -189,9 +190,9 @@ def _absolute_paths(cfg: Config) -> Config:
 def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) -> None:
     """Refuse a resume whose world, template, behaviour set or plug-ins changed since the run began."""
     try:
-        info = json.loads((run_dir / "versions.json").read_text())
+        info = read_json(run_dir / "versions.json", "versions.json")
         recorded = info["files"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (DseError, KeyError, TypeError):
         return  # nothing recorded to compare with
     if info.get("sim_model", 1) != SIM_MODEL:
         raise DseError(f"--resume: {run_dir} was made by dse {info.get('dse', '?')}, whose simulation (model "
@@ -213,11 +214,9 @@ def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
     (its stored hash), and a generation that its own stats rows account for."""
     path = run_dir / "checkpoint.json"
     try:
-        state = json.loads(path.read_text())
-    except RecursionError:
-        raise DseError(f"{path}: nested too deeply to be a checkpoint; it cannot be resumed") from None
-    except (OSError, ValueError) as exc:
-        raise DseError(f"{path}: cannot be read ({shorten(str(exc))}); nothing to resume") from None
+        state = read_json(path, "checkpoint")
+    except DseError as exc:
+        raise DseError(f"{exc}; it cannot be resumed") from None
     if not isinstance(state, dict):
         return state  # Evolution says what is wrong with it
     seed, generation, rows = state.get("seed"), state.get("generation"), state.get("rows")
@@ -418,8 +417,18 @@ def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
 def _lock(run_dir: Path) -> Any:
     """An exclusive lock on the run directory for as long as a coordinator writes to it."""
     import fcntl
+    import os
+    import stat
 
-    fh = (run_dir / ".lock").open("a")
+    path = run_dir / ".lock"
+    try:  # without blocking: a FIFO there would hold open() until someone wrote to it
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise DseError(f"{path} is not a regular file; remove it (dse makes it), then try again")
+    fh = os.fdopen(fd, "a")
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:

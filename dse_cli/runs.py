@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import io
 import json
 import math
 import os
@@ -19,7 +20,8 @@ from typing import Any, Mapping
 
 from . import config as cfgmod
 from .config import Config
-from .errors import DseError
+from .errors import DseError, shorten
+from .reading import read_json, read_text
 from .records import Event
 
 RUNS = Path("runs")
@@ -62,11 +64,14 @@ def in_runs(run_dir: Path, root: Path = RUNS) -> bool:
 def _pointer(root: Path) -> str | None:
     link = root / LATEST
     if link.is_symlink():
-        return os.readlink(link)
+        try:
+            return os.readlink(link)
+        except OSError:
+            return None
     if link.is_file():
         try:
-            return link.read_text().strip() or None
-        except OSError:
+            return read_text(link, "runs/latest pointer", limit=4096).strip() or None
+        except DseError:
             return None
     return None
 
@@ -88,9 +93,12 @@ def latest(root: Path = RUNS) -> tuple[Path | None, str]:
     name = _pointer(root)
     if name is not None:
         target = root / name
-        if is_run(target):
+        if not in_runs(target, root):  # a run elsewhere: never written to because a link says so
+            gone = f"{root / LATEST} points at {shorten(str(target))}, outside {root}/, so it is not followed"
+        elif is_run(target):
             return target, f"the latest run {target}"
-        gone = f"{root / LATEST} points at {target}, which is not a run any more"
+        else:
+            gone = f"{root / LATEST} points at {target}, which is not a run any more"
     else:
         gone = f"no {root / LATEST}"
     runs = all_runs(root)
@@ -153,8 +161,8 @@ def post_eval_fitness(entry: Any) -> float | None:
 def _hall_of_fame(path: Path) -> list[Any]:
     hof = path / "hall_of_fame.json" if path.is_dir() else path
     try:
-        data = json.loads(hof.read_text())
-    except (OSError, ValueError, RecursionError):  # not a hall of fame, or unreadable: the loader says why
+        data = read_json(hof, "hall of fame")
+    except DseError:  # not a hall of fame, or unreadable: the loader says why
         return []
     entries = data.get("individuals") if isinstance(data, dict) else None
     return entries if isinstance(entries, list) else []
@@ -186,10 +194,11 @@ def settings(run_dir: Path, flags: Mapping[str, Any], config_file: Path | None =
 
 # --- what each run is (dse runs) ----------------------------------------------------------------------
 def _events(run_dir: Path) -> list[dict[str, Any]]:
-    try:
-        lines = (run_dir / "events.jsonl").read_text().splitlines()
-    except OSError:
+    """The run's events; a missing events.jsonl is none, an unreadable one a DseError."""
+    path = run_dir / "events.jsonl"
+    if not path.exists() and not path.is_symlink():
         return []
+    lines = read_text(path, "events.jsonl").splitlines()
     out = []
     for line in lines:
         try:
@@ -203,13 +212,13 @@ def _events(run_dir: Path) -> list[dict[str, Any]]:
 
 def start_time(run_dir: Path) -> str:
     """When the run began (its first event), ISO 8601 UTC; else its config.toml's modification time."""
-    for line in _first_lines(run_dir / "events.jsonl"):
-        try:
-            e = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(e, dict) and isinstance(e.get("time"), str):
-            return e["time"]
+    try:
+        first = _events(run_dir)[:3]
+    except DseError:  # dse runs lists it as unreadable
+        first = []
+    for e in first:
+        if isinstance(e.get("time"), str):
+            return str(e["time"])
     try:
         mtime = (run_dir / "config.toml").stat().st_mtime
     except OSError:
@@ -217,23 +226,18 @@ def start_time(run_dir: Path) -> str:
     return dt.datetime.fromtimestamp(mtime, dt.timezone.utc).isoformat(timespec="milliseconds")
 
 
-def _first_lines(path: Path, n: int = 3) -> list[str]:
-    try:
-        with path.open() as fh:
-            return [fh.readline() for _ in range(n)]
-    except OSError:
-        return []
-
-
 def is_running(run_dir: Path) -> bool:
     """Whether a dse evolve holds the run's lock (see run._lock) right now."""
     import fcntl
+    import stat
 
-    try:
-        fh = (run_dir / ".lock").open("r")
+    try:  # without blocking: a FIFO in its place would hold open() for ever
+        fd = os.open(run_dir / ".lock", os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError:
         return False
-    with fh:
+    with os.fdopen(fd) as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return False
         try:
             fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except OSError:
@@ -252,15 +256,18 @@ class RunInfo:
     generations_planned: int
     best_fitness: float | None
     best_post_evaluated: bool
-    status: str  # finished, interrupted, failed or running
+    status: str  # finished, interrupted, failed, running, or unreadable (then `problem` says why)
+    problem: str = ""
 
 
 def _generations_done(run_dir: Path) -> int:
-    try:
-        with (run_dir / "stats.csv").open(newline="") as fh:
-            return max(sum(1 for _ in csv.reader(fh)) - 1, 0)
-    except OSError:
+    path = run_dir / "stats.csv"
+    if not path.exists() and not path.is_symlink():
         return 0
+    try:
+        return max(sum(1 for _ in csv.reader(io.StringIO(read_text(path, "stats.csv"), newline=""))) - 1, 0)
+    except csv.Error as exc:
+        raise DseError(f"{path}: not a CSV file ({exc})") from None
 
 
 def status(run_dir: Path, cfg: Config | None, done: int) -> str:
@@ -280,6 +287,16 @@ def status(run_dir: Path, cfg: Config | None, done: int) -> str:
 
 
 def info(run_dir: Path) -> RunInfo:
+    """What the run is; a run whose files cannot be read is "unreadable", its problem one line (so that
+    one damaged run never hides the others from dse runs)."""
+    try:
+        return _info(run_dir)
+    except DseError as exc:
+        return RunInfo(run_dir, start_time(run_dir), "?", "?", 0, 0, None, False, "unreadable", str(exc))
+
+
+def _info(run_dir: Path) -> RunInfo:
+    _events(run_dir)  # readable (status reads it only for an unfinished run)
     try:
         cfg: Config | None = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), "")
     except DseError:

@@ -164,4 +164,6 @@ def load(path: Path) -> Study:
         where = f"{path}: conditions[{i}] ({cname})"
         overrides = _overrides({k: v for k, v in entry.items() if k != "name"}, where)
         conditions.append(Condition(cname, overrides, run_config(base, overrides, post, where)))
-    return Study(path, name, seeds, post, base, tuple(conditions), path.read_text(encoding="utf-8"))
+    from .reading import read_text
+
+    return Study(path, name, seeds, post, base, tuple(conditions), read_text(path, "study file", error=ConfigError))

@@ -32,11 +32,13 @@ class Template:
 
 def load_template(path: str | Path | None = None) -> Template:
     path = Path(path) if path else template("fsm_template.json")
+    from .reading import read_bytes
+
+    if not path.exists() and not path.is_symlink():
+        raise ConfigError(f"genome template {path} not found")
+    raw = read_bytes(path, "JSON genome template", error=ConfigError)
     try:
-        raw = path.read_bytes()
         data = json.loads(raw)
-    except FileNotFoundError:
-        raise ConfigError(f"genome template {path} not found") from None
     except RecursionError:
         raise ConfigError(f"{path}: not a readable JSON genome template: nested too deeply") from None
     except (OSError, ValueError) as exc:

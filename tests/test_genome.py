@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from dse_cli import reading
 from dse_cli.errors import DseError, GenomeError
 from dse_cli.genome import (
     Compare,
@@ -291,11 +292,11 @@ def test_load_genome_size_limit(tmp_path: Path) -> None:
 def test_load_genome_unreadable(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = write(tmp_path, dumps_genome(genome_from_dict(EXAMPLE, SPEC, "x")))
 
-    def refuse(self: Path) -> bytes:
+    def refuse(path: object, flags: int) -> int:
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(Path, "read_bytes", refuse)
-    assert "cannot read: Permission denied" in load_error(path)
+    monkeypatch.setattr(reading, "_open", refuse)
+    assert "cannot be read: Permission denied" in load_error(path)
 
 
 def test_reachable_states() -> None:

@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from .app import app, out, user_errors
+from ..errors import readable
+from .app import app, err, out, user_errors
 
 
 @app.command("runs")
@@ -18,7 +19,8 @@ def runs_cmd(
 ) -> None:
     """List the runs in ./runs, oldest first: name, start time (UTC), world, fitness, generations done
     of planned, best fitness (post-evaluated where the run was) and status: finished, interrupted,
-    failed, or running (a dse evolve holds its lock). The run the tools take by default is marked."""
+    failed, running (a dse evolve holds its lock), or unreadable (a file of it cannot be read; a warning
+    says which). The run the tools take by default is marked."""
     from .. import runs
 
     found = runs.all_runs(root)
@@ -30,11 +32,16 @@ def runs_cmd(
     for col, justify in (("run", "left"), ("started (UTC)", "left"), ("world", "left"), ("fitness", "left"),
                          ("generations", "right"), ("best", "right"), ("status", "left")):
         table.add_column(col, justify=justify)  # type: ignore[arg-type]
+    problems = []
     for path in found:
         i = runs.info(path)
+        if i.problem:
+            problems.append(f"warning: {path.name} is unreadable: {i.problem}")
         best = "-" if i.best_fitness is None else f"{i.best_fitness:.3f}" + (" (post)" if i.best_post_evaluated
                                                                              else "")
         mark = " (latest)" if latest is not None and path.resolve() == latest.resolve() else ""
         table.add_row(path.name + mark, i.started[:19].replace("T", " "), i.world, i.fitness,
                       f"{i.generations_done}/{i.generations_planned}", best, i.status)
     out.print(table)
+    for line in problems:  # one damaged run is named, never in the way of the others
+        err.print(readable(line), markup=False)

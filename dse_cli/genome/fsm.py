@@ -269,31 +269,11 @@ def _load_json(path: Path) -> object:
     def bad_constant(name: str) -> object:
         raise GenomeError(f"{path}: {name} is not valid JSON; use a finite number")
 
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise GenomeError(f"{path}: file is {size} bytes, over the 10 MB limit for a genome")
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise GenomeError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise GenomeError(f"{path}: is a directory, expected a genome JSON file") from None
-    except OSError as exc:
-        raise GenomeError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise GenomeError(f"{path}: not UTF-8 text (bad byte at offset {exc.start})") from None
-    try:
-        return json.loads(text, object_pairs_hook=pairs_hook, parse_constant=bad_constant)
-    except json.JSONDecodeError as exc:
-        raise GenomeError(
-            f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
-        ) from None
-    except RecursionError:
-        raise GenomeError(f"{path}: invalid JSON: nested too deeply") from None
-    except ValueError as exc:
-        raise GenomeError(f"{path}: invalid JSON: {exc}") from None
+    from ..reading import loads_json, read_text
+
+    text = read_text(path, "genome JSON file", MAX_FILE_BYTES, GenomeError, "no such file")
+    return loads_json(text, path, "genome", GenomeError, invalid="invalid JSON", object_pairs_hook=pairs_hook,
+                      parse_constant=bad_constant)
 
 
 def load_genome(path: Path, spec: GenomeSpec) -> Genome:
