@@ -131,7 +131,9 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     if stamp.is_file():
         return False
     if compile_fn is None:
-        from .worldproc import precompile as compile_fn
+        from .worldproc import precompile
+
+        compile_fn = precompile
     try:
         lock = open(folder / "dse-core.lock", "a")
     except OSError:  # no lock to be had (configure found the folder writable a moment ago): compile unlocked

@@ -177,8 +177,8 @@ def fixed_behaviour_genome(prep: Prepared, behaviour: str) -> Genome:
 def load_targets(path: Path) -> list[dict[str, Any]]:
     """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "ros2" | "real", …}; a
     ros2 entry (or "real", a ros2 one with defaults) is checked whole here and carried as its "ros2" key."""
-    from .ros2 import targets as ros2_targets
     from .reading import read_json
+    from .ros2 import targets as ros2_targets
 
     data = read_json(path, "targets file", error=ConfigError)
     targets = data.get("targets") if isinstance(data, dict) else data

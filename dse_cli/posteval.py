@@ -33,9 +33,9 @@ from typing import Any, Callable, Protocol
 
 from .config import Config
 from .errors import DseError
+from .reading import read_json
 from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult
 from .seeds import derive_seed
-from .reading import read_json
 from .storage import atomic_write_text, csv_text
 
 FORMAT, VERSION = "dse-post-eval", 2

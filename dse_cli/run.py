@@ -29,10 +29,10 @@ from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteE
 from .evolution import Evolution
 from .outputs import Encoder, Writer, row_values, stats_header
 from .plugins import describe, load_evolver
+from .reading import read_json, read_text
 from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .reading import read_json, read_text
 from .storage import atomic_write_files, atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
