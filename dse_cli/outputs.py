@@ -163,7 +163,7 @@ class Writer:
 
     def _write(self, files: list[tuple[Path, bytes]]) -> None:
         try:
-            atomic_write_files(files)
+            atomic_write_files(files, make_dirs=False)  # a run directory removed mid-run is not made again
         except BaseException as exc:  # handed to the main thread by wait()
             self._error = exc
 

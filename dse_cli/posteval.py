@@ -107,7 +107,7 @@ class Store:
         return self.data["results"].setdefault(f"{physics}/{seed}", {}).setdefault(str(uid), [])
 
     def save(self) -> None:
-        atomic_write_text(self.path, json.dumps(self.data, indent=1, sort_keys=True) + "\n")
+        atomic_write_text(self.path, json.dumps(self.data, indent=1, sort_keys=True) + "\n", make_dirs=False)
 
 
 def _summary(results: list[Any]) -> dict[str, Any]:
@@ -164,9 +164,10 @@ def post_evaluate(run_dir: Path, cfg: Config, physics: list[str], repeats: int |
         summaries = {ph: _summary(store.results(ph, seed, e["uid"])[:repeats_of[ph]]) for ph in physics}
         e["post_eval"] = {"seed": seed, **summaries}
         rows.append(_row(rank, e, physics, summaries))
-    atomic_write_text(run_dir / "hall_of_fame.json", json.dumps(hof, indent=1) + "\n")
+    atomic_write_text(run_dir / "hall_of_fame.json", json.dumps(hof, indent=1) + "\n", make_dirs=False)
     header = list(dict.fromkeys(k for r in rows for k in r))
-    atomic_write_text(run_dir / "post_eval.csv", csv_text(header, ([r.get(h, "") for h in header] for r in rows)))
+    atomic_write_text(run_dir / "post_eval.csv", csv_text(header, ([r.get(h, "") for h in header] for r in rows)),
+                      make_dirs=False)
     return rows
 
 

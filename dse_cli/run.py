@@ -33,7 +33,7 @@ from .reading import read_json, read_text
 from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .storage import atomic_write_files, atomic_write_text, csv_text
+from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
@@ -92,12 +92,12 @@ def stats_csv(rows: list[StatsRow]) -> str:
 class Events:
     """events.jsonl: one JSON object per line, appended and flushed to disk as it happens."""
 
-    def __init__(self, path: Path):
-        self.path = path
+    def __init__(self, path: Path, place: RunPlace | None = None):
+        self.path, self.place = path, place
         if path.exists() or path.is_symlink():  # a line cut off by a kill is dropped
             text = read_text(path, "events.jsonl")
             if text and not text.endswith("\n"):
-                atomic_write_text(path, text[: text.rfind("\n") + 1])
+                atomic_write_text(path, text[: text.rfind("\n") + 1], make_dirs=False)
         self.fh = path.open("a")
         self.counts: dict[str, int] = {}
 
@@ -105,6 +105,8 @@ class Events:
         import os
 
         self.counts[event["event"]] = self.counts.get(event["event"], 0) + 1
+        if self.place is not None:  # appending to a removed file would succeed, and go nowhere
+            self.place.check()
         try:
             self.fh.write(json.dumps({"time": utc_now(), **event}) + "\n")
             self.fh.flush()
@@ -268,7 +270,7 @@ def output_files(p: Plan) -> list[tuple[Path, bytes]]:
 
 def write_outputs(p: Plan) -> None:
     """The generation's files, written now (execute writes them in a thread: outputs.Writer)."""
-    atomic_write_files(output_files(p))
+    atomic_write_files(output_files(p), make_dirs=False)
 
 
 def content_hash(state: dict[str, Any]) -> str:
@@ -328,9 +330,10 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     writer.saved = evo.generation  # generations in the checkpoint on disk
     events: Events | None = None
     lock = _lock(p.run_dir)
+    place = RunPlace(p.run_dir)
     try:
-        atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
-        events = Events(p.run_dir / "events.jsonl")
+        atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg), make_dirs=False)
+        events = Events(p.run_dir / "events.jsonl", place)
         watch = _FailWatch(events)
         events({"event": Event.RESUME if p.resumed else "start", "generation": evo.generation,
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
@@ -341,12 +344,13 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
-                atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
+                atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n", make_dirs=False)
             if on_start:
                 on_start()
             evaluator = _AfterWrite(coordinator, writer)
             while not evo.done:
                 row = evo.step(evaluator)
+                place.check()
                 writer.submit(output_files(p), evo.generation)
                 if on_generation:
                     on_generation(row, evo)
@@ -380,6 +384,8 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         done = f"after generation {saved - 1}" if saved else "before its first generation"
         raise Interrupted(f"interrupted {done}; continue with: {again}") from None
     except WriteError as exc:
+        if place.gone():
+            raise place.error() from None  # the write failed because the folder is gone: say that
         _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": str(exc)})
         saved = writer.saved
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"

@@ -9,27 +9,28 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .errors import write_error
+from .errors import WriteError, write_error
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes, make_dirs: bool = True) -> None:
     """Write `data` to `path` so that a reader sees the old file or the new one, never a part; an
     OSError (no such folder, a file in the way, read-only, disk full) is a WriteError naming `path`,
-    and the old file is left as it was."""
-    atomic_write_files([(Path(path), data)])
+    and the old file is left as it was. `make_dirs` False: a missing folder is an error, not made (a
+    run directory that was removed is never made again, empty but for this file)."""
+    atomic_write_files([(Path(path), data)], make_dirs)
 
 
-def atomic_write_files(files: Sequence[tuple[Path, bytes]]) -> None:
+def atomic_write_files(files: Sequence[tuple[Path, bytes]], make_dirs: bool = True) -> None:
     """Each file written as atomic_write_bytes does, in this order, with one fsync of the folders at the
     end instead of one per file (a run's outputs share a folder: 4 fsyncs a generation instead of 6)."""
     folders: dict[Path, None] = {}
     for path, data in files:
         path = Path(path)
         try:
-            _write(path, data)
+            _write(path, data, make_dirs)
         except OSError as exc:
             raise write_error(path, exc) from None
         folders[path.parent] = None
@@ -40,8 +41,9 @@ def atomic_write_files(files: Sequence[tuple[Path, bytes]]) -> None:
             raise write_error(folder, exc) from None
 
 
-def _write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _write(path: Path, data: bytes, make_dirs: bool) -> None:
+    if make_dirs:
+        path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes it private; give it the usual permissions
@@ -64,8 +66,8 @@ def _sync_dir(folder: Path) -> None:
         os.close(dir_fd)
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path: Path, text: str, make_dirs: bool = True) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"), make_dirs)
 
 
 def csv_line(values: Sequence[object]) -> str:
@@ -81,3 +83,32 @@ def csv_text(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     writer.writerow(header)
     writer.writerows(rows)
     return buf.getvalue()
+
+
+class RunDirGone(WriteError):
+    """The run directory was removed (or replaced by another folder) while the run wrote to it."""
+
+
+class RunPlace:
+    """The run directory as it was when the run began (device and inode), to tell when it is gone: every
+    write then stops the run, rather than make an empty folder of the same name again."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        st = os.stat(run_dir)
+        self.identity = (st.st_dev, st.st_ino)
+
+    def gone(self) -> bool:
+        try:
+            st = os.stat(self.run_dir)
+        except OSError:
+            return True
+        return (st.st_dev, st.st_ino) != self.identity
+
+    def error(self) -> RunDirGone:
+        return RunDirGone(f"{self.run_dir} was removed (or replaced) while the run wrote to it; the run stopped and "
+                          "wrote nothing more (nothing is left to resume there): start a new run")
+
+    def check(self) -> None:
+        if self.gone():
+            raise self.error()

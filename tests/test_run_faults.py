@@ -268,3 +268,23 @@ def test_time_eval_and_time_limit_that_disagree_are_refused():
     res = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--time-eval", "1",
                                    "--time-limit", "5"])
     assert res.exit_code == 2 and "give one of them" in one_line(res)
+
+
+# --- a run directory removed while the run writes to it
+
+
+def test_a_run_directory_removed_mid_run_stops_the_run_and_is_not_made_again(tmp_path):
+    d = tmp_path / "run"
+    proc = start_cli(d, "--no-report", num_generations=200, num_worlds=1)
+    try:
+        assert wait_for(lambda: generations_done(d) >= 1, timeout=600), "no generation was written"
+        while d.exists():  # a file the run makes meanwhile can make one rmtree fail: again, until it is gone
+            shutil.rmtree(d, ignore_errors=True)
+        _, err = proc.communicate(timeout=600)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 2, err
+    text = one_line(subprocess.CompletedProcess([], proc.returncode, "", err))
+    assert f"{d} was removed" in text and "start a new run" in text, text
+    assert not d.exists(), sorted(p.name for p in d.iterdir())
