@@ -10,6 +10,7 @@ signalled.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
@@ -91,3 +92,29 @@ def reap(known: dict[int, int]) -> None:
                 os.waitpid(pid, os.WNOHANG)
             except ChildProcessError:
                 pass
+
+
+def stop_resource_tracker(timeout_s: float = 5.0) -> None:
+    """End multiprocessing's resource tracker of this process (started with the first spawned world) and
+    collect its exit status. Left alone it exits only when this process has, so it is re-parented to
+    init and, where init is slow to reap (a container's), stays a defunct process in the command's
+    process group (`make evolve`). It ends once every holder of its pipe has closed it: when a child
+    still holds it, this waits at most `timeout_s` and leaves it to end with that child."""
+    from multiprocessing import resource_tracker
+
+    tracker = resource_tracker._resource_tracker  # the process's one tracker (CPython 3.8-3.13)
+    with getattr(tracker, "_lock", contextlib.nullcontext()):
+        fd, pid = getattr(tracker, "_fd", None), getattr(tracker, "_pid", None)
+        if fd is None or pid is None:
+            return
+        os.close(fd)
+        tracker._fd = tracker._pid = None  # type: ignore[attr-defined]  # a later spawn starts a new one
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            done, _ = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if done:
+            return
+        time.sleep(0.01)

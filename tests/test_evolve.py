@@ -375,3 +375,25 @@ def test_hall_of_fame_ages_match_the_stats(reference):
     last = rows[-1]
     if int(last["best_uid"]) in best:
         assert best[int(last["best_uid"])]["age"] == int(last["best_age"])
+
+
+SUBREAPER = """
+import subprocess, sys, time
+from dse_cli import proctree
+assert proctree.become_subreaper()
+res = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+time.sleep(0.2)
+left = {pid: (state, open(f"/proc/{pid}/cmdline").read().replace("\\0", " ")[:80])
+        for pid, (ppid, _, state) in proctree.table().items() if ppid == proctree.os.getpid()}
+print(res.returncode, left)
+"""
+
+
+def test_evolve_leaves_no_process_behind_defunct_or_alive(tmp_path):
+    """Run as `make evolve` runs it, under a subreaper (as init is for make): once dse has exited, no
+    process of it is left for the subreaper, not even multiprocessing's resource tracker as a zombie."""
+    res = subprocess.run([sys.executable, "-c", SUBREAPER, DSE, "evolve", "--quiet", "--no-report", "--run-dir",
+                          str(tmp_path / "run"), "--num-worlds", "2", "--num-bots", "2", "--num-population", "4",
+                          "--num-generations", "1", "--time-eval", "1", "--seed", "1"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.stdout.strip() == "0 {}", res.stdout + res.stderr

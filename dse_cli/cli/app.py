@@ -195,4 +195,9 @@ def _fmt(x: float) -> str:
 
 
 def main() -> None:
-    app(prog_name="dse")
+    from ..proctree import stop_resource_tracker
+
+    try:
+        app(prog_name="dse")
+    finally:  # every world is closed by now: end multiprocessing's helper too, or it outlives us as a zombie
+        stop_resource_tracker()
