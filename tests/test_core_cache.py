@@ -197,3 +197,17 @@ def test_a_world_that_compiles_is_not_killed_as_did_not_start(tmp_path, monkeypa
     assert result.status == DONE, result.message
     assert not [e for e in events if e["event"] in ("restart", "crash")], events
     assert took > 8.0, f"the world started in {took:.1f} s: it did not compile (the test proves nothing)"
+
+
+@pytest.mark.sim
+def test_warm_up_leaves_the_control_cycle_compiled_in_this_process():
+    """What a real-time caller (a ros2 target) runs before its clock starts: afterwards the compiled
+    functions of the cycle have their machine code loaded here, so the first cycle does not compile."""
+    from dse_cli import cycle
+    from dse_cli.sim import contact, kinematic, lidar
+
+    lines: list[str] = []
+    corecache.warm_up(lines.append)
+    entry_points = [cycle.advance, kinematic.drive_begin, kinematic.drive_run, lidar.cast_dense, contact.clearance]
+    assert all(f.signatures for f in entry_points), [f for f in entry_points if not f.signatures]
+    assert all(corecache.COMPILING in ln for ln in lines)
