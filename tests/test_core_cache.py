@@ -146,7 +146,7 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
         (site / sub / "__pycache__").write_text("")
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_", "XDG_"))}
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_", "XDG_", "PYTHON"))}
     env |= {"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp), "NUMBA_DEBUG_CACHE": "1"}
     run_dir = tmp_path / "run"
     t0 = time.monotonic()

@@ -15,7 +15,7 @@ PACKAGE = ROOT / "dse_cli"
 
 # lowest first; a module may import its own layer and those before it
 LAYERS: list[tuple[str, set[str]]] = [
-    ("base", {"errors", "records", "resources", "storage", "proctree", "ranking", "seeds",
+    ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "ranking", "seeds",
               "ros2", "ros2.messages"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
@@ -26,7 +26,8 @@ LAYERS: list[tuple[str, set[str]]] = [
                             "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
                             "sim.fidelity", "sim.worldcheck", "sim.kinematic", "sim.contact", "spawn", "swarm", "cycle",
                             "episode"}),
-    ("assembly and worlds", {"assembly", "evaluate", "worldproc", "raybackend", "coordinator", "posteval", "run",
+    ("assembly and worlds", {"assembly", "evaluate", "worldproc", "corecache", "raybackend", "coordinator",
+                             "posteval", "run",
                              "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
