@@ -57,6 +57,22 @@ def world_pids(run_dir: Path) -> list[int]:
     return [e["pid"] for e in events(run_dir) if e["event"] == "world_start"]
 
 
+def spawned_worlds(coordinator_pid: int) -> list[int]:
+    """The world processes of a coordinator, oldest first, from /proc: they exist from its start on, so
+    waiting for them does not depend on how fast a world starts (a busy machine starts the second one
+    after many generations of a short run, which then ends before the test acts)."""
+    from dse_cli import proctree
+
+    found = []
+    for pid in sorted(proctree.descendants({coordinator_pid})):
+        try:
+            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
+                found.append(pid)
+        except OSError:
+            continue
+    return found
+
+
 def wait_for(pred, timeout=60.0, step=0.05):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -84,11 +100,6 @@ def generations_done(run_dir: Path) -> int:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Path:
     return evolve_in_process(tmp_path_factory.mktemp("ref") / "run")
-
-
-@pytest.fixture(scope="module")
-def long_reference(tmp_path_factory) -> Path:
-    return evolve_in_process(tmp_path_factory.mktemp("longref") / "run", num_generations=8, time_eval=10.0)
 
 
 def test_run_directory_contents(reference):
@@ -137,17 +148,23 @@ def fault_a_world(d: Path, reference: Path, sig: int, which: int, events_expecte
     """Start a run, signal one world process once two generations are done, and check that the run
     finishes, logged what happened, and ends with the unfaulted reference's results."""
     proc = start_cli(d, *extra, num_worlds=2, **flags)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
-    os.kill(world_pids(d)[which], sig)
+    if sig == signal.SIGSTOP:  # a stopped world times out only if it was given an evaluation: a started one
+        assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
+        pids = world_pids(d)
+    else:
+        assert wait_for(lambda: generations_done(d) >= 2, timeout=timeout)
+        pids = spawned_worlds(proc.pid)
+        assert len(pids) == 2, pids
+    os.kill(pids[which], sig)
     assert proc.wait(timeout + 120) == 0, proc.stderr.read()
     kinds = [e["event"] for e in events(d)]
     assert all(k in kinds for k in events_expected), kinds
     assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
 
 
-def test_world_killed_mid_run_loses_nothing(long_reference, tmp_path):
-    fault_a_world(tmp_path / "run", long_reference, signal.SIGKILL, 0, ("crash", "restart"),
-                  num_generations=8, time_eval=10.0)
+def test_world_killed_mid_run_loses_nothing(longer_reference, tmp_path):
+    fault_a_world(tmp_path / "run", longer_reference, signal.SIGKILL, 0, ("crash", "restart"),
+                  num_generations=60, time_eval=10.0)
 
 
 @pytest.fixture(scope="module")
@@ -187,26 +204,28 @@ def test_failing_fitness_plugin_fails_those_evaluations_and_the_run_goes_on(tmp_
     assert all(e["fitness"] == e["fitness"] for e in hof)  # no NaN in the hall of fame
 
 
-def test_coordinator_killed_then_resumed_equals_uninterrupted(long_reference, tmp_path):
+def test_coordinator_killed_then_resumed_equals_uninterrupted(longer_reference, tmp_path):
     d = tmp_path / "run"
-    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
-    assert wait_for(lambda: generations_done(d) >= 3 and len(world_pids(d)) >= 2)
-    pids = world_pids(d)
+    proc = start_cli(d, num_generations=60, time_eval=10.0, num_worlds=2)
+    assert wait_for(lambda: generations_done(d) >= 3)
+    pids = spawned_worlds(proc.pid)
     proc.kill()
     proc.wait(10)
+    assert len(pids) == 2, pids
     assert wait_for(lambda: not any(alive(p) for p in pids), timeout=5.0), "world processes outlived the coordinator"
-    assert 3 <= generations_done(d) <= 8
+    assert 3 <= generations_done(d) < 61, "the run ended before it was killed"
     res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(long_reference)
+    assert results_of(d) == results_of(longer_reference)
     assert [e["event"] for e in events(d)].count("resume") == 1
 
 
-def test_sigterm_stops_cleanly_and_the_run_resumes(long_reference, tmp_path):
+def test_sigterm_stops_cleanly_and_the_run_resumes(longer_reference, tmp_path):
     d = tmp_path / "run"
-    proc = start_cli(d, num_generations=8, time_eval=10.0, num_worlds=2)
-    assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2)
-    pids = world_pids(d)
+    proc = start_cli(d, num_generations=60, time_eval=10.0, num_worlds=2)
+    assert wait_for(lambda: generations_done(d) >= 2)
+    pids = spawned_worlds(proc.pid)
+    assert len(pids) == 2, pids
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(30) == 130
     assert not any(alive(p) for p in pids)
@@ -214,7 +233,7 @@ def test_sigterm_stops_cleanly_and_the_run_resumes(long_reference, tmp_path):
     assert events(d)[-1]["event"] == "stop"
     res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(long_reference)
+    assert results_of(d) == results_of(longer_reference)
 
 
 def test_resume_extends_a_finished_run(reference, tmp_path):

@@ -117,12 +117,12 @@ def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes(reference, tmp_path
     real = storage._write
     writes = {"n": 0}
 
-    def full(path: Path, data: bytes) -> None:
+    def full(path: Path, data: bytes, *rest) -> None:
         if path.name == "stats.csv":
             writes["n"] += 1
             if writes["n"] == 3:  # the outputs of generation 2
                 raise OSError(errno.ENOSPC, "No space left on device")
-        real(path, data)
+        real(path, data, *rest)
 
     monkeypatch.setattr(storage, "_write", full)
     res = CliRunner().invoke(app, ["evolve", "--quiet", "--run-dir", str(d), *flags(SMALL)])
