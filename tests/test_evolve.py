@@ -148,7 +148,9 @@ def fault_a_world(d: Path, reference: Path, sig: int, which: int, events_expecte
     """Start a run, signal one world process once two generations are done, and check that the run
     finishes, logged what happened, and ends with the unfaulted reference's results."""
     proc = start_cli(d, *extra, num_worlds=2, **flags)
-    if sig == signal.SIGSTOP:  # a stopped world times out only if it was given an evaluation: a started one
+    # a stopped world times out only if it was given an evaluation (a started one); Ray actors are not
+    # the coordinator's children: both go by the run's world_start events
+    if sig == signal.SIGSTOP or "ray" in extra:
         assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
         pids = world_pids(d)
     else:
