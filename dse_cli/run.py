@@ -29,10 +29,11 @@ from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteE
 from .evolution import Evolution
 from .outputs import Encoder, Writer, row_values, stats_header
 from .plugins import describe, load_evolver
+from .reading import read_json, read_text
 from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .storage import atomic_write_files, atomic_write_text, csv_text
+from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
@@ -91,12 +92,12 @@ def stats_csv(rows: list[StatsRow]) -> str:
 class Events:
     """events.jsonl: one JSON object per line, appended and flushed to disk as it happens."""
 
-    def __init__(self, path: Path):
-        self.path = path
-        if path.exists():  # a line cut off by a kill is dropped
-            text = path.read_text()
+    def __init__(self, path: Path, place: RunPlace | None = None):
+        self.path, self.place = path, place
+        if path.exists() or path.is_symlink():  # a line cut off by a kill is dropped
+            text = read_text(path, "events.jsonl")
             if text and not text.endswith("\n"):
-                atomic_write_text(path, text[: text.rfind("\n") + 1])
+                atomic_write_text(path, text[: text.rfind("\n") + 1], make_dirs=False)
         self.fh = path.open("a")
         self.counts: dict[str, int] = {}
 
@@ -104,6 +105,8 @@ class Events:
         import os
 
         self.counts[event["event"]] = self.counts.get(event["event"], 0) + 1
+        if self.place is not None:  # appending to a removed file would succeed, and go nowhere
+            self.place.check()
         try:
             self.fh.write(json.dumps({"time": utc_now(), **event}) + "\n")
             self.fh.flush()
@@ -189,9 +192,9 @@ def _absolute_paths(cfg: Config) -> Config:
 def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) -> None:
     """Refuse a resume whose world, template, behaviour set or plug-ins changed since the run began."""
     try:
-        info = json.loads((run_dir / "versions.json").read_text())
+        info = read_json(run_dir / "versions.json", "versions.json")
         recorded = info["files"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (DseError, KeyError, TypeError):
         return  # nothing recorded to compare with
     if info.get("sim_model", 1) != SIM_MODEL:
         raise DseError(f"--resume: {run_dir} was made by dse {info.get('dse', '?')}, whose simulation (model "
@@ -213,11 +216,9 @@ def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
     (its stored hash), and a generation that its own stats rows account for."""
     path = run_dir / "checkpoint.json"
     try:
-        state = json.loads(path.read_text())
-    except RecursionError:
-        raise DseError(f"{path}: nested too deeply to be a checkpoint; it cannot be resumed") from None
-    except (OSError, ValueError) as exc:
-        raise DseError(f"{path}: cannot be read ({shorten(str(exc))}); nothing to resume") from None
+        state = read_json(path, "checkpoint")
+    except DseError as exc:
+        raise DseError(f"{exc}; it cannot be resumed") from None
     if not isinstance(state, dict):
         return state  # Evolution says what is wrong with it
     seed, generation, rows = state.get("seed"), state.get("generation"), state.get("rows")
@@ -269,7 +270,7 @@ def output_files(p: Plan) -> list[tuple[Path, bytes]]:
 
 def write_outputs(p: Plan) -> None:
     """The generation's files, written now (execute writes them in a thread: outputs.Writer)."""
-    atomic_write_files(output_files(p))
+    atomic_write_files(output_files(p), make_dirs=False)
 
 
 def content_hash(state: dict[str, Any]) -> str:
@@ -329,9 +330,10 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     writer.saved = evo.generation  # generations in the checkpoint on disk
     events: Events | None = None
     lock = _lock(p.run_dir)
+    place = RunPlace(p.run_dir)
     try:
-        atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg))
-        events = Events(p.run_dir / "events.jsonl")
+        atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg), make_dirs=False)
+        events = Events(p.run_dir / "events.jsonl", place)
         watch = _FailWatch(events)
         events({"event": Event.RESUME if p.resumed else "start", "generation": evo.generation,
                 "num_worlds": p.cfg.num_worlds, "num_bots": p.cfg.num_bots, "seed": p.cfg.seed})
@@ -342,12 +344,13 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
                 info = versions(p.prep, p.evolver_path) | coordinator.describe()
-                atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n")
+                atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n", make_dirs=False)
             if on_start:
                 on_start()
             evaluator = _AfterWrite(coordinator, writer)
             while not evo.done:
                 row = evo.step(evaluator)
+                place.check()
                 writer.submit(output_files(p), evo.generation)
                 if on_generation:
                     on_generation(row, evo)
@@ -381,6 +384,8 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
         done = f"after generation {saved - 1}" if saved else "before its first generation"
         raise Interrupted(f"interrupted {done}; continue with: {again}") from None
     except WriteError as exc:
+        if place.gone():
+            raise place.error() from None  # the write failed because the folder is gone: say that
         _try(events, {"event": Event.STOP, "generation": evo.generation, "reason": str(exc)})
         saved = writer.saved
         kept = f"checkpoint.json of generation {saved - 1} is intact" if saved else "no generation was saved"
@@ -418,8 +423,18 @@ def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
 def _lock(run_dir: Path) -> Any:
     """An exclusive lock on the run directory for as long as a coordinator writes to it."""
     import fcntl
+    import os
+    import stat
 
-    fh = (run_dir / ".lock").open("a")
+    path = run_dir / ".lock"
+    try:  # without blocking: a FIFO there would hold open() until someone wrote to it
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise DseError(f"{path} is not a regular file; remove it (dse makes it), then try again")
+    fh = os.fdopen(fd, "a")
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
