@@ -1,6 +1,6 @@
 """dse: driving swarm evolution — evolve FSM controllers for TurtleBot3 robots in headless PyBullet."""
 
-__version__ = "0.7.0"
+__version__ = "0.8.0"
 
 
 def main() -> None:

@@ -70,6 +70,9 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
     spec = prep.world
     noise = spec.noise if cfg.noise else spec.without_noise().noise
     rng = np.random.default_rng(cfg.seed)
+    from ..corecache import warm_up as compile_core
+
+    compile_core(notify)  # once per install, before the clock (and the ready line)
     node = Node(opts.domain_id, opts.network, opts.interface, opts.namespace)
     world = build_world(spec, cfg)
     try:

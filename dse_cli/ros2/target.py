@@ -309,6 +309,9 @@ class RobotEvaluator:
         from ..sim.worldspec import ImportOptions, load_world
 
         self.prep, self.target, self.notify = prep, target, notify
+        from ..corecache import warm_up as compile_core
+
+        compile_core(notify)  # once per install; loaded here, so no evaluation's clock counts it
         self.world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) \
             if target.world else None
         self.link = Link(target, record)
