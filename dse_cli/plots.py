@@ -8,13 +8,12 @@ Every output is written atomically: rendered in memory, then written through a t
 from __future__ import annotations
 
 import io
-import json
 import math
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from . import picture
+from . import picture, reading
 from .errors import DseError
 from .genome import Genome, reachable_states
 from .picture import Look
@@ -222,8 +221,8 @@ def load_front(path: Path) -> tuple[dict[str, str], list[dict[str, Any]]]:
     path = Path(path)
     hof = path / "hall_of_fame.json" if path.is_dir() else path
     try:
-        data = json.loads(hof.read_text("utf-8"))
-    except (OSError, ValueError, RecursionError) as exc:
+        data = reading.read_json(hof, "hall of fame")
+    except DseError as exc:
         raise DseError(f"{hof}: cannot be read as a dse hall_of_fame.json ({exc}); give a run directory") from None
     if not isinstance(data, dict) or not isinstance(data.get("objectives"), dict):
         raise DseError(f"{hof}: not a multi-objective run (its hall of fame has no objectives); "
@@ -400,8 +399,8 @@ def genome_source(path: Path, tmpl: Template, rank: int = 1) -> tuple[Genome, st
 
 def _hall_of_fame_entry(path: Path, rank: int) -> dict[str, Any] | None:
     try:
-        data = json.loads(path.read_text("utf-8"))
-    except (OSError, ValueError, RecursionError):  # not a hall of fame: read as a genome, which says why
+        data = reading.read_json(path, "hall of fame")
+    except DseError:  # not a hall of fame: read as a genome, which says why
         return None
     if isinstance(data, dict) and isinstance(data.get("individuals"), list):
         entry = data["individuals"][rank - 1]

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from . import config as cfgmod
+from . import reading
 from .errors import DseError
 from .records import COUNTED, EvalRequest, EvalResult, Event, Status
 from .storage import atomic_write_text
@@ -34,7 +35,7 @@ def _events(run_dir: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
     out = []
-    for line in path.read_text().splitlines():
+    for line in reading.read_text(path, "events").splitlines():
         try:
             out.append(json.loads(line))
         except ValueError:
@@ -46,7 +47,7 @@ def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
     """The objectives (direction, hypervolume reference) and the picture of the Pareto front."""
     from .plots import plot_front
 
-    hof = json.loads((run_dir / "hall_of_fame.json").read_text())
+    hof = reading.read_json(run_dir / "hall_of_fame.json", "hall of fame")
     ref = hof.get("hv_reference") or []
     rows = [[n, "maximised" if d == "max" else "minimised", ref[k] if k < len(ref) else ""]
             for k, (n, d) in enumerate(objectives.items())]
@@ -106,7 +107,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     out.mkdir(exist_ok=True)
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
     try:
-        hof = json.loads((run_dir / "hall_of_fame.json").read_text())["individuals"]
+        hof = reading.read_json(run_dir / "hall_of_fame.json", "hall of fame")["individuals"]
         for e in hof:
             _ = (e["uid"], e["fitness"], e["std"], e["num_evals"], e["birth"], e["age"], e["genome"]["states"],
                  e["genome"]["transitions"])
@@ -121,7 +122,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
         stats = pool.submit(plot_stats, [run_dir], out / "stats.png")
         behaviour = _best_section(run_dir, out, cfg, hof, time_eval, evaluate, stats)
         parts.append("<h2>Fitness over generations</h2>" + _img(stats.result()))
-    objectives = json.loads((run_dir / "hall_of_fame.json").read_text()).get("objectives")
+    objectives = reading.read_json(run_dir / "hall_of_fame.json", "hall of fame").get("objectives")
     if isinstance(objectives, dict) and objectives and hof:
         parts.append(_front_section(run_dir, out, objectives))
     parts += behaviour
@@ -156,7 +157,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     parts.append("<h2>Settings</h2>" + _table(["key", "value"], settings))
     versions = run_dir / "versions.json"
     if versions.is_file():
-        parts.append("<h2>Versions</h2><pre>" + html.escape(versions.read_text()) + "</pre>")
+        parts.append("<h2>Versions</h2><pre>" + html.escape(reading.read_text(versions, "versions")) + "</pre>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
              "text-align:right}th{background:#eee}img{max-width:100%;display:block;margin:1em 0}")

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Callable
 
 from . import config as cfgmod
+from . import reading
 from . import runs as runsmod
 from .errors import DseError, Interrupted
 from .storage import atomic_write_text
@@ -77,7 +78,7 @@ def plan(study: Study, directory: Path, resume: bool) -> list[Job]:
         raise DseError(f"--dir {directory} is a file, not a folder; choose another --dir")
     for c in study.conditions:
         path = directory / "conditions" / f"{c.name}.toml"
-        if path.is_file() and path.read_text() != cfgmod.to_toml(c.cfg):
+        if path.is_file() and reading.read_text(path, "condition") != cfgmod.to_toml(c.cfg):
             raise DseError(f"{study.path}: condition '{c.name}' differs from the one the study in {directory} began "
                            f"with ({path}); its finished runs would mix two settings: restore it, or start a new "
                            "study with another --dir (adding seeds or conditions is fine)")

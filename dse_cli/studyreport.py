@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import config as cfgmod
-from . import studyresults, studystats
+from . import reading, studyresults, studystats
 from .errors import DseError
 from .storage import atomic_write_bytes, atomic_write_text
 from .study import Job
@@ -180,7 +180,6 @@ def curves(study: Study, jobs: list[Job], path: Path) -> Path | None:
 def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[str, tuple[str, list[Path]]]:
     """Per condition its best run's final best: FSM graph and behaviour plot (one episode of the run's
     settings on the run's seed). Returns condition -> (caption, pictures)."""
-    import json
 
     from .assembly import prepare
     from .behaviour_plot import plot_behaviour, record
@@ -196,7 +195,7 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
         top = max(mine, key=lambda r: r[f"fitness_post_{ph}"])
         rd = Path(top["run_dir"])
         cfg = cfgmod.from_mapping(cfgmod.read_toml(rd / "config.toml"), str(rd / "config.toml"))
-        entry = json.loads((rd / "hall_of_fame.json").read_text())["individuals"][top["rank"] - 1]
+        entry = reading.read_json(rd / "hall_of_fame.json", "hall of fame")["individuals"][top["rank"] - 1]
         prep = prepare(cfg.replace(num_worlds=1, num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
         genome = genome_from_dict(entry["genome"], prep.template.spec, f"{rd}/hall_of_fame.json[rank {top['rank']}]")
         caption = (f"{c.name}: {rd.name}, uid {top['uid']} (rank {top['rank']}): fresh-seed fitness "

@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import io
 import json
 import math
 import statistics
 from pathlib import Path
 from typing import Any
 
+from . import reading
 from . import runs as runsmod
+from .errors import DseError
 from .records import Event
 from .storage import atomic_write_text, csv_text
 from .study import Job
@@ -44,8 +47,8 @@ def wall_s(run_dir: Path) -> float:
     """Seconds between each start/resume event and the next stop/finish event of events.jsonl, summed."""
     total, began = 0.0, None
     try:
-        lines = (run_dir / "events.jsonl").read_text().splitlines()
-    except OSError:
+        lines = reading.read_text(run_dir / "events.jsonl", "events").splitlines()
+    except DseError:
         return math.nan
     for line in lines:
         try:
@@ -62,9 +65,8 @@ def wall_s(run_dir: Path) -> float:
 
 def _stats(run_dir: Path) -> tuple[int, int]:
     try:
-        with (run_dir / "stats.csv").open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError:
+        rows = list(csv.DictReader(io.StringIO(reading.read_text(run_dir / "stats.csv", "stats"), newline="")))
+    except (DseError, csv.Error):
         return 0, 0
     return len(rows), sum(int(r.get("evaluations") or 0) for r in rows)
 
@@ -78,8 +80,8 @@ def run_row(study: Study, job: Job) -> dict[str, Any]:
     gens, evals = _stats(rd)
     row |= {"status": info.status, "generations_done": gens, "num_evaluations": evals}
     try:
-        entries = json.loads((rd / "hall_of_fame.json").read_text())["individuals"]
-    except (OSError, ValueError, KeyError, TypeError):
+        entries = reading.read_json(rd / "hall_of_fame.json", "hall of fame")["individuals"]
+    except (DseError, KeyError, TypeError):
         entries = []
     found = _best(entries, study.post_eval.physics[0])
     if found is not None:

@@ -165,3 +165,12 @@ def test_runs_latest_pointing_outside_runs_is_not_followed(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "using the newest run runs/mine" in res.stdout and "not followed" in res.stdout
     assert (mine / "post_eval.csv").is_file() and sorted(p.name for p in outside.iterdir()) == before
+
+
+def test_pictures_and_the_report_of_a_run_with_a_fifo_for_its_hall_of_fame(tmp_path):
+    """The picture commands and the report read the run's files under the same discipline."""
+    run = fake_run(tmp_path / "run")
+    (run / "stats.csv").write_text("generation\n")
+    fifo(run / "hall_of_fame.json")
+    one_line_exit_2(dse("report", str(run)), "hall_of_fame.json")
+    one_line_exit_2(dse("plot-front", str(run)), "hall_of_fame.json: is a FIFO")
