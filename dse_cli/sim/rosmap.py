@@ -30,22 +30,15 @@ def read_yaml(path: Path, what: str = "ROS map") -> Any:
     ones make a 1-KB file expand to gigabytes: the "billion laughs")."""
     import yaml
 
+    from ..reading import read_text
+
+    text = read_text(path, f"{what} .yaml file", MAX_YAML_BYTES, WorldError)  # regular, bounded, UTF-8
     try:
-        if not path.is_file():
-            raise WorldError(f"{path}: not a regular file; give the {what} .yaml file itself")
-        if path.stat().st_size > MAX_YAML_BYTES:
-            raise WorldError(f"{path}: {path.stat().st_size} bytes; a {what} file is at most "
-                             f"{MAX_YAML_BYTES // 1024} KB")
-        text = path.read_bytes().decode("utf-8")
         for event in yaml.parse(text, Loader=yaml.SafeLoader):
             if isinstance(event, yaml.AliasEvent):
                 raise WorldError(f"{path}: uses a YAML alias (*{shorten(str(event.anchor), 40)}); dse reads "
                                  f"{what} files without aliases: write the value out")
         return yaml.safe_load(text)
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot be read: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise WorldError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except yaml.YAMLError as exc:
         raise WorldError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
 

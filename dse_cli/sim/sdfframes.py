@@ -24,15 +24,9 @@ def read_xml(path: Path, what: str = "SDF") -> Any:
     import defusedxml
     import defusedxml.ElementTree as SafeET
 
-    try:
-        if not path.is_file():
-            raise WorldError(f"{path}: not a regular file; give the {what} file itself")
-        if path.stat().st_size > MAX_XML_BYTES:
-            raise WorldError(f"{path}: {path.stat().st_size} bytes; dse reads {what} files up to "
-                             f"{MAX_XML_BYTES // 2**20} MB")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot be read: {exc.strerror}") from None
+    from ..reading import read_bytes
+
+    raw = read_bytes(path, f"{what} file", MAX_XML_BYTES, WorldError)  # regular, bounded, never blocking
     try:
         root = SafeET.fromstring(raw, forbid_dtd=True)
     except defusedxml.DefusedXmlException:
