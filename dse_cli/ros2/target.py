@@ -336,7 +336,10 @@ class RobotEvaluator:
             self.notify(f"{t.name}: evaluation {self.count} ({cfg.time_eval:g} s, real time)")
             try:
                 result = run(self.link, self.prep.setup, req, self.world)
-            except Ros2Error as exc:  # it was there for the first evaluation: it went away since
+            except Ros2Error as exc:
+                if self.count == 1:  # never sent anything: a robot that is not set up, one line (exit 2)
+                    raise
+                # it went away since an earlier evaluation
                 why = str(exc).removeprefix(f"{t.name}: ")
                 result = EvalResult(req.uid, req.index, FAIL, math.nan, message=f"{SILENT}: {why}")
             if silent(result):
