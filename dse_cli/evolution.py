@@ -84,7 +84,7 @@ from .genome.canonical import canonical_key
 from .pareto import Objectives, front_indices, front_order_key, is_finite, objective_columns, resolve_objectives
 from .plugins import call_evolver, fitness_factory, load_evolver
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
-from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, StatsRow
+from .records import CRASH, DONE, FAIL, HALL_OF_FAME_COLUMNS, TIMEOUT, EvalRequest, EvalResult, StatsRow
 from .seeds import derive_seed
 from .template import Template
 
@@ -270,7 +270,7 @@ class Evolution:
             self.rng.setstate(_rng_from_json(state["rng_state"]))
             self.population = [Individual(**d) for d in state["population"]]
             self.hall_of_fame = [Individual(**d) for d in state["hall_of_fame"]]
-            self.rows = [StatsRow(**d) for d in state["rows"]]
+            self.rows = [StatsRow(**{**HALL_OF_FAME_COLUMNS, **d}) for d in state["rows"]]
             self.archive = [[float(v) for v in p] for p in state["novelty_archive"]]
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
@@ -546,6 +546,7 @@ class Evolution:
         nan = math.nan
         n = self.min_evals
         best, extra = min(self.population, key=lambda i: evidence_key(i, n)), {}
+        top = self.hall_of_fame[0] if self.hall_of_fame else None
         if self.objectives is not None:
             valid = [i for i in self.population if i.objective_samples]
             best = min(valid, key=self._front_key) if valid else best
@@ -561,6 +562,8 @@ class Evolution:
             fitness_std=statistics.pstdev(values) if values else nan,
             fitness_median=statistics.median(values) if values else nan,
             best_uid=best.uid, best_age=best.age, best_num_evals=best.num_evals,
+            hall_of_fame_uid=top.uid if top else -1, hall_of_fame_fitness=top.fitness if top else nan,
+            hall_of_fame_num_evals=top.num_evals if top else 0,
             wall_s=wall_s, evals_per_s=evaluations / wall_s if wall_s > 0 else 0.0, extra=extra)
 
     def hall_of_fame_json(self, shared: bool = False) -> dict[str, Any]:

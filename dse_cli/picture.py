@@ -1,5 +1,6 @@
 """What a picture for a paper or a talk needs, for every plot command: its size and resolution
-(--size, --dpi), a colour-blind-safe palette (Okabe and Ito's eight colours), font sizes readable at
+(--size, --dpi), a colour-blind-safe palette (Okabe and Ito's eight colours, then seven of Paul Tol's
+muted ones, with line styles and markers so that it reads in grey), font sizes readable at
 slide size, units on the axes, and titles and legend labels that say what a reader needs (world,
 fitness, seed; for several runs only what tells them apart), read from each run's config.toml.
 
@@ -17,6 +18,13 @@ from .errors import DseError
 
 # Okabe & Ito (2008), "Color Universal Design": distinguishable with every common colour-vision deficiency
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000")
+# past eight: Paul Tol's "muted" scheme (personal.sron.nl/~pault), without its cyan and teal, which are
+# within CIELAB ΔE 19 of Okabe-Ito's sky blue and bluish green; every pair of the 15 is ΔE > 20 apart
+TOL_MUTED = ("#CC6677", "#332288", "#DDCC77", "#117733", "#882255", "#999933", "#AA4499")
+PALETTE = OKABE_ITO + TOL_MUTED
+# with the colour, a line style and a marker per index, so that lines and states also read in grey
+LINE_STYLES = ("-", "--", ":", "-.")
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 UNITS = {"distance": "m", "collision_time": "s", "t_collision": "s", "gate_passes": "passes",
          "gate_bonus": "points", "time_s": "s"}
 FITNESS_UNITS = {"driver": "m − s", "gate": "m − s + bonus"}  # distance − collision time (+ gate bonus)
@@ -55,13 +63,19 @@ def style() -> Any:
     Okabe-Ito colours) and fonts readable when the picture fills half a slide."""
     from cycler import cycler
 
-    return {"axes.prop_cycle": cycler(color=list(OKABE_ITO)), "font.size": 11, "axes.titlesize": 12,
+    return {"axes.prop_cycle": cycler(color=list(PALETTE)), "font.size": 11, "axes.titlesize": 12,
             "axes.labelsize": 11, "legend.fontsize": 10, "xtick.labelsize": 10, "ytick.labelsize": 10,
             "svg.fonttype": "none"}
 
 
 def colour(i: int) -> str:
-    return OKABE_ITO[i % len(OKABE_ITO)]
+    """The i-th categorical colour: Okabe-Ito's eight, then Tol's muted ones (PALETTE), then round again."""
+    return PALETTE[i % len(PALETTE)]
+
+
+def line_style(i: int) -> tuple[str, str, str]:
+    """(colour, line style, marker) of the i-th line or state: distinct for the first 60."""
+    return colour(i), LINE_STYLES[i % len(LINE_STYLES)], MARKERS[i % len(MARKERS)]
 
 
 def with_unit(name: str) -> str:

@@ -1,5 +1,4 @@
-"""Plots of a run: fitness (and, in multi-objective runs, each objective and the hypervolume) over
-generations from stats.csv, the Pareto front of hall_of_fame.json, and an FSM genome as a Graphviz graph.
+"""Plots of a run: the Pareto front of hall_of_fame.json, and an FSM genome as a Graphviz graph.
 
 matplotlib is imported lazily inside the functions (headless, Agg), so importing this module is cheap.
 Every output is written atomically: rendered in memory, then written through a temporary file.
@@ -14,19 +13,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import picture, reading
+from .curves import STATS_FORMATS, aggregate_stats, load_stats, plot_stats, stats_objectives  # noqa: F401
 from .errors import DseError
 from .genome import Genome, reachable_states
 from .picture import Look
 from .storage import atomic_write_bytes, atomic_write_text
 
 if TYPE_CHECKING:
-    import pandas as pd
-
     from .template import Template
 
-STATS_FORMATS = (".png", ".svg", ".pdf")
 FSM_FORMATS = (".png", ".svg", ".pdf", ".dot")
-REQUIRED_COLUMNS = ("generation", "fitness_max", "fitness_mean", "fitness_std")
 INSTALL_HINT = ("install Graphviz (Debian/Ubuntu: sudo apt-get install graphviz; macOS: brew install graphviz; "
                 "others: https://graphviz.org/download/)")
 
@@ -45,171 +41,10 @@ def _format(output: Path, allowed: tuple[str, ...]) -> str:
     return suffix[1:]
 
 
-# ---------------------------------------------------------------------------------------------------------------
-# stats.csv
-
-
-def _stats_path(path: Path) -> Path:
-    if path.is_dir():
-        csv_path = path / "stats.csv"
-        if not csv_path.is_file():
-            raise DseError(f"{path}: no stats.csv in this directory; give a dse run directory or a stats.csv file")
-        return csv_path
-    if not path.exists():
-        raise DseError(f"{path}: no such file; give a dse run directory or its stats.csv")
-    return path
-
-
-def load_stats(path: Path) -> pd.DataFrame:
-    """The rows of a stats.csv (or a run directory's), one per generation, sorted by generation."""
-    import pandas as pd
-
-    csv_path = _stats_path(path)
-    try:
-        df = pd.read_csv(csv_path)
-    except pd.errors.EmptyDataError:
-        raise DseError(f"{csv_path}: empty file, not a dse stats file") from None
-    except (pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
-        raise DseError(f"{csv_path}: not a readable CSV file: {str(exc).splitlines()[0]}") from None
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
-    if missing:
-        raise DseError(f"{csv_path}: not a dse stats file: missing columns {', '.join(missing)}")
-    if df.empty:
-        raise DseError(f"{csv_path}: no generations yet (only a header); run more generations first")
-    for column in REQUIRED_COLUMNS:
-        df[column] = pd.to_numeric(df[column], errors="coerce")
-    if df["generation"].isna().any():
-        raise DseError(f"{csv_path}: column generation holds a value that is not a number")
-    df["generation"] = df["generation"].astype(int)
-    return df.drop_duplicates("generation", keep="last").sort_values("generation").reset_index(drop=True)
-
-
 def _render_figure(fig: Any, output: Path, fmt: str, dpi: int = 100) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format=fmt, dpi=dpi)
     atomic_write_bytes(output, buf.getvalue())
-
-
-def plot_stats(inputs: list[Path], output: Path, aggregate: bool = False, labels: list[str] | None = None,
-               look: Look = Look()) -> Path:
-    """Plot best and mean fitness over generations of one or more runs (stats.csv files or run directories).
-
-    With `aggregate` the runs are summarised: mean across runs of the best and of the mean fitness per
-    generation (the generations all runs have) with a t-based 95 % confidence band of that mean. The
-    title names the runs' world, fitness and seeds (from their config.toml); several runs are told apart
-    in the legend by the settings that differ between them (picture.short_labels)."""
-    import matplotlib
-
-    with matplotlib.rc_context(picture.style()):
-        return _plot_stats(inputs, output, aggregate, labels, look)
-
-
-def _plot_stats(inputs: list[Path], output: Path, aggregate: bool, labels: list[str] | None, look: Look) -> Path:
-    fmt = _format(output, STATS_FORMATS)
-    inputs = [Path(p) for p in inputs]
-    if not inputs:
-        raise DseError("no stats to plot: give at least one stats.csv or run directory")
-    if labels is not None and len(labels) != len(inputs):
-        raise DseError(f"{len(labels)} label(s) for {len(inputs)} input(s); give one label per input")
-    if aggregate and len(inputs) < 2:
-        raise DseError("aggregate needs at least 2 runs to compute a confidence band; give more inputs "
-                       "or plot without aggregation")
-    frames = [load_stats(p) for p in inputs]
-    infos = [picture.run_info(p) for p in inputs]
-    names = list(labels) if labels is not None else picture.short_labels(infos)
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-    from matplotlib.ticker import MaxNLocator
-
-    objectives = [] if aggregate else stats_objectives(frames)
-    panels = 1 + len(objectives) + (1 if objectives else 0)
-    fig = Figure(figsize=look.figsize((8, 5) if panels == 1 else (8, 2.6 * panels + 1)))
-    axes = [fig.add_subplot(panels, 1, k + 1) for k in range(panels)]
-    ax = axes[0]
-    if aggregate:
-        _draw_aggregate(ax, frames)
-        ax.set_title(f"fitness over generations: mean of {len(frames)} runs (t-based 95 % confidence band)")
-    elif len(frames) == 1:
-        df = frames[0]
-        gen = df["generation"]
-        ax.plot(gen, df["fitness_max"], color="C0", label="best")
-        ax.plot(gen, df["fitness_mean"], color="C1", label="mean")
-        ax.fill_between(gen, df["fitness_mean"] - df["fitness_std"], df["fitness_mean"] + df["fitness_std"],
-                        color="C1", alpha=0.25, linewidth=0, label="mean ± std")
-        ax.set_title(picture.title(infos, "fitness over generations"))
-    else:
-        for i, (df, name) in enumerate(zip(frames, names)):
-            colour = f"C{i % 10}"
-            ax.plot(df["generation"], df["fitness_max"], color=colour, linestyle="-", label=f"{name}")
-            ax.plot(df["generation"], df["fitness_mean"], color=colour, linestyle="--")
-        ax.set_title(picture.title(infos, "fitness over generations") + "\n(best solid, mean dashed)")
-    if aggregate:
-        fig.suptitle(picture.title(infos, "runs"))
-    ax.set_ylabel(picture.fitness_label(picture.join_values([i.fitness for i in infos if i.fitness])))
-    for a, name in zip(axes[1:], objectives + ["hypervolume"]):
-        for i, (df, run_name) in enumerate(zip(frames, names)):
-            colour, label = f"C{i % 10}", (f"{run_name} " if len(frames) > 1 else "")
-            if name == "hypervolume":
-                a.plot(df["generation"], df[name], color=colour, label=f"{label}hypervolume")
-                continue
-            a.plot(df["generation"], df[f"{name}_mean"], color=colour, label=f"{label}mean")
-            a.fill_between(df["generation"], df[f"{name}_min"], df[f"{name}_max"], color=colour, alpha=0.2,
-                           linewidth=0, label=f"{label}min to max")
-        a.set_ylabel(picture.hypervolume_label(objectives) if name == "hypervolume" else picture.with_unit(name))
-    for a in axes:
-        a.xaxis.set_major_locator(MaxNLocator(integer=True))
-        a.grid(True, alpha=0.4)
-        a.legend(loc="best")
-    axes[-1].set_xlabel("generation (0 = the initial population)")
-    fig.tight_layout()
-    _render_figure(fig, output, fmt, look.dpi)
-    return output
-
-
-def stats_objectives(frames: list[pd.DataFrame]) -> list[str]:
-    """The objectives (NAME_min, NAME_max, NAME_mean columns) all frames have, when they have hypervolume."""
-    if not all("hypervolume" in df.columns for df in frames):
-        return []
-    names = [c[:-4] for c in frames[0].columns if c.endswith("_min") and c != "fitness_min"]
-    return [n for n in names if all(f"{n}_{s}" in df.columns for df in frames for s in ("min", "max", "mean"))]
-
-
-def aggregate_stats(frames: list[pd.DataFrame]) -> pd.DataFrame:
-    """Per generation common to all runs: mean across runs of fitness_max and fitness_mean, and the
-    half-width of its t-based 95 % confidence interval, t_{0.975, n-1} s / sqrt(n) (s: the sample
-    standard deviation of the n runs; with 2 to 5 runs t is 12.7 to 2.78, where 1.96 would make the
-    band 1.4 to 6.5 times too narrow); 0 with one run."""
-    import pandas as pd
-    from scipy import stats
-
-    common = set(frames[0]["generation"])
-    for df in frames[1:]:
-        common &= set(df["generation"])
-    if not common:
-        raise DseError("the runs have no generation in common; nothing to aggregate")
-    gens = sorted(common)
-    result = pd.DataFrame({"generation": gens})
-    for column in ("fitness_max", "fitness_mean"):
-        table = pd.concat([df.set_index("generation").loc[gens, column].reset_index(drop=True) for df in frames],
-                          axis=1)
-        n = table.count(axis=1)
-        result[column] = table.mean(axis=1)
-        t = stats.t.ppf(0.975, (n - 1).clip(lower=1))
-        result[column + "_ci"] = (t * table.std(axis=1, ddof=1) / n.pow(0.5)).fillna(0.0)
-    return result
-
-
-def _draw_aggregate(ax: Any, frames: list[pd.DataFrame]) -> None:
-    agg = aggregate_stats(frames)
-    gen = agg["generation"]
-    for column, colour, label in (("fitness_max", "C0", "best"), ("fitness_mean", "C1", "mean")):
-        mean, half = agg[column], agg[column + "_ci"]
-        ax.plot(gen, mean, color=colour, label=f"{label} (mean of {len(frames)} runs)")
-        ax.fill_between(gen, mean - half, mean + half, color=colour, alpha=0.25, linewidth=0,
-                        label=f"{label}: t-based 95 % CI of the mean")
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -122,6 +122,11 @@ class StatsRow:
     best_uid: int
     best_age: int
     best_num_evals: int
+    # the hall of fame's rank 1 after this generation: the best by the evidence dse ranks by (at least
+    # min_evals_hall_of_fame samples before fewer), the individual a run reports; -1 and NaN when empty
+    hall_of_fame_uid: int
+    hall_of_fame_fitness: float  # its mean fitness over its in-run samples
+    hall_of_fame_num_evals: int  # how many samples that mean has
     wall_s: float
     evals_per_s: float
     # more columns (multi-objective runs: per objective, hypervolume), written before the timing ones
@@ -129,5 +134,7 @@ class StatsRow:
 
 
 TIMING = ("wall_s", "evals_per_s")
+# the columns a checkpoint written before dse recorded them lacks (its rows get these)
+HALL_OF_FAME_COLUMNS = {"hall_of_fame_uid": -1, "hall_of_fame_fitness": math.nan, "hall_of_fame_num_evals": 0}
 # what a faulted run may count differently from an unfaulted one with the same seed
 FAULT_COUNTERS = tuple(COUNTED[e] for e in (Event.RETRY, Event.RESTART, Event.TIMEOUT))

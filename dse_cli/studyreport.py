@@ -148,7 +148,7 @@ def curves(study: Study, jobs: list[Job], path: Path) -> Path | None:
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    from .plots import aggregate_stats, load_stats
+    from .curves import aggregate_stats, best_column, load_stats
 
     fig = Figure(figsize=(8, 5))
     ax = fig.add_subplot(1, 1, 1)
@@ -158,8 +158,8 @@ def curves(study: Study, jobs: list[Job], path: Path) -> Path | None:
         frames = [f for f in frames if len(f)]
         if not frames:
             continue
-        agg = aggregate_stats(frames)
-        gen, mean, half = agg["generation"], agg["fitness_max"], agg["fitness_max_ci"]
+        agg, column = aggregate_stats(frames), best_column(frames)
+        gen, mean, half = agg["generation"], agg[column], agg[column + "_ci"]
         ax.plot(gen, mean, color=f"C{i}", label=f"{c.name}: best, mean of {len(frames)} runs")
         if len(frames) > 1:
             ax.fill_between(gen, mean - half, mean + half, color=f"C{i}", alpha=0.2, linewidth=0,

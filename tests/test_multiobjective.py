@@ -30,7 +30,8 @@ SO_HEADER = ["generation", "evaluations", "re_evaluations", "failures", "failure
              "failures_crash", "retries", "restarts", "timeouts",
              "clones_merged", "distinct_genomes",
              "fitness_min", "fitness_max", "fitness_mean", "fitness_std", "fitness_median", "best_uid", "best_age",
-             "best_num_evals", "wall_s", "evals_per_s"]
+             "best_num_evals", "hall_of_fame_uid", "hall_of_fame_fitness", "hall_of_fame_num_evals",
+             "wall_s", "evals_per_s"]
 SO_HOF_KEYS = ["format", "version", "individuals"]
 SO_ENTRY_KEYS = ["uid", "birth", "age", "fitness", "std", "num_evals", "samples", "failures", "genome"]
 MO_EXTRA = ["distance_min", "distance_max", "distance_mean", "collision_time_min", "collision_time_max",

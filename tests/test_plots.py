@@ -218,9 +218,11 @@ def test_plot_stats_several_runs_with_labels(run_dir, tmp_path):
 
 def test_plot_stats_aggregate(run_dir, tmp_path):
     a = write_stats(tmp_path / "a.csv", [(0, 0.5, 0.2, 0.1), (1, 0.8, 0.5, 0.1), (2, 0.9, 0.7, 0.1)])
-    out = plots.plot_stats([run_dir, a], tmp_path / "agg.png", aggregate=True)
+    out = plots.plot_stats([run_dir, a], tmp_path / "agg.png", aggregate=True,
+                           allow_different=True)  # a.csv has no config.toml to compare
     assert_png(out, min_size=300)
-    assert plots.plot_stats([run_dir, a], tmp_path / "agg.pdf", aggregate=True).read_bytes().startswith(b"%PDF")
+    assert plots.plot_stats([run_dir, a], tmp_path / "agg.pdf", aggregate=True,
+                            allow_different=True).read_bytes().startswith(b"%PDF")
 
 
 def test_aggregate_stats_exact(tmp_path):

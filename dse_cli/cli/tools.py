@@ -56,12 +56,17 @@ def plot_stats_cmd(
     input: Annotated[Optional[list[Path]], typer.Option("--input", "-i", help="as the original's tool: "
                                                         "a stats.csv (repeatable)")] = None,
     output: OutputOpt = None,
-    aggregate: Annotated[bool, typer.Option(help="the mean across runs with a 95 % confidence band, "
-                                            "instead of one line per run")] = False,
+    aggregate: Annotated[bool, typer.Option(help="the mean across runs with a t-based 95 % confidence band, "
+                                            "instead of one line per run; only for runs whose config.toml "
+                                            "agree but for the seed")] = False,
+    allow_different: Annotated[bool, typer.Option(help="with --aggregate: average runs whose settings differ "
+                                                  "(the differences go into the legend)")] = False,
     dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
-    """Plot best, mean and mean ± std of fitness over generations from stats.csv files; for a
-    multi-objective run also each objective (mean, min to max) and the hypervolume, one panel each."""
+    """Plot the best (the hall of fame's rank 1, the individual the run reports, by its in-run mean),
+    the population's mean ± std and, after post-eval, the fresh-seed best over generations from
+    stats.csv files; for a multi-objective run also each objective (mean, min to max) and the
+    hypervolume, one panel each."""
     from .. import runs
     from ..plots import plot_stats
 
@@ -71,7 +76,9 @@ def plot_stats_cmd(
         _using("plot-stats", found)
         paths = [found.path]
     target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
-    out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate, look=look(dpi, size))}")
+    written = plot_stats(paths, target, aggregate=aggregate, look=look(dpi, size), allow_different=allow_different,
+                         note=lambda line: out.print(f"note: {line}", markup=False))
+    out.print(f"wrote {written}")
 
 
 @app.command("plot-front")
