@@ -11,12 +11,9 @@ isolated one a single bot.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import io
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -29,7 +26,6 @@ from .genome import Genome, genome_to_dict
 from .picture import Look
 from .records import DONE, EXIT_CODES, EvalRequest, EvalResult
 from .seeds import derive_seed
-from .sim import robot
 from .sim.worldspec import Shape, WorldSpec
 from .storage import atomic_write_bytes
 
@@ -58,6 +54,8 @@ class Recording:
     seeds: list[int]  # each bot's evaluation seed
     layout: str
     fitness_name: str = ""  # the fitness function, by name (driver, gate, a plug-in's class)
+    start: str = ""  # the genome's start state
+    dist_collision: float = 0.2  # m: a lidar return at or below it counts as a collision (t_collision)
 
     def column(self, bot: int, name: str) -> list[Any]:
         i = COL[name]
@@ -69,19 +67,23 @@ class Recording:
 
 
 def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
-           evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None = None) -> Recording:
+           evaluate: Callable[[list[EvalRequest]], list[EvalResult]] | None = None,
+           seeds: list[int] | None = None) -> Recording:
     """Run `genome` once per bot on one world of `prep` (shared: num_bots bots together; isolated: one).
     A fitness plug-in runs in a world process of its own (evaluate.run_requests), unless `in_process`:
     an evaluation that is not DONE raises EvaluationFailed with its status's exit code. `evaluate`
     (isolated only; a run's Coordinator.evaluate) runs the request on worlds that are already up instead:
     the same result (a slot's evaluation does not depend on its world), without loading the compiled
-    core here."""
+    core here. `seeds`: the evaluation seeds themselves (one per bot; e.g. a post-evaluation's), instead
+    of those derived from `seed`."""
     from .assembly import uses_plugin
     from .evaluate import run_requests
 
     cfg = prep.cfg
     n = cfg.num_bots if cfg.layout == "shared" else 1
-    seeds = [derive_seed(seed, 0, i) for i in range(n)]
+    seeds = list(seeds) if seeds is not None else [derive_seed(seed, 0, i) for i in range(n)]
+    if len(seeds) != n:
+        raise DseError(f"record: {len(seeds)} seed(s) for {n} bot(s)")
     data = genome_to_dict(genome)
     requests = [EvalRequest(0, data, s, i, trace=True) for i, s in enumerate(seeds)]
     one = dataclasses.replace(cfg, num_bots=n, eval_mode="individual")
@@ -97,7 +99,7 @@ def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
     parsed = [[[i, *_parse_row(row)[1:]] for row in r.trace] for i, r in enumerate(results)]
     return Recording(prep.world, parsed, {s.name: s.behaviour for s in genome.states},
                      [r.fitness for r in results], cfg.time_cycle, seed, seeds, cfg.layout,
-                     picture.fitness_name(cfg))
+                     picture.fitness_name(cfg), genome.start, cfg.dist_collision)
 
 
 def _parse_row(row: Sequence[Any]) -> list[Any]:
@@ -109,14 +111,55 @@ def _parse_row(row: Sequence[Any]) -> list[Any]:
 
 def state_colours(rec: Recording) -> dict[str, tuple[float, float, float]]:
     """One RGB colour per state, by the state's place in the genome (the same in every drawing):
-    Okabe-Ito's colour-blind-safe colours for up to 8 states, tab20 beyond."""
-    import matplotlib
+    Okabe-Ito's colour-blind-safe colours for up to 8 states, then Tol's muted ones (picture.PALETTE)."""
     from matplotlib.colors import to_rgb
 
-    if len(rec.states) <= len(picture.OKABE_ITO):
-        return {s: to_rgb(picture.colour(i)) for i, s in enumerate(rec.states)}
-    cmap = matplotlib.colormaps["tab20"]
-    return {s: tuple(cmap(i % cmap.N)[:3]) for i, s in enumerate(rec.states)}  # type: ignore[misc]
+    return {s: to_rgb(picture.colour(i)) for i, s in enumerate(rec.states)}
+
+
+def state_styles(rec: Recording) -> dict[str, Any]:
+    """One line style per state (with its colour, so that the states also read in grey)."""
+    return {s: STATE_STYLES[i % len(STATE_STYLES)] for i, s in enumerate(rec.states)}
+
+
+def legend_states(rec: Recording) -> list[tuple[str, str]]:
+    """(state, legend label) of the states the robots were in, and always the start state, in the
+    genome's order: the states that cannot be reached, or were not, are left out."""
+    seen = {row[COL["state"]] for rows in rec.bots for row in rows}
+    return [(s, f"{s} ({beh}{', start' if s == rec.start else ''})") for s, beh in rec.states.items()
+            if s in seen or s == rec.start]
+
+
+def lidar_close(rec: Recording, bot: int) -> list[bool]:
+    """Per row: the nearest lidar return is at or below dist_collision (what t_collision counts besides
+    contact)."""
+    return [0.0 < m <= rec.dist_collision + 1e-9 for m in rec.column(bot, "min")]
+
+
+def gate_passes(rec: Recording, bot: int) -> list[int]:
+    """The rows at which the bot passes the world's gate, by the gate fitness's rule (fitness.Gate):
+    it crossed the gate line between the posts and is then GATE_HYSTERESIS_M beyond it on the other side."""
+    from .fitness import GATE_HYSTERESIS_M
+
+    if rec.world.gate is None:
+        return []
+    (ax, ay), (bx, by) = rec.world.gate
+    length = math.hypot(bx - ax, by - ay)
+    side, through, prev, out = 0, False, None, []
+    for i, (x, y) in enumerate(zip(rec.column(bot, "x_m"), rec.column(bot, "y_m"))):
+        d = ((bx - ax) * (y - ay) - (by - ay) * (x - ax)) / length
+        if prev is not None and (d > 0) != (prev[2] > 0):
+            f = prev[2] / (prev[2] - d) if prev[2] != d else 0.0
+            cx, cy = prev[0] + (x - prev[0]) * f, prev[1] + (y - prev[1]) * f
+            u = ((cx - ax) * (bx - ax) + (cy - ay) * (by - ay)) / (length * length)
+            through = 0.0 <= u <= 1.0
+        prev = (x, y, d)
+        if abs(d) > GATE_HYSTERESIS_M:
+            now = 1 if d > 0 else -1
+            if side and now != side and through:
+                out.append(i)
+            side = now
+    return out
 
 
 def bot_colours(rec: Recording) -> list[tuple[float, float, float]]:
@@ -230,8 +273,7 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
     from matplotlib.lines import Line2D
 
     colours, by_bot = state_colours(rec), len(rec.bots) > 1
-    bots = bot_colours(rec)
-    styles = {s: STATE_STYLES[i % len(STATE_STYLES)] for i, s in enumerate(rec.states)}
+    bots, styles = bot_colours(rec), state_styles(rec)
     handles = _draw_world(ax, rec.world)
     duration = rec.duration_s
     for m in rec.world.moving:
@@ -243,20 +285,28 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
     if rec.world.moving:
         handles.append(Line2D([], [], ls=":", color="0.45", marker="s", alpha=0.5, label="moving body (path)"))
     step = max(1, round(ARROW_EVERY_S / rec.time_cycle))
-    seen: set[str] = set()
-    any_spin = any_hit = False
+    any_spin = False
+    contact_s = lidar_s = 0.0
+    hits_n = passes_n = 0
     for b, rows in enumerate(rec.bots):
         if not rows:
             continue
         xs, ys = rec.column(b, "x_m"), rec.column(b, "y_m")
         st = rec.column(b, "state")
-        seen.update(st)
+        close = lidar_close(rec, b)
         start = 0
         for k in range(1, len(rows) + 1):  # one line per run of rows in the same state
             if k == len(rows) or st[k] != st[start]:
                 lo = max(0, start - 1)
-                colour, ls = (bots[b], styles[st[start]]) if by_bot else (colours[st[start]], "-")
-                ax.plot(xs[lo:k], ys[lo:k], ls=ls, color=colour, lw=2, zorder=3)
+                ax.plot(xs[lo:k], ys[lo:k], ls=styles[st[start]], color=bots[b] if by_bot else colours[st[start]],
+                        lw=2, zorder=3)
+                start = k
+        start = 0
+        for k in range(1, len(rows) + 1):  # lidar ≤ dist_collision: a wide grey band under the path
+            if k == len(rows) or close[k] != close[start]:
+                if close[start]:
+                    ax.plot(xs[max(0, start - 1):k], ys[max(0, start - 1):k], color="0.55", alpha=0.45, lw=9,
+                            solid_capstyle="round", zorder=2.5)
                 start = k
         spun = spins(rec, b)
         in_spin = {i for a, z in spun for i in range(a, z + 1)}
@@ -266,34 +316,45 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
         ax.quiver([xs[i] for i in idx], [ys[i] for i in idx], [0.15 * math.cos(yaw[i]) for i in idx],
                   [0.15 * math.sin(yaw[i]) for i in idx], color=arrow, angles="xy", scale_units="xy", scale=1,
                   width=0.004, zorder=4)
-        mark = bots[b] if by_bot else "black"
-        ax.plot(xs[0], ys[0], "o", color=mark, mec="black", ms=8, zorder=5)
-        ax.plot(xs[-1], ys[-1], "s", color=mark, mec="black", ms=8, zorder=5)
         for a, z in spun:
             ax.plot([sum(xs[a:z + 1]) / (z + 1 - a)], [sum(ys[a:z + 1]) / (z + 1 - a)], ls="",
                     marker=r"$\circlearrowleft$", color="black", ms=16, zorder=6)
         hits = collision_starts(rec, b)
         ax.plot([xs[i] for i in hits], [ys[i] for i in hits], "X", color=COLLISION_COLOUR, mec="black", ms=10,
                 zorder=6)
-        any_spin, any_hit = any_spin or bool(spun), any_hit or bool(hits)
+        passed = gate_passes(rec, b)
+        ax.plot([xs[i] for i in passed], [ys[i] for i in passed], ls="", marker="*", color="#F0E442", mec="black",
+                ms=15, zorder=7)
+        mark = bots[b] if by_bot else "black"  # start and end on top of every other mark
+        ax.plot(xs[0], ys[0], "o", color=mark, mec="black", ms=8, zorder=8)
+        ax.plot(xs[-1], ys[-1], "s", color=mark, mec="white", mew=1.5, ms=9, zorder=9)
+        any_spin = any_spin or bool(spun)
+        hits_n, passes_n = hits_n + len(hits), passes_n + len(passed)
+        contact_s += sum(1 for c in rec.column(b, "contact") if c) * rec.time_cycle
+        lidar_s += sum(close) * rec.time_cycle
         if by_bot:
             ax.annotate(f"bot {b}", (xs[0], ys[0]), xytext=(6, -14), textcoords="offset points", color=bots[b])
-    for s, beh in rec.states.items():
-        if s in seen:
-            handles.append(Line2D([], [], color="0.2" if by_bot else colours[s], ls=styles[s] if by_bot else "-",
-                                  lw=2, label=f"{s} ({beh})"))
+    for s, label in legend_states(rec):
+        handles.append(Line2D([], [], color="0.2" if by_bot else colours[s], ls=styles[s], lw=2, label=label))
     if by_bot:
         handles += [Line2D([], [], color=bots[b], lw=4, label=f"bot {b}") for b in range(len(rec.bots))]
+    d = f"{rec.dist_collision:g}"
     handles += [Line2D([], [], ls="", marker="o", color="black", label="start"),
-                Line2D([], [], ls="", marker="s", color="black", label="end"),
+                Line2D([], [], ls="", marker="s", color="black", mec="white", label="end"),
                 Line2D([], [], ls="", marker="X", color=COLLISION_COLOUR, mec="black", ms=9,
-                       label="collision (contact begins)"),
-                Line2D([], [], ls="", marker=r"$\circlearrowleft$", color="black", ms=13, label="turn on the spot")]
-    if not any_hit:
-        handles[-2].set_label("collision (none)")
-    if not any_spin:
-        handles[-1].set_label("turn on the spot (none)")
+                       label=f"collision (contact begins): {hits_n}, {contact_s:.1f} s in contact" if hits_n
+                       else "collision (none): 0.0 s in contact"),
+                Line2D([], [], color="0.55", alpha=0.45, lw=9,
+                       label=f"lidar ≤ {d} m: {lidar_s:.1f} s"),
+                Line2D([], [], ls="", marker=r"$\circlearrowleft$", color="black", ms=13,
+                       label="turn on the spot" if any_spin else "turn on the spot (none)")]
+    if rec.world.gate is not None:
+        handles.append(Line2D([], [], ls="", marker="*", color="#F0E442", mec="black", ms=13,
+                              label=f"gate pass: {passes_n}"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    ax.annotate(f"t_collision (test-eval, fitness) counts each cycle in contact or with lidar ≤ {d} m",
+                (0, 0), xycoords="figure fraction", xytext=(6, 4), textcoords="offset points", fontsize="small",
+                color="0.3")
 
 
 def frame_count(rec: Recording, fps: int, speed: float) -> int:
@@ -303,70 +364,7 @@ def frame_count(rec: Recording, fps: int, speed: float) -> int:
 
 def animate_behaviour(rec: Recording, output: Path, fps: int = 20, speed: float = 10.0,
                       look: Look = Look(GIF_DPI)) -> Path:
-    """A GIF of the run: footprints coloured by state (outlined in each bot's colour when there are
-    several), paths so far, moving bodies at each frame's time; a legend readable on a slide."""
-    output = Path(output)
-    _check_ext(output, (".gif",), "animation")
-    if fps < 1 or not speed > 0:
-        raise DseError(f"animation: fps must be >= 1 and speed > 0 (got fps {fps}, speed {speed})")
-    import matplotlib
+    """A GIF of the run (dse_cli.behaviour_anim)."""
+    from .behaviour_anim import animate
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import PillowWriter
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Polygon
-
-    colours, bots = state_colours(rec), bot_colours(rec)
-    many = len(rec.bots) > 1
-    with matplotlib.rc_context(picture.style()):
-        fig, ax = plt.subplots(figsize=look.figsize(GIF_FIGSIZE), dpi=look.dpi)
-    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.26, top=0.9)
-    _draw_world(ax, rec.world)
-    movers = []
-    for m in rec.world.moving:
-        px, py = zip(*m.path)
-        ax.plot(px, py, ls=":", color="tab:brown", lw=1)
-        movers.append(ax.add_patch(_shape_patch(m.shape, *m.pose_at(0.0), facecolor="tab:brown", zorder=2)))
-    times = [rec.column(b, "time_s") for b in range(len(rec.bots))]
-    xs = [rec.column(b, "x_m") for b in range(len(rec.bots))]
-    ys = [rec.column(b, "y_m") for b in range(len(rec.bots))]
-    paths = [ax.plot([], [], color=bots[b] if many else "0.25", lw=1.5, zorder=3)[0] for b in range(len(rec.bots))]
-    bodies = [Polygon(_corners(0, 0, 0, 0, 0), closed=True, edgecolor=bots[b] if many else "black",
-                      lw=2.0 if many else 0.5, zorder=4) for b in range(len(rec.bots))]
-    for body in bodies:
-        ax.add_patch(body)
-    handles = [Line2D([], [], ls="", marker="s", ms=10, color=colours[s], label=f"{s} ({beh})")
-               for s, beh in rec.states.items()]
-    if many:
-        handles += [Line2D([], [], color=bots[b], lw=3, label=f"bot {b}") for b in range(len(rec.bots))]
-    fig.legend(handles=handles, loc="lower center", ncol=3 if len(handles) > 4 else 2, fontsize=GIF_LEGEND_PT,
-               frameon=False)
-    n, duration = frame_count(rec, fps, speed), rec.duration_s
-    fd, tmp = tempfile.mkstemp(prefix="dse-anim-", suffix=".gif")  # then copied atomically into place
-    os.close(fd)
-    try:
-        writer = PillowWriter(fps=fps)
-        with writer.saving(fig, tmp, look.dpi):
-            for j in range(n):
-                t = duration * (j + 1) / n
-                for m, patch in zip(rec.world.moving, movers):
-                    _mover_patch(m.shape, *m.pose_at(t), patch)
-                for b, rows in enumerate(rec.bots):
-                    k = bisect.bisect_right(times[b], t + 1e-9) - 1
-                    if k < 0:
-                        bodies[b].set_visible(False)
-                        continue
-                    x, y, th = rows[k][COL["x_m"]], rows[k][COL["y_m"]], rows[k][COL["yaw_rad"]]
-                    bodies[b].set_xy(_corners(*robot.footprint_box(x, y, th)))
-                    bodies[b].set_facecolor(colours[rows[k][COL["state"]]])
-                    bodies[b].set_visible(True)
-                    paths[b].set_data(xs[b][:k + 1], ys[b][:k + 1])
-                ax.set_title(f"{heading(rec)} · t = {t:5.1f} s", fontsize=GIF_LEGEND_PT)
-                writer.grab_frame()
-        data = Path(tmp).read_bytes()
-    finally:
-        plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
-    atomic_write_bytes(output, data)
-    return output
+    return animate(rec, output, fps, speed, look)

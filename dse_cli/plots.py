@@ -73,14 +73,17 @@ def plot_front(path: Path, output: Path, objectives: list[str] | None = None, lo
     pairwise panels; each point is labelled with its rank K (for test-eval --rank K)."""
     import matplotlib
 
+    fmt = _format(output, STATS_FORMATS)
     with matplotlib.rc_context(picture.style()):
-        return _plot_front(path, output, objectives, look)
+        fig = front_figure(path, objectives, look)
+        _render_figure(fig, output, fmt, look.dpi)
+    return output
 
 
-def _plot_front(path: Path, output: Path, objectives: list[str] | None, look: Look) -> Path:
+def front_figure(path: Path, objectives: list[str] | None = None, look: Look = Look()) -> Any:
+    """The Figure plot_front writes; rank labels placed where they overlap no other label."""
     from .pareto import non_dominated
 
-    fmt = _format(output, STATS_FORMATS)
     directions, individuals = load_front(path)
     names = objectives or list(directions)
     unknown = [n for n in names if n not in directions]
@@ -98,17 +101,19 @@ def _plot_front(path: Path, output: Path, objectives: list[str] | None, look: Lo
     import matplotlib
 
     matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     pairs = [(names[0], names[1])] if len(names) == 2 else [(names[0], names[1]), (names[0], names[2]),
                                                             (names[1], names[2])]
-    fig = Figure(figsize=look.figsize((7, 6) if len(pairs) == 1 else (15, 5)))
+    fig = Figure(figsize=look.figsize((7, 6) if len(pairs) == 1 else (15, 5)), dpi=look.dpi)
+    FigureCanvasAgg(fig)
+    drawn = []
     for k, (a, b) in enumerate(pairs):
         ax = fig.add_subplot(1, len(pairs), k + 1)
         xs, ys = values[a], values[b]
         ax.scatter(xs, ys, color="C0", zorder=3)
-        for rank, (x, y) in enumerate(zip(xs, ys), start=1):
-            ax.annotate(str(rank), (x, y), textcoords="offset points", xytext=(4, 4), fontsize="small")
+        drawn.append((ax, xs, ys))
         pts = [(xs[i], ys[i]) for i in non_dominated(list(zip(xs, ys)), [directions[a], directions[b]])]
         sx, sy = (1.0 if directions[a] == "max" else -1.0), (1.0 if directions[b] == "max" else -1.0)
         pts.sort(key=lambda p: (sx * p[0], -sy * p[1]))
@@ -124,8 +129,40 @@ def _plot_front(path: Path, output: Path, objectives: list[str] | None, look: Lo
     info = picture.run_info(Path(path))
     fig.suptitle(picture.title([info], "Pareto front") + f"\n{len(individuals)} individuals (label = --rank)")
     fig.tight_layout()
-    _render_figure(fig, output, fmt, look.dpi)
-    return output
+    for ax, xs, ys in drawn:
+        _rank_labels(fig, ax, xs, ys)
+    return fig
+
+
+# label offsets tried in turn (points): near the point first, then further out with a leader line
+_OFFSETS = [(round(r * math.cos(a * math.pi / 8), 1), round(r * math.sin(a * math.pi / 8), 1))
+            for r in (6, 12, 18, 26, 36, 48, 62, 80) for a in (1, 7, 9, 15, 0, 8, 4, 12, 2, 6, 10, 14, 3, 5, 11, 13)]
+
+
+def _rank_labels(fig: Any, ax: Any, xs: list[float], ys: list[float]) -> None:
+    """Label each point with its rank at the first offset whose text overlaps no point and no label
+    placed before (matplotlib has no label placement of its own; measured with the renderer's text
+    extents); further out, a thin line leads to the point."""
+    from matplotlib.text import Text
+    from matplotlib.transforms import Bbox
+
+    renderer = fig.canvas.get_renderer()
+    r = 4.0 * fig.dpi / 72  # the markers' radius in pixels (scatter's default size: 36 pt²)
+    placed: list[Any] = [Bbox.from_extents(px - r, py - r, px + r, py + r)
+                         for px, py in ax.transData.transform(list(zip(xs, ys)))]
+    for rank, (x, y) in enumerate(zip(xs, ys), start=1):
+        for dx, dy in _OFFSETS:
+            far = math.hypot(dx, dy) > 7
+            text = ax.annotate(str(rank), (x, y), textcoords="offset points", xytext=(dx, dy), fontsize="small",
+                               ha="left" if dx > 1 else "right" if dx < -1 else "center",
+                               va="bottom" if dy > 1 else "top" if dy < -1 else "center",
+                               arrowprops={"arrowstyle": "-", "color": "0.5", "lw": 0.6} if far else None)
+            text.update_positions(renderer)
+            box = Text.get_window_extent(text, renderer).expanded(1.1, 1.1)  # the text's, not its leader line's
+            if not any(box.overlaps(p) for p in placed) or (dx, dy) == _OFFSETS[-1]:
+                placed.append(box)
+                break
+            text.remove()
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -138,33 +175,46 @@ def _escape(text: str) -> str:
 
 
 def fsm_graph(genome: Genome, title: str | None = None, look: Look | None = None) -> Any:
-    """The genome as a graphviz.Digraph: one node per state, edges numbered in the order they are
-    checked, the start state doubled with an arrow into it, unreachable states and their edges grey
-    and dashed; `look` sets the resolution (dpi) and the largest size (inches, kept in proportion)."""
+    """The genome as a graphviz.Digraph: one node per reachable state, edges numbered in the order they
+    are checked, the start state doubled with an arrow into it. States that cannot be reached from the
+    start are not drawn (they never run; a note under the title counts them), and the self-loops of a
+    state are one loop whose label lists their guards, one per line (several loops' labels would be
+    struck through by the other loops). `look` sets the resolution (dpi) and the largest size (inches,
+    kept in proportion)."""
     import graphviz
 
+    reachable = reachable_states(genome)
+    hidden = sum(1 for s in genome.states if s.name not in reachable)
+    label = "\\n".join(_escape(t) for t in (title, f"({hidden} unreachable state{'s' if hidden != 1 else ''} "
+                                                  "not drawn)" if hidden else None) if t)
     graph: dict[str, str] = {"rankdir": "LR", "fontname": "Helvetica"}
-    if title:
-        graph.update(label=_escape(title), labelloc="t")
+    if label:
+        graph.update(label=label, labelloc="t")
     if look is not None:
         graph["dpi"] = str(look.dpi)
         if look.size_in:
             graph["size"] = f"{look.size_in[0]:g},{look.size_in[1]:g}!"
     g = graphviz.Digraph("fsm", graph_attr=graph, node_attr={"shape": "ellipse", "fontname": "Helvetica"},
                          edge_attr={"fontname": "Helvetica", "fontsize": "10"})
-    reachable = reachable_states(genome)
-    grey = {"color": "gray", "fontcolor": "gray", "style": "dashed"}
     g.node("__start", shape="point", width="0.12", label="")
     for state in genome.states:
-        extra = ({"peripheries": "2", "style": "bold"} if state.name == genome.start
-                 else grey if state.name not in reachable else {})
-        g.node(state.name, label=_escape(f"{state.name}\n{state.behaviour}"), **extra)
+        if state.name in reachable:
+            extra = {"peripheries": "2", "style": "bold"} if state.name == genome.start else {}
+            g.node(state.name, label=_escape(f"{state.name}\n{state.behaviour}"), **extra)
     g.edge("__start", genome.start)
     order: dict[str, int] = {}
+    loops: dict[str, list[str]] = {}
     for t in genome.transitions:
         order[t.src] = order.get(t.src, 0) + 1
-        g.edge(t.src, t.dst, label=_escape(f"{order[t.src]}: {t.guard_text}"),
-               **(grey if t.src not in reachable else {}))
+        if t.src not in reachable:
+            continue
+        text = _escape(f"{order[t.src]}: {t.guard_text}")
+        if t.src == t.dst:
+            loops.setdefault(t.src, []).append(text)
+        else:
+            g.edge(t.src, t.dst, label=text)
+    for state, texts in loops.items():
+        g.edge(state, state, label=texts[0] if len(texts) == 1 else "\\l".join(texts) + "\\l")
     return g
 
 

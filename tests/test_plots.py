@@ -45,17 +45,16 @@ EXAMPLE_DOT = dot(
 )
 
 HAND_DOT = dot(
-    r'graph [fontname=Helvetica label="my \"best\" C:\\fsm" labelloc=t rankdir=LR]',
+    r'graph [fontname=Helvetica label="my \"best\" C:\\fsm\n(1 unreachable state not drawn)" labelloc=t '
+    r'rankdir=LR]',
     "node [fontname=Helvetica shape=ellipse]",
     "edge [fontname=Helvetica fontsize=10]",
     '__start [label="" shape=point width=0.12]',
     r'go_ahead [label="go_ahead\nforward" peripheries=2 style=bold]',
     r'back_off [label="back_off\nbackward"]',
-    r'lost_state_2 [label="lost_state_2\nleft" color=gray fontcolor=gray style=dashed]',
     "__start -> go_ahead",
     'go_ahead -> back_off [label="1: front < 0.3"]',
     'back_off -> go_ahead [label="1: time_state > 1.5"]',
-    'lost_state_2 -> go_ahead [label="1: left < 0.5" color=gray fontcolor=gray style=dashed]',
     'go_ahead -> go_ahead [label="2: time_state > 9.0"]',
 )
 
@@ -129,12 +128,11 @@ def test_fsm_dot_golden_hand_built(hand_built):
     assert plots.fsm_dot(hand_built, 'my "best" C:\\fsm') == HAND_DOT
 
 
-def test_fsm_dot_marks_start_greys_unreachable_and_numbers_edges_per_source(hand_built):
+def test_fsm_dot_marks_start_leaves_out_unreachable_and_numbers_edges_per_source(hand_built):
     text = plots.fsm_dot(hand_built)
     assert "\t__start -> go_ahead\n" in text
     assert '\tgo_ahead [label="go_ahead\\nforward" peripheries=2 style=bold]\n' in text
-    unreachable = [line for line in text.splitlines() if "color=gray" in line]
-    assert len(unreachable) == 2 and all("lost_state_2" in line for line in unreachable)
+    assert "lost_state_2" not in text and 'label="(1 unreachable state not drawn)"' in text
     assert '\tgo_ahead -> go_ahead [label="2: time_state > 9.0"]\n' in text
     assert plots.fsm_dot(hand_built) == text
 

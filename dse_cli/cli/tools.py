@@ -146,7 +146,7 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
                config: Optional[Path], seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
                layout: Optional[str], eval_mode: Optional[str] = None,
                physics: Optional[str] = None, time_timeout: Optional[float] = None,
-               fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str]:
+               fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str, Path]:
     from .. import runs
     from ..behaviour_plot import record
     from ..plots import genome_source
@@ -163,7 +163,8 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
             f"{prep.cfg.time_eval:g} s",
             f"seed {prep.cfg.seed}"]
     out.print(" · ".join(h for h in head if h), markup=False)
-    return record(prep, g, prep.cfg.seed), prep, title
+    place = found.path if found.path.is_dir() else found.path.parent  # like the other plot commands
+    return record(prep, g, prep.cfg.seed), prep, title, place / "behaviour.png"
 
 
 @app.command("plot-behaviour")
@@ -173,7 +174,10 @@ def plot_behaviour_cmd(
                                                      "run's own settings are used, flags override them "
                                                      "[default: the latest run's best]", show_default=False)]
     = None,
-    output: OutputOpt = None, rank: RankOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
+    output: Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format follows "
+                                                   "the extension [default: behaviour.png in the run directory, "
+                                                   "or next to the genome file]", show_default=False)] = None,
+    rank: RankOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     config: ConfigOpt = None, seed: SeedOpt = None, time_eval: TimeEvalOpt = None,
     num_bots: Annotated[Optional[int], typer.Option(help="bots of a shared world, one path each")] = None,
     layout: Annotated[Optional[str], typer.Option(help="isolated or shared")] = None,
@@ -190,11 +194,11 @@ def plot_behaviour_cmd(
     crash a CRASH, and nothing is drawn."""
     from ..behaviour_plot import animate_behaviour, plot_behaviour
 
-    rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
-                                  eval_mode, physics, time_timeout, fitness, file_fitness)
+    rec, prep, title, default = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots,
+                                           layout, eval_mode, physics, time_timeout, fitness, file_fitness)
     from ..behaviour_plot import GIF_DPI
 
-    target = output or Path("behaviour.png")
+    target = output or default
     out.print(f"wrote {plot_behaviour(rec, target, title=title, look=look(dpi, size))}")
     if animate is not None:
         out.print(f"wrote {animate_behaviour(rec, animate, fps=fps, speed=speed, look=look(dpi or GIF_DPI, size))}")
