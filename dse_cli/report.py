@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from . import config as cfgmod
-from . import reading
+from . import reading, representative
 from .errors import DseError
 from .records import COUNTED, EvalRequest, EvalResult, Event, Status
 from .storage import atomic_write_text
@@ -75,21 +75,34 @@ def _best_section(run_dir: Path, out: Path, cfg: Any, hof: list[dict[str, Any]],
     best = max(fresh, key=lambda e: e["post_eval"][cfg.physics]["fitness"]) if fresh else hof[0]
     prep = prepare(cfg.replace(num_worlds=1, time_eval=time_eval or cfg.time_eval,
                                num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
-    genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank 1]")
-    title = (f"best individual: uid {best['uid']}, in-run fitness {best['fitness']:.3f} over {best['num_evals']} "
-             "evaluations")
+    rank = hof.index(best) + 1
+    genome = genome_from_dict(best["genome"], prep.template.spec, f"{run_dir}/hall_of_fame.json[rank {rank}]")
+    title = f"best individual: uid {best['uid']} (rank {rank})"
     if fresh:
         pe = best["post_eval"][cfg.physics]
-        title += f"; on {pe['num_evals']} fresh seeds {pe['fitness']:.3f} ± {pe['std']:.3f}"
-    parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p>")
+        title += (f", fresh-seed fitness {pe['fitness']:.3f} ± {pe['std']:.3f} on {pe['num_evals']} seeds "
+                  f"(in-run {best['fitness']:.3f} over {best['num_evals']} evaluations)")
+        task = representative.task_text(pe.get("components", {}), prep.world.gate is not None)
+        title += f"; {task}" if task else ""
+    else:
+        title += f", in-run fitness {best['fitness']:.3f} over {best['num_evals']} evaluations (not post-evaluated)"
+    same = cfg.layout == "isolated" and cfg.eval_mode == "individual" and time_eval in (None, cfg.time_eval)
+    pick = representative.median_seed(run_dir, cfg.seed, best, cfg.physics) if same else None
+    shown = (f"behaviour on fresh seed {pick[1] + 1} of {pick[3]}, the median one (fitness {pick[2]:.3f})" if pick
+             else f"behaviour on the run seed {cfg.seed}")
+    parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p><p>{html.escape(shown)}"
+                 f"{'; each gate pass is marked ★' if prep.world.gate is not None else ''}.</p>")
     try:
         parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
     except MissingDotError as exc:
         parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
-    same = cfg.layout == "isolated" and cfg.eval_mode == "individual" and time_eval in (None, cfg.time_eval)
-    rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None)  # on the run's worlds: as here
+    rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None,  # on the run's worlds: as here
+                 seeds=[pick[0]] if pick else None)
     stats.result()
-    parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=f"uid {best['uid']}")))
+    label = f"uid {best['uid']} (rank {rank})" + (
+        f", fresh-seed fitness {best['post_eval'][cfg.physics]['fitness']:.3f}; drawn: median seed {pick[1] + 1}/"
+        f"{pick[3]}" if pick else "")
+    parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=label)))
     return parts
 
 
@@ -135,17 +148,27 @@ def write_report(run_dir: Path, time_eval: float | None = None,
                                               str(pe[ph]["num_evals"]))] if pe else [""] * len(post_head)
 
     names = list(objectives) if isinstance(objectives, dict) else []
+    first = physics[0] if physics else ""
+    gate = any("gate_passes" in e.get("post_eval", {}).get(first, {}).get("components", {}) for e in hof)
+    task_head = [f"{h}, fresh seeds" for _, h in representative.task_columns(gate)] if first else []
+
+    def task_cells(e: dict[str, Any]) -> list[str]:
+        comps = e.get("post_eval", {}).get(first, {}).get("components", {})
+        return representative.task_cells(comps, gate) if first else []
 
     def objective_cells(e: dict[str, Any]) -> list[str]:
         return [f"{e.get('objectives', {}).get(n, float('nan')):.4f}" for n in names]
 
     parts.append("<h2>Hall of fame</h2><p>in-run: the mean of the samples evolution saw; fresh seeds: the "
-                 "post-evaluation on seeds the run never used (post_eval.csv)"
+                 "post-evaluation on seeds the run never used (post_eval.csv), with what the robot did per "
+                 "evaluation (the task columns; "
+                 f"{html.escape(representative.collision_note(cfg.dist_collision))})"
                  f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>" + _table(
-        ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, "birth", "age", "states",
-         "transitions"],
+        ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, *task_head, "birth", "age",
+         "states", "transitions"],
         [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
-          *post_cells(e), e["birth"], e["age"], len(e["genome"]["states"]), len(e["genome"]["transitions"])]
+          *post_cells(e), *task_cells(e), e["birth"], e["age"], len(e["genome"]["states"]),
+          len(e["genome"]["transitions"])]
          for i, e in enumerate(hof)]))
     events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")

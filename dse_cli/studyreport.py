@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import config as cfgmod
-from . import reading, studyresults, studystats
+from . import picture, reading, representative, studyresults, studystats
 from .errors import DseError
 from .storage import atomic_write_bytes, atomic_write_text
 from .study import Job
@@ -64,12 +64,20 @@ def markdown(study: Study, tabs: dict[str, Any]) -> str:
             lines += ["", "| a | b | U | p | p (Holm) | A12 | effect |", "|---|---|---:|---:|---:|---:|---|"]
             lines += [f"| {q.a} | {q.b} | {_f(q.u)} | {_p(q.p)} | {_p(q.p_holm)}{' *' if q.significant else ''} | "
                       f"{_f(q.a12)} | {q.magnitude} |" for q in pairs]
+            lines += ["", *(f"**{w}**" for w in studystats.underpowered(pairs))]
         lines.append("")
     return "\n".join(lines)
 
 
 def _tex(text: str) -> str:
     for a, b in (("\\", "\\textbackslash{}"), ("_", "\\_"), ("%", "\\%"), ("&", "\\&"), ("#", "\\#")):
+        text = text.replace(a, b)
+    return text
+
+
+def _tex_warning(text: str) -> str:
+    text = _tex(text)
+    for a, b in (("≥", "$\\geq$"), ("α", "$\\alpha$"), ("–", "--")):
         text = text.replace(a, b)
     return text
 
@@ -100,6 +108,7 @@ def latex(study: Study, tabs: dict[str, Any]) -> str:
             out += [f"{_tex(q.a)} & {_tex(q.b)} & ${_tn(q.u)}$ & ${_tn(q.p, True)}$ & "
                     f"${_tn(q.p_holm, True)}{'^*' if q.significant else ''}$ & ${_tn(q.a12)}$ \\\\" for q in pairs]
             out += ["\\bottomrule", "\\end{tabular}"]
+            out += [f"\\par\\smallskip\\textbf{{{_tex_warning(w)}}}" for w in studystats.underpowered(pairs)]
         out += ["\\end{table}", ""]
     return "\n".join(out)
 
@@ -109,6 +118,16 @@ def _save(fig: Any, path: Path) -> Path:
     fig.savefig(buf, format="png", dpi=100)
     atomic_write_bytes(path, buf.getvalue())
     return path
+
+
+def _infos(rows: list[dict[str, Any]]) -> list[picture.RunInfo]:
+    """The runs' world and fitness (for titles), from their config.toml."""
+    infos = [picture.run_info(Path(r["run_dir"])) for r in rows if r.get("status") != "missing"]
+    return [picture.RunInfo("", i.world, i.fitness) for i in infos]  # seeds and names: not in a study's title
+
+
+def _fitness_axis(infos: list[picture.RunInfo]) -> str:
+    return picture.fitness_label(picture.join_values([i.fitness for i in infos if i.fitness]))
 
 
 def boxplot(study: Study, rows: list[dict[str, Any]], path: Path) -> Path:
@@ -122,7 +141,8 @@ def boxplot(study: Study, rows: list[dict[str, Any]], path: Path) -> Path:
 
     phs = study.post_eval.physics
     names = [c.name for c in study.conditions]
-    fig = Figure(figsize=(max(4.5, 1.6 * len(names) + 2) * len(phs), 4.8))
+    infos = _infos(rows)
+    fig = Figure(figsize=(max(4.5, 1.6 * len(names) + 2) * len(phs), 4.8), layout="constrained")
     rng = np.random.default_rng(0)
     for k, ph in enumerate(phs):
         ax = fig.add_subplot(1, len(phs), k + 1)
@@ -132,11 +152,10 @@ def boxplot(study: Study, rows: list[dict[str, Any]], path: Path) -> Path:
         for i, d in enumerate(data, 1):
             ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=18, alpha=0.75, color=f"C{i - 1}", zorder=3)
         ax.set_title(f"{ph} physics: {study.post_eval.repeats} fresh seeds per run")
-        ax.set_ylabel("post-evaluation fitness (mean)")
+        ax.set_ylabel(f"post-evaluation {_fitness_axis(infos)}, mean of a run")
         ax.set_xlabel(f"condition (runs: {', '.join(str(len(d)) for d in data)})")
         ax.grid(True, axis="y", alpha=0.4)
-    fig.suptitle(f"study {study.name}: each run's final best")
-    fig.tight_layout()
+    fig.suptitle(picture.title(infos, f"study {study.name}: each run's final best"))
     return _save(fig, path)
 
 
@@ -148,32 +167,36 @@ def curves(study: Study, jobs: list[Job], path: Path) -> Path | None:
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    from .curves import aggregate_stats, best_column, load_stats
+    from .curves import BEST_LABEL, aggregate_stats, best_column, load_stats
 
-    fig = Figure(figsize=(8, 5))
+    fig = Figure(figsize=(8, 5), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
-    drawn = 0
+    drawn, infos = 0, []
     for i, c in enumerate(study.conditions):
         frames = [load_stats(j.run_dir) for j in jobs if j.condition == c.name and (j.run_dir / "stats.csv").is_file()]
         frames = [f for f in frames if len(f)]
         if not frames:
             continue
+        infos += [picture.run_info(j.run_dir) for j in jobs
+                  if j.condition == c.name and (j.run_dir / "stats.csv").is_file()]
         agg, column = aggregate_stats(frames), best_column(frames)
         gen, mean, half = agg["generation"], agg[column], agg[column + "_ci"]
-        ax.plot(gen, mean, color=f"C{i}", label=f"{c.name}: best, mean of {len(frames)} runs")
+        col, ls, _ = picture.line_style(i)
+        ax.plot(gen, mean, color=col, ls=ls, label=f"{c.name}: best, mean of {len(frames)} runs")
         if len(frames) > 1:
-            ax.fill_between(gen, mean - half, mean + half, color=f"C{i}", alpha=0.2, linewidth=0,
+            ax.fill_between(gen, mean - half, mean + half, color=col, alpha=0.2, linewidth=0,
                             label=f"{c.name}: t-based 95 % CI")
         drawn += 1
     if not drawn:
         return None
-    ax.set_title(f"study {study.name}: in-run best fitness over generations")
-    ax.set_xlabel("generation")
+    shown = [picture.RunInfo("", i.world, i.fitness) for i in infos]
+    ax.set_title(picture.title(shown, f"study {study.name}: best over generations") + "\n"
+                 f"{BEST_LABEL}; band: t-based 95 % CI of the mean over runs", fontsize="medium")
+    ax.set_xlabel("generation (0 = the initial population)")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_ylabel("best fitness in the population (in-run mean)")
+    ax.set_ylabel(_fitness_axis(shown))
     ax.grid(True, alpha=0.4)
     ax.legend(loc="best", fontsize="small")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -198,17 +221,23 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
         entry = reading.read_json(rd / "hall_of_fame.json", "hall of fame")["individuals"][top["rank"] - 1]
         prep = prepare(cfg.replace(num_worlds=1, num_bots=cfg.num_bots if cfg.layout == "shared" else 1))
         genome = genome_from_dict(entry["genome"], prep.template.spec, f"{rd}/hall_of_fame.json[rank {top['rank']}]")
+        one = cfg.layout == "isolated" and cfg.eval_mode == "individual" and ph == cfg.physics
+        pick = representative.median_seed(rd, cfg.seed, entry, ph) if one else None
         caption = (f"{c.name}: {rd.name}, uid {top['uid']} (rank {top['rank']}): fresh-seed fitness "
                    f"{_f(top[f'fitness_post_{ph}'])} ± {_f(top[f'std_post_{ph}'])} ({ph}), "
-                   f"in-run {_f(top['fitness_run'])}")
+                   f"in-run {_f(top['fitness_run'])}; drawn: "
+                   + (f"fresh seed {pick[1] + 1} of {pick[3]}, the median one (fitness {_f(pick[2])})" if pick
+                      else f"the run seed {cfg.seed}"))
         pics = []
         try:
             pics.append(plot_fsm(genome, out / f"best_{c.name}_fsm.png", title=f"{c.name}: uid {top['uid']}"))
         except MissingDotError:
             pass
-        rec = record(prep, genome, cfg.seed)
+        rec = record(prep, genome, cfg.seed, seeds=[pick[0]] if pick else None)
         pics.append(plot_behaviour(rec, out / f"best_{c.name}_behaviour.png",
-                                   title=f"{c.name}: uid {top['uid']} in {cfg.world} (seed {cfg.seed})"))
+                                   title=f"{c.name}: uid {top['uid']}, fresh-seed fitness "
+                                         f"{_f(top[f'fitness_post_{ph}'])}"
+                                         + (f"; drawn: median seed {pick[1] + 1}/{pick[3]}" if pick else "")))
         result[c.name] = (caption, pics)
     return result
 
@@ -226,12 +255,25 @@ def _html_tables(tabs: dict[str, Any]) -> str:
             parts.append(_table(["a", "b", "U", "p", "p (Holm)", "A12", "effect"],
                                 [[q.a, q.b, _f(q.u), _p(q.p), _p(q.p_holm) + (" *" if q.significant else ""),
                                   _f(q.a12), q.magnitude] for q in pairs]))
+            parts += [f"<p class='warning'>{html.escape(w)}</p>" for w in studystats.underpowered(pairs)]
     return "".join(parts)
+
+
+def results_table(cols: list[str], rows: list[dict[str, Any]]) -> str:
+    """results.csv as an HTML table that fits a 1400-pixel page: headings with spaces for underscores
+    (so they wrap), run directories by their name, numbers to 4 significant digits."""
+    from .report import _table
+
+    def cell(r: dict[str, Any], c: str) -> Any:
+        v = r.get(c, "")
+        return _f(v) if isinstance(v, float) else Path(v).name if c == "run_dir" and v else v
+
+    return _table([c.replace("_", " ") for c in cols], [[cell(r, c) for c in cols] for r in rows])
 
 
 def write_html(study: Study, directory: Path, tabs: dict[str, Any], rows: list[dict[str, Any]],
                figures: list[Path], best: dict[str, tuple[str, list[Path]]]) -> Path:
-    from .report import _img, _table
+    from .report import _img
 
     parts = [f"<h1>dse study {html.escape(study.name)}</h1><p>{html.escape(_intro(study))}</p>",
              "<h2>Post-evaluation</h2>" + _html_tables(tabs)]
@@ -240,12 +282,13 @@ def write_html(study: Study, directory: Path, tabs: dict[str, Any], rows: list[d
     for caption, pics in best.values():
         parts.append(f"<h3>{html.escape(caption)}</h3>" + "".join(_img(p) for p in pics))
     cols = studyresults.header(rows)
-    parts.append("<h2>Runs (results.csv)</h2>" + _table(cols, [[_f(r[c]) if isinstance(r.get(c), float) else
-                                                                r.get(c, "") for c in cols] for r in rows]))
+    parts.append("<h2>Runs (results.csv)</h2><p>run directories under the study directory; columns as in "
+                 "results.csv, with spaces for underscores</p>" + results_table(cols, rows))
     parts.append("<h2>study.toml</h2><pre>" + html.escape(study.text) + "</pre>")
     style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:1em 0;font-size:small}td,th{border:1px solid #ccc;"
-             "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%;display:block;margin:1em 0}")
+             "padding:3px 8px;text-align:right;overflow-wrap:anywhere}th{background:#eee}"
+             "img{max-width:100%;display:block;margin:1em 0}.warning{color:#a40;font-weight:bold}")
     page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>dse study {html.escape(study.name)}</title>"
             f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
     path = directory / "report" / "index.html"

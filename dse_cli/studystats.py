@@ -48,10 +48,16 @@ class Pair:
     p: float  # two-sided p-value of the Mann–Whitney U test
     p_holm: float  # Holm-corrected over all pairs of the table
     a12: float  # Vargha–Delaney A12 of a over b
+    min_p: float = math.nan  # the smallest p the test can give with n_a and n_b (min_p)
 
     @property
     def significant(self) -> bool:
         return self.p_holm < ALPHA
+
+    @property
+    def can_reach_alpha(self) -> bool:
+        """Whether a p below ALPHA is possible at all with these n (2 vs 2: never)."""
+        return not self.min_p >= ALPHA
 
     @property
     def magnitude(self) -> str:
@@ -107,6 +113,32 @@ def magnitude(value: float) -> str:
     return "large" if a >= 0.71 else "medium" if a >= 0.64 else "small" if a >= 0.56 else "negligible"
 
 
+def min_p(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p-value the Mann–Whitney U test (scipy's default method, as pairwise's)
+    can give with samples of n_a and n_b values: that of the most extreme outcome, every value of one
+    sample above every value of the other (exact without ties: 2 / C(n_a + n_b, n_a); 2 vs 2: 1/3)."""
+    from scipy import stats
+
+    if n_a < 1 or n_b < 1:
+        return math.nan
+    return float(stats.mannwhitneyu(list(range(n_a)), list(range(n_a, n_a + n_b)), alternative="two-sided").pvalue)
+
+
+def runs_needed(alpha: float = ALPHA, limit: int = 50) -> int:
+    """The fewest runs per condition (n vs n) with which the test can give p < alpha."""
+    return next((n for n in range(1, limit + 1) if min_p(n, n) < alpha), limit)
+
+
+def underpowered(pairs: list[Pair], alpha: float = ALPHA) -> list[str]:
+    """One warning line per distinct (n_a, n_b) of the pairs whose p can never fall below alpha."""
+    out = []
+    for n_a, n_b, p in dict.fromkeys((q.n_a, q.n_b, q.min_p) for q in pairs if not q.can_reach_alpha):
+        out.append(f"warning: with n = {n_a} vs {n_b} runs the smallest p a two-sided Mann–Whitney U test can give "
+                   f"is {p:.3g} ≥ α = {alpha:g}, so no difference can be significant, whatever the data; "
+                   f"{runs_needed(alpha)} runs per condition can reach it (add seeds)")
+    return out
+
+
 def pairwise(groups: dict[str, list[float]]) -> list[Pair]:
     """Every two conditions (in the order given): Mann–Whitney U two-sided, Holm over all pairs, A12."""
     from scipy import stats
@@ -122,5 +154,6 @@ def pairwise(groups: dict[str, list[float]]) -> list[Pair]:
             u, p = math.nan, math.nan
         raw.append((a, b, u, p))
     adjusted = holm([p for *_, p in raw])
-    return [Pair(a, b, len(clean[a]), len(clean[b]), u, p, ph, a12(clean[a], clean[b]))
+    return [Pair(a, b, len(clean[a]), len(clean[b]), u, p, ph, a12(clean[a], clean[b]),
+                 min_p(len(clean[a]), len(clean[b])))
             for (a, b, u, p), ph in zip(raw, adjusted)]

@@ -150,9 +150,13 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
     text = (f"uid {top['uid']} (rank {top['rank']}): fresh-seed fitness {top['fitness_post']:.3f} ± "
             f"{top['std_post']:.3f} (n={top['num_post']}); in-run {top['fitness_run']:.3f} over "
             f"{top['num_evals_run']} evaluation(s)")
-    if "gate_passes_post" in top:
-        text += f"; {top['gate_passes_post']:.1f} gate passes per evaluation"
     lines = [("best individual", text)]
+    from ..representative import collision_note, task_text
+
+    comps = {k[:-len("_post")]: v for k, v in top.items() if k.endswith("_post")}
+    task = task_text(comps, "gate_passes" in comps)
+    if task:  # does it do the task: per evaluation, on fresh seeds
+        lines += [("  task, fresh seeds", task), ("  t_collision", collision_note(evo.cfg.dist_collision))]
     for k in top:
         if k.startswith("fitness_post_"):
             ph = k[len("fitness_post_"):]
