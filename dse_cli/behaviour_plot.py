@@ -50,7 +50,7 @@ class Recording:
     states: dict[str, str]  # state -> behaviour, in the genome's order
     fitness: list[float]
     time_cycle: float
-    seed: int  # the seed given to record
+    seed: int  # the seed given to record (with explicit evaluation seeds: the first of them)
     seeds: list[int]  # each bot's evaluation seed
     layout: str
     fitness_name: str = ""  # the fitness function, by name (driver, gate, a plug-in's class)
@@ -81,6 +81,7 @@ def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
 
     cfg = prep.cfg
     n = cfg.num_bots if cfg.layout == "shared" else 1
+    explicit = seeds
     seeds = list(seeds) if seeds is not None else [derive_seed(seed, 0, i) for i in range(n)]
     if len(seeds) != n:
         raise DseError(f"record: {len(seeds)} seed(s) for {n} bot(s)")
@@ -98,7 +99,8 @@ def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
     # bot = the request's place (a world's trace numbers the slot it ran in)
     parsed = [[[i, *_parse_row(row)[1:]] for row in r.trace] for i, r in enumerate(results)]
     return Recording(prep.world, parsed, {s.name: s.behaviour for s in genome.states},
-                     [r.fitness for r in results], cfg.time_cycle, seed, seeds, cfg.layout,
+                     [r.fitness for r in results], cfg.time_cycle, seed if explicit is None else seeds[0], seeds,
+                     cfg.layout,
                      picture.fitness_name(cfg), genome.start, cfg.dist_collision)
 
 
@@ -231,10 +233,10 @@ def _draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
     handles = []
     if spec.gate is not None:
         (ax_, ay), (bx, by) = spec.gate
-        ax.plot([ax_, bx], [ay, by], ls="--", color="green", lw=2, zorder=2)
+        ax.plot([ax_, bx], [ay, by], ls="--", color=picture.GATE_COLOUR, lw=2, zorder=2)
         ax.annotate("gate", ((ax_ + bx) / 2, (ay + by) / 2), xytext=(4, 4), textcoords="offset points",
-                    color="green", fontsize=8, zorder=6)
-        handles.append(Line2D([], [], ls="--", color="green", lw=2, label="gate"))
+                    color=picture.GATE_COLOUR, fontsize=8, zorder=6)
+        handles.append(Line2D([], [], ls="--", color=picture.GATE_COLOUR, lw=2, label="gate"))
     return handles
 
 

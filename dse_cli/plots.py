@@ -277,8 +277,12 @@ def genome_source(path: Path, tmpl: Template, rank: int = 1) -> tuple[Genome, st
     if entry.get("uid") is not None:
         details.append(f"uid {entry['uid']}")
     fitness = entry.get("fitness")
+    fresh = [(ph, v) for ph, v in (entry.get("post_eval") or {}).items() if isinstance(v, dict) and v.get("num_evals")]
+    if fresh and isinstance(fresh[0][1].get("fitness"), (int, float)):  # the run's physics first
+        ph, v = fresh[0]
+        details.append(f"fresh-seed fitness {v['fitness']:.4g} on {v['num_evals']} seeds ({ph})")
     if isinstance(fitness, (int, float)) and math.isfinite(fitness):
-        details.append(f"fitness {fitness:.4g}")
+        details.append(f"{'in-run ' if fresh else 'in-run fitness '}{fitness:.4g}")
     return genome, f"{label} rank {rank}" + (f" ({', '.join(details)})" if details else "")
 
 

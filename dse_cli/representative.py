@@ -17,9 +17,8 @@ TASK = (("gate_passes", "gate passes / evaluation"), ("distance", "distance (m)"
 
 def collision_note(dist_collision: float) -> str:
     """The one line that says what collision time counts."""
-    return (f"t_collision counts every control cycle with physical contact or with a lidar return at or below "
-            f"{dist_collision:g} m (dist_collision); the behaviour plot shows contact and lidar ≤ {dist_collision:g} m "
-            "apart")
+    return (f"t_collision: seconds in contact or with a lidar return ≤ {dist_collision:g} m (dist_collision); "
+            "the behaviour plot shows the two apart")
 
 
 def task_columns(gate: bool) -> list[tuple[str, str]]:

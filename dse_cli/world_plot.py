@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from . import picture
 from .errors import DseError
 from .sim import robot
 from .sim.worldspec import WorldSpec
@@ -74,19 +75,20 @@ def plot_world(spec: WorldSpec, output: Path) -> Path:
             handles.append(Line2D([], [], color="0.2", lw=1.2, label="mesh at lidar height"))
         for m in spec.moving:
             px, py = zip(*m.path)
-            ax.plot(px, py, ls=":", color="tab:brown", lw=1.2, zorder=2)
-            ax.add_patch(_patch(m.shape, facecolor="tab:brown", alpha=0.4, zorder=1))
+            ax.plot(px, py, ls=":", color=picture.colour(1), lw=1.2, zorder=2)
+            ax.add_patch(_patch(m.shape, facecolor=picture.colour(1), alpha=0.4, zorder=1))
         if spec.moving:
-            handles.append(Line2D([], [], ls=":", color="tab:brown", label="moving body (path)"))
+            handles.append(Line2D([], [], ls=":", color=picture.colour(1), label="moving body (path)"))
         if spec.gate is not None:
             (ax_, ay), (bx, by) = spec.gate
-            ax.plot([ax_, bx], [ay, by], ls="--", color="green", lw=2, zorder=2)
-            handles.append(Line2D([], [], ls="--", color="green", lw=2, label="gate"))
+            ax.plot([ax_, bx], [ay, by], ls="--", color=picture.GATE_COLOUR, lw=2, zorder=2)
+            handles.append(Line2D([], [], ls="--", color=picture.GATE_COLOUR, lw=2, label="gate"))
         for i, (x, y, th) in enumerate(spec.spawn):
-            ax.plot([x], [y], "o", color="tab:blue", ms=5, zorder=4)
-            ax.arrow(x, y, 0.2 * math.cos(th), 0.2 * math.sin(th), width=0.01, color="tab:blue", zorder=4)
-            ax.annotate(str(i), (x, y), xytext=(4, -10), textcoords="offset points", color="tab:blue", fontsize=8)
-        handles.append(Line2D([], [], marker="o", ls="", color="tab:blue", label="spawn poses"))
+            ax.plot([x], [y], "o", color=picture.colour(0), ms=5, zorder=4)
+            ax.arrow(x, y, 0.2 * math.cos(th), 0.2 * math.sin(th), width=0.01, color=picture.colour(0), zorder=4)
+            ax.annotate(str(i), (x, y), xytext=(4, -10), textcoords="offset points",
+                        color=picture.colour(0), fontsize=8)
+        handles.append(Line2D([], [], marker="o", ls="", color=picture.colour(0), label="spawn poses"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
         ax.set_title(f"{spec.name}: {len(spec.static)} shape(s), {len(spec.meshes)} mesh(es)", fontsize=10)
         fig.tight_layout()

@@ -315,7 +315,9 @@ def test_genome_source_hall_of_fame_and_run_dir(tmpl, run_dir):
     entries = json.loads(hof.read_text())["individuals"]
     genome, title = plots.genome_source(hof, tmpl, rank=2)
     assert genome == genome_from_dict(entries[1]["genome"], tmpl.spec, "expected")
-    assert title == f"hall_of_fame.json rank 2 (uid {entries[1]['uid']}, fitness {entries[1]['fitness']:.4g})"
+    fresh = entries[1]["post_eval"]["kinematic"]  # the fresh-seed fitness first, as post-eval printed it
+    assert title == (f"hall_of_fame.json rank 2 (uid {entries[1]['uid']}, fresh-seed fitness {fresh['fitness']:.4g} "
+                     f"on {fresh['num_evals']} seeds (kinematic), in-run {entries[1]['fitness']:.4g})")
     genome, title = plots.genome_source(run_dir, tmpl)
     assert genome == genome_from_dict(entries[0]["genome"], tmpl.spec, "expected")
     assert title.startswith("run/hall_of_fame.json rank 1 (uid ")

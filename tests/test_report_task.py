@@ -1,0 +1,62 @@
+"""The report answers "does it do the task?": task columns on fresh seeds in the hall of fame, collision
+time explained, and the best drawn on its representative (median) fresh seed, which reproduces that
+post-evaluation's fitness; the curve of a real run ends at the best the run reports."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+
+from dse_cli import behaviour_plot as bp
+from dse_cli import config as cfgmod
+from dse_cli import curves, picture, representative, run
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def gate_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny real run in the gate world, post-evaluated on 3 fresh seeds."""
+    path = tmp_path_factory.mktemp("task") / "run"
+    cfg = cfgmod.load(None, {"world": "arena_gate", "fitness": "gate", "num_population": 4, "num_generations": 1,
+                             "time_eval": 3.0, "seed": 5, "num_post_eval": 3, "size_hall_of_fame": 2},
+                      cwd=Path("/nonexistent"))
+    run.execute(run.plan(cfg, path))
+    cfgmod.set_current(cfgmod.DEFAULTS)
+    return path
+
+
+def test_report_shows_task_columns_and_draws_the_median_fresh_seed(gate_run, monkeypatch):
+    from dse_cli.report import write_report
+
+    drawn = []
+    real = bp.plot_behaviour
+    monkeypatch.setattr(bp, "plot_behaviour", lambda rec, out, **kw: (drawn.append((rec, kw)), real(rec, out, **kw))[1])
+    page = write_report(gate_run).read_text()
+    assert "gate passes / evaluation, fresh seeds" in page and "t_collision (s), fresh seeds" in page
+    assert page.count("t_collision: seconds in contact or with a lidar return ≤ 0.2 m") == 1
+    hof = json.loads((gate_run / "hall_of_fame.json").read_text())["individuals"]
+    fresh = [e for e in hof if e["post_eval"]["kinematic"]["num_evals"]]
+    best = max(fresh, key=lambda e: e["post_eval"]["kinematic"]["fitness"])
+    seed, k, fitness, n = representative.median_seed(gate_run, 5, best, "kinematic")
+    samples = best["post_eval"]["kinematic"]["samples"]
+    assert n == 3 and fitness == statistics.median(samples)
+    (rec, kw), = drawn
+    assert rec.seeds == [seed]
+    assert rec.fitness[0] == pytest.approx(fitness, abs=1e-9)  # the drawn episode is that post-evaluation
+    assert f"median seed {k + 1}/3" in kw["title"] and "fresh-seed fitness" in kw["title"]
+    assert f"fresh seed {k + 1} of 3, the median one" in page
+
+
+def test_real_run_curve_ends_at_the_reported_best(gate_run):
+    import matplotlib
+
+    hof = json.loads((gate_run / "hall_of_fame.json").read_text())["individuals"]
+    with matplotlib.rc_context(picture.style()):
+        fig = curves.stats_figure([gate_run])
+    (best,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label() == curves.BEST_LABEL]
+    assert best.get_ydata()[-1] == pytest.approx(hof[0]["fitness"])
+    assert any(ln.get_label().startswith("post-evaluated best (fresh seeds)") for ln in fig.axes[0].get_lines())
