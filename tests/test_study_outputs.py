@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import html.parser
 import math
-from pathlib import Path
 
 import pytest
 from test_study import FakeCoordinator, fake_study, run_study
