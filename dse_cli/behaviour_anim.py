@@ -58,15 +58,17 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
     movers = []
     for m in rec.world.moving:
         px, py = zip(*m.path)
-        ax.plot(px, py, ls=":", color="tab:brown", lw=1)
-        movers.append(ax.add_patch(_shape_patch(m.shape, *m.pose_at(0.0), facecolor="tab:brown", zorder=2)))
+        ax.plot(px, py, ls=":", color=picture.colour(1), lw=1)
+        movers.append(ax.add_patch(_shape_patch(m.shape, *m.pose_at(0.0), facecolor=picture.colour(1), zorder=2)))
     times = [rec.column(b, "time_s") for b in range(len(rec.bots))]
     xs = [rec.column(b, "x_m") for b in range(len(rec.bots))]
     ys = [rec.column(b, "y_m") for b in range(len(rec.bots))]
     # the trail: one segment per control cycle, in the colour of the state it was driven in
     segments = [list(zip(zip(x[:-1], y[:-1]), zip(x[1:], y[1:]))) for x, y in zip(xs, ys)]
     seg_colours = [[colours[r[COL["state"]]] for r in rows[1:]] for rows in rec.bots]
-    paths = [ax.add_collection(LineCollection([], lw=2.0, zorder=3)) for _ in rec.bots]
+    paths = [LineCollection([], lw=2.0, zorder=3) for _ in rec.bots]
+    for path in paths:
+        ax.add_collection(path)
     bodies = [Polygon(_corners(0, 0, 0, 0, 0), closed=True, edgecolor=bots[b] if many else "black",
                       lw=2.0 if many else 0.5, zorder=4) for b in range(len(rec.bots))]
     for body in bodies:

@@ -213,8 +213,8 @@ def fsm_graph(genome: Genome, title: str | None = None, look: Look | None = None
             loops.setdefault(t.src, []).append(text)
         else:
             g.edge(t.src, t.dst, label=text)
-    for state, texts in loops.items():
-        g.edge(state, state, label=texts[0] if len(texts) == 1 else "\\l".join(texts) + "\\l")
+    for src, texts in loops.items():
+        g.edge(src, src, label=texts[0] if len(texts) == 1 else "\\l".join(texts) + "\\l")
     return g
 
 

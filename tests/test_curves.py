@@ -170,3 +170,18 @@ def test_ten_runs_get_ten_distinct_line_styles(one):
 def test_header_has_the_columns_before_the_timing_ones():
     cols = stats_header([])
     assert cols.index("hall_of_fame_num_evals") < cols.index("wall_s")
+
+
+def test_a_checkpoint_from_before_the_columns_resumes(tmp_path):
+    cfg = cfgmod.load(None, {"seed": 3, "num_population": 6, "num_generations": 4}, cwd=tmp_path)
+    evo = Evolution(cfg, load_template())
+    for _ in range(2):
+        evo.step(LuckyEvaluator())
+    state = evo.checkpoint()
+    for row in state["rows"]:
+        for key in ("hall_of_fame_uid", "hall_of_fame_fitness", "hall_of_fame_num_evals"):
+            del row[key]
+    resumed = Evolution(cfg, load_template(), state=state)
+    assert [r.hall_of_fame_uid for r in resumed.rows] == [-1, -1]
+    resumed.step(LuckyEvaluator())
+    assert resumed.rows[-1].hall_of_fame_uid == resumed.hall_of_fame[0].uid
