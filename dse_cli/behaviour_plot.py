@@ -344,8 +344,8 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
     handles += [Line2D([], [], ls="", marker="o", color="black", label="start"),
                 Line2D([], [], ls="", marker="s", color="black", mec="white", label="end"),
                 Line2D([], [], ls="", marker="X", color=COLLISION_COLOUR, mec="black", ms=9,
-                       label=f"collision (contact begins): {hits_n}, {contact_s:.1f} s in contact" if hits_n
-                       else "collision (none): 0.0 s in contact"),
+                       label=f"collision (contact begins):\n{hits_n}, {contact_s:.1f} s in contact" if hits_n
+                       else "collision (none): 0.0 s"),
                 Line2D([], [], color="0.55", alpha=0.45, lw=9,
                        label=f"lidar ≤ {d} m: {lidar_s:.1f} s"),
                 Line2D([], [], ls="", marker=r"$\circlearrowleft$", color="black", ms=13,

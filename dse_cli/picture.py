@@ -22,7 +22,7 @@ OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "
 # within CIELAB ΔE 19 of Okabe-Ito's sky blue and bluish green; every pair of the 15 is ΔE > 20 apart
 TOL_MUTED = ("#CC6677", "#332288", "#DDCC77", "#117733", "#882255", "#999933", "#AA4499")
 PALETTE = OKABE_ITO + TOL_MUTED
-GATE_COLOUR = "#117733"  # Tol's green, darker than any state colour of the first eleven
+GATE_COLOUR = "0.3"  # dark grey: no categorical colour, so never a state's or a run's
 # with the colour, a line style and a marker per index, so that lines and states also read in grey
 LINE_STYLES = ("-", "--", ":", "-.")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")

@@ -76,7 +76,11 @@ def test_contact_and_lidar_proximity_are_shown_apart_and_the_end_is_on_top():
     fig, ax = _drawn(_rec(rows, states))
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert "lidar ≤ 0.2 m: 1.0 s" in labels
-    assert "collision (contact begins): 1, 0.5 s in contact" in labels
+    assert "collision (contact begins):\n1, 0.5 s in contact" in labels
+    fig.set_size_inches(*bp.FIGSIZE)
+    fig.subplots_adjust(left=0.08, right=0.68, bottom=0.1, top=0.9)  # as plot_behaviour lays it out
+    fig.canvas.draw()
+    assert fig.bbox.contains(*ax.get_legend().get_window_extent().p1)  # the legend is not cut off
     end = [ln for ln in ax.get_lines() if ln.get_marker() == "s" and len(ln.get_xdata()) == 1
            and ln.get_xdata()[0] == rows[-1][bp.COL["x_m"]]]
     assert len(end) == 1
