@@ -337,7 +337,7 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
         if by_bot:
             ax.annotate(f"bot {b}", (xs[0], ys[0]), xytext=(6, -14), textcoords="offset points", color=bots[b])
     for s, label in legend_states(rec):
-        handles.append(Line2D([], [], color="0.2" if by_bot else colours[s], ls=styles[s], lw=2, label=label))
+        handles.append(Line2D([], [], color="0.2" if by_bot else colours[s], ls=styles[s], lw=2.5, label=label))
     if by_bot:
         handles += [Line2D([], [], color=bots[b], lw=4, label=f"bot {b}") for b in range(len(rec.bots))]
     d = f"{rec.dist_collision:g}"
@@ -353,7 +353,8 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
     if rec.world.gate is not None:
         handles.append(Line2D([], [], ls="", marker="*", color="#F0E442", mec="black", ms=13,
                               label=f"gate pass: {passes_n}"))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    # long handles, so that each state's line style shows
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False, handlelength=3.2)
     ax.annotate(f"t_collision (test-eval, fitness) counts each cycle in contact or with lidar ≤ {d} m",
                 (0, 0), xycoords="figure fraction", xytext=(6, 4), textcoords="offset points", fontsize="small",
                 color="0.3")

@@ -106,7 +106,7 @@ def test_plot_svg_has_text(door: bp.Recording, shared: bp.Recording, tmp_path: P
     text = out.read_text()
     assert "<svg" in text
     for s in set(door.column(0, "state")):
-        assert f"{s} ({door.states[s]})" in text
+        assert f"{s} ({door.states[s]}" in text  # the start state: "(forward, start)"
     for word in ("start", "end", "collision", "gate", "arena_door", "fitness"):
         assert word in text
     text = bp.plot_behaviour(shared, tmp_path / "shared.svg", title="my title").read_text()
