@@ -60,3 +60,14 @@ def test_real_run_curve_ends_at_the_reported_best(gate_run):
     (best,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label() == curves.BEST_LABEL]
     assert best.get_ydata()[-1] == pytest.approx(hof[0]["fitness"])
     assert any(ln.get_label().startswith("post-evaluated best (fresh seeds)") for ln in fig.axes[0].get_lines())
+
+
+def test_bare_plot_behaviour_writes_into_the_run_directory(gate_run, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["plot-behaviour", str(gate_run), "--time-eval", "1"])
+    assert res.exit_code == 0, res.output
+    assert (gate_run / "behaviour.png").is_file() and not (tmp_path / "behaviour.png").exists()
