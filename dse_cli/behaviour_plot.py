@@ -56,6 +56,7 @@ class Recording:
     fitness_name: str = ""  # the fitness function, by name (driver, gate, a plug-in's class)
     start: str = ""  # the genome's start state
     dist_collision: float = 0.2  # m: a lidar return at or below it counts as a collision (t_collision)
+    components: tuple[dict[str, float], ...] = ()  # each bot's fitness components (t_collision, gate_passes, …)
 
     def column(self, bot: int, name: str) -> list[Any]:
         i = COL[name]
@@ -101,7 +102,8 @@ def record(prep: Prepared, genome: Genome, seed: int, in_process: bool = False,
     return Recording(prep.world, parsed, {s.name: s.behaviour for s in genome.states},
                      [r.fitness for r in results], cfg.time_cycle, seed if explicit is None else seeds[0], seeds,
                      cfg.layout,
-                     picture.fitness_name(cfg), genome.start, cfg.dist_collision)
+                     picture.fitness_name(cfg), genome.start, cfg.dist_collision,
+                     tuple(dict(r.components) for r in results))
 
 
 def _parse_row(row: Sequence[Any]) -> list[Any]:

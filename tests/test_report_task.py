@@ -71,3 +71,33 @@ def test_bare_plot_behaviour_writes_into_the_run_directory(gate_run, tmp_path, m
     res = CliRunner().invoke(app, ["plot-behaviour", str(gate_run), "--time-eval", "1"])
     assert res.exit_code == 0, res.output
     assert (gate_run / "behaviour.png").is_file() and not (tmp_path / "behaviour.png").exists()
+
+
+# east to the central wall, south along it until the gap opens on the left, east through the gate, and back
+GATE_RUNNER = {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "east",
+               "states": {"east": {"behaviour": "forward"}, "turn_s": {"behaviour": "right"},
+                          "south": {"behaviour": "forward"}, "turn_e": {"behaviour": "left"},
+                          "through": {"behaviour": "forward"}, "around": {"behaviour": "left"}},
+               "transitions": [{"from": "east", "to": "turn_s", "guard": "front < 0.35"},
+                               {"from": "turn_s", "to": "south", "guard": "time_state > 3.9"},
+                               {"from": "south", "to": "turn_e", "guard": "left > 0.42"},
+                               {"from": "turn_e", "to": "through", "guard": "time_state > 3.9"},
+                               {"from": "through", "to": "around", "guard": "front < 0.35"},
+                               {"from": "around", "to": "east", "guard": "time_state > 7.85"}]}
+
+
+@pytest.mark.parametrize("seed", [3, 1])  # seed 3: two gate passes; seed 1: 17 s near a wall
+def test_behaviour_marks_agree_with_the_fitness(seed):
+    from dse_cli.assembly import prepare
+    from dse_cli.genome import genome_from_dict
+
+    cfg = cfgmod.load(None, {"world": "arena_gate", "fitness": "gate", "time_eval": 60.0, "seed": seed},
+                      cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    rec = bp.record(prep, genome_from_dict(GATE_RUNNER, prep.template.spec, "test"), seed)
+    comps = rec.components[0]
+    assert len(bp.gate_passes(rec, 0)) == comps["gate_passes"]
+    close, contact = bp.lidar_close(rec, 0), rec.column(0, "contact")
+    either = sum(1 for c, n in zip(contact, close) if c or n) * rec.time_cycle
+    assert either == pytest.approx(comps["t_collision"], abs=2 * rec.time_cycle)
+    assert comps["gate_passes"] == (2 if seed == 3 else 0) and (seed == 3 or comps["t_collision"] > 5)
