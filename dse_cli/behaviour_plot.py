@@ -308,9 +308,11 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
         start = 0
         for k in range(1, len(rows) + 1):  # lidar ≤ dist_collision: a wide grey band under the path
             if k == len(rows) or close[k] != close[start]:
-                if close[start]:
-                    ax.plot(xs[max(0, start - 1):k], ys[max(0, start - 1):k], color="0.55", alpha=0.45, lw=9,
-                            solid_capstyle="round", zorder=2.5)
+                if close[start]:  # (standing still, a line has no length: a disc then)
+                    bx, by = xs[max(0, start - 1):k], ys[max(0, start - 1):k]
+                    still = max(bx) - min(bx) < 0.02 and max(by) - min(by) < 0.02
+                    ax.plot(bx, by, color="0.55", alpha=0.45, lw=13, solid_capstyle="round", zorder=2.5,
+                            **({"marker": "o", "ms": 18, "mew": 0, "markevery": [0]} if still else {}))
                 start = k
         spun = spins(rec, b)
         in_spin = {i for a, z in spun for i in range(a, z + 1)}
@@ -348,7 +350,7 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
                 Line2D([], [], ls="", marker="X", color=COLLISION_COLOUR, mec="black", ms=9,
                        label=f"collision (contact begins):\n{hits_n}, {contact_s:.1f} s in contact" if hits_n
                        else "collision (none): 0.0 s"),
-                Line2D([], [], color="0.55", alpha=0.45, lw=9,
+                Line2D([], [], color="0.55", alpha=0.45, lw=13,
                        label=f"lidar ≤ {d} m: {lidar_s:.1f} s"),
                 Line2D([], [], ls="", marker=r"$\circlearrowleft$", color="black", ms=13,
                        label="turn on the spot" if any_spin else "turn on the spot (none)")]
