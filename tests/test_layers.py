@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, set[str]]] = [
                              "posteval", "run",
                              "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),
-    ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
+    ("pictures", {"plots", "curves", "behaviour_plot", "behaviour_anim", "world_plot", "representative", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
     ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
                   "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
