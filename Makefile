@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 COMPILED := $(VENV)/.compiled
 
-.PHONY: setup evolve test test-fast bench lint clean ros2-peers
+.PHONY: setup evolve test test-fast bench lint clean ros2-peers docs
 
 setup: $(STAMP) graphviz $(COMPILED)
 
@@ -54,8 +54,13 @@ NUM_WORLDS ?= $(shell nproc 2>/dev/null || echo 2)
 evolve: setup
 	$(BIN)/dse evolve --num-worlds $(NUM_WORLDS) --num-bots 4
 
-test: setup ros2-peers
+test: setup ros2-peers docs
 	$(BIN)/python -m pytest tests -p no:cacheprovider
+
+# the documentation site (docs/, mkdocs.yml): --strict fails on a broken link, anchor or missing
+# picture; tests/test_docs.py runs every console example of README.md and docs/
+docs: setup
+	$(BIN)/mkdocs build --strict -d build/site
 
 test-fast: setup
 	$(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
