@@ -76,8 +76,16 @@ def load_stats(path: Path) -> pd.DataFrame:
         raise DseError(f"{csv_path}: not a dse stats file: missing columns {', '.join(missing)}")
     if df.empty:
         raise DseError(f"{csv_path}: no generations yet (only a header); run more generations first")
+    raw = pd.read_csv(csv_path, dtype=str, keep_default_na=False)  # the text, to tell "nan" from a missing field
+    values = {c: pd.to_numeric(df[c], errors="coerce") for c in REQUIRED_COLUMNS}
+    written_nan = {c: raw[c].str.strip().str.lower().isin(("nan", "inf", "-inf")) for c in REQUIRED_COLUMNS}
+    bad = [(int(i), c) for c in REQUIRED_COLUMNS for i in (values[c].isna() & ~written_nan[c]).to_numpy().nonzero()[0]]
+    if bad:  # a short or damaged row is named, never dropped (a NaN written as "nan" is a value)
+        row, column = min(bad)
+        raise DseError(f"{csv_path}: line {row + 2}: column {column} holds {raw[column].iloc[row]!r}, not a number; "
+                       "repair or delete that row")
     for column in REQUIRED_COLUMNS:
-        df[column] = pd.to_numeric(df[column], errors="coerce")
+        df[column] = values[column]
     if df["generation"].isna().any():
         raise DseError(f"{csv_path}: column generation holds a value that is not a number")
     df["generation"] = df["generation"].astype(int)

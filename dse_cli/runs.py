@@ -272,7 +272,8 @@ def _generations_done(run_dir: Path) -> int:
 
 def status(run_dir: Path, cfg: Config | None, done: int) -> str:
     """running (its lock is held), finished (every planned generation done), failed (it stopped for a
-    reason other than an interruption, or left nothing to resume), else interrupted."""
+    reason other than an interruption, or left nothing to resume), else interrupted (resumable, also
+    when it stopped before its first checkpoint)."""
     if is_running(run_dir):
         return "running"
     if cfg is not None and done >= cfg.num_generations + 1:
@@ -281,9 +282,9 @@ def status(run_dir: Path, cfg: Config | None, done: int) -> str:
     last = stops[-1] if stops else {}
     if last.get("event") == Event.STOP and last.get("reason") not in (None, "interrupted"):
         return "failed"
-    if not (run_dir / "checkpoint.json").is_file():
+    if cfg is None:  # without its config.toml there is nothing to resume
         return "failed"
-    return "interrupted"
+    return "interrupted"  # with or without a checkpoint: one stopped before its first resumes from config.toml
 
 
 def info(run_dir: Path) -> RunInfo:

@@ -11,6 +11,7 @@ from typing import Annotated, Any, Callable, Optional
 
 import typer
 from rich.console import Console
+from rich.table import Table
 
 from .. import __version__
 from ..errors import ConfigError, DseError, Interrupted, readable, write_error
@@ -20,6 +21,23 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                        "TurtleBot3 robots in headless PyBullet worlds.")
 out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 200)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def print_table(table: Table) -> None:
+    """A table; into a file or a pipe without the spaces rich pads every cell with up to its column's
+    width (the last column's made each line of a summary as wide as its widest)."""
+    if out.is_terminal:
+        out.print(table)
+        return
+    with out.capture() as captured:
+        out.print(table)
+    for line in captured.get().split("\n")[:-1]:
+        out.print(line.rstrip(), markup=False, highlight=False)
+
+
+def std_text(std: float, n: int, fmt=lambda v: f"{v:.3f}") -> str:
+    """A standard deviation as printed: none from one sample ("n/a (1 sample)"), never a 0.000."""
+    return "n/a (1 sample)" if n == 1 else fmt(std)
 
 
 def _version(value: bool) -> None:

@@ -37,6 +37,8 @@ from .app import (
     app,
     err,
     out,
+    print_table,
+    std_text,
     user_errors,
 )
 
@@ -72,7 +74,7 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
         fit = _fmt(r.fitness) if r.status == Status.DONE else str(r.status)
         table.add_row(label, str(s), fit, *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
-    out.print(table)
+    print_table(table)
     if files and report.status != Status.DONE:
         err.print(f"{files}: not written, since an evaluation ended {report.status}", markup=False)
     for i, r in enumerate(report.results):
@@ -83,7 +85,7 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
     mean, std = report.mean_std()
     n = len(report.fitnesses)
     if n:
-        out.print(f"fitness mean ± std: {_fmt(mean)} ± {_fmt(std)} (n={n}, run seed {seed})")
+        out.print(f"fitness mean ± std: {_fmt(mean)} ± {std_text(std, n, _fmt)} (n={n}, run seed {seed})")
     else:
         out.print(f"fitness mean ± std: none, no evaluation ended DONE (run seed {seed})")
 

@@ -12,7 +12,18 @@ from rich.table import Table
 
 from ..config import DEFAULTS
 from ..errors import ConfigError, DseError
-from .app import ConfigOpt, _fmt, app, flags_of, join_models_path, out, print_world_warnings, user_errors
+from .app import (
+    ConfigOpt,
+    _fmt,
+    app,
+    flags_of,
+    join_models_path,
+    out,
+    print_table,
+    print_world_warnings,
+    std_text,
+    user_errors,
+)
 
 
 def _evolve(**kw: Any) -> None:
@@ -109,7 +120,7 @@ def _evolve(**kw: Any) -> None:
     if report:
         table.add_row("report", str(report[0]))
     if not quiet:
-        out.print(table)
+        print_table(table)
     out.print(str(p.run_dir))
 
 
@@ -148,7 +159,7 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
         return [("best individual", f"uid {b.uid}: fitness {b.fitness:.3f} over {b.num_evals} evaluation(s), "
                                     f"age {b.age} (not post-evaluated)")]
     text = (f"uid {top['uid']} (rank {top['rank']}): fresh-seed fitness {top['fitness_post']:.3f} ± "
-            f"{top['std_post']:.3f} (n={top['num_post']}); in-run {top['fitness_run']:.3f} over "
+            f"{std_text(top['std_post'], top['num_post'])} (n={top['num_post']}); in-run {top['fitness_run']:.3f} over "
             f"{top['num_evals_run']} evaluation(s)")
     if "gate_passes_post" in top:
         text += f"; {top['gate_passes_post']:.1f} gate passes per evaluation"
@@ -156,7 +167,8 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
     for k in top:
         if k.startswith("fitness_post_"):
             ph = k[len("fitness_post_"):]
-            lines.append((f"  in {ph} physics", f"{top[k]:.3f} ± {top['std_post_' + ph]:.3f} "
+            spread = std_text(top['std_post_' + ph], top['num_post_' + ph])
+            lines.append((f"  in {ph} physics", f"{top[k]:.3f} ± {spread} "
                                                 f"(n={top['num_post_' + ph]}), gap {top['gap_' + ph]:+.3f}"))
     lines.append(("post-evaluation", f"{len(rows or [])} hall-of-fame individuals, {top['num_post']} fresh seeds each "
                                      "(post_eval.csv)"))

@@ -9,7 +9,7 @@ from typing import Annotated, Any, Optional
 import typer
 from rich.table import Table
 
-from .app import app, out, user_errors
+from .app import app, out, print_table, std_text, user_errors
 
 
 @app.command("post-eval")
@@ -96,12 +96,13 @@ def post_eval_cmd(
     for r in rows:
         extra = [c for ph in phs[1:] for c in (f(r[f"fitness_post_{ph}"]), f(r[f"gap_{ph}"]))]
         table.add_row(str(r["rank"]), str(r["uid"]), f(r["fitness_run"]), str(r["num_evals_run"]),
-                      f(r["fitness_post"]), f(r["std_post"]), str(r["num_post"]), failed(r), *extra)
-    out.print(table)
+                      f(r["fitness_post"]), std_text(r["std_post"], r["num_post"], f), str(r["num_post"]),
+                      failed(r), *extra)
+    print_table(table)
     top = posteval.best(rows)
     if top is not None:
         out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
-                  f"{f(top['std_post'])} (n={top['num_post']})")
+                  f"{std_text(top['std_post'], top['num_post'], f)} (n={top['num_post']})")
     out.print(f"wrote {run_dir / 'post_eval.csv'}")
     lost = [robot.lost for robot in opened if robot.lost]
     if lost:  # said when it happened; the exit code of a FAIL (the README's table)

@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 from rich.table import Table
 
-from ..errors import readable
-from .app import app, err, out, user_errors
+from ..errors import DseError, readable
+from .app import app, err, out, print_table, user_errors
 
 
 @app.command("runs")
 @user_errors
 def runs_cmd(
-    root: Annotated[Path, typer.Argument(help="the folder of runs")] = Path("runs"),
+    root: Annotated[Optional[Path], typer.Argument(help="the folder of runs [default: runs]",
+                                                   show_default=False)] = None,
 ) -> None:
     """List the runs in ./runs, oldest first: name, start time (UTC), world, fitness, generations done
     of planned, best fitness (post-evaluated where the run was) and status: finished, interrupted,
@@ -23,6 +24,10 @@ def runs_cmd(
     says which). The run the tools take by default is marked."""
     from .. import runs
 
+    if root is None:
+        root = Path("runs")  # none yet is "no runs"; a folder given that is not there is a mistake
+    elif not root.is_dir():
+        raise DseError(f"{root}: no such folder of runs (give the folder dse evolve writes runs into, e.g. runs)")
     found = runs.all_runs(root)
     if not found:
         out.print(f"no runs in {root}/ (dse evolve writes them there)", markup=False)
@@ -42,6 +47,6 @@ def runs_cmd(
         mark = " (latest)" if latest is not None and path.resolve() == latest.resolve() else ""
         table.add_row(path.name + mark, i.started[:19].replace("T", " "), i.world, i.fitness,
                       f"{i.generations_done}/{i.generations_planned}", best, i.status)
-    out.print(table)
+    print_table(table)
     for line in problems:  # one damaged run is named, never in the way of the others
         err.print(readable(line), markup=False)
