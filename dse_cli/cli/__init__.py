@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from . import evaluate, evolve, posteval, ros2, runs, study, tools, world  # noqa: F401  (they register their commands on the app)
+from . import evaluate, evolve, export, posteval, ros2, runs, study, tools, world  # noqa: F401  (they register their commands on the app)
 from .app import app, main
 
 __all__ = ["app", "main"]
