@@ -169,7 +169,8 @@ def test_readme_is_the_short_front_door() -> None:
 
 def test_mask_rule() -> None:
     assert mask("generations  6 (6 this time, 22.3 s)") == mask("generations 6 (6 this time, 1.0 s)")
-    assert mask("runs/20261212T072115Z-demo · 6.5 evals/s 0:00:01") == mask("runs/20270101T000000Z-demo · 9 evals/s 0:00:00")
+    assert (mask("runs/20261212T072115Z-demo · 6.5 evals/s 0:00:01")
+            == mask("runs/20270101T000000Z-demo · 9 evals/s 0:00:00"))
     assert mask("1 7.195 378x") == mask("1 7.195 1000x")
     assert mask("fitness 7.195") != mask("fitness 7.196")
     assert matches(["a", "…", "d"], ["a", "b", "c", "d"]) and matches(["a", "…"], ["a"])
