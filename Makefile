@@ -16,8 +16,10 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
+# PYTHONWARNINGS: setuptools' "Editable installation" notice (a layout with data packages mapped from
+# worlds/ and templates/ gets its meta-path finder) is information, not a problem; everything else shows
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
 	@touch $(STAMP)
 
 # the compiled core (Numba, cached in __pycache__), compiled at set-up rather than by the first run

@@ -97,8 +97,9 @@ class Config:
                              "as in the original)", lo=0.0, hi=1e6, section="fitness")
     dist_collision: float = key(0.2, "a valid lidar return at or below this counts as a collision",
                                 "m", lo=0.0, hi=3.5, section="fitness")
-    val_gate_bonus: float = key(10.0, "gate bonus for a passing right at the start / the last passing",
-                                lo=0.0, hi=1e6, section="fitness")
+    val_gate_bonus: float = key(10.0, "fitness a gate passing adds when it comes right at the start or right "
+                                "after the last passing (less as time_gate_bonus runs out)",
+                                "fitness units", lo=0.0, hi=1e6, section="fitness")
     time_gate_bonus: float = key(60.0, "time after which the gate bonus has decreased to zero", "s",
                                  lo=0.01, hi=86400.0, section="fitness")
     time_distance_sample: float = key(0.5, "the built-in fitnesses' distance is the path between odometry "
@@ -172,7 +173,8 @@ class Config:
     post_eval_physics: str = key("", "also post-evaluate in this physics (the reality gap); empty: only the run's",
                                  choices=("", "kinematic", "dynamic"), section="evolution")
     max_attempts: int = key(3, "attempts of an evaluation whose world hung or died before it counts as "
-                            "FAIL", lo=1, hi=100, section="evolution")
+                            "TIMEOUT (it hung every time) or CRASH (its world died)", lo=1, hi=100,
+                            section="evolution")
     max_failed_generations: int = key(1, "stop the run (exit code 1, resumable) after this many consecutive "
                                       "generations in which every evaluation failed; 0: never stop", lo=0,
                                       hi=10**6, section="evolution")

@@ -208,7 +208,9 @@ def _evolve_signature() -> inspect.Signature:
             continue
         m, flag = f.metadata, "--" + name.replace("_", "-")
         default = getattr(DEFAULTS, name)
-        shown = "the template's" if default is None else default
+        # None: the help says what unset means ("unset: the template's (10)", "unset: num_re_eval");
+        # booleans as the other commands show theirs
+        shown = "unset" if default is None else ("on" if default else "off") if isinstance(default, bool) else default
         help_ = f"{m['help']}{' [' + m['unit'] + ']' if m['unit'] else ''} [default: {shown}]"
         decl: tuple[str, ...] = (f"{flag}/--no-{name.replace('_', '-')}",) if m["type"] is bool else flags_of(name)
         repeat = {"metavar": "DIR"} if name == "models_path" else {}  # a repeatable flag

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import signal
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -40,8 +41,9 @@ def post_eval_cmd(
     from .. import config as cfgmod
     from .. import posteval, runs
     from ..assembly import prepare
-    from ..errors import ConfigError, DseError
+    from ..errors import ConfigError, DseError, Interrupted
     from ..run import _lock
+    from .evolve import _raise_interrupt
 
     found = runs.resolve(run_dir, "post-eval")
     if found.how:
@@ -70,9 +72,15 @@ def post_eval_cmd(
 
     check_free(bag)
     lock = _lock(run_dir)
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops it as Ctrl-C does
     try:
         with open_bag(bag) as recording["record"]:
             rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
+    except KeyboardInterrupt:  # what ended DONE is kept in post_eval.json: the same command goes on from there
+        given = [f"--physics {physics}" if physics else "", f"--repeats {repeats}" if repeats else "",
+                 f"--seed {seed}" if seed is not None else "", f"--targets {targets}" if targets else ""]
+        again = " ".join(["dse post-eval", str(run_dir), *filter(None, given)])
+        raise Interrupted(f"post-eval interrupted; continue with: {again}") from None
     finally:
         lock.close()
     if bag is not None:

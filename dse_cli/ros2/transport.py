@@ -76,7 +76,9 @@ def cyclone_config(network: str, interface: str = "") -> str:
     return ("<CycloneDDS xmlns=\"https://cdds.io/config\"><Domain Id=\"any\">"
             f"<General>{general}</General><Discovery>{discovery}</Discovery>"
             f"<Compatibility><IgnoreTypeInformation>{IGNORE_TYPE_INFORMATION}</IgnoreTypeInformation></Compatibility>"
-            "<Tracing><Verbosity>severe</Verbosity></Tracing></Domain></CycloneDDS>")
+            # no tracing: any trace level opens Cyclone's default OutputFile, ./cyclonedds.log, in whatever
+            # folder dse runs in (measured: "severe" wrote an empty one there)
+            "<Tracing><Verbosity>none</Verbosity></Tracing></Domain></CycloneDDS>")
 
 
 def topic_name(namespace: str, name: str) -> str:
