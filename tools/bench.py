@@ -12,6 +12,7 @@
     python tools/bench.py study      # dse study, 2 conditions x 5 seeds, short budget; projects 2 x 20 at the default
     python tools/bench.py ros2       # scan -> cmd_vel latency over DDS on loopback (tools/bench_ros2.py)
     python tools/bench.py core       # the compiled core: CPU ms per evaluation, make evolve's wall split
+    python tools/bench.py core --markdown docs/measurements.md   # also (re)writes that page's "core" section
 
 Prints the real-time factor (simulated robot-seconds per wall second) of one world process
 evaluating the example genome with the full 360-ray lidar at 5 Hz, the same with PyBullet's
@@ -472,7 +473,25 @@ def main() -> None:
                     "already there is only post-evaluated again)")
     ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
     ap.add_argument("--parallel", type=int, default=2, help="study: runs at once")
+    ap.add_argument("--markdown", type=Path, help="also write what this prints as the section of this "
+                    "benchmark in that Markdown page (docs/measurements.md), with the command, date and machine")
     args, extra = ap.parse_known_args()
+    if args.markdown is None:
+        run(ap, args, extra)
+        return
+    from bench_page import Tee, write_section  # beside this file
+
+    tee, started = Tee(sys.stdout), time.time()
+    sys.stdout = tee
+    try:
+        run(ap, args, extra)
+    finally:
+        sys.stdout = tee.out
+    write_section(args.markdown, args.what, sys.argv[1:], tee.text(), started)
+    print(f"wrote the {args.what!r} section of {args.markdown}")
+
+
+def run(ap: argparse.ArgumentParser, args: argparse.Namespace, extra: list[str]) -> None:
     if args.what == "study":
         bench_study(args.quick, 5 if args.seeds == 10 else args.seeds, Path("runs/bench_study")
                     if args.out == Path("runs/bench_gate") else args.out, args.parallel)
