@@ -7,7 +7,8 @@ bash in the example's working directory (`.venv/bin` first on the PATH); the lin
 the next `$ ` line, are what it prints (stdout and stderr together). A line that is only `…` stands
 for any number of lines. Outputs are compared after masking (MASKS below: wall-clock times, rates,
 dates, run-directory timestamps and temporary paths) and collapsing runs of spaces, so a table's
-alignment may move with a masked number.
+alignment may move with a masked number. A fenced block right after a `<!-- file: NAME -->` line
+(invisible on the page) is written to NAME in the working directory before the examples after it.
 
 Working directories: the README's examples run first, in a fresh folder holding links to the
 checkout's `templates/` and `tests/`; each docs page then runs in a copy of that folder, so it can
@@ -58,19 +59,39 @@ class Example:
     output: list[str] = field(default_factory=list)
 
 
-def examples(text: str) -> list[Example]:
-    """The commands of every ```console block, with the output lines shown after each."""
-    found: list[Example] = []
-    inside = False
+@dataclass
+class File:
+    """A fenced block right after a `<!-- file: NAME -->` line: written to NAME in the working directory
+    before the examples after it run (a study.toml the page shows, say)."""
+
+    name: str
+    lines: list[str] = field(default_factory=list)
+
+
+FILE_MARK = re.compile(r"^<!-- file: (\S+) -->$")
+
+
+def examples(text: str) -> list[Example | File]:
+    """The commands of every ```console block, with the output lines shown after each, and the files."""
+    found: list[Example | File] = []
+    inside, kind, name = False, "", ""
     for i, line in enumerate(text.split("\n")):
         if line.startswith("```"):
-            inside = line.strip() == "```console" if not inside else False
+            inside = not inside
+            kind = ("file" if name else "console" if line.strip() == "```console" else "") if inside else ""
+            if kind == "file":
+                found.append(File(name))
+            name = ""
             continue
         if not inside:
+            mark = FILE_MARK.match(line)
+            name = mark.group(1) if mark else ""
             continue
-        if line.startswith("$ "):
+        if kind == "file":
+            found[-1].lines.append(line)  # type: ignore[union-attr]
+        elif kind == "console" and line.startswith("$ "):
             found.append(Example(line[2:], i))
-        elif found and found[-1].first < i:
+        elif kind == "console" and found and isinstance(found[-1], Example):
             found[-1].output.append(line)
     return found
 
@@ -105,6 +126,9 @@ def check_file(md: Path, cwd: Path) -> list[str]:
     problems: list[str] = []
     replaced: list[tuple[Example, list[str]]] = []
     for ex in examples("\n".join(lines)):
+        if isinstance(ex, File):
+            (cwd / ex.name).write_text("\n".join(ex.lines) + "\n", encoding="utf-8")
+            continue
         printed = run(ex.command, cwd)
         if not matches(ex.output, printed):
             replaced.append((ex, printed))
@@ -132,6 +156,10 @@ def readme_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str
 
 @pytest.mark.sim
 def test_readme_examples(readme_dir: tuple[Path, list[str]]) -> None:
+    shown = [ex.command for ex in examples((REPO / "README.md").read_text(encoding="utf-8")) if isinstance(ex, Example)]
+    # the examples that went stale before they were checked (issue 26): each is one now
+    for command in ("dse evolve ", "dse test-eval ", "dse test-fit ", "dse init ", "dse runrepeat --dry-run"):
+        assert any(command in c for c in shown), f"README.md has no checked example of {command!r}"
     assert not readme_dir[1], "\n".join(readme_dir[1])
 
 
@@ -149,10 +177,9 @@ def test_site_builds_strictly(tmp_path: Path) -> None:
                            "-d", str(tmp_path / "site")], capture_output=True, text=True, cwd=REPO)
     assert done.returncode == 0, done.stderr[-3000:]
     assert (tmp_path / "site" / "index.html").is_file()
-
-
-def test_pictures_are_markdown_images_that_exist() -> None:
-    """mkdocs --strict checks Markdown images but not raw <img> tags, and not README.md (outside docs/)."""
+    assert (tmp_path / "site" / "measurements.html").is_file()  # the generated page is part of the site
+    # mkdocs --strict checks Markdown images and links but not raw <img> tags, and not README.md
+    # (outside docs/): those are checked here
     for md in [REPO / "README.md", *DOCS.glob("*.md")]:
         text = md.read_text(encoding="utf-8")
         assert "<img" not in text, f"{md.name}: use a Markdown image, which mkdocs --strict checks"
@@ -167,7 +194,17 @@ def test_readme_is_the_short_front_door() -> None:
     assert "make evolve" in text and "make test" in text and "```console" in text
 
 
-def test_mask_rule() -> None:
+def test_mask_rule_and_the_examples_format() -> None:
+    """What is masked, and that the pages use the one example format (a `$ ` line outside a console
+    block would be an example nobody runs)."""
+    for md in [REPO / "README.md", *DOCS.glob("*.md")]:
+        inside, lang = False, ""
+        for n, line in enumerate(md.read_text(encoding="utf-8").split("\n"), 1):
+            if line.startswith("```"):
+                inside, lang = (not inside), line.strip()
+                continue
+            assert not (inside and lang != "```console" and line.startswith("$ ")), \
+                f"{md.name}:{n}: a shell example outside a ```console block is never run"
     assert mask("generations  6 (6 this time, 22.3 s)") == mask("generations 6 (6 this time, 1.0 s)")
     assert (mask("runs/20261212T072115Z-demo · 6.5 evals/s 0:00:01")
             == mask("runs/20270101T000000Z-demo · 9 evals/s 0:00:00"))

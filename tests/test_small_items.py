@@ -41,7 +41,10 @@ def test_runs_lists_a_run_stopped_before_its_first_checkpoint_as_interrupted(in_
 
 
 def test_runs_table_into_a_pipe_is_not_padded(in_tmp: Path) -> None:
-    _stopped_run(in_tmp / "runs", "a-run-with-a-long-name", [{"event": "start", "time": "2026-12-12T05:28:56Z"}])
+    finished = _stopped_run(in_tmp / "runs", "a-run-with-a-long-name", [{"event": "start",
+                                                                        "time": "2026-12-12T05:28:56Z"}])
+    (finished / "config.toml").write_text(cfgmod.to_toml(cfgmod.DEFAULTS.replace(seed=3, num_generations=1)))
+    (finished / "stats.csv").write_text("generation\n0\n1\n")  # every planned generation: "finished"
     _stopped_run(in_tmp / "runs", "b", [{"event": "start", "time": "2026-12-12T05:29:56Z"},
                                        {"event": "stop", "generation": 0, "reason": "disk full"}])
     res = subprocess.run([DSE, "runs"], cwd=in_tmp, capture_output=True, text=True)
