@@ -21,7 +21,8 @@ pytestmark = pytest.mark.usefixtures("in_tmp")
 GENOME = str(template("example_genome.json"))
 FITNESS_PY = str(template("fitness.py"))
 TEMPLATE = str(template("fsm_template.json"))
-MEAN_RE = re.compile(r"fitness mean ± std: (-?\d+\.\d{3}|FAIL) ± (\d+\.\d{3}|FAIL) \(n=(\d+), run seed (\d+)\)")
+MEAN_RE = re.compile(r"fitness mean ± std: (-?\d+\.\d{3}|FAIL) ± (\d+\.\d{3}|FAIL|n/a \(1 sample\)) "
+                     r"\(n=(\d+), run seed (\d+)\)")
 
 
 def run(*args: str, **kw):

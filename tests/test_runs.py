@@ -135,7 +135,7 @@ def test_status_and_best_of_each_kind_of_run(tmp_path):
     status = {p.name: runs.info(p) for p in runs.all_runs(root)}
     assert {k: v.status for k, v in status.items()} == {"done": "finished", "stopped": "interrupted",
                                                         "killed": "interrupted", "broke": "failed",
-                                                        "early": "failed"}
+                                                        "early": "interrupted"}  # resumes from config.toml (issue 26)
     done = status["done"]
     assert (done.world, done.fitness, done.generations_done, done.generations_planned) == ("arena_gate", "gate", 3, 3)
     assert done.best_fitness == 7.5 and done.best_post_evaluated  # the best post-evaluated, rank 2
