@@ -34,8 +34,8 @@ LAYERS: list[tuple[str, set[str]]] = [
                              "ros2.serve", "ros2.bag", "ros2.robotproc"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
-    ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
-                  "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
+    ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.export", "cli.posteval",
+                  "cli.runs", "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
 ]
 LAYER = {m: k for k, (_, mods) in enumerate(LAYERS) for m in mods}
 
