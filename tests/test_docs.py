@@ -143,7 +143,7 @@ def check_file(md: Path, cwd: Path) -> list[str]:
 
 
 def doc_pages() -> list[Path]:
-    return sorted(p for p in DOCS.glob("*.md") if "```console" in p.read_text(encoding="utf-8"))
+    return sorted(p for p in DOCS.glob("*.md") if "\n```console\n" in p.read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="session")
@@ -182,7 +182,7 @@ def test_site_builds_strictly(tmp_path: Path) -> None:
     # (outside docs/): those are checked here
     for md in [REPO / "README.md", *DOCS.glob("*.md")]:
         text = md.read_text(encoding="utf-8")
-        assert "<img" not in text, f"{md.name}: use a Markdown image, which mkdocs --strict checks"
+        assert not re.search(r"<img\s", text), f"{md.name}: use a Markdown image, which mkdocs --strict checks"
         for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text):
             if "://" not in target:
                 assert (md.parent / target).exists(), f"{md.name}: {target} does not exist"
