@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 COMPILED := $(VENV)/.compiled
 
-.PHONY: setup evolve test test-fast bench lint clean ros2-peers
+.PHONY: setup evolve test test-fast bench lint clean ros2-peers docs
 
 setup: $(STAMP) graphviz $(COMPILED)
 
@@ -16,8 +16,10 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
+# PYTHONWARNINGS: setuptools' "Editable installation" notice (a layout with data packages mapped from
+# worlds/ and templates/ gets its meta-path finder) is information, not a problem; everything else shows
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/python -m pip install -q -e '.[test,ray,ros2]'
 	@touch $(STAMP)
 
 # the compiled core (Numba, cached in __pycache__), compiled at set-up rather than by the first run
@@ -54,8 +56,13 @@ NUM_WORLDS ?= $(shell nproc 2>/dev/null || echo 2)
 evolve: setup
 	$(BIN)/dse evolve --num-worlds $(NUM_WORLDS) --num-bots 4
 
-test: setup ros2-peers
+test: setup ros2-peers docs
 	$(BIN)/python -m pytest tests -p no:cacheprovider
+
+# the documentation site (docs/, mkdocs.yml): --strict fails on a broken link, anchor or missing
+# picture; tests/test_docs.py runs every console example of README.md and docs/
+docs: setup
+	$(BIN)/mkdocs build --strict -d build/site
 
 test-fast: setup
 	$(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import signal
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
 from rich.table import Table
 
-from .app import app, out, user_errors
+from .app import app, out, print_table, std_text, user_errors
 
 
 @app.command("post-eval")
@@ -40,8 +41,9 @@ def post_eval_cmd(
     from .. import config as cfgmod
     from .. import posteval, runs
     from ..assembly import prepare
-    from ..errors import ConfigError, DseError
+    from ..errors import ConfigError, DseError, Interrupted
     from ..run import _lock
+    from .evolve import _raise_interrupt
 
     found = runs.resolve(run_dir, "post-eval")
     if found.how:
@@ -70,9 +72,15 @@ def post_eval_cmd(
 
     check_free(bag)
     lock = _lock(run_dir)
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops it as Ctrl-C does
     try:
         with open_bag(bag) as recording["record"]:
             rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
+    except KeyboardInterrupt:  # what ended DONE is kept in post_eval.json: the same command goes on from there
+        given = [f"--physics {physics}" if physics else "", f"--repeats {repeats}" if repeats else "",
+                 f"--seed {seed}" if seed is not None else "", f"--targets {targets}" if targets else ""]
+        again = " ".join(["dse post-eval", str(run_dir), *filter(None, given)])
+        raise Interrupted(f"post-eval interrupted; continue with: {again}") from None
     finally:
         lock.close()
     if bag is not None:
@@ -96,12 +104,13 @@ def post_eval_cmd(
     for r in rows:
         extra = [c for ph in phs[1:] for c in (f(r[f"fitness_post_{ph}"]), f(r[f"gap_{ph}"]))]
         table.add_row(str(r["rank"]), str(r["uid"]), f(r["fitness_run"]), str(r["num_evals_run"]),
-                      f(r["fitness_post"]), f(r["std_post"]), str(r["num_post"]), failed(r), *extra)
-    out.print(table)
+                      f(r["fitness_post"]), std_text(r["std_post"], r["num_post"], f), str(r["num_post"]),
+                      failed(r), *extra)
+    print_table(table)
     top = posteval.best(rows)
     if top is not None:
         out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
-                  f"{f(top['std_post'])} (n={top['num_post']})")
+                  f"{std_text(top['std_post'], top['num_post'], f)} (n={top['num_post']})")
     out.print(f"wrote {run_dir / 'post_eval.csv'}")
     lost = [robot.lost for robot in opened if robot.lost]
     if lost:  # said when it happened; the exit code of a FAIL (the README's table)
