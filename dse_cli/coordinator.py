@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 
 from .config import Config
 from .errors import DseError
+from .proctree import signals_held
 from .records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
@@ -57,13 +58,16 @@ def _sigint_deferred() -> Iterator[list[int]]:
         previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     except ValueError:  # not the main thread: the block alone
         previous = None
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield caught
+        with signals_held({signal.SIGINT}):  # on the way out a pending SIGINT is delivered ...
+            yield caught
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT is delivered here ...
         if previous is not None:
-            signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
+            try:
+                signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
+            finally:  # one of them (SIGTERM's) raised before the swap back: swap anyway
+                if signal.getsignal(signal.SIGINT) is not previous:
+                    signal.signal(signal.SIGINT, previous)
 
 
 class ProcessWorld:

@@ -15,9 +15,41 @@ import ctypes
 import os
 import signal
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 PR_SET_CHILD_SUBREAPER = 36
+
+
+@contextlib.contextmanager
+def signals_held(signals: Iterable[int]) -> Iterator[None]:
+    """`signals` blocked for the body, and the thread's mask as it was afterwards, whatever happens.
+
+    CPython runs pending Python signal handlers inside ``signal.pthread_sigmask``, after it changed
+    the mask: a Ctrl-C that arrived just before the block raises KeyboardInterrupt from the blocking
+    call, and `old = pthread_sigmask(SIG_BLOCK, ...)` then leaves the signals blocked for good (a
+    process whose children inherit that mask: they ignore Ctrl-C and SIGTERM). So the mask is read
+    first (repeated until no handler raises), and an exception a handler raises on the way in is held
+    and raised after the body: the body (a robot's safety stop) runs in full."""
+    held: list[BaseException] = []
+    while True:
+        try:
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, ())  # the mask now, unchanged
+            break
+        except BaseException as exc:  # a pending handler raised: hold it, read again
+            held.append(exc)
+    try:
+        while True:
+            try:
+                signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+                break
+            except BaseException as exc:  # raised after the block was made: it holds; make sure of it
+                held.append(exc)
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a signal that came meanwhile is handled here
+    if held:
+        raise held[0]
 
 
 def become_subreaper() -> bool:

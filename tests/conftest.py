@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,9 @@ def in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
+START_TIMEOUT_S = 300  # generous: a start-up on a busy machine takes seconds; costs nothing when it comes
+
+
 class ServeRos2:
     """`dse serve-ros2` in a process of its own (arena_gate, seed 1, no noise), ready once it has
     printed its 'serving' line: an event, not a guess. stop() ends it with SIGTERM and returns its stderr."""
@@ -48,7 +52,14 @@ class ServeRos2:
                                       "--domain-id", str(domain_id), "--seed", "1", "--no-noise", *extra],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         assert self.proc.stderr is not None
-        self.ready_line = self.proc.stderr.readline()  # blocks until the server is up (or has died)
+        import selectors
+
+        with selectors.DefaultSelector() as sel:  # a server that hangs before its first line fails the test
+            sel.register(self.proc.stderr, selectors.EVENT_READ)
+            if not sel.select(timeout=START_TIMEOUT_S):
+                self.proc.kill()
+                raise AssertionError(f"serve-ros2 printed nothing in {START_TIMEOUT_S} s: {self.proc.communicate()}")
+        self.ready_line = self.proc.stderr.readline()  # the server is up (or has died)
         assert self.ready_line.startswith("serving world arena_gate"), self.ready_line + self.proc.stderr.read()
 
     def stop(self) -> str:
@@ -102,3 +113,15 @@ def one_line_error(*args: str) -> str:
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
     return lines[0]
+
+
+@pytest.fixture(autouse=True)
+def _signal_mask_unchanged():
+    """No test leaves signals blocked in the suite's main thread: every process started afterwards would
+    inherit the block (exec keeps the mask) and ignore Ctrl-C, and the later tests of what Ctrl-C does
+    would fail for a reason of an earlier test (see test_signals_held)."""
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, ())
+    yield
+    after = signal.pthread_sigmask(signal.SIG_BLOCK, ())
+    signal.pthread_sigmask(signal.SIG_SETMASK, before)  # so that one test's leak fails one test only
+    assert after == before, f"this test left signals blocked: {sorted(set(after) - set(before))}"

@@ -32,6 +32,7 @@ from ..controller import TIME_STATE
 from ..cycle import guard_variables
 from ..episode import Setup, failure, number
 from ..errors import DseError, Interrupted
+from ..proctree import signals_held
 from ..records import DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, Status
 from ..sim import robot as rb
 from . import messages as M
@@ -99,15 +100,13 @@ class Link:
     def stop(self) -> bool:
         """Zero velocity, several times, then wait until every reliable reader acknowledged it (at most
         ACK_TIMEOUT_S); whether it did. A second Ctrl-C or SIGTERM waits until it is done."""
-        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
+        with signals_held({signal.SIGINT, signal.SIGTERM}):
             for i in range(STOP_REPEATS):
                 self.send(0.0, 0.0)
                 if i + 1 < STOP_REPEATS:
                     time.sleep(STOP_GAP_S)
-            return acknowledged(self.cmd, ACK_TIMEOUT_S)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+            acked = acknowledged(self.cmd, ACK_TIMEOUT_S)
+        return acked
 
     def latest(self, endpoint: Any) -> Any | None:
         got = endpoint.take()
