@@ -161,17 +161,23 @@ def test_hung_actor_is_killed_at_the_deadline_and_replaced(local_reference, tmp_
 
 def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(local_reference, tmp_path, tag):
     d = tmp_path / "run"
-    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **LONG)
+    # a run that cannot end before the signal, however slowly this test is scheduled (a generation takes
+    # ~0.1 s: a 6-generation run could end between the check and the signal); resumed to the reference's length
+    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **{**LONG, "num_generations": 100_000})
     assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(60) == 130
     assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
     pids = world_pids(d)
     assert not any(alive(p) for p in pids)
-    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "local"],
-                         capture_output=True, text=True, timeout=300)
+    done = generations_done(d)  # more than the reference's 6 only when this test was starved for seconds
+    n = max(LONG["num_generations"], done + 1)
+    reference = local_reference if n == LONG["num_generations"] else \
+        evolve_in_process(tmp_path / "reference", **{**LONG, "num_generations": n})
+    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "local",
+                          "--num-generations", str(n)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(local_reference)
+    assert results_of(d) == results_of(reference)
 
 
 def test_local_run_resumes_on_ray(local_reference, tmp_path, tag):

@@ -121,8 +121,8 @@ def test_nobody_there_is_one_line(tmp_path):
 
 
 class FakeRobot(threading.Thread):
-    """A stand-in that publishes scan (5 Hz) and odom (50 Hz) until `scan_for_s`, then only odom, and
-    keeps every cmd_vel it receives."""
+    """A stand-in that publishes scan (5 Hz) and odom (50 Hz) until `scan_for_s` after the first cmd_vel
+    it receives (however long dse took to get there), then only odom, and keeps every cmd_vel."""
 
     def __init__(self, domain_id: int, namespace: str, scan_for_s: float):
         super().__init__(daemon=True)
@@ -133,13 +133,15 @@ class FakeRobot(threading.Thread):
         self.scan_for_s, self.got, self.done = scan_for_s, [], threading.Event()
 
     def run(self) -> None:
-        t0, k = time.monotonic(), 0
+        driven, k = None, 0
         while not self.done.is_set():
-            if k % 10 == 0 and time.monotonic() - t0 < self.scan_for_s:
+            if k % 10 == 0 and (driven is None or time.monotonic() - driven < self.scan_for_s):
                 self.scan.entity.write(M.LaserScan(angle_increment=2 * math.pi / 360, range_min=0.12, range_max=3.5,
                                                    ranges=[3.0] * 360))
             self.odom.entity.write(M.Odometry())
             self.got += [(c.linear.x, c.angular.z) for c in self.cmd.take()]
+            if driven is None and self.got:
+                driven = time.monotonic()
             k += 1
             time.sleep(0.02)
 
@@ -154,9 +156,8 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
 
     try:
         target = Ros2Target("w", f"/w{U}", 165)
-        t0 = time.monotonic()
         [result] = evaluate(prep, target, [EvalRequest(0, genome, 1, 0)], notify=lambda line: None)
-        assert time.monotonic() - t0 < 8  # ended by the watchdog, long before time_eval
+        assert result.time_sim_s < cfg.time_eval / 2  # ended by the watchdog, long before time_eval
     finally:
         robot.done.set()
         robot.join()

@@ -53,7 +53,9 @@ def alive(pid: int) -> bool:
         return False
 
 
-def wait_for(path: Path, timeout: float = 10.0) -> str:
+def wait_for(path: Path, timeout: float = 120.0) -> str:
+    """The text of `path` once written; the bound is generous (a busy machine starts Python slowly) and
+    costs nothing when the file comes."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if path.exists() and path.read_text().strip():
@@ -240,10 +242,14 @@ def test_summary_records_each_commands_run_directory(tmp_path):
 
 def test_last_command_exit_kills_the_others_and_their_grandchildren(tmp_path):
     pids = tmp_path / "pids"
-    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{sleeper(pids)}, {cmd('import time; time.sleep(0.5)')}]\n")
+    # the last command ends once the sleeper is set up (its pid file written); the sleeper gets 30 s to end
+    # on SIGINT, so its exit code is SIGINT's even on a busy machine (a slow Python takes more than FAST's 0.2)
+    last = cmd("import os, time\nwhile not os.path.exists(%r): time.sleep(0.02)\ntime.sleep(0.2)" % str(pids))
+    path = write_rr(tmp_path, f"[[runs]]\ncmds = [{sleeper(pids)}, {last}]\n",
+                    FAST.replace("time_wait_kill = 0.2", "time_wait_kill = 30"))
     t0 = time.monotonic()
     [entry] = go(path)
-    assert time.monotonic() - t0 < 5
+    assert time.monotonic() - t0 < 40  # not the sleeper's 60 s
     child, grandchild = map(int, pids.read_text().split())
     assert not alive(child) and not alive(grandchild)
     assert entry["status"] == "ok" and entry["exit_codes"] == [-2, 0] and entry["pids"][0] == child
@@ -331,7 +337,7 @@ def test_ctrl_c_stops_the_running_commands_and_reraises(tmp_path):
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         go(path)
-    assert time.monotonic() - t0 < 10
+    assert time.monotonic() - t0 < 40  # not the commands' 60 s
     child, grandchild = map(int, pids.read_text().split())
     assert not alive(child) and not alive(grandchild)
     [entry] = json.loads((tmp_path / "logs" / "summary.json").read_text())
