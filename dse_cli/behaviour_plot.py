@@ -260,17 +260,28 @@ def plot_behaviour(rec: Recording, output: Path, title: str | None = None, look:
     import matplotlib.pyplot as plt
 
     with matplotlib.rc_context(picture.style()):
-        fig, ax = plt.subplots(figsize=look.figsize(FIGSIZE), dpi=look.dpi)
+        fig = behaviour_figure(rec, title, look)
         try:
-            fig.subplots_adjust(left=0.08, right=0.68, bottom=0.1, top=0.9)
-            _draw_behaviour(ax, rec)
-            ax.set_title(f"{title}\n{heading(rec)}" if title else heading(rec))
             buf = io.BytesIO()
             fig.savefig(buf, format=ext[1:], dpi=look.dpi)
         finally:
             plt.close(fig)
     atomic_write_bytes(output, buf.getvalue())
     return output
+
+
+def behaviour_figure(rec: Recording, title: str | None = None, look: Look = Look()) -> Any:
+    """The laid-out figure of plot_behaviour (the caller closes it): the drawing on the left, the legend
+    on the right, and the title over both, wrapped to the figure's width (a genome's name and its
+    fitness can be longer than the axes, and a centred axes title then ran off the figure's left)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=look.figsize(FIGSIZE), dpi=look.dpi)
+    text, lines = picture.wrapped(f"{title}\n{heading(rec)}" if title else heading(rec), fig)
+    fig.suptitle(text)
+    fig.subplots_adjust(left=0.08, right=0.68, bottom=0.1, top=picture.top_below(fig, lines))
+    _draw_behaviour(ax, rec)
+    return fig
 
 
 def _draw_behaviour(ax: Any, rec: Recording) -> None:

@@ -10,6 +10,7 @@ matplotlib is only configured here (an rc dictionary for rc_context), never impo
 from __future__ import annotations
 
 import re
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -188,3 +189,23 @@ def short_labels(infos: Sequence[RunInfo]) -> list[str]:
     if all(names) and len(set(names)) == len(names):
         return names
     return [f"run {n + 1}" for n in range(len(infos))]
+
+
+def wrapped(text: str, fig: Any, fontsize: float | None = None) -> tuple[str, int]:
+    """`text` with each line wrapped to the width of `fig` (at `fontsize`, default the figure title's
+    size), and its number of lines. Matplotlib's own wrap=True wraps only at the figure's edges from
+    the text's anchor and cannot say how many lines it made, which the layout needs."""
+    import matplotlib
+
+    size = fontsize or matplotlib.font_manager.FontProperties(size=matplotlib.rcParams["figure.titlesize"]).get_size()
+    chars = max(20, int(fig.get_figwidth() * 72 / (0.6 * size)))  # a character is ~0.6 em wide on average
+    lines = [w for line in text.split("\n") for w in (textwrap.wrap(line, chars) or [""])]
+    return "\n".join(lines), len(lines)
+
+
+def top_below(fig: Any, lines: int, fontsize: float | None = None) -> float:
+    """The top of the axes (a fraction of the figure's height) that leaves room for a title of `lines`."""
+    import matplotlib
+
+    size = fontsize or matplotlib.font_manager.FontProperties(size=matplotlib.rcParams["figure.titlesize"]).get_size()
+    return 1.0 - (lines * 1.35 * size / 72 + 0.12) / fig.get_figheight()

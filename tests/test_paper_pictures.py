@@ -206,3 +206,26 @@ def test_pareto_rank_labels_do_not_overlap(tmp_path):
     boxes = [Text.get_window_extent(t, renderer) for t in labels]  # the text, without its leader line
     for a, b in combinations(boxes, 2):
         assert not a.overlaps(b)
+
+
+def test_a_long_title_is_wrapped_inside_the_figure_and_clear_of_the_drawing():
+    import matplotlib.pyplot as plt
+    from matplotlib.text import Text
+
+    rows = [_row(i * 0.1, -1.5 + 0.02 * i, 1.0) for i in range(50)]
+    title = ("gate_seed7/hall_of_fame.json rank 7 (uid 101, fresh-seed fitness 0.8509 on 10 seeds (kinematic), "
+             "in-run 0.825)")
+    fig = bp.behaviour_figure(_rec(rows, {"a": "forward"}), title)
+    try:
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        texts = [t for t in fig.findobj(Text) if t.get_text() and t.get_visible()]
+        assert fig._suptitle in texts and title.split()[0] in fig._suptitle.get_text()
+        for t in texts:  # nothing runs off the figure
+            box = t.get_window_extent(renderer)
+            assert fig.bbox.x0 - 1 <= box.x0 and box.x1 <= fig.bbox.x1 + 1, t.get_text()
+            assert fig.bbox.y0 - 1 <= box.y0 and box.y1 <= fig.bbox.y1 + 1, t.get_text()
+        ax = fig.axes[0]
+        assert not fig._suptitle.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+    finally:
+        plt.close(fig)

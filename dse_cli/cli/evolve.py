@@ -167,7 +167,8 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
     comps = {k[:-len("_post")]: v for k, v in top.items() if k.endswith("_post")}
     task = task_text(comps, "gate_passes" in comps)
     if task:  # does it do the task: per evaluation, on fresh seeds
-        lines += [("  task, fresh seeds", task), ("  t_collision", collision_note(evo.cfg.dist_collision))]
+        note = collision_note(evo.cfg.dist_collision).removeprefix("t_collision: ")
+        lines += [("  task, fresh seeds", task), ("  t_collision", note)]
     for k in top:
         if k.startswith("fitness_post_"):
             ph = k[len("fitness_post_"):]
