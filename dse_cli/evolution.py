@@ -66,16 +66,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import heapq
 import math
 import random
 import statistics
 import time
-from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
-
-from deap import base, tools
-from deap.tools.emo import assignCrowdingDist
 
 from .config import Config, objective_names
 from .errors import DseError
@@ -86,38 +82,17 @@ from .plugins import call_evolver, fitness_factory, load_evolver
 from .ranking import Individual, choose_re_eval, default_min_evals, evidence_key, rank_key
 from .records import CRASH, DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, StatsRow
 from .seeds import derive_seed
+from .selection import ByNovelty, Selector, niches, novelty, selector
 from .template import Template
 
-__all__ = ["Evolution", "Evaluator", "Individual", "creation_count", "effective_spec", "load_evolver", "niches",
-           "rank_key"]
+__all__ = ["Evolution", "Evaluator", "GenerationRecord", "Individual", "creation_count", "effective_spec",
+           "load_evolver", "niches", "novelty", "rank_key"]
+
+GenerationRecord = StatsRow  # what tell() returns: the generation's row of stats.csv
 
 CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "dse-evolution-checkpoint", 4
 HALL_OF_FAME_FORMAT, HALL_OF_FAME_VERSION = "dse-hall-of-fame", 1
 COUNTERS = ("retries", "restarts", "timeouts")
-
-
-# NSGA-II fitness (plain base.Fitness subclasses, never creator): all maximised, "min" objectives negated
-class Fitness1(base.Fitness):
-    weights = (1.0,)
-
-
-class Fitness2(base.Fitness):
-    weights = (1.0,) * 2
-
-
-class Fitness3(base.Fitness):
-    weights = (1.0,) * 3
-
-
-class Fitness4(base.Fitness):
-    weights = (1.0,) * 4
-
-
-class Fitness5(base.Fitness):
-    weights = (1.0,) * 5
-
-
-NSGA_FITNESS: dict[int, type[base.Fitness]] = {1: Fitness1, 2: Fitness2, 3: Fitness3, 4: Fitness4, 5: Fitness5}
 
 
 class Evaluator(Protocol):
@@ -140,41 +115,15 @@ def creation_count(cfg: Config, tmpl: Template) -> int:
     return cfg.num_transitions_creation if cfg.num_transitions_creation is not None else tmpl.num_transitions_creation
 
 
-class _Ranked:
-    """An individual as DEAP's NSGA-II sees it: a vector of values to maximise as its fitness."""
+@dataclass(frozen=True)
+class _Asked:
+    """A generation asked for: when, who is evaluated and the requests, until tell()."""
 
-    def __init__(self, ind: Individual, values: list[float]) -> None:
-        self.ind = ind
-        self.fitness = NSGA_FITNESS[len(values)](values)
-
-
-def novelty(points: list[list[float]], k: int, archive: Sequence[list[float]] = ()) -> list[float]:
-    """Each point's novelty: the mean Euclidean distance to its k nearest among the other points and the
-    archive's (all of them, if fewer; 0.0 when there are none)."""
-    out = []
-    for a, pa in enumerate(points):
-        others = [pb for b, pb in enumerate(points) if b != a] + list(archive)
-        d = heapq.nsmallest(k, (math.dist(pa, pb) for pb in others if len(pb) == len(pa)))
-        out.append(statistics.fmean(d) if d else 0.0)
-    return out
-
-
-def niches(candidates: list[Individual], k: int, size: float) -> list[Individual]:
-    """The k survivors of mode_survival = niches, in their order: the best of each cell (square, `size`
-    wide, of the mean end position) in rank_key order, then the second best of each cell, …; those
-    without a finite end position or a valid sample after them, in rank_key order."""
-    seen: dict[tuple[int, ...], int] = {}  # how many of each cell are placed already
-    placed: list[tuple[int, int, Individual]] = []  # (place in its cell, place in rank_key order, individual)
-    rest = []
-    for position, ind in enumerate(sorted(candidates, key=rank_key)):
-        mean = ind.end_mean
-        if not ind.samples or not mean or not all(math.isfinite(v) for v in mean):
-            rest.append(ind)
-            continue
-        cell = tuple(math.floor(v / size) for v in mean)
-        seen[cell] = seen.get(cell, 0) + 1
-        placed.append((seen[cell], position, ind))
-    return ([ind for *_, ind in sorted(placed, key=lambda t: t[:2])] + rest)[:k]
+    t0: float
+    offspring: list[Individual]
+    clones: list[Individual]
+    re_eval: list[Individual]
+    requests: list[EvalRequest]
 
 
 def _in_order(ind: Individual) -> dict[str, Any]:
@@ -217,12 +166,14 @@ class Evolution:
         # statistics.variance and pstdev of an individual's samples, by (name, uid, number of samples):
         # samples are only ever appended, so these name the same list of values
         self._spread: dict[tuple[str, int, int], float] = {}
-        self.archive: list[list[float]] = []  # mode_survival = novelty: end positions kept for novelty
-        self._novelty: dict[int, float] = {}  # this generation's novelty of each candidate, by uid
         self.objectives: Objectives | None = None
         if objective_names(cfg):
             maker, source = fitness if fitness is not None else fitness_factory(cfg, tmpl)
             self.objectives = resolve_objectives(cfg, dict(getattr(maker, "OBJECTIVES", {})), source)
+        self.survival: Selector = selector(cfg, self.objectives)
+        # mode_survival = novelty: end positions kept for novelty (the selector's own list; in the checkpoint)
+        self.archive: list[list[float]] = self.survival.archive if isinstance(self.survival, ByNovelty) else []
+        self._asked: _Asked | None = None  # the generation asked for and not yet told
         if state is None:
             if cfg.seed < 0:
                 raise ValueError("Evolution needs a resolved run seed (cfg.seed >= 0)")
@@ -271,7 +222,7 @@ class Evolution:
             self.population = [Individual(**d) for d in state["population"]]
             self.hall_of_fame = [Individual(**d) for d in state["hall_of_fame"]]
             self.rows = [StatsRow(**d) for d in state["rows"]]
-            self.archive = [[float(v) for v in p] for p in state["novelty_archive"]]
+            self.archive[:] = [[float(v) for v in p] for p in state["novelty_archive"]]
             if self.generation > 0 and not self.population:
                 raise ValueError("the population is empty")
             # the checkpoint stores its objects with sorted keys: each genome gets back the order of its
@@ -309,7 +260,7 @@ class Evolution:
         n_off = round(cfg.ratio_offspring * cfg.num_population)
         children: list[tuple[Genome, str | None]] = []
         seen = {self._key(i) for i in self.population}
-        position = {id(ind): k for k, ind in enumerate(self.population)} if self._ordered else None
+        position = {id(ind): k for k, ind in enumerate(self.population)} if self.survival.ordered else None
         while len(children) < n_off:
             a, b = self._tournament(position), self._tournament(position)
             if self.evolver is not None:
@@ -388,21 +339,18 @@ class Evolution:
         return new, clones
 
     @property
-    def _ordered(self) -> bool:
-        """Survivors are chosen by NSGA-II (multi-objective, or mode_survival = novelty) or by niches, and kept
-        in that order."""
-        return self.objectives is not None or self.cfg.mode_survival in ("novelty", "niches")
-
-    @property
     def min_evals(self) -> int:
         """min_evals_hall_of_fame, or its default."""
         given = self.cfg.min_evals_hall_of_fame
         return given if given is not None else default_min_evals(self.cfg.num_re_eval)
 
-    # --- one generation
-    def step(self, evaluator: Evaluator) -> StatsRow:
+    # --- one generation: ask, evaluate (the caller's), tell
+    def ask(self) -> list[EvalRequest]:
+        """This generation's evaluation requests: the newborn (generation 0: the first population), clones
+        of members (one more sample each) and the re-evaluated members; each with its own seed."""
+        if self._asked is not None:
+            raise RuntimeError("Evolution.ask() called twice: tell() the results of the last ask() first")
         t0 = time.perf_counter()
-        before = {k: evaluator.counters.get(k, 0) for k in COUNTERS}
         cfg = self.cfg
         if self.generation == 0:
             if self.evolver is not None:
@@ -425,11 +373,50 @@ class Evolution:
             index = ind.num_evals + pending.get(ind.uid, 0)
             pending[ind.uid] = pending.get(ind.uid, 0) + 1
             requests.append(EvalRequest(ind.uid, ind.genome, derive_seed(self.seed, ind.uid, index), index, bots))
-        results = evaluator.evaluate(requests) if requests else []
+        self._asked = _Asked(t0, offspring, clones, re_eval, requests)
+        return list(requests)
+
+    def tell(self, results: list[EvalResult], counters: dict[str, int] | None = None) -> GenerationRecord:
+        """The results of the last ask()'s requests (one each, in request order): samples, survivors, hall
+        of fame and the generation's stats row, which is returned. `counters`: the evaluator's retries,
+        restarts and timeouts during this generation (for the row)."""
+        asked, self._asked = self._asked, None
+        if asked is None:
+            raise RuntimeError("Evolution.tell() called without ask(): ask() for the generation's requests first")
+        requests = asked.requests
         if len(results) != len(requests) or any((r.uid, r.index) != (q.uid, q.index)
                                                 for r, q in zip(results, requests)):
             raise RuntimeError("evaluator returned results that do not match the requests in order")
-        by_uid = {i.uid: i for i in offspring + clones + re_eval}
+        failures = self._record(results, asked.offspring + asked.clones + asked.re_eval)
+        newborn = {i.uid for i in asked.offspring}
+        candidates = self.population + asked.offspring
+        survivors = self.survival.select(candidates, asked.offspring, self.cfg.num_population)
+        for ind in survivors:
+            if ind.uid not in newborn:
+                ind.age += 1
+        # the hall of fame sees every candidate (re-evaluated losers too), with the survivors' new ages
+        if self.objectives is not None:
+            self._update_front(candidates)
+        else:
+            self._update_hall_of_fame(candidates)
+        self._keep(survivors)
+        counted = {k: (counters or {}).get(k, 0) for k in COUNTERS}
+        row = self._row(len(requests), len(asked.re_eval), len(asked.clones), failures, counted,
+                        time.perf_counter() - asked.t0)
+        self.rows.append(row)
+        self.generation += 1
+        return row
+
+    def step(self, evaluator: Evaluator) -> GenerationRecord:
+        """One generation on `evaluator`: ask, evaluate, tell (for tests and plain loops)."""
+        before = {k: evaluator.counters.get(k, 0) for k in COUNTERS}
+        requests = self.ask()
+        results = evaluator.evaluate(requests) if requests else []
+        return self.tell(results, {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS})
+
+    def _record(self, results: list[EvalResult], asked: list[Individual]) -> dict[str, int]:
+        """Each result as a sample of its individual (or a failure); the failures by status."""
+        by_uid = {i.uid: i for i in asked}
         failures: dict[str, int] = {}
         for r in results:
             ind = by_uid[r.uid]
@@ -444,37 +431,16 @@ class Evolution:
                 ind.failures += 1
                 status = r.status if r.status in (TIMEOUT, CRASH) else FAIL  # a DONE with NaN fitness: FAIL
                 failures[status] = failures.get(status, 0) + 1
-        newborn = {i.uid for i in offspring}
-        candidates = self.population + offspring
-        if self.objectives is not None:
-            survivors = self._nsga2(candidates, cfg.num_population, self._objective_values)
-        elif cfg.mode_survival == "novelty":
-            self._score_novelty(candidates)
-            survivors = self._nsga2(candidates, cfg.num_population, self._novelty_values)
-            self._archive_most_novel(offspring)
-        elif cfg.mode_survival == "niches":
-            survivors = niches(candidates, cfg.num_population, cfg.dist_niche)
-        else:
-            survivors = sorted(candidates, key=rank_key)[:cfg.num_population]
-        for ind in survivors:
-            if ind.uid not in newborn:
-                ind.age += 1
-        # the hall of fame sees every candidate (re-evaluated losers too), with the survivors' new ages
-        if self.objectives is not None:
-            self._update_front(candidates)
-        else:
-            self._update_hall_of_fame(candidates)
+        return failures
+
+    def _keep(self, survivors: list[Individual]) -> None:
+        """The survivors become the population; the caches keep only what is still alive."""
         self.population = survivors
         alive = {i.uid for i in survivors}
         self._keys = {uid: k for uid, k in self._keys.items() if uid in alive}
         self._genomes = {uid: g for uid, g in self._genomes.items() if uid in alive}
         current = {(i.uid, len(i.samples)) for i in survivors + self.hall_of_fame}
         self._spread = {k: v for k, v in self._spread.items() if k[1:] in current}
-        row = self._row(len(requests), len(re_eval), len(clones), failures,
-                        {k: evaluator.counters.get(k, 0) - before[k] for k in COUNTERS}, time.perf_counter() - t0)
-        self.rows.append(row)
-        self.generation += 1
-        return row
 
     def _update_hall_of_fame(self, seen: list[Individual]) -> None:
         entries = {i.uid: i for i in self.hall_of_fame}
@@ -484,49 +450,7 @@ class Evolution:
         kept = {id(i) for i in self.hall_of_fame}  # entries already copied; a candidate is copied once it is in
         self.hall_of_fame = [i if id(i) in kept else i.copy() for i in best]
 
-    # --- NSGA-II: multi-objective runs, and single-objective runs with mode_survival = novelty
-    def _objective_values(self, ind: Individual) -> list[float] | None:
-        """An individual's objective means, "min" ones negated (None without samples)."""
-        assert self.objectives is not None
-        if not ind.objective_samples:
-            return None
-        return [s * v for s, v in zip(self.objectives.signs, ind.objective_means)]
-
-    def _novelty_values(self, ind: Individual) -> list[float] | None:
-        """(mean fitness, novelty), both maximised (None without samples)."""
-        return None if not ind.samples else [ind.fitness, self._novelty.get(ind.uid, 0.0)]
-
-    def _score_novelty(self, candidates: list[Individual]) -> None:
-        """The novelty of each candidate's mean end position among the candidates' and the archive's."""
-        placed = [i for i in candidates if i.end_samples]
-        scores = novelty([i.end_mean for i in placed], self.cfg.num_novelty_neighbours, self.archive)
-        self._novelty = {i.uid: v for i, v in zip(placed, scores)}
-
-    def _archive_most_novel(self, offspring: list[Individual]) -> None:
-        """The archive gains the end position of this generation's most novel newborn (ties: smaller uid)."""
-        placed = [i for i in offspring if i.end_samples]
-        if placed:
-            best = min(placed, key=lambda i: (-self._novelty[i.uid], i.uid))
-            self.archive.append(best.end_mean)
-
-    def _nsga2(self, candidates: list[Individual], k: int, values: Any) -> list[Individual]:
-        """NSGA-II survivors among those with `values`, in NSGA-II order; those without samples last."""
-        valid = [i for i in candidates if values(i) is not None]
-        invalid = sorted((i for i in candidates if values(i) is None), key=lambda i: i.uid)
-        ranked = [_Ranked(i, values(i)) for i in valid]
-        chosen = [r.ind for r in tools.selNSGA2(ranked, min(k, len(valid)))] if valid and k else []
-        return self._nsga2_order(chosen, values) + invalid[:k - len(chosen)]
-
-    def _nsga2_order(self, inds: list[Individual], values: Any) -> list[Individual]:
-        """Sorted by Pareto front, then larger crowding distance (within `inds`), then uid."""
-        ranked = [_Ranked(i, values(i)) for i in inds]
-        order: dict[int, tuple[int, float, int]] = {}
-        for f, front in enumerate(tools.sortNondominated(ranked, len(ranked))):
-            assignCrowdingDist(front)
-            for r in front:
-                order[r.ind.uid] = (f, -r.fitness.crowding_dist, r.ind.uid)
-        return sorted(inds, key=lambda i: order[i.uid])
-
+    # --- multi-objective runs
     def _update_front(self, seen: list[Individual]) -> None:
         """The hall of fame: the Pareto front of all seen (one per distinct objective vector, the oldest)."""
         assert self.objectives is not None

@@ -347,9 +347,8 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n", make_dirs=False)
             if on_start:
                 on_start()
-            evaluator = _AfterWrite(coordinator, writer)
             while not evo.done:
-                row = evo.step(evaluator)
+                row = _generation(evo, coordinator, writer)
                 place.check()
                 writer.submit(output_files(p), evo.generation)
                 if on_generation:
@@ -398,17 +397,14 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     return evo
 
 
-class _AfterWrite:
-    """The coordinator as the EA's evaluator: a generation's evaluations go out only once the files of the
-    generation before it are on disk (outputs.Writer: what keeps a killed run's loss to one generation)."""
-
-    def __init__(self, coordinator: Any, writer: Writer):
-        self.coordinator, self.writer = coordinator, writer
-        self.counters: dict[str, int] = coordinator.counters  # the same dict: the coordinator counts in it
-
-    def evaluate(self, requests: list[Any]) -> list[Any]:
-        self.writer.wait()
-        return self.coordinator.evaluate(requests)
+def _generation(evo: Evolution, coordinator: Any, writer: Writer) -> StatsRow:
+    """One generation: the EA asks; its evaluations go out only once the files of the generation before
+    it are on disk (outputs.Writer: what keeps a killed run's loss to one generation); the EA is told."""
+    before = dict(coordinator.counters)
+    requests = evo.ask()
+    writer.wait()
+    results = coordinator.evaluate(requests) if requests else []
+    return evo.tell(results, {k: v - before.get(k, 0) for k, v in coordinator.counters.items()})
 
 
 def _try(fn: Callable[..., Any] | None, *args: Any) -> None:

@@ -336,18 +336,21 @@ def _placed(uid: int, fitness: float, xy: list[float]) -> Individual:
 
 
 def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl):
+    from dse_cli.selection import nsga2
+
     evo = Evolution(make_cfg(tmp_path, num_population=2, num_novelty_neighbours=2, mode_survival="novelty"), tmpl)
     # three robots end in one corner; the worst one (uid 3) got across the arena; uid 4 failed
     inds = [_placed(0, 5.0, [-1.0, 1.0]), _placed(1, 4.0, [-1.0, 1.1]), _placed(2, 3.0, [-1.1, 1.0]),
             _placed(3, 1.0, [1.5, -1.0]), Individual(4, {}, 0, [], failures=1)]
-    evo._score_novelty(inds)
-    assert evo._novelty[3] > max(evo._novelty[u] for u in (0, 1, 2)) and 4 not in evo._novelty
-    assert [i.uid for i in evo._nsga2(inds, 2, evo._novelty_values)] == [0, 3]  # by fitness alone: 0, 1
-    assert [i.uid for i in evo._nsga2(inds, 5, evo._novelty_values)][-1] == 4  # no samples: last
-    evo._archive_most_novel(inds[2:])  # the archive keeps the most novel newborn's end position
+    survival = evo.survival
+    survival.score(inds)
+    assert survival.scores[3] > max(survival.scores[u] for u in (0, 1, 2)) and 4 not in survival.scores
+    assert [i.uid for i in nsga2(inds, 2, survival.values)] == [0, 3]  # by fitness alone: 0, 1
+    assert [i.uid for i in nsga2(inds, 5, survival.values)][-1] == 4  # no samples: last
+    survival.archive_most_novel(inds[2:])  # the archive keeps the most novel newborn's end position
     assert evo.archive == [[1.5, -1.0]]
-    evo._score_novelty(inds)  # now the archive is a neighbour of uid 3
-    assert evo._novelty[3] == pytest.approx(math.dist([1.5, -1.0], [-1.0, 1.0]) / 2)
+    survival.score(inds)  # now the archive is a neighbour of uid 3
+    assert survival.scores[3] == pytest.approx(math.dist([1.5, -1.0], [-1.0, 1.0]) / 2)
 
 
 def test_niches_keep_the_best_of_each_cell_before_the_runners_up_of_a_crowded_one():
@@ -471,3 +474,29 @@ def test_stats_count_failures_by_status(tmp_path, tmpl):
 
     row = Evolution(make_cfg(tmp_path), tmpl).step(Mixed())
     assert (row.failures, row.failures_fail, row.failures_timeout, row.failures_crash) == (4, 1, 1, 2)
+
+
+def test_ask_and_tell_guard_their_order(tmp_path, tmpl):
+    """As pyribs' schedulers: tell() without ask(), or ask() twice, is a bug of the caller, said at once."""
+    evo = Evolution(make_cfg(tmp_path, num_population=4), tmpl)
+    with pytest.raises(RuntimeError, match=r"tell\(\) called without ask\(\)"):
+        evo.tell([])
+    requests = evo.ask()
+    with pytest.raises(RuntimeError, match=r"ask\(\) called twice"):
+        evo.ask()
+    row = evo.tell(FakeEvaluator().evaluate(requests))
+    assert row.generation == 0 and row.evaluations == len(requests) == 4 and evo.generation == 1
+    with pytest.raises(RuntimeError, match=r"tell\(\) called without ask\(\)"):
+        evo.tell(FakeEvaluator().evaluate(requests))  # told once per ask
+    assert evo.generation == 1
+
+
+def test_ask_tell_is_the_same_run_as_step(tmp_path, tmpl):
+    """A loop of ask, evaluate, tell gives the same generations as step(): same requests, same rows."""
+    stepped, asked = (Evolution(make_cfg(tmp_path, num_population=6, num_generations=4), tmpl) for _ in range(2))
+    for _ in range(4):
+        stepped.step(FakeEvaluator())
+        asked.tell(FakeEvaluator().evaluate(asked.ask()), {"retries": 1})  # what step() counts
+    strip = [dict(vars(r), wall_s=0, evals_per_s=0) for r in stepped.rows]
+    assert strip == [dict(vars(r), wall_s=0, evals_per_s=0) for r in asked.rows]
+    assert stepped.hall_of_fame_json() == asked.hall_of_fame_json()

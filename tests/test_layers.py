@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
                 "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture",
                 "studystats"}),
-    ("evolution", {"evolution", "outputs"}),
+    ("evolution", {"evolution", "selection", "outputs"}),
     ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.sdfframes", "sim.sdfpaths",
                             "sim.sdfstate",
                             "sim.rosmap", "sim.meshes",

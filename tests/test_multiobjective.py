@@ -140,9 +140,9 @@ def test_selection_order_front_then_crowding(tmpl):
     inds.append(Individual(6, {}, 0, [], failures=1))
     # fronts (max distance, min collision): {0, 2, 4, 5}, then {1} (5 dominates it), then {3} (1 dominates it);
     # within front 0 the extremes 2 and 4 (infinite crowding distance, then uid), then 5 (0.8) before 0 (0.7)
-    assert [i.uid for i in evo._nsga2(inds, 5, evo._objective_values)] == [2, 4, 5, 0, 1]
-    assert [i.uid for i in evo._nsga2(inds, 7, evo._objective_values)] == [2, 4, 5, 0, 1, 3, 6]  # no samples: last
-    assert [i.uid for i in evo._nsga2(inds, 3, evo._objective_values)] == [2, 4, 5]
+    assert [i.uid for i in evo.survival.select(inds, [], 5)] == [2, 4, 5, 0, 1]
+    assert [i.uid for i in evo.survival.select(inds, [], 7)] == [2, 4, 5, 0, 1, 3, 6]  # no samples: last
+    assert [i.uid for i in evo.survival.select(inds, [], 3)] == [2, 4, 5]
 
 
 def test_single_objective_files_keep_their_schema(tmpl):
