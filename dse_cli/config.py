@@ -3,10 +3,14 @@
 Every key is declared once below, with its default, unit and help text; the CLI help, the shipped
 ``templates/config.toml`` and the validation are all derived from that one declaration.
 
-User plug-ins read the loaded configuration as the original did::
+User plug-ins read the run's configuration as the original did::
 
     from dse_cli.config import config
     config.time_eval   # -> 60.0
+
+There is no process-wide configuration behind that name: dse binds ``config`` in each plug-in module it
+loads (dse_cli.plugins.load_module) to the Config it loads it for, and the import hands the module that
+binding back (module ``__getattr__`` below). Library code is given its Config explicitly.
 """
 
 from __future__ import annotations
@@ -354,9 +358,7 @@ def load(path: Path | None = None, overrides: Mapping[str, Any] | None = None,
     if path is not None:
         cfg = from_mapping(read_toml(path), str(path), cfg)
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
-    cfg = from_mapping(given, "command line", cfg)
-    set_current(cfg)
-    return cfg
+    return from_mapping(given, "command line", cfg)
 
 
 def config_items(cfg: Config) -> list[tuple[str, Any]]:
@@ -402,24 +404,19 @@ def _toml_value(value: Any) -> str:
     return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-class _ConfigProxy:
-    """`config`: the configuration loaded in this process, as user plug-ins import it."""
-
-    _current: Config = DEFAULTS
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(_ConfigProxy._current, name)
-
-    def __repr__(self) -> str:
-        return f"config({_ConfigProxy._current!r})"
+PLUGIN_NAME = "config"  # the name a plug-in module imports; dse binds it before the module runs
 
 
-def set_current(cfg: Config) -> None:
-    _ConfigProxy._current = cfg
+def __getattr__(name: str) -> Any:
+    """`from dse_cli.config import config` in a plug-in module dse loads: the Config dse bound to that
+    module's `config` (so the import keeps it); anywhere else a clear ImportError, for there is no
+    configuration of the process to fall back on."""
+    if name != PLUGIN_NAME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import sys
 
-
-def current() -> Config:
-    return _ConfigProxy._current
-
-
-config: Any = _ConfigProxy()
+    bound = sys._getframe(1).f_globals.get(PLUGIN_NAME)
+    if isinstance(bound, Config):
+        return bound
+    raise ImportError("dse_cli.config.config is the run's configuration as dse hands it to a plug-in module it "
+                      "loads (a fitness.py or evolver.py); elsewhere load one: dse_cli.config.load(path)")

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config, config, distance_every, move_samples
+from .config import DEFAULTS, Config, distance_every, move_samples
 
 
 class Vector3:
@@ -126,9 +126,9 @@ class FitnessFunction:
 
     def __init__(self, name: str = "fitness", cfg: Config | None = None) -> None:
         self.name = name
-        # the configuration it was made for (dse passes it to the built-ins); a plug-in made without one
-        # reads the documented view `from dse_cli.config import config`, set once per world process
-        self.cfg: Any = cfg if cfg is not None else config
+        # the configuration it was made for: dse makes every fitness function with the run's (plugins.
+        # fitness_factory sets it before a plug-in's own __init__ runs); made by hand without one: the defaults
+        self.cfg: Config = cfg if cfg is not None else getattr(self, "cfg", DEFAULTS)
         self.params: dict[str, Any] = {}
         self.fitness = 0.0
         self.running = False

@@ -10,23 +10,26 @@ starts or a command runs without a run directory, and the files found are named 
 configuration (absolute paths), so a run's config.toml says which plug-ins it used and a resume or a
 tool given the run never picks up another folder's files.
 
-A plug-in is code the user chose to run: it is imported as a module from its file, and any
-problem (missing file, syntax error, an exception while importing, no suitable class) becomes a
-one-line PluginError naming the file and line.
+A plug-in is code the user chose to run: it is imported as a module from its file, with its name
+`config` bound to the configuration it is loaded for (what `from dse_cli.config import config` gives
+it; one module per file and configuration), and any problem (missing file, syntax error, an
+exception while importing, no suitable class) becomes a one-line PluginError naming the file and line.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import inspect
+import json
 import sys
 import traceback
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING, Any, Callable, Iterable
 
-from .config import Config
+from .config import PLUGIN_NAME, Config
 from .errors import ConfigError, DseError, GenomeError, PluginError, closest
 from .fitness import BUILTINS, FitnessFunction
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict
@@ -67,11 +70,13 @@ def describe(cfg: Config, fitness_source: str, origins: dict[str, str]) -> list[
     return parts
 
 
-def load_module(path: Path, kind: str) -> ModuleType:
+def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
+    """The plug-in file as a module whose `config` is `cfg` (imported once per file and configuration)."""
     path = Path(path)
     if not path.is_file():
         raise PluginError(f"{kind} plug-in {path} not found")
-    digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]
+    made_for = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
+    digest = hashlib.sha256(f"{path.resolve()}\0{made_for}".encode()).hexdigest()[:12]
     name = f"dse_plugin_{kind}_{digest}"
     if name in sys.modules:
         return sys.modules[name]
@@ -79,6 +84,7 @@ def load_module(path: Path, kind: str) -> ModuleType:
     if spec is None or spec.loader is None:
         raise PluginError(f"{path}: cannot be loaded as a Python module")
     module = importlib.util.module_from_spec(spec)
+    setattr(module, PLUGIN_NAME, cfg)  # what its `from dse_cli.config import config` hands back
     try:
         spec.loader.exec_module(module)
     except SyntaxError as exc:
@@ -116,7 +122,7 @@ def load_evolver(cfg: Config) -> object | None:
     if not cfg.file_evolver:
         return None
     path = Path(cfg.file_evolver)
-    module = load_module(path, "evolver")
+    module = load_module(path, "evolver", cfg)
     cls = find_class(module, path, object, "Evolver", "evolver")
     try:
         evolver = cls()
@@ -160,25 +166,41 @@ def call_evolver(evolver: object, method: str, args: tuple[Any, ...], spec: Geno
         raise PluginError(f"{_evolver_name(evolver, method)} returned an invalid genome: {exc}") from None
 
 
+class FitnessMaker:
+    """A zero-argument maker of one fitness class, each made with the run's configuration (`cfg`, set
+    before the class's own __init__ runs, so a plug-in whose __init__ takes no configuration has it too)."""
+
+    def __init__(self, cls: type[FitnessFunction], cfg: Config) -> None:
+        self.cls, self.cfg, self.__name__ = cls, cfg, cls.__name__
+        self.OBJECTIVES: dict[str, str] = dict(getattr(cls, "OBJECTIVES", {}))
+
+    def __call__(self) -> FitnessFunction:
+        made = self.cls.__new__(self.cls)
+        made.cfg = self.cfg
+        made.__init__()  # type: ignore[misc]
+        return made
+
+
 def fitness_factory(cfg: Config, tmpl: Template) -> tuple[Callable[[], FitnessFunction], str]:
-    """A zero-argument maker of the configured fitness function (a built-in, or the class of the
-    plug-in cfg.file_fitness names, imported and instantiated once to check it), and where it comes from."""
+    """A zero-argument maker of the configured fitness function, made with `cfg` (a built-in, or the
+    class of the plug-in cfg.file_fitness names, imported and made once to check it), and where it comes from."""
     name = cfg.fitness or tmpl.fitness
     path = Path(cfg.file_fitness) if cfg.file_fitness else None
     if path is None and name in BUILTINS:
-        return BUILTINS[name], f"built-in '{name}'"
+        return FitnessMaker(BUILTINS[name], cfg), f"built-in '{name}'"
     if path is None:
         raise ConfigError(f"fitness: '{name}' is not a built-in fitness{closest(name, list(BUILTINS))} "
                           f"(built-in: {', '.join(BUILTINS)}) and there is no fitness plug-in; give "
                           "--fitness-file PATH, or put a fitness.py in the working directory")
-    module = load_module(path, "fitness")
+    module = load_module(path, "fitness", cfg)
     cls = find_class(module, path, FitnessFunction, name if cfg.fitness else None, "fitness")
     if not issubclass(cls, FitnessFunction):
         raise PluginError(f"{path}: class {cls.__name__} does not derive from dse_cli.fitness.FitnessFunction")
+    maker = FitnessMaker(cls, cfg)
     try:
-        cls()
+        maker()
     except DseError:
         raise
     except Exception as exc:
         raise PluginError(f"{path}: {cls.__name__}() raised {type(exc).__name__}: {exc}") from None
-    return cls, f"{cls.__name__} from {path}"
+    return maker, f"{cls.__name__} from {path}"

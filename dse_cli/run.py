@@ -150,7 +150,6 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
         origins = {**{k: "--" + k.replace("_", "-") for k, v in (given or {}).items() if v is not None}, **found}
         if cfg.seed < 0:
             cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg, origins)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
     from .ros2.targets import robots_of
@@ -441,7 +440,7 @@ def _lock(run_dir: Path) -> Any:
 
 def dry_run(p: Plan) -> str:
     """Validate everything and build one world in this process; nothing is written."""
-    from .sim.world import build_world
+    from .sim.physics import build_world
 
     t0 = time.perf_counter()
     world = build_world(p.prep.world, p.cfg)

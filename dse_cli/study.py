@@ -159,7 +159,6 @@ def post_evaluate(run: Path) -> None:
     hof = posteval.read_hall_of_fame(run)["individuals"]
     if all(len(store.results(ph, cfg.seed, e["uid"])) >= cfg.num_post_eval for ph in physics for e in hof):
         return
-    cfgmod.set_current(cfg)
     lock = _lock(run)
     try:
         posteval.on_worlds(run, cfg, physics, cfg.num_post_eval)

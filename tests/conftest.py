@@ -6,16 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import config as cfgmod
 from dse_cli.resources import data_dir
-
-
-@pytest.fixture(autouse=True)
-def _reset_current_config():
-    """`dse_cli.config.config` is process-global: every test starts and ends with the defaults."""
-    cfgmod.set_current(cfgmod.DEFAULTS)
-    yield
-    cfgmod.set_current(cfgmod.DEFAULTS)
 
 
 @pytest.fixture

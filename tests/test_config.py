@@ -267,35 +267,40 @@ def test_fitness_params_not_a_table(tmp_path):
         load(path)
 
 
-# --- the config proxy --------------------------------------------------------------------------------
-def test_proxy_reflects_last_loaded_config(tmp_path):
-    from dse_cli.config import config
-
-    assert config.time_eval == 60.0
+# --- the plug-ins' `config`: no process-wide configuration ---------------------------------------------
+def test_loading_a_config_sets_nothing_process_wide():
+    """config.load returns its Config and leaves no current configuration behind: outside a plug-in that
+    dse loads, `from dse_cli.config import config` is a clear ImportError, not a stale view."""
     load(None, {"time_eval": 3.0})
-    assert config.time_eval == 3.0
-    path = write(tmp_path / "c.toml", "time_eval = 4.0\n[fitness_params]\nk = 2\n")
-    loaded = load(path)
-    assert config.time_eval == 4.0
-    assert config.fitness_params == {"k": 2}
-    assert cfgmod.current() is loaded
-    assert "time_eval=4.0" in repr(config)
+    assert not hasattr(cfgmod, "set_current") and not hasattr(cfgmod, "current")
+    with pytest.raises(ImportError, match="plug-in module it loads"):
+        from dse_cli.config import config  # noqa: F401
 
 
-def test_proxy_unchanged_by_failed_load():
-    from dse_cli.config import config
+def test_each_plugin_module_sees_the_config_it_was_loaded_for(tmp_path):
+    """Two configurations in one process: each evolver plug-in reads its own, through the documented import."""
+    from dse_cli.plugins import load_evolver
 
-    load(None, {"num_bots": 3})
-    with pytest.raises(ConfigError):
-        load(None, {"num_bots": 0})
-    assert config.num_bots == 3
+    path = write(tmp_path / "evolver.py", "from dse_cli.config import config\n\nclass Evolver:\n"
+                 "    def start_genome(self):\n        return config.time_eval\n\n"
+                 "    def reproduce(self, genomes):\n        return genomes[0]\n")
+    a = load_evolver(load(None, {"time_eval": 3.0, "file_evolver": str(path)}))
+    b = load_evolver(load(None, {"time_eval": 4.0, "file_evolver": str(path)}))
+    assert (a.start_genome(), b.start_genome()) == (3.0, 4.0)
 
 
-def test_proxy_unknown_attribute_raises():
-    from dse_cli.config import config
+def test_a_fitness_plugin_is_made_with_the_runs_config(tmp_path):
+    """plugins.fitness_factory makes a plug-in with the run's Config, though its __init__ takes none."""
+    from dse_cli.plugins import fitness_factory
+    from dse_cli.template import load_template
 
-    with pytest.raises(AttributeError):
-        config.no_such_key  # noqa: B018
+    path = write(tmp_path / "fitness.py", "from dse_cli.fitness import FitnessFunction\n\n"
+                 "class Mine(FitnessFunction):\n    def __init__(self):\n        super().__init__()\n"
+                 "        self.k = self.declare_parameter('k', 1).value\n")
+    make, _ = fitness_factory(load(None, {"file_fitness": str(path), "fitness_params": {"k": 5},
+                                          "time_eval": 7.0}), load_template())
+    made = make()
+    assert made.cfg.time_eval == 7.0 and made.k == 5
 
 
 # --- the shipped templates/config.toml ---------------------------------------------------------------

@@ -100,7 +100,6 @@ def test_noise_drawn_in_chunks_is_the_same_stream(tmp_path, monkeypatch):
 
 @pytest.mark.sim
 def test_the_builtin_fitness_uses_the_configuration_it_was_given():
-    cfgmod.set_current(cfgmod.DEFAULTS)  # the process-wide view says 0.2 m
     prep = prepare(cfgmod.load(None, {"seed": 1, "dist_collision": 0.35, "time_eval": 1.0}, cwd=Path("/nonexistent")))
     world = World(prep.world, 1)
     try:
@@ -123,8 +122,8 @@ def test_precompile_compiles_what_a_world_process_runs():
     import subprocess
     import sys
 
-    code = ("from dse_cli import cycle, worldproc\nfrom dse_cli.sim import contact, kinematic\n"
-            "worldproc.precompile()\n"
+    code = ("from dse_cli import corecache, cycle\nfrom dse_cli.sim import contact, kinematic\n"
+            "corecache.precompile()\n"
             "print(*(len(f.signatures) for f in (cycle.advance, kinematic.drive_run, contact.clearance)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr

@@ -223,7 +223,6 @@ def test_plot_front_2d_3d_and_errors(tmp_path):
 def evolve_in_process(run_dir: Path, **flags) -> Path:
     cfg = cfgmod.load(None, {**SMALL, **flags}, cwd=Path("/nonexistent"))
     run.execute(run.plan(cfg, run_dir))
-    cfgmod.set_current(cfgmod.DEFAULTS)
     return run_dir
 
 

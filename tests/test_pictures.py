@@ -28,7 +28,6 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
                                  "seed": seed, "num_post_eval": 0}, cwd=Path("/nonexistent"))
         run.execute(run.plan(cfg, path))
         out.append(path)
-    cfgmod.set_current(cfgmod.DEFAULTS)
     return out
 
 

@@ -72,7 +72,6 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cfg = cfgmod.load(None, {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0,
                              "seed": 42}, cwd=Path("/nonexistent"))
     run.execute(run.plan(cfg, path))
-    cfgmod.set_current(cfgmod.DEFAULTS)
     return path
 
 

@@ -58,7 +58,7 @@ def test_template_fitness_loads_via_factory(tmpl, templates_dir):
     path = templates_dir / "fitness.py"
     cls, source = factory(tmpl, file_fitness=str(path))
     assert cls.__name__ == "MyFitnessFunction"
-    assert issubclass(cls, FitnessFunction)
+    assert issubclass(cls.cls, FitnessFunction) and cls().cfg is not None
     assert source == f"MyFitnessFunction from {path}"
 
 
@@ -125,7 +125,7 @@ def test_one_rule_finds_both_plugins_in_the_working_directory(tmpl, in_tmp, temp
     assert fitness_factory(cfg, tmpl)[0].__name__ == "MyFitnessFunction"  # its one class, no name needed
     cfg, found = discover(cfgmod.load(None, {"fitness": "gate", "file_evolver": str(templates_dir / "evolver.py")}))
     assert found == {} and cfg.file_fitness == "" and cfg.file_evolver == str(templates_dir / "evolver.py")
-    assert fitness_factory(cfg, tmpl)[0] is Gate
+    assert fitness_factory(cfg, tmpl)[0].cls is Gate
 
 
 def test_the_evolve_header_names_every_plugin_and_its_origin(in_tmp):
@@ -148,9 +148,9 @@ def test_the_evolve_header_names_every_plugin_and_its_origin(in_tmp):
 def test_builtin_fitness_by_default(tmpl):
     assert tmpl.fitness == "driver"
     cls, source = factory(tmpl)
-    assert cls is Driver and source == "built-in 'driver'"
+    assert cls.cls is Driver and source == "built-in 'driver'"
     cls, source = factory(tmpl, fitness="gate")
-    assert cls is Gate and source == "built-in 'gate'"
+    assert cls.cls is Gate and source == "built-in 'gate'"
     assert set(BUILTINS) == {"driver", "gate"}
 
 
@@ -233,7 +233,7 @@ def test_two_subclasses_with_a_name(tmpl, tmp_path):
 def test_subclass_of_builtin_is_found(tmpl, tmp_path):
     path = plugin(tmp_path, "from dse_cli.fitness import Driver\n\n\nclass MyDriver(Driver):\n    pass\n")
     cls, _ = factory(tmpl, file_fitness=str(path))
-    assert cls.__name__ == "MyDriver" and issubclass(cls, Driver)
+    assert cls.__name__ == "MyDriver" and issubclass(cls.cls, Driver)
 
 
 def test_named_class_not_found_with_hint(tmpl, tmp_path):
@@ -291,8 +291,7 @@ def test_declare_parameter_rejects_wrong_type(tmpl, tmp_path, params, bad):
 
 
 def test_declare_parameter_directly():
-    cfgmod.load(None, {"fitness_params": {"alpha": 0.3}})
-    ff = FitnessFunction()
+    ff = FitnessFunction(cfg=cfgmod.load(None, {"fitness_params": {"alpha": 0.3}}))
     param = ff.declare_parameter("alpha", 0.1)
     assert (param.name, param.value) == ("alpha", 0.3)
     assert ff.declare_parameter("beta", "x").value == "x"

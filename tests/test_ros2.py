@@ -279,7 +279,6 @@ def test_drive_back_returns_to_the_start_pose(server):
     (on odometry, slowly, turning on the spot); here serve-ros2 runs 3x faster than real time."""
     server(171, f"/db{U}", "--rate", "3")
     cfg = cfgmod.load(None, {"world": "arena_gate", "seed": 1, "time_eval": 1.5}, cwd=Path("/nonexistent"))
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
     from dse_cli.ros2 import reset

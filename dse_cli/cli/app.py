@@ -125,7 +125,6 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     cfg, found = discover(cfgmod.load(config, given))
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg, {**flag_origins(given), **found})
     print_world_warnings(prep.world)
     return prep
@@ -159,7 +158,6 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     --seed. Also the header note that says where the settings came from ("" when not from a run)."""
     if run_dir is None:
         return _load(config, **flags, **(fixed or {})), ""
-    from .. import config as cfgmod
     from .. import runs
     from ..assembly import prepare
     from ..seeds import fresh_seed
@@ -168,7 +166,6 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     cfg, note = runs.settings(run_dir, given, config, fixed)
     if given.get("seed") is None:
         cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     print_world_warnings(prep.world)
     return prep, note

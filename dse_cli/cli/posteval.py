@@ -55,7 +55,6 @@ def post_eval_cmd(
     if physics is not None and physics not in ("kinematic", "dynamic"):
         raise ConfigError(f"--physics: '{physics}' is not one of kinematic, dynamic")
     phs = posteval.physics_list(cfg, physics)
-    cfgmod.set_current(cfg)
     for ph in phs:  # everything checked before any world starts
         prepare(cfg.replace(physics=ph))
     k = repeats or cfg.num_post_eval or 10

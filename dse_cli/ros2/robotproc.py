@@ -72,7 +72,6 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
         with sigterm_stops():
             try:
                 cfg = cfgmod.from_mapping(cfg_data, "robot process")
-                cfgmod.set_current(cfg)
                 robot = RobotEvaluator(prepare(cfg), Ros2Target(**target), notify)
             except DseError as exc:
                 conn.send(("error", str(exc)))
