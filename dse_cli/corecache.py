@@ -131,8 +131,6 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     if stamp.is_file():
         return False
     if compile_fn is None:
-        from .worldproc import precompile
-
         compile_fn = precompile
     try:
         lock = open(folder / "dse-core.lock", "a")
@@ -164,10 +162,36 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
 def warm_up(say: Callable[[str], None] | None = None) -> None:
     """The control cycle compiled (once per install, see ensure_compiled) and loaded into this process,
     so that its first cycle does not stall: call it before a real-time clock starts (a ros2 target)."""
-    from .worldproc import precompile
-
     if not ensure_compiled(say, precompile):
         precompile()  # compiled by another process: load it here (about a second)
+
+
+def precompile() -> None:
+    """Compile (or load from Numba's cache) the compiled core by running what a world
+    runs once, in this process: ensure_compiled calls it (under its lock) before any world
+    starts, and `make setup` through it, so that world processes find the core compiled."""
+    configure()
+    from . import config as cfgmod
+    from .assembly import prepare
+    from .cycle import guard_variables
+    from .episode import run_on_world
+    from .genome import genome_to_dict, load_genome
+    from .records import EvalRequest
+    from .resources import template
+    from .sim.world import World
+
+    cfg = cfgmod.load(None, {"time_eval": 1.0}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    world = World(prep.world, 1, "isolated", cfg.time_cycle, cfg.lidar)
+    try:
+        genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
+        run_on_world(world, prep.setup, [EvalRequest(0, genome, 1, 0)])
+        world.reset_slot(0, 0.0, 0.0, 0.0)
+        world.drive(0, 0.1, 0.1)  # the Python drive (a shared arena's, the ros2 target's)
+        world.clearance(0, 0.0, 0.0, 0.0, 0.0)
+        guard_variables(world.scan_raw(0), 0.12, 3.5)
+    finally:
+        world.close()
 
 
 def _stderr(line: str) -> None:

@@ -47,7 +47,7 @@ def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
 
 
 def _world(prep: Prepared, gui: bool = False):
-    from .sim.world import build_world
+    from .sim.physics import build_world
 
     if gui and not os.environ.get("DISPLAY"):
         raise ConfigError("--gui needs a display, and DISPLAY is not set (run without --gui, or under "

@@ -59,10 +59,9 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     from . import config as cfgmod
     from .assembly import prepare
     from .episode import Runner
-    from .sim.world import build_world
+    from .sim.physics import build_world
 
     cfg = cfgmod.from_mapping(cfg_data, source)
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     return Runner(build_world(prep.world, cfg), prep.setup)
 
@@ -136,39 +135,7 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
         world.close()
 
 
-def precompile() -> None:
-    """Compile (or load from Numba's cache, see corecache) the compiled core by running what a world
-    runs once, in this process: corecache.ensure_compiled calls it (under its lock) before any world
-    starts, and `make setup` through it, so that world processes find the core compiled."""
-    from pathlib import Path
-
-    from .corecache import configure
-
-    configure()
-    from . import config as cfgmod
-    from .assembly import prepare
-    from .cycle import guard_variables
-    from .episode import run_on_world
-    from .genome import genome_to_dict, load_genome
-    from .records import EvalRequest
-    from .resources import template
-    from .sim.world import World
-
-    cfg = cfgmod.load(None, {"time_eval": 1.0}, cwd=Path("/nonexistent"))
-    prep = prepare(cfg)
-    world = World(prep.world, 1, "isolated", cfg.time_cycle, cfg.lidar)
-    try:
-        genome = genome_to_dict(load_genome(template("example_genome.json"), prep.template.spec))
-        run_on_world(world, prep.setup, [EvalRequest(0, genome, 1, 0)])
-        world.reset_slot(0, 0.0, 0.0, 0.0)
-        world.drive(0, 0.1, 0.1)  # the Python drive (a shared arena's, the ros2 target's)
-        world.clearance(0, 0.0, 0.0, 0.0, 0.0)
-        guard_variables(world.scan_raw(0), 0.12, 3.5)
-    finally:
-        world.close()
-
-
 if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
-    from .corecache import ensure_compiled
+    from .corecache import ensure_compiled, precompile
 
-    ensure_compiled()
+    ensure_compiled(compile_fn=precompile)

@@ -16,7 +16,7 @@ from dse_cli.errors import ConfigError, WorldError
 from dse_cli.evaluate import evaluate_genome
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.resources import template
-from dse_cli.sim import fidelity, robot
+from dse_cli.sim import fidelity, kinematic, robot
 from dse_cli.sim.worldspec import load_world
 
 EXAMPLE = template("example_genome.json")
@@ -57,7 +57,7 @@ def drive_motor(m, commands, delays=None):
 
 
 def test_motor_ramps_at_the_acceleration_limit():
-    speeds = drive_motor(robot.Motor(1.0, 30.0, 0.005), [(0.2, -0.2)] * 60)
+    speeds = drive_motor(kinematic.Motor(1.0, 30.0, 0.005), [(0.2, -0.2)] * 60)
     assert speeds[0] == pytest.approx((0.005, -0.005))
     assert speeds[19] == pytest.approx((0.1, -0.1))  # 1 m/s² for 0.1 s
     assert speeds[-1] == pytest.approx((0.2, -0.2))
@@ -65,7 +65,7 @@ def test_motor_ramps_at_the_acceleration_limit():
 
 
 def sampled(phase=0.0, delays=None):
-    m = robot.Motor(1e5, 30.0, 0.005)  # fast wheels: the speed is the command it sampled
+    m = kinematic.Motor(1e5, 30.0, 0.005)  # fast wheels: the speed is the command it sampled
     m.reset(phase)
     return sorted({left for left, _ in drive_motor(m, [(float(n), 0.0) for n in range(40)], delays)})
 
@@ -91,9 +91,9 @@ def test_motor_cancels_a_command_that_reverses_every_cycle():
         cmd = 0.2 if (k // 2) % 2 == 0 else -0.2  # reverses every control cycle (two physics steps)
         return cmd, cmd
 
-    speeds = drive_motor(robot.Motor(1.0, 30.0, 0.005), [chatter(k) for k in range(2000)])
+    speeds = drive_motor(kinematic.Motor(1.0, 30.0, 0.005), [chatter(k) for k in range(2000)])
     assert max(abs(left) for left, _ in speeds) <= 0.2 + 1e-12
-    fast = drive_motor(robot.Motor(1.0, 100.0, 0.005), [chatter(k) for k in range(2000)])
+    fast = drive_motor(kinematic.Motor(1.0, 100.0, 0.005), [chatter(k) for k in range(2000)])
     assert max(abs(left) for left, _ in fast) <= 0.0101  # a motor as fast as the control loop never gets far
 
 
@@ -251,7 +251,7 @@ def test_command_timing_comes_from_the_seed_in_any_slot_with_or_without_noise():
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
     from dse_cli.sim import kinematic as K
-    from dse_cli.sim.world import build_world
+    from dse_cli.sim.physics import build_world
 
     def timing(slot: int, num_bots: int, seed: int, noise: bool = True):
         prep = prep_for(world="arena_gate", num_bots=num_bots, noise=noise, time_eval=1.0)
@@ -288,7 +288,7 @@ def test_dynamic_results_do_not_depend_on_slot_neighbours_or_history():
     from dse_cli.episode import run_on_world
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
-    from dse_cli.sim.world import build_world
+    from dse_cli.sim.physics import build_world
 
     prep = prep_for(world="arena_box", physics="dynamic", time_eval=4.0)
     genome = genome_to_dict(load_genome(EXAMPLE, prep.template.spec))
@@ -306,7 +306,7 @@ def test_dynamic_results_do_not_depend_on_slot_neighbours_or_history():
 
 @pytest.mark.sim
 def test_dynamic_robots_collide_in_a_shared_arena():
-    from dse_cli.sim.world import build_world
+    from dse_cli.sim.physics import build_world
 
     prep = prep_for(physics="dynamic", layout="shared", num_bots=2, noise=False)
     world = build_world(prep.world, prep.cfg)

@@ -64,7 +64,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
     refused (incompatible QoS)."""
     from ..episode import MOTOR_STREAM
     from ..sim import robot as rb
-    from ..sim.world import build_world
+    from ..sim.physics import build_world
 
     cfg = dataclasses.replace(prep.cfg, num_bots=1, layout="isolated")
     spec = prep.world

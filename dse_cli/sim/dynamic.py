@@ -6,7 +6,7 @@ centre lies 0.032 m behind the wheel axle and 0.080 m above the floor, two wheel
 and width 0.018 m at y = ±0.080 m (0.0285 kg each), and a 5 mm caster sphere at x = −0.081 m that
 touches the floor without friction (a passive ball caster). The base's mass is the model's
 base_link with the lidar lumped in (0.826 + 0.114 kg). The wheel joints are velocity motors with
-the servo's torque limit; their set-points come from the same `robot.Motor` (command delivery
+the servo's torque limit; their set-points come from the same `kinematic.Motor` (command delivery
 delay, motor clock phase and rate, acceleration limit) as the kinematic model's wheel speeds, times
 the seeded wheel-speed noise.
 Collisions are real contacts: a robot pushes, slides along and bounces off walls, moving bodies and
@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..errors import ConfigError
-from . import quiet_stdout, robot
+from . import kinematic, quiet_stdout, robot
 from .contact import shape_rows
 from .lidar import AnalyticCaster, pybullet_cast
 from .world import CONTACT_TOL_M, MAX_RAY_SLOTS, QUERY_MARGIN_M, State, World
@@ -114,8 +114,8 @@ class DynamicWorld(World):
         self.contact_shapes, self.analytic_contact = shape_rows(()), False  # PyBullet's own contacts
         for g in self.groups:
             self._rebuild(g)
-        robot.arc(0.0, 0.0, 0.0, 0.0, 0.0, self.dt), robot.body_speeds(0.0, 0.0)  # load the compiled code now
-        motor = robot.Motor(1.0, 1.0, self.dt)
+        kinematic.arc(0.0, 0.0, 0.0, 0.0, 0.0, self.dt), kinematic.body_speeds(0.0, 0.0)  # load the compiled code now
+        motor = kinematic.Motor(1.0, 1.0, self.dt)
         motor.command(0.0, 0.0)
         motor.step()
 
@@ -216,7 +216,7 @@ class DynamicWorld(World):
         the cycle's start); the group's physics runs once all its present robots have set theirs.
         Returns contact (within CONTACT_TOL_M at the cycle's end)."""
         g = self.group_of[i]
-        left, right = robot.wheel_speeds(v, w)
+        left, right = kinematic.wheel_speeds(v, w)
         self.slots[i].motor.command(left, right, delay_s)
         self.commands[i] = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         g.pending.add(i)
@@ -244,9 +244,9 @@ class DynamicWorld(World):
             c.stepSimulation()
             for s in slots:  # the encoders: the wheels' measured speeds over the step
                 (_, wl, _, _), (_, wr, _, _) = c.getJointStates(s.body, [0, 1])
-                s.speeds = robot.body_speeds(wl * r, wr * r)
+                s.speeds = kinematic.body_speeds(wl * r, wr * r)
                 if s.speeds != (0.0, 0.0):
-                    s.odom = robot.arc(*s.odom, *s.speeds, dt)
+                    s.odom = kinematic.arc(*s.odom, *s.speeds, dt)
                 s.steps += 1
         for i, s in zip(present, slots):
             s.x, s.y, s.th = _axle_pose(*c.getBasePositionAndOrientation(s.body))

@@ -197,7 +197,7 @@ def _toward(speed: float, target: float, dv: float) -> float:
 @jit
 def motor_command(m: np.ndarray, left: float, right: float, delay_steps: float) -> None:
     """A control cycle's commanded rim speeds reach the motor controller of row `m` (ML … A1) `delay_steps`
-    physics steps after the cycle starts (robot.Motor.command)."""
+    physics steps after the cycle starts (kinematic.Motor.command)."""
     m[H2L], m[H2R], m[H1L], m[H1R] = m[H1L], m[H1R], m[H0L], m[H0R]
     m[H0L], m[H0R] = left, right
     m[A1], m[A0] = m[A0], m[MSTEPS] + delay_steps
@@ -205,7 +205,7 @@ def motor_command(m: np.ndarray, left: float, right: float, delay_steps: float) 
 
 @jit
 def motor_step(m: np.ndarray, dv: float, tps: float) -> tuple[float, float]:
-    """One physics step of the motors in row `m`: the wheels' speeds during it (robot.Motor.step).
+    """One physics step of the motors in row `m`: the wheels' speeds during it (kinematic.Motor.step).
 
     The motor clock ticks `tps` times per physics step from its phase (ticks at steps (j - phase) /
     tps); at a tick the controller takes the command that arrived last before it, which is this

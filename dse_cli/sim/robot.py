@@ -34,7 +34,6 @@ Motor figures and where they come from (defaults of a world file's ``[motor]`` t
 from __future__ import annotations
 
 import math
-from typing import Any
 
 # the simulation's version, recorded in every run's versions.json: a resume with another is refused.
 # 1: wheels at the commanded speed at once (dse 0.1); 2: the motor model and encoder odometry (dse 0.2);
@@ -81,14 +80,3 @@ def create_body(client, collision_group: int, mask: int, rgba=(0.2, 0.2, 0.2, 1.
     body = client.createMultiBody(0, col, vis, basePosition=[0, 0, 0])
     client.setCollisionFilterGroupMask(body, -1, collision_group, mask)
     return body
-
-
-def __getattr__(name: str) -> Any:
-    """Motor, arc, body_speeds and wheel_speeds are those of kinematic.py (compiled) (which reads the
-    constants above, so it is imported after them)."""
-    if name in ("Motor", "arc", "body_speeds", "wheel_speeds"):
-        return getattr(kinematic, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-from . import kinematic  # noqa: E402  (it reads the constants above)

@@ -96,15 +96,6 @@ class State:
         return Slot(body, movers, motor, self.f[i], self.n[i])
 
 
-def build_world(spec: WorldSpec, cfg, gui: bool = False) -> "World":
-    """The world of a configuration: its bots, layout, control cycle, lidar and physics model."""
-    if cfg.physics == "dynamic":
-        from .dynamic import DynamicWorld
-
-        return DynamicWorld(spec, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar, gui)
-    return World(spec, cfg.num_bots, cfg.layout, cfg.time_cycle, cfg.lidar, gui)
-
-
 class World:
     compiled_drive = True  # the control cycle drives it in compiled code (kinematic.drive_run)
 
