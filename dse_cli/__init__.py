@@ -1,6 +1,8 @@
 """dse: driving swarm evolution — evolve FSM controllers for TurtleBot3 robots in headless PyBullet."""
 
-__version__ = "0.8.0"
+from .version import __version__
+
+__all__ = ["__version__", "main"]
 
 
 def main() -> None:

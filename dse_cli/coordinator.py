@@ -11,21 +11,18 @@ same whatever num_worlds is.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import multiprocessing as mp
-import os
-import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection, wait
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from .config import Config
 from .errors import DseError
+from .localbackend import LocalBackend
 from .records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
@@ -45,71 +42,10 @@ class Job:
     fault_status: Status = CRASH  # what it ends as if that was its last attempt
 
 
-@contextlib.contextmanager
-def _sigint_deferred() -> Iterator[list[int]]:
-    """Ctrl-C held off while a child is spawned, so that it cannot cut a spawn in half (a child left
-    reading an empty pipe prints a traceback). SIGINT is blocked, which the child inherits through
-    exec and lifts only once it ignores SIGINT; and the handler is swapped for one that only notes
-    it, since a SIGINT that arrived just before the block may already wait for its Python handler.
-    The caller raises KeyboardInterrupt for a noted one once the child is in its books."""
-    caught: list[int] = []
-    try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    except ValueError:  # not the main thread: the block alone
-        previous = None
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield caught
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT is delivered here ...
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
-
-
-class ProcessWorld:
-    """A world in a spawned local process, talked to over a pipe; its sentinel tells of its death."""
-
-    def __init__(self, ctx: Any, k: int, cfg_data: dict[str, Any]):
-        from . import worldproc
-
-        # multiprocessing starts its resource tracker on the first spawn, and unblocks SIGINT when it
-        # has: start it here, so that the block below holds for the whole of every world's start
-        resource_tracker.ensure_running()
-        self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
-                                   name=f"dse-world-{k}", daemon=True)
-        with _sigint_deferred() as caught:  # Ctrl-C is the coordinator's to handle
-            self.process.start()
-        child.close()
-        self.sentinel: Any = self.process.sentinel
-        self.interrupted = bool(caught)  # Ctrl-C came while it started: the coordinator raises it
-
-    def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
-        self.conn.send(("eval", batch))
-
-    def dead(self) -> bool:
-        return not self.process.is_alive()
-
-    def stop(self) -> None:
-        try:
-            self.conn.send(("stop",))
-        except (OSError, ValueError):
-            pass
-
-    def join(self, timeout: float) -> None:
-        self.process.join(timeout)
-
-    def kill(self) -> None:
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(5)
-        self.conn.close()
-
-
 @dataclass
 class WorldHandle:
     index: int
-    world: Any  # ProcessWorld, or a raybackend.RayWorld: the same interface
+    world: Any  # a localbackend.ProcessWorld, or a raybackend.RayWorld: the same interface
     ready: bool = False
     pid: int = 0
     started: float = field(default_factory=time.monotonic)
@@ -123,22 +59,6 @@ class WorldHandle:
     @property
     def conn(self) -> Connection:
         return self.world.conn
-
-
-class LocalBackend:
-    """World processes on this machine, started with the spawn method."""
-
-    def __init__(self) -> None:
-        self.ctx = mp.get_context("spawn")
-
-    def start(self, k: int, cfg_data: dict[str, Any]) -> ProcessWorld:
-        return ProcessWorld(self.ctx, k, cfg_data)
-
-    def describe(self) -> dict[str, Any]:
-        return {"backend": "local"}
-
-    def close(self) -> None:
-        pass
 
 
 def config_data(cfg: Config) -> dict[str, Any]:

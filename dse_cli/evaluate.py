@@ -174,37 +174,6 @@ def fixed_behaviour_genome(prep: Prepared, behaviour: str) -> Genome:
     return genome_from_dict(data, prep.template.spec, f"--behaviour {behaviour}")
 
 
-def load_targets(path: Path) -> list[dict[str, Any]]:
-    """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "ros2" | "real", …}; a
-    ros2 entry (or "real", a ros2 one with defaults) is checked whole here and carried as its "ros2" key."""
-    from .reading import read_json
-    from .ros2 import targets as ros2_targets
-
-    data = read_json(path, "targets file", error=ConfigError)
-    targets = data.get("targets") if isinstance(data, dict) else data
-    if not isinstance(targets, list) or not targets:
-        raise ConfigError(f"{path}: expected a non-empty list of targets (or {{\"targets\": [...]}})")
-    for i, t in enumerate(targets):
-        kinds = ("sim", "ros2", "real")
-        if not isinstance(t, dict) or t.get("type") not in kinds or not isinstance(t.get("name"), str):
-            raise ConfigError(f"{path}: targets[{i}]: expected {{\"name\": str, \"type\": \"sim\", \"ros2\" or "
-                              f"\"real\"}}{_type_hint(t)}")
-        if "world" in t and not isinstance(t["world"], str):
-            raise ConfigError(f"{path}: targets[{i}].world: expected a world name")
-    out = [dict(t, ros2=ros2_targets.parse(t, f"{path}: targets[{i}]")) if ros2_targets.is_ros2(t) else t
-           for i, t in enumerate(targets)]
-    if any("ros2" in t for t in out):
-        from .ros2 import require
-
-        require()
-    return out
-
-
-def _type_hint(t: Any) -> str:
-    kind = t.get("type") if isinstance(t, dict) else None
-    return f" (unknown type {kind!r})" if isinstance(kind, str) else ""
-
-
 def evaluate_on_targets(prep: Prepared, genome: Genome, seed: int, targets: list[dict[str, Any]],
                         apart: bool = False, notify: Callable[[str], None] = print,
                         record: Callable[[str, Any, int], None] | None = None) -> EvalReport:

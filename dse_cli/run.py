@@ -21,8 +21,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
-from . import __version__, runs
 from . import config as cfgmod
+from . import runs
 from .assembly import Prepared, discover, prepare
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
@@ -34,6 +34,7 @@ from .records import Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
 from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
+from .version import __version__
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",

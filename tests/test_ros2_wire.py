@@ -196,7 +196,7 @@ def test_bad_target_entry_is_one_line_before_anything_runs(tmp_path, monkeypatch
 def test_scan_reading_rotation_and_zero_range():
     import numpy as np
 
-    from dse_cli.ros2.target import ranges_of
+    from dse_cli.ros2.messages import ranges_of
 
     msg = M.LaserScan(angle_min=-math.pi, angle_increment=2 * math.pi / 8, ranges=[1.0, 2.0, 3.0, 4.0, 0.0, 6.0,
                                                                                       math.nan, 8.0])
@@ -206,7 +206,7 @@ def test_scan_reading_rotation_and_zero_range():
 
 
 def test_the_template_targets_file_is_valid(templates_dir):
-    from dse_cli.evaluate import load_targets
+    from dse_cli.ros2.targets import load_targets
 
     t = load_targets(templates_dir / "eval_targets.json") if "wlan0" in _interfaces() else None
     if t is None:  # the example names wlan0, which this machine may not have: that is the one complaint

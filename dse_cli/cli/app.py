@@ -12,8 +12,8 @@ from typing import Annotated, Any, Callable, Optional
 import typer
 from rich.console import Console
 
-from .. import __version__
 from ..errors import ConfigError, DseError, Interrupted, readable, write_error
+from ..version import __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="dse: driving swarm evolution. Evolve and evaluate FSM controllers for "

@@ -136,8 +136,8 @@ def eval_genome(
         evaluate_genome,
         evaluate_on_targets,
         load_genome_file,
-        load_targets,
     )
+    from ..ros2.targets import load_targets
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,

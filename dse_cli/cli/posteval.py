@@ -114,7 +114,8 @@ def _robots(targets: Path, cfg: object, recording: dict[str, Any], opened: list[
     (each evaluator it opens is appended to `opened`); its sim entries are left out (post-eval evaluates
     the run's own world)."""
     from ..errors import ConfigError
-    from ..evaluate import load_targets, prepare
+    from ..evaluate import prepare
+    from ..ros2.targets import load_targets
     from .app import err
 
     entries = load_targets(targets)

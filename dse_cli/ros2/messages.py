@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.annotations import final
 from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32
@@ -208,3 +209,13 @@ def odom_message(odo: tuple[float, float, float, float, float], stamp: Time) -> 
     pose = Pose(Point(x, y, 0.0), Quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
     return Odometry(Header(stamp, "odom"), "base_footprint", PoseWithCovariance(pose),
                       TwistWithCovariance(twist(v, w)))
+
+
+def ranges_of(msg: LaserScan, zero_range: str = "near") -> np.ndarray:
+    """The scan as dse reads it: index 0 straight ahead, counter-clockwise; NaN as no return, and 0.0 too
+    when zero_range is "far"."""
+    r = np.asarray(msg.ranges, dtype=float)
+    r = np.where(np.isnan(r) | ((r == 0.0) if zero_range == "far" else False), np.inf, r)
+    if msg.angle_increment > 0 and msg.angle_min != 0.0:
+        r = np.roll(r, round(msg.angle_min / msg.angle_increment))
+    return r

@@ -56,8 +56,6 @@ def wrap(a: float) -> float:
 
 def drive_back(link, start: tuple[float, float, float], timeout_s: float, notify: Callable[[str], None]) -> None:
     """Back to `start` (an odometry pose); a Ros2Error when blocked or out of time (reset by hand)."""
-    from .target import ranges_of
-
     notify(f"{link.target.name}: driving back to the start pose on odometry")
     odom = link.node.wait_sample(link.odom, link.target.discovery_timeout_s)
     front = math.inf
@@ -68,7 +66,7 @@ def drive_back(link, start: tuple[float, float, float], timeout_s: float, notify
             odom = fresh if fresh is not None else odom
             scan = link.latest(link.scan)
             if scan is not None:
-                r = ranges_of(scan, link.target.zero_range)
+                r = M.ranges_of(scan, link.target.zero_range)
                 ahead = r[list(range(-15, 16))]
                 front = float(min(v for v in ahead if v > 0.0) if any(v > 0.0 for v in ahead) else math.inf)
             if odom is None:

@@ -18,7 +18,7 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ..coordinator import ProcessWorld
+from ..localbackend import ProcessWorld
 
 PARENT_CHECK_S = 0.5
 
@@ -59,8 +59,8 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
     if os.getppid() != parent_pid:
         return
     from .. import config as cfgmod
+    from ..assembly import prepare
     from ..errors import DseError, Interrupted
-    from ..evaluate import prepare
     from .target import RobotEvaluator, sigterm_stops
     from .targets import Ros2Target
 

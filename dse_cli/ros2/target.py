@@ -145,16 +145,6 @@ def sigterm_stops() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def ranges_of(msg: M.LaserScan, zero_range: str = "near") -> np.ndarray:
-    """The scan as dse reads it: index 0 straight ahead, counter-clockwise; NaN as no return, and 0.0 too
-    when zero_range is "far"."""
-    r = np.asarray(msg.ranges, dtype=float)
-    r = np.where(np.isnan(r) | ((r == 0.0) if zero_range == "far" else False), np.inf, r)
-    if msg.angle_increment > 0 and msg.angle_min != 0.0:
-        r = np.roll(r, round(msg.angle_min / msg.angle_increment))
-    return r
-
-
 def arena_pose(spawn: tuple[float, float, float] | None, odom: M.Odometry) -> tuple[float, float, float]:
     p, yaw = odom.pose.pose.position, M.yaw_of(odom.pose.pose.orientation)
     if spawn is None:
@@ -244,7 +234,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
         while k < n_cycles:
             now = time.monotonic()
             if scan is not None:
-                r = ranges_of(scan, t.zero_range)
+                r = M.ranges_of(scan, t.zero_range)
                 if len(r) != n_rays:
                     n_rays, idx = len(r), [b.indices(len(r)) for b in behaviours]
                 x[:5] = guard_variables(r, float(scan.range_min), float(scan.range_max))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, closest
@@ -128,14 +129,41 @@ def robots_of(cfg: Any) -> list[dict[str, Any]]:
     of one slot beside the run's PyBullet worlds. Its sim entries are the run's own worlds and are left
     out; a swarm or shared layout cannot include a robot."""
     import dataclasses
-    from pathlib import Path
 
     if not cfg.file_targets:
         return []
-    from ..evaluate import load_targets
-
     robots = [dataclasses.asdict(t["ros2"]) for t in load_targets(Path(cfg.file_targets)) if "ros2" in t]
     if robots and (cfg.eval_mode == "swarm" or cfg.layout == "shared"):
         raise ConfigError(f"file_targets: {cfg.file_targets}: ros2 robots evaluate one genome each; they cannot "
                           "take part in eval_mode swarm or layout shared")
     return robots
+
+
+def load_targets(path: Path) -> list[dict[str, Any]]:
+    """eval_targets.json: a list (or {"targets": [...]}) of {"name", "type": "sim" | "ros2" | "real", …}; a
+    ros2 entry (or "real", a ros2 one with defaults) is checked whole here and carried as its "ros2" key."""
+    from ..reading import read_json
+
+    data = read_json(path, "targets file", error=ConfigError)
+    targets = data.get("targets") if isinstance(data, dict) else data
+    if not isinstance(targets, list) or not targets:
+        raise ConfigError(f"{path}: expected a non-empty list of targets (or {{\"targets\": [...]}})")
+    for i, t in enumerate(targets):
+        kinds = ("sim", "ros2", "real")
+        if not isinstance(t, dict) or t.get("type") not in kinds or not isinstance(t.get("name"), str):
+            raise ConfigError(f"{path}: targets[{i}]: expected {{\"name\": str, \"type\": \"sim\", \"ros2\" or "
+                              f"\"real\"}}{_type_hint(t)}")
+        if "world" in t and not isinstance(t["world"], str):
+            raise ConfigError(f"{path}: targets[{i}].world: expected a world name")
+    out = [dict(t, ros2=parse(t, f"{path}: targets[{i}]")) if is_ros2(t) else t
+           for i, t in enumerate(targets)]
+    if any("ros2" in t for t in out):
+        from . import require
+
+        require()
+    return out
+
+
+def _type_hint(t: Any) -> str:
+    kind = t.get("type") if isinstance(t, dict) else None
+    return f" (unknown type {kind!r})" if isinstance(kind, str) else ""

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import WorldError
 from . import quiet_stdout
 from .meshes import merged, primitive_mesh
-from .worldspec import Mesh, Shape
+from .worldmodel import Mesh, Shape
 
 with quiet_stdout():
     import pybullet as p

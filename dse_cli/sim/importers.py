@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ..errors import WorldError
-from .worldspec import ImportOptions, Lidar, Mesh, Noise, Shape, WorldSpec
+from .worldmodel import ImportOptions, Lidar, Mesh, Noise, Shape, WorldSpec
 
 DEFAULT_SIZE_M = (4.0, 3.0)
 PAD_M = 0.001

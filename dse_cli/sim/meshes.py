@@ -22,7 +22,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from ..errors import WorldError
-from .worldspec import Mesh
+from .worldmodel import Mesh
 
 MAX_MESH_BYTES = 256 * 2**20  # a mesh file larger than this is refused before it is read
 # PyBullet's createCollisionShape fails past these (measured with pybullet 3.2.7: 131072 vertices and

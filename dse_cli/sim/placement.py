@@ -12,7 +12,7 @@ from ..errors import WorldError, shorten
 from . import robot
 
 if TYPE_CHECKING:
-    from .worldspec import Shape
+    from .worldmodel import Shape
 
 
 def _corners(cx: float, cy: float, yaw: float, hx: float, hy: float) -> list[tuple[float, float]]:

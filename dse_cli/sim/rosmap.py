@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import WorldError, shorten
-from .worldspec import ImportOptions, Shape
+from .worldmodel import ImportOptions, Shape
 
 MAX_YAML_BYTES = 1024 * 1024
 MAX_MAP_CELLS = 64_000_000  # 8000 x 8000 cells: 400 x 400 m at 5 cm; larger headers are refused before decoding

@@ -30,7 +30,7 @@ from ..errors import WorldError, shorten
 from . import meshes, sdfpaths
 from .sdfframes import MAX_DEPTH, Scope, floats, pose_of, read_xml
 from .sdfstate import ModelState, moved, read_state, scaled
-from .worldspec import ImportOptions, Mesh, Shape
+from .worldmodel import ImportOptions, Mesh, Shape
 
 ROBOT_NAMES = ("turtlebot3_burger", "turtlebot3_waffle", "turtlebot3_waffle_pi")
 BUILTIN_MODELS = ("ground_plane", "sun")  # Gazebo's own: the floor and a light
