@@ -72,11 +72,11 @@ class Coordinator:
     def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None,
                  robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None):
         """`robots`: ros2 targets (dse_cli.ros2.targets.Ros2Target as dicts), each a world of one slot
-        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); use_robots False keeps them idle.
+        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); `simulated()` leaves them idle.
         `say`: where the line "compiling the simulation core, once per install" goes (default stderr)."""
         self.cfg = cfg
         self.robots = robots or []
-        self.use_robots = True
+        self._use_robots = True  # False for the length of a simulated() evaluation
         self.on_event = on_event or (lambda e: None)
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
         self.data = config_data(cfg)
@@ -162,7 +162,7 @@ class Coordinator:
             queue.remove(job)
             results[job.pos] = self._give_up(job)
         for w in self.worlds:
-            if not w.ready or w.gone or (w.robot and not self.use_robots):
+            if not w.ready or w.gone or (w.robot and not self._use_robots):
                 continue
             free = [s for s in range(1 if w.robot else self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
@@ -204,7 +204,20 @@ class Coordinator:
         return EvalResult(job.request.uid, job.request.index, job.fault_status, math.nan, message=msg,
                           attempts=job.attempts)
 
-    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+    def simulated(self) -> "Simulated":
+        """This coordinator as an evaluator of its PyBullet worlds alone (its robots stay idle): what
+        post-evaluation on fresh seeds and the report's simulations take."""
+        return Simulated(self)
+
+    def evaluate(self, requests: list[EvalRequest], robots: bool = True) -> list[EvalResult]:
+        """One result per request, in request order; `robots` False: on the PyBullet worlds only."""
+        self._use_robots = robots
+        try:
+            return self._evaluate(requests)
+        finally:
+            self._use_robots = True
+
+    def _evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
         queue: deque[Job] = deque(Job(i, r) for i, r in enumerate(requests))
         results: dict[int, EvalResult] = {}
         deadline = self.cfg.time_timeout + GRACE_S
@@ -321,6 +334,17 @@ class Coordinator:
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close(drain=exc_type is None)
+
+
+class Simulated:
+    """A coordinator's PyBullet worlds as an evaluator (Coordinator.simulated)."""
+
+    def __init__(self, coordinator: Coordinator) -> None:
+        self._coordinator = coordinator
+        self.counters = coordinator.counters
+
+    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+        return self._coordinator.evaluate(requests, robots=False)
 
 
 def evaluate_apart(cfg: Config, requests: list[EvalRequest]) -> list[EvalResult]:

@@ -30,7 +30,7 @@ from .evolution import Evolution
 from .outputs import Encoder, Writer, row_values, stats_header
 from .plugins import describe, load_evolver
 from .reading import read_json, read_text
-from .records import Event, StatsRow, Status
+from .records import EvalRequest, EvalResult, Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
 from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
@@ -309,10 +309,10 @@ class _FailWatch:
 def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
             on_start: Callable[[], None] | None = None,
             on_post_eval: Callable[[int, int], None] | None = None,
-            on_end: Callable[[Any], None] | None = None) -> Evolution:
+            on_end: Callable[[Callable[[list[EvalRequest]], list[EvalResult]]], None] | None = None) -> Evolution:
     """Run (or continue) the plan's evolution to num_generations on world processes, then post-evaluate
     its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval); then
-    `on_end(coordinator)`, while the world processes still run.
+    `on_end(evaluate)`, while the world processes still run: `evaluate` simulates requests on them.
 
     Ends early with EvaluationFailed (exit code 1) after max_failed_generations generations in a row
     in which every evaluation failed, with Interrupted on Ctrl-C or SIGTERM, and with WriteError when
@@ -368,13 +368,12 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 from . import posteval
 
                 events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
-                coordinator.use_robots = False  # fresh seeds in simulation; robots: post-eval --targets
+                # fresh seeds in simulation (robots: post-eval --targets), on the run's worlds
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
-                                                 p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
-                                                 on_progress=on_post_eval)
+                                                 p.cfg.num_post_eval, coordinator=coordinator.simulated(),
+                                                 on_event=events, on_progress=on_post_eval)
             if on_end:  # the worlds still up: the CLI's report simulates the best on them
-                coordinator.use_robots = False
-                on_end(coordinator)
+                on_end(coordinator.simulated().evaluate)
         events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
         _try(writer.wait)  # the generation being written is saved before the run stops

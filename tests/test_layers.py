@@ -13,26 +13,28 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "dse_cli"
 
-# lowest first; a module may import its own layer and those before it
+# lowest first; a module may import its own layer and those before it. The layers are the data path of
+# ARCHITECTURE.md: the EA never reaches a world; a backend (local processes, Ray actors, ROS 2 robots) sits
+# below the coordinator that schedules over it; the targets' loader is ros2/'s
 LAYERS: list[tuple[str, set[str]]] = [
-    ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "ranking", "seeds",
+    ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "ranking", "seeds", "version",
               "ros2", "ros2.messages"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
                 "fitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat", "scaffold", "picture",
                 "studystats"}),
-    ("evolution", {"evolution", "selection", "outputs"}),
-    ("worlds and physics", {"sim", "sim.worldspec", "sim.importers", "sim.sdf", "sim.sdfframes", "sim.sdfpaths",
-                            "sim.sdfstate",
-                            "sim.rosmap", "sim.meshes",
-                            "sim.placement", "sim.robot", "sim.world", "sim.dynamic", "sim.bodies", "sim.lidar",
-                            "sim.fidelity", "sim.worldcheck", "sim.kinematic", "sim.physics", "sim.contact",
-                            "spawn", "swarm", "cycle",
-                            "episode"}),
-    ("assembly and worlds", {"assembly", "evaluate", "worldproc", "corecache", "raybackend", "coordinator",
-                             "posteval", "run",
-                             "ros2.targets", "ros2.transport", "ros2.target", "ros2.reset",
-                             "ros2.serve", "ros2.bag", "ros2.robotproc"}),
+    ("evolution", {"selection", "evolution", "outputs"}),
+    ("world model and files", {"sim", "sim.worldmodel", "sim.robot", "sim.sdfframes", "sim.sdfpaths",
+                               "sim.sdfstate", "sim.meshes", "sim.bodies", "sim.rosmap", "sim.sdf", "sim.importers",
+                               "sim.placement", "sim.worldspec"}),
+    ("physics", {"sim.kinematic", "sim.contact", "sim.lidar", "sim.world", "sim.dynamic", "sim.physics",
+                 "sim.fidelity", "sim.worldcheck"}),
+    ("episodes", {"cycle", "spawn", "swarm", "episode", "assembly"}),
+    ("world processes", {"corecache", "worldproc"}),
+    ("coordinator backends", {"localbackend", "raybackend", "ros2.targets", "ros2.transport", "ros2.reset",
+                              "ros2.target", "ros2.robotproc", "ros2.bag"}),
+    ("coordinator", {"coordinator"}),
+    ("runs", {"evaluate", "posteval", "run", "ros2.serve"}),
     ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
     ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
@@ -46,13 +48,14 @@ def _name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path) -> tuple[set[str], set[str]]:
-    """(dse_cli modules, third-party top-level packages) that `path` imports anywhere in it."""
+def _imports(path: Path, in_functions: bool = True) -> tuple[set[str], set[str]]:
+    """(dse_cli modules, third-party top-level packages) that `path` imports anywhere in it (with
+    `in_functions` False: only at module level, `if TYPE_CHECKING:` blocks included)."""
     name = _name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     ours, theirs = set(), set()
     known = {_name(p) for p in PACKAGE.rglob("*.py")}
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in _import_nodes(ast.parse(path.read_text()), in_functions):
         if isinstance(node, ast.ImportFrom) and node.level:
             base = package.split(".") if package else []
             base = base[:len(base) - (node.level - 1)] if node.level > 1 else base
@@ -74,7 +77,106 @@ def _imports(path: Path) -> tuple[set[str], set[str]]:
     return ours - {name}, theirs
 
 
+def _import_nodes(tree: ast.AST, in_functions: bool) -> list[ast.Import | ast.ImportFrom]:
+    found: list[ast.Import | ast.ImportFrom] = []
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.Import, ast.ImportFrom)):
+                found.append(child)
+            elif in_functions or not isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                visit(child)
+
+    visit(tree)
+    return found
+
+
 MODULES = {_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _graph(in_functions: bool) -> dict[str, set[str]]:
+    return {name: {d for d in _imports(path, in_functions)[0] if d in MODULES} for name, path in MODULES.items()}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of `graph`: its strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def connect(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                connect(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            connect(v)
+    return out
+
+
+def test_no_import_circles():
+    """Zero circles among dse_cli's modules, counting module-level imports (with TYPE_CHECKING ones) and,
+    separately, every import (those inside functions too, which only hide a circle: it is still one)."""
+    assert _cycles(_graph(in_functions=False)) == []
+    assert _cycles(_graph(in_functions=True)) == []
+    # the finder finds one: a back edge from the bottom to the top closes a circle through every layer between
+    looped = {**_graph(True), "errors": {"cli"}}
+    assert any({"errors", "cli", "config"} <= set(c) for c in _cycles(looped))
+
+
+def test_nothing_is_handed_upward(tmp_path, monkeypatch):
+    """No module sets the coordinator's state from outside (run.py once flipped coordinator.use_robots), and
+    run.execute hands the CLI's on_end a function that simulates on the run's worlds, not the live coordinator."""
+    flipped = [f"{name}:{node.lineno}" for name, path in MODULES.items() if name != "coordinator"
+               for node in ast.walk(ast.parse(path.read_text())) if isinstance(node, (ast.Assign, ast.AugAssign))
+               for t in (node.targets if isinstance(node, ast.Assign) else [node.target])
+               if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "coordinator"]
+    assert flipped == []
+
+    from dse_cli import config as cfgmod
+    from dse_cli import coordinator, run
+    from dse_cli.records import DONE, EvalResult
+
+    class Worlds(coordinator.Coordinator):  # the real class's methods, with evaluations made up (no processes)
+        def __init__(self, cfg, on_event=None, robots=None, say=None):
+            self.cfg, self.counters, self.calls = cfg, {"retries": 0, "restarts": 0, "timeouts": 0}, []
+
+        def _evaluate(self, requests):
+            self.calls.append(self._use_robots)
+            return [EvalResult(r.uid, r.index, DONE, 1.0) for r in requests]
+
+        def describe(self):
+            return {"backend": "test"}
+
+        def close(self, drain=False):
+            pass
+
+    monkeypatch.setattr(coordinator, "Coordinator", Worlds)
+    cfg = cfgmod.load(None, {"seed": 3, "num_population": 4, "num_generations": 0, "num_post_eval": 0},
+                      cwd=Path("/nonexistent"))
+    given = []
+    run.execute(run.plan(cfg, tmp_path / "run"), on_end=given.append)
+    [evaluate] = given
+    assert not isinstance(evaluate, coordinator.Coordinator) and callable(evaluate)
+    assert getattr(evaluate, "__self__", None).__class__ is coordinator.Simulated
+    evaluate([])  # the report's simulations: on the PyBullet worlds only
+    assert evaluate.__self__._coordinator.calls[-1] is False
 
 
 def test_every_module_has_a_layer():

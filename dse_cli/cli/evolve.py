@@ -75,12 +75,12 @@ def _evolve(**kw: Any) -> None:
 
         report: list[Any] = []
 
-        def on_end(coordinator: Any) -> None:  # the report, its best simulated on the run's worlds
+        def on_end(evaluate: Any) -> None:  # the report, its best simulated on the run's worlds
             if not no_report and p.evolution.hall_of_fame:
                 from ..report import write_report
 
                 progress.update(task, info="writing the report")
-                report.append(write_report(p.run_dir, evaluate=coordinator.evaluate))
+                report.append(write_report(p.run_dir, evaluate=evaluate))
 
         evo = run.execute(p, on_generation, on_post_eval=on_post_eval, on_end=on_end)
     table = Table(box=None, show_header=False, pad_edge=False)
