@@ -5,7 +5,9 @@ Evolution, world processes, eval-genome, test-fit, post-evaluation and the plots
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from . import swarm
@@ -95,3 +97,31 @@ def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
     return Prepared(cfg, tmpl, world, Setup(cfg, tmpl.behaviours, make_controller, make_fitness), source)
 
 
+def sha256_of(path: Path | str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def recorded_files(prep: Prepared, evolver_path: str | None = None) -> dict[str, dict[str, str]]:
+    """What versions.json records of the files a run reads: path and sha256 of its world, genome template,
+    behaviour set and plug-ins (the world's and the template's as prepare read them)."""
+    files = {"world": {"path": str(prep.world.path), "sha256": prep.world.sha256},
+             "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
+             "behaviour_set": {"path": str(prep.template.behaviours.path),
+                               "sha256": sha256_of(prep.template.behaviours.path)}}
+    if prep.cfg.file_fitness:
+        path = prep.cfg.file_fitness
+        files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": sha256_of(path)}
+    if evolver_path:
+        files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": sha256_of(evolver_path)}
+    return files
+
+
+def check_recorded(prep: Prepared, recorded: dict[str, dict[str, str]]) -> None:
+    """Refuse, in one line naming the file, a world, template, behaviour set or fitness plug-in whose content
+    is no longer what the run recorded (a world process started after an edit would simulate something else)."""
+    now = recorded_files(prep)
+    for what, entry in now.items():
+        if isinstance(recorded.get(what), dict) and recorded[what].get("sha256") != entry["sha256"]:
+            raise DseError(f"the {what.replace('_', ' ')} {entry['path']} changed since the run began (its sha256 "
+                           "differs from the one versions.json records), so this world would simulate another "
+                           "run; restore the file, or start a new run")

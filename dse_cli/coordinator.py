@@ -24,6 +24,7 @@ from .config import Config
 from .errors import DseError
 from .localbackend import LocalBackend
 from .records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
+from .worldproc import RECORDED_KEY
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
 GRACE_S = 2.0  # the world process's own deadline check gets this long before the process is killed
@@ -70,16 +71,19 @@ class Coordinator:
     """The one scheduler, over local world processes or (backend "ray") Ray actors."""
 
     def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None,
-                 robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None):
+                 robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None,
+                 files: dict[str, dict[str, str]] | None = None):
         """`robots`: ros2 targets (dse_cli.ros2.targets.Ros2Target as dicts), each a world of one slot
         after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); `simulated()` leaves them idle.
-        `say`: where the line "compiling the simulation core, once per install" goes (default stderr)."""
+        `say`: where the line "compiling the simulation core, once per install" goes (default stderr).
+        `files`: the run's recorded files (versions.json's "files"): each world checks them as it starts."""
         self.cfg = cfg
         self.robots = robots or []
         self._use_robots = True  # False for the length of a simulated() evaluation
         self.on_event = on_event or (lambda e: None)
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
         self.data = config_data(cfg)
+        self.world_data = {**self.data, RECORDED_KEY: files} if files else self.data  # what a world starts from
         self.backend: Any = LocalBackend()
         if cfg.backend == "ray":
             from . import raybackend
@@ -114,7 +118,7 @@ class Coordinator:
             target = self.robots[k - self.cfg.num_worlds]
             return WorldHandle(k, RobotProcess(mp.get_context("spawn"), target["name"], target, self.data),
                                robot=target["name"])
-        return WorldHandle(k, self.backend.start(k, self.data))
+        return WorldHandle(k, self.backend.start(k, self.world_data))
 
     @staticmethod
     def _deferred_interrupt(w: WorldHandle) -> None:

@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 from . import config as cfgmod
 from . import runs
-from .assembly import Prepared, discover, prepare
+from .assembly import Prepared, discover, prepare, recorded_files
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
@@ -59,26 +59,15 @@ def new_run_dir(root: Path, name: str | None) -> Path:
     return path
 
 
-def _sha(path: Path | str) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
+def versions(prep: Prepared, evolver_path: str | None, files: dict[str, Any] | None = None) -> dict[str, Any]:
+    """versions.json: what produced the run's numbers; `files` as recorded when the run was planned."""
     libs: dict[str, str | None] = {}
     for dist in ("pybullet", "deap", "numpy", "typer"):
         try:
             libs[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             libs[dist] = None
-    files = {"world": {"path": str(prep.world.path), "sha256": prep.world.sha256},
-             "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
-             "behaviour_set": {"path": str(prep.template.behaviours.path),
-                               "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness:
-        path = prep.cfg.file_fitness
-        files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
-    if evolver_path:
-        files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": _sha(evolver_path)}
+    files = files if files is not None else recorded_files(prep, evolver_path)
     return {"dse": __version__, "sim_model": SIM_MODEL, "python": platform.python_version(), **libs,
             "platform": platform.platform(), "files": files, "command": sys.argv}
 
@@ -133,6 +122,7 @@ class Plan:
     post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
     plugins: list[str] = dataclasses.field(default_factory=list)  # for the header: each plug-in and its origin
     encoder: Encoder = dataclasses.field(default_factory=Encoder)  # the run's files, generation after generation
+    files: dict[str, Any] = dataclasses.field(default_factory=dict)  # its input files' hashes, when planned
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -175,8 +165,9 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{resume}/{exc}") from None
         raise
     assert run_dir is not None
+    files = (_recorded(resume) if resume is not None else None) or recorded_files(prep, evolver_path)
     return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
-                plugins=describe(cfg, prep.fitness_source, origins))
+                plugins=describe(cfg, prep.fitness_source, origins), files=files)
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
@@ -209,6 +200,15 @@ def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) ->
         if what not in now:
             raise DseError(f"--resume: the run used the {what.replace('_', ' ')} {entry.get('path')}, which this "
                            "resume does not find; run from the same setup")
+
+
+def _recorded(run_dir: Path) -> dict[str, Any] | None:
+    """versions.json's "files" (None when it has none to give)."""
+    try:
+        files = read_json(run_dir / "versions.json", "versions.json")["files"]
+    except (DseError, KeyError, TypeError):
+        return None
+    return files if isinstance(files, dict) else None
 
 
 def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
@@ -341,9 +341,10 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             runs.set_latest(p.run_dir, p.runs_root)
         from .ros2.targets import robots_of
 
-        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
+        # each world checks the files as the run recorded them (a resume: as versions.json has them)
+        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg), files=p.files) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
-                info = versions(p.prep, p.evolver_path) | coordinator.describe()
+                info = versions(p.prep, p.evolver_path, p.files) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n", make_dirs=False)
             if on_start:
                 on_start()

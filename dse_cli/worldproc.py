@@ -49,20 +49,28 @@ def _numba_without_blas_probe() -> None:
             del sys.modules[name]
 
 
+RECORDED_KEY = "_recorded_files"  # beside the config keys a world starts from: the files it must find unchanged
+
+
 def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     """The configuration loaded in this process, and a Runner over a new world built from it: what a
-    world process and a Ray world actor both start with."""
+    world process and a Ray world actor both start with. When `cfg_data` carries the run's recorded
+    files (RECORDED_KEY), a world, template, behaviour set or fitness plug-in edited since is refused."""
     from .corecache import configure
 
     configure()  # NUMBA_CACHE_DIR, inherited from the coordinator; decided afresh on another Ray node
     _numba_without_blas_probe()
     from . import config as cfgmod
-    from .assembly import prepare
+    from .assembly import check_recorded, prepare
     from .episode import Runner
     from .sim.physics import build_world
 
-    cfg = cfgmod.from_mapping(cfg_data, source)
+    data = dict(cfg_data)
+    recorded = data.pop(RECORDED_KEY, None)
+    cfg = cfgmod.from_mapping(data, source)
     prep = prepare(cfg)
+    if recorded:
+        check_recorded(prep, recorded)
     return Runner(build_world(prep.world, cfg), prep.setup)
 
 
