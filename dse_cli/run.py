@@ -33,7 +33,7 @@ from .reading import read_json, read_text
 from .records import EvalRequest, EvalResult, Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
+from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text, lock_run_dir
 from .version import __version__
 
 # what may differ on --resume: how the run is carried out, not what it computes
@@ -329,7 +329,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     writer = Writer()  # each generation's files, written while the next one breeds (its docstring: why safe)
     writer.saved = evo.generation  # generations in the checkpoint on disk
     events: Events | None = None
-    lock = _lock(p.run_dir)
+    lock = lock_run_dir(p.run_dir)
     place = RunPlace(p.run_dir)
     try:
         atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg), make_dirs=False)
@@ -414,29 +414,6 @@ def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
             fn(*args)
     except (OSError, DseError):
         pass
-
-
-def _lock(run_dir: Path) -> Any:
-    """An exclusive lock on the run directory for as long as a coordinator writes to it."""
-    import fcntl
-    import os
-    import stat
-
-    path = run_dir / ".lock"
-    try:  # without blocking: a FIFO there would hold open() until someone wrote to it
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
-    except OSError as exc:
-        raise write_error(path, exc) from None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise DseError(f"{path} is not a regular file; remove it (dse makes it), then try again")
-    fh = os.fdopen(fd, "a")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.close()
-        raise DseError(f"{run_dir} is in use by another dse evolve; wait for it to end, or stop it") from None
-    return fh
 
 
 def dry_run(p: Plan) -> str:

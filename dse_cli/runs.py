@@ -227,7 +227,7 @@ def start_time(run_dir: Path) -> str:
 
 
 def is_running(run_dir: Path) -> bool:
-    """Whether a dse evolve holds the run's lock (see run._lock) right now."""
+    """Whether a dse evolve holds the run's lock (see storage.lock_run_dir) right now."""
     import fcntl
     import stat
 

@@ -7,9 +7,9 @@ import io
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
-from .errors import WriteError, write_error
+from .errors import DseError, WriteError, write_error
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -112,3 +112,26 @@ class RunPlace:
     def check(self) -> None:
         if self.gone():
             raise self.error()
+
+
+def lock_run_dir(run_dir: Path) -> Any:
+    """An exclusive lock on the run directory (its .lock) for as long as a coordinator writes to it (dse
+    evolve, post-eval, a study's post-evaluation); close the returned file to release it."""
+    import fcntl
+    import stat
+
+    path = run_dir / ".lock"
+    try:  # without blocking: a FIFO there would hold open() until someone wrote to it
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise DseError(f"{path} is not a regular file; remove it (dse makes it), then try again")
+    fh = os.fdopen(fd, "a")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise DseError(f"{run_dir} is in use by another dse evolve; wait for it to end, or stop it") from None
+    return fh

@@ -149,7 +149,7 @@ def post_evaluate(run: Path) -> None:
     """The run's post-evaluation as its config.toml asks (num_post_eval, post_eval_physics), for what
     dse evolve did not finish (post_eval.json keeps what is done: nothing is evaluated twice)."""
     from . import posteval
-    from .run import _lock
+    from .storage import lock_run_dir
 
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run / "config.toml"), str(run / "config.toml"))
     if cfg.num_post_eval < 1 or not posteval.read_hall_of_fame(run)["individuals"]:
@@ -159,7 +159,7 @@ def post_evaluate(run: Path) -> None:
     hof = posteval.read_hall_of_fame(run)["individuals"]
     if all(len(store.results(ph, cfg.seed, e["uid"])) >= cfg.num_post_eval for ph in physics for e in hof):
         return
-    lock = _lock(run)
+    lock = lock_run_dir(run)
     try:
         posteval.on_worlds(run, cfg, physics, cfg.num_post_eval)
     finally:

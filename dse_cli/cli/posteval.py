@@ -41,7 +41,7 @@ def post_eval_cmd(
     from .. import posteval, runs
     from ..assembly import prepare
     from ..errors import ConfigError, DseError
-    from ..run import _lock
+    from ..storage import lock_run_dir
 
     found = runs.resolve(run_dir, "post-eval")
     if found.how:
@@ -68,7 +68,7 @@ def post_eval_cmd(
     from ..ros2.bag import check_free, open_bag
 
     check_free(bag)
-    lock = _lock(run_dir)
+    lock = lock_run_dir(run_dir)
     try:
         with open_bag(bag) as recording["record"]:
             rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)
