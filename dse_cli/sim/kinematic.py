@@ -35,23 +35,21 @@ CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
 # distances near zero are good to a fraction of a millimetre, so this keeps bodies apart
 KEEP_OUT_M = 0.001
 
+# the widths of the world's arrays, each typed once: `range(N)` below checks that as many names unpack
+NWF, NWI, NWM, NWP = 29, 7, 14, 5
 # world float columns (WF[slot, ...])
 X, Y, TH, OX, OY, OTH, BV, BW, BUDGET, ROBOT_D, NX, NY, NTH, QT, QD, QB, CL, CR, GL, GR, \
-    SC_TH, S_TH, C_TH, SC_OTH, S_OTH, C_OTH, SC_NTH, S_NTH, C_NTH = range(29)
-NWF = 29
+    SC_TH, S_TH, C_TH, SC_OTH, S_OTH, C_OTH, SC_NTH, S_NTH, C_NTH = range(NWF)
 # SC_TH, S_TH, C_TH: a heading and its sine and cosine, kept by drive_run (so for OTH and NTH); NaN: none
 SINE_CACHES = [SC_TH, SC_OTH, SC_NTH]
 # world int columns (WI[slot, ...])
-STEPS, SUB, QPH, STEADY, CONTACT, RCONTACT, PRESENT = range(7)
-NWI = 7
+STEPS, SUB, QPH, STEADY, CONTACT, RCONTACT, PRESENT = range(NWI)
 # motor state (WM[slot, ...]): actual and held rim speeds, physics steps since the reset, the motor
 # clock's phase (ticks), the commands of this control cycle and the two before (H0 … H2), and when the
 # last two arrived at the motor controller (A0, A1: in physics steps since the reset)
-ML, MR, MTL, MTR, MSTEPS, MPHASE, H0L, H0R, H1L, H1R, H2L, H2R, A0, A1 = range(14)
-NWM = 14
+ML, MR, MTL, MTR, MSTEPS, MPHASE, H0L, H0R, H1L, H1R, H2L, H2R, A0, A1 = range(NWM)
 # world parameters (WP[...])
-P_DT, P_NSUB, P_APPROACH, P_DV, P_TPS = range(5)
-NWP = 5
+P_DT, P_NSUB, P_APPROACH, P_DV, P_TPS = range(NWP)
 # pause codes
 NEED_Q1, NEED_Q2 = 1, 2
 
