@@ -290,7 +290,8 @@ def test_each_plugin_module_sees_the_config_it_was_loaded_for(tmp_path):
 
 
 def test_a_fitness_plugin_is_made_with_the_runs_config(tmp_path):
-    """plugins.fitness_factory makes a plug-in with the run's Config, though its __init__ takes none."""
+    """plugins.fitness_factory makes a plug-in with the run's Config, though its __init__ takes none, and
+    whatever configuration is loaded later in the process (another run's, a tool's) does not change it."""
     from dse_cli.plugins import fitness_factory
     from dse_cli.template import load_template
 
@@ -299,6 +300,7 @@ def test_a_fitness_plugin_is_made_with_the_runs_config(tmp_path):
                  "        self.k = self.declare_parameter('k', 1).value\n")
     make, _ = fitness_factory(load(None, {"file_fitness": str(path), "fitness_params": {"k": 5},
                                           "time_eval": 7.0}), load_template())
+    load(None, {"fitness_params": {"k": 6}, "time_eval": 8.0})
     made = make()
     assert made.cfg.time_eval == 7.0 and made.k == 5
 

@@ -128,3 +128,28 @@ def test_precompile_compiles_what_a_world_process_runs():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert all(int(n) >= 1 for n in out.stdout.split()), out.stdout
+
+
+@pytest.mark.sim
+def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path):
+    """The agreement tests above again, in a process whose Numba checks every index (NUMBA_BOUNDSCHECK=1,
+    compiled afresh into a cache of its own): a column or width typed wrong raises IndexError there instead
+    of writing past a row unseen."""
+    import os
+    import subprocess
+    import sys
+
+    from dse_cli import corecache
+
+    env = {k: v for k, v in os.environ.items() if k != corecache.NOTE_ENV}
+    env |= {"NUMBA_BOUNDSCHECK": "1", corecache.ENV: str(tmp_path / "cache")}
+    probe = ("import numba, numpy as np\n@numba.njit\ndef past(a):\n    return a[3]\n"
+             "try:\n    past(np.zeros(2))\nexcept IndexError:\n    print('checked')\n")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "checked", out.stderr  # the bounds checks are on in such a process
+    res = subprocess.run([sys.executable, "-m", "pytest", "-o", "addopts=--strict-markers", "-q", "-p",
+                          "no:cacheprovider", __file__, "-k",
+                          "guard_programs or hypot or compiled_fitness_equals or noise_drawn"],
+                         env=env, capture_output=True, text=True, timeout=1500, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    assert "13 passed" in res.stdout, res.stdout[-500:]  # 5 guards, hypot, 6 fitness settings, the noise
