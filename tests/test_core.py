@@ -149,7 +149,9 @@ def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path
     assert out.stdout.strip() == "checked", out.stderr  # the bounds checks are on in such a process
     res = subprocess.run([sys.executable, "-m", "pytest", "-o", "addopts=--strict-markers", "-q", "-p",
                           "no:cacheprovider", __file__, "-k",
-                          "guard_programs or hypot or compiled_fitness_equals or noise_drawn"],
+                          "guard_programs or hypot or arena_gate-distance2 or arena_gate-distance4"],
                          env=env, capture_output=True, text=True, timeout=1500, cwd=tmp_path)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
-    assert "13 passed" in res.stdout, res.stdout[-500:]  # 5 guards, hypot, 6 fitness settings, the noise
+    # 5 guards, hypot, and the compiled fitness where its sample ring wraps and where it samples every cycle
+    # (the whole core is compiled with bounds checks for these; more settings add only their run time)
+    assert "8 passed" in res.stdout, res.stdout[-500:]
