@@ -22,7 +22,17 @@ from typing import Any, Callable, Iterable
 from ..config import read_toml
 from ..errors import ConfigError, WorldError, closest
 from ..resources import data_dir
-from .worldmodel import IMPORTED, ImportOptions, Lidar, Mesh, Motor, Moving, Noise, Shape, WorldSpec  # noqa: F401
+
+# the world model, re-exported: what a world file loads into (the importers build it too)
+from .worldmodel import IMPORTED as IMPORTED
+from .worldmodel import ImportOptions as ImportOptions
+from .worldmodel import Lidar as Lidar
+from .worldmodel import Mesh as Mesh
+from .worldmodel import Motor as Motor
+from .worldmodel import Moving as Moving
+from .worldmodel import Noise as Noise
+from .worldmodel import Shape as Shape
+from .worldmodel import WorldSpec as WorldSpec
 
 
 def search_dirs(worlds_dir: str | Path | None = None) -> list[Path]:
