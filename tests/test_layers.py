@@ -154,7 +154,7 @@ def test_nothing_is_handed_upward(tmp_path, monkeypatch):
     from dse_cli.records import DONE, EvalResult
 
     class Worlds(coordinator.Coordinator):  # the real class's methods, with evaluations made up (no processes)
-        def __init__(self, cfg, on_event=None, robots=None, say=None):
+        def __init__(self, cfg, **_):
             self.cfg, self.counters, self.calls = cfg, {"retries": 0, "restarts": 0, "timeouts": 0}, []
 
         def _evaluate(self, requests):
