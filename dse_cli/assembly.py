@@ -39,7 +39,8 @@ class Prepared:
     fitness_source: str
 
 
-def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:
+# complexity over 10: one check after another, each a one-line refusal, in the order a user fixes them
+def prepare(cfg: Config, origins: dict[str, str] | None = None) -> Prepared:  # noqa: C901
     """Load and check everything an evaluation needs, before any world is built. The returned cfg is
     resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set.
     `origins` says where keys came from (for the fitness source: "--fitness-file", "./fitness.py, found

@@ -160,7 +160,9 @@ class Coordinator:
         self._deferred_interrupt(self.worlds[w.index])
 
     # --- scheduling -----------------------------------------------------------------------------
-    def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:
+    # complexity over 10: the scheduler's one decision (which job to which free slot, shared or alone, suspects apart);
+    # split, its order is harder to see
+    def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:  # noqa: C901
         shared = self.cfg.layout == "shared"
         for job in [j for j in queue if j.attempts >= self.cfg.max_attempts]:  # no world needed to give up
             queue.remove(job)
@@ -221,7 +223,8 @@ class Coordinator:
         finally:
             self._use_robots = True
 
-    def _evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+    # complexity over 10: the wait loop over sentinels, pipes and deadlines: one place for every way a world ends
+    def _evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:  # noqa: C901
         queue: deque[Job] = deque(Job(i, r) for i, r in enumerate(requests))
         results: dict[int, EvalResult] = {}
         deadline = self.cfg.time_timeout + GRACE_S
@@ -260,7 +263,8 @@ class Coordinator:
                     self._restart(w, "did not start", queue, set())
         return [results[i] for i in range(len(requests))]
 
-    def _receive(self, w: WorldHandle, queue: deque[Job], results: dict[int, EvalResult]) -> None:
+    # complexity over 10: one branch per message of the world protocol
+    def _receive(self, w: WorldHandle, queue: deque[Job], results: dict[int, EvalResult]) -> None:  # noqa: C901
         try:
             while w.conn.poll():
                 msg = w.conn.recv()

@@ -158,7 +158,8 @@ def _distance_sample(e, n, ox, oy) -> None:
 
 
 @inline
-def _fitness(i, c, ef, ei, wf, wi, k) -> None:
+# complexity over 10: compiled (Numba, inlined into the cycle): one branch per fitness kind and sample rule
+def _fitness(i, c, ef, ei, wf, wi, k) -> None:  # noqa: C901
     """The built-in fitnesses' odom_handler and fitness_updater (fitness.Driver, fitness.Gate)."""
     e, n = ef[i], ei[i]
     time_s = k * c[C_DT]
@@ -199,7 +200,9 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:
 
 # at most 30 arguments: CPython passes more as *args, which Numba cannot inline
 @inline
-def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start, t_dst,
+# complexity over 10: the compiled control cycle, one flat function so Numba inlines it into one loop (a call per cycle
+# costs)
+def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start, t_dst,  # noqa: C901
           p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack) -> int:
     """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
     pause code; called again after the pause is served, it goes on."""

@@ -442,7 +442,8 @@ class Runner:
             return
         self.status(slot, PROG)
 
-    def step(self, max_steps: int = 1000) -> list[tuple[int, EvalResult]]:
+    # complexity over 10: drives the compiled loop through its pause codes; one branch per pause
+    def step(self, max_steps: int = 1000) -> list[tuple[int, EvalResult]]:  # noqa: C901
         """Control cycles of every busy slot, all slots one cycle at a time, until an episode ends (or
         max_steps cycles); returns (slot, result) of those that ended."""
         from .errors import DseError

@@ -306,7 +306,9 @@ class _FailWatch:
         self.events(event)
 
 
-def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
+# complexity over 10: the run's sequence and its three ways out (failed generations, Ctrl-C, a failing disk), each
+# keeping the files
+def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901
             on_start: Callable[[], None] | None = None,
             on_post_eval: Callable[[int, int], None] | None = None,
             on_end: Callable[[Callable[[list[EvalRequest]], list[EvalResult]]], None] | None = None) -> Evolution:

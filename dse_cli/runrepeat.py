@@ -155,7 +155,8 @@ def _grid(where: str, grid: Any, wildcards: dict[str, Wildcard]) -> list[list[di
     return out
 
 
-def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> RunBlock:
+# complexity over 10: one rr.toml block: one check per key, each a one-line message
+def _run_block(path: Path, i: int, run: Any, wildcards: dict[str, Wildcard]) -> RunBlock:  # noqa: C901
     where = f"{path}: runs[{i}]"
     run = table(run, where, ("cmds", "variations", "grid"), 'e.g. [[runs]] cmds = [["dse", "evolve", "[OPTIONS]"]]')
     cmds = run.get("cmds")
@@ -366,7 +367,8 @@ def _read_summary(path: Path) -> dict[str, dict]:
         raise ConfigError(f"{path}: not a runrepeat summary ({exc}); delete it or pass force") from None
 
 
-def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False, parallel: int = 1,
+# complexity over 10: runs, their kill and their summaries together: the order is the behaviour
+def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False, parallel: int = 1,  # noqa: C901
             dry_run: bool = False, echo: Callable[[str], None] = print, orphans: bool = False) -> list[dict]:
     """Run `runs` (skipping those ok in dir_logs/summary.json unless `force`), up to `parallel` at once.
 

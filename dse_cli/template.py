@@ -30,7 +30,8 @@ class Template:
     num_transitions_creation: int
 
 
-def load_template(path: str | Path | None = None) -> Template:
+# complexity over 10: the genome template: one check per key, each a one-line message naming it
+def load_template(path: str | Path | None = None) -> Template:  # noqa: C901
     path = Path(path) if path else template("fsm_template.json")
     from .reading import read_bytes
 

@@ -94,7 +94,8 @@ def _report_compiling(conn: Connection) -> None:
     event.register("numba:compile", Reporter())
 
 
-def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
+# complexity over 10: a process entry point: start-up, the request loop and every way out in one place
+def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
     """Entry point of a spawned world process."""
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle

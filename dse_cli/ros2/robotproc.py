@@ -50,7 +50,9 @@ class RobotProcess(ProcessWorld):
         self.conn.close()
 
 
-def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], parent_pid: int) -> None:
+# complexity over 10: a process entry point: start-up, the request loop and every way out (SIGTERM, EOF, errors) in one
+# place
+def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
     try:
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: the coordinator's death stops the robot
     except (OSError, AttributeError):

@@ -198,7 +198,8 @@ def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360) -> None:
             guard(x)
 
 
-def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:
+# complexity over 10: one real-time evaluation: its watchdogs, timeouts and the safety stop in one loop
+def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:  # noqa: C901
     cfg, t = setup.cfg, link.target
     scan, odom = link.connect()  # the robot's own messages (Any: the plug-ins see them duck-typed)
     try:

@@ -59,7 +59,8 @@ def is_ros2(entry: dict[str, Any]) -> bool:
     return entry.get("type") in ("ros2", "real")
 
 
-def parse(entry: dict[str, Any], where: str) -> Ros2Target:
+# complexity over 10: a targets entry: one check per key, each a one-line message naming it
+def parse(entry: dict[str, Any], where: str) -> Ros2Target:  # noqa: C901
     """A checked Ros2Target from one entry (`where` = 'FILE: targets[i]'), or a one-line ConfigError."""
     from dataclasses import fields
 

@@ -224,7 +224,8 @@ class DynamicWorld(World):
             self._step(g)
         return self.contacts[i]
 
-    def _step(self, g: Group) -> None:
+    # complexity over 10: one physics step of every slot; branches are the motor/contact cases
+    def _step(self, g: Group) -> None:  # noqa: C901
         c, dt, r = g.client, self.dt, robot.WHEEL_RADIUS_M
         present = sorted(self._present(g))
         g.pending.clear()

@@ -175,7 +175,8 @@ def ray_directions(ca: np.ndarray, sa: np.ndarray, th: float, dx: np.ndarray, dy
 
 
 @jit
-def cast_dense(ox: float, oy: float, dx: np.ndarray, dy: np.ndarray, boxes: np.ndarray, circles: np.ndarray,
+# complexity over 10: compiled ray caster: one flat loop over shapes (a call per ray costs)
+def cast_dense(ox: float, oy: float, dx: np.ndarray, dy: np.ndarray, boxes: np.ndarray, circles: np.ndarray,  # noqa: C901
                best: np.ndarray) -> None:
     """Lower best (per ray) to the distance of the first hit on each box (slab method; rows from
     _box_arrays) and circle (rows x, y, r), every ray against every shape. A ray parallel to a box's

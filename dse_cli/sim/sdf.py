@@ -137,7 +137,8 @@ class _Reader:
         raise WorldError(f"{where}: {folder} holds no model.config naming an SDF file, and no model.sdf")
 
     # --- walking ------------------------------------------------------------------------------
-    def read_file(self, path: Path) -> None:
+    # complexity over 10: SDF reading: one branch per element kind Gazebo accepts
+    def read_file(self, path: Path) -> None:  # noqa: C901
         root, digest = read_xml(path)
         self.out.files[str(path)] = digest
         self.stack.append(path.resolve())
@@ -193,7 +194,8 @@ class _Reader:
         else:
             self.include(el, scope, path, prefix, static, states, depth)
 
-    def include(self, el: Any, scope: Scope, path: Path, prefix: str, static: bool,
+    # complexity over 10: an <include>: Gazebo's resolution rules, one branch each
+    def include(self, el: Any, scope: Scope, path: Path, prefix: str, static: bool,  # noqa: C901
                 states: dict[str, ModelState], depth: int) -> None:
         uri = (el.findtext("uri") or "").strip()
         name = (el.findtext("name") or "").strip()
@@ -261,7 +263,8 @@ class _Reader:
         self.out.spawn.append((x, y, yaw))
         self.out.parts.append(f"{what}: a robot, spawn pose ({x:.3f}, {y:.3f}, {yaw:.3f})")
 
-    def model(self, el: Any, T: np.ndarray, path: Path, prefix: str, static: bool, depth: int,
+    # complexity over 10: a <model>: one branch per child element kind
+    def model(self, el: Any, T: np.ndarray, path: Path, prefix: str, static: bool, depth: int,  # noqa: C901
               name: str | None = None, included_from: Path | None = None, state: ModelState | None = None,
               robot: bool | None = None) -> None:
         name = name or el.get("name") or "(unnamed)"
