@@ -10,6 +10,7 @@ import pytest
 from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
 from dse_cli.assembly import prepare
+from dse_cli.behaviour_anim import animate_behaviour
 from dse_cli.errors import DseError
 from dse_cli.genome import load_genome
 from dse_cli.resources import template
@@ -106,7 +107,7 @@ def test_plot_svg_has_text(door: bp.Recording, shared: bp.Recording, tmp_path: P
     text = out.read_text()
     assert "<svg" in text
     for s in set(door.column(0, "state")):
-        assert f"{s} ({door.states[s]})" in text
+        assert f"{s} ({door.states[s]}" in text  # the start state: "(forward, start)"
     for word in ("start", "end", "collision", "gate", "arena_door", "fitness"):
         assert word in text
     text = bp.plot_behaviour(shared, tmp_path / "shared.svg", title="my title").read_text()
@@ -127,14 +128,14 @@ def test_plot_bad_extension(gate: bp.Recording, tmp_path: Path, name: str) -> No
 def test_animate_gif(door: bp.Recording, shared: bp.Recording, tmp_path: Path) -> None:
     from PIL import Image
 
-    out = bp.animate_behaviour(door, tmp_path / "door.gif", fps=10, speed=2.0)
+    out = animate_behaviour(door, tmp_path / "door.gif", fps=10, speed=2.0)
     assert out.read_bytes().startswith(b"GIF8")
     expected = round(TIME_EVAL * 10 / 2.0)
     assert bp.frame_count(door, 10, 2.0) == expected == 40
     with Image.open(out) as im:
         assert im.n_frames == expected
         assert im.size == (round(bp.GIF_FIGSIZE[0] * bp.GIF_DPI), round(bp.GIF_FIGSIZE[1] * bp.GIF_DPI))
-    out = bp.animate_behaviour(shared, tmp_path / "shared.gif")
+    out = animate_behaviour(shared, tmp_path / "shared.gif")
     with Image.open(out) as im:
         assert im.n_frames == round(TIME_EVAL * 20 / 10.0)
     assert out.stat().st_size < 2_000_000
@@ -142,6 +143,6 @@ def test_animate_gif(door: bp.Recording, shared: bp.Recording, tmp_path: Path) -
 
 def test_animate_bad_extension(gate: bp.Recording, tmp_path: Path) -> None:
     with pytest.raises(DseError, match=r"\.gif"):
-        bp.animate_behaviour(gate, tmp_path / "a.png")
+        animate_behaviour(gate, tmp_path / "a.png")
     with pytest.raises(DseError):
-        bp.animate_behaviour(gate, tmp_path / "a.gif", fps=0)
+        animate_behaviour(gate, tmp_path / "a.gif", fps=0)

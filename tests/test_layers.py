@@ -35,10 +35,10 @@ LAYERS: list[tuple[str, set[str]]] = [
                               "ros2.target", "ros2.robotproc", "ros2.bag"}),
     ("coordinator", {"coordinator"}),
     ("runs", {"evaluate", "posteval", "run", "ros2.serve"}),
-    ("pictures", {"plots", "behaviour_plot", "world_plot", "report"}),
+    ("pictures", {"plots", "curves", "behaviour_plot", "behaviour_anim", "world_plot", "representative", "report"}),
     ("studies", {"study", "studyray", "studyreport", "studyresults", "studyspec"}),
-    ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.posteval", "cli.runs",
-                  "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
+    ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.export", "cli.posteval",
+                  "cli.runs", "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
 ]
 LAYER = {m: k for k, (_, mods) in enumerate(LAYERS) for m in mods}
 

@@ -45,17 +45,16 @@ EXAMPLE_DOT = dot(
 )
 
 HAND_DOT = dot(
-    r'graph [fontname=Helvetica label="my \"best\" C:\\fsm" labelloc=t rankdir=LR]',
+    r'graph [fontname=Helvetica label="my \"best\" C:\\fsm\n(1 unreachable state not drawn)" labelloc=t '
+    r'rankdir=LR]',
     "node [fontname=Helvetica shape=ellipse]",
     "edge [fontname=Helvetica fontsize=10]",
     '__start [label="" shape=point width=0.12]',
     r'go_ahead [label="go_ahead\nforward" peripheries=2 style=bold]',
     r'back_off [label="back_off\nbackward"]',
-    r'lost_state_2 [label="lost_state_2\nleft" color=gray fontcolor=gray style=dashed]',
     "__start -> go_ahead",
     'go_ahead -> back_off [label="1: front < 0.3"]',
     'back_off -> go_ahead [label="1: time_state > 1.5"]',
-    'lost_state_2 -> go_ahead [label="1: left < 0.5" color=gray fontcolor=gray style=dashed]',
     'go_ahead -> go_ahead [label="2: time_state > 9.0"]',
 )
 
@@ -128,12 +127,11 @@ def test_fsm_dot_golden_hand_built(hand_built):
     assert plots.fsm_dot(hand_built, 'my "best" C:\\fsm') == HAND_DOT
 
 
-def test_fsm_dot_marks_start_greys_unreachable_and_numbers_edges_per_source(hand_built):
+def test_fsm_dot_marks_start_leaves_out_unreachable_and_numbers_edges_per_source(hand_built):
     text = plots.fsm_dot(hand_built)
     assert "\t__start -> go_ahead\n" in text
     assert '\tgo_ahead [label="go_ahead\\nforward" peripheries=2 style=bold]\n' in text
-    unreachable = [line for line in text.splitlines() if "color=gray" in line]
-    assert len(unreachable) == 2 and all("lost_state_2" in line for line in unreachable)
+    assert "lost_state_2" not in text and 'label="(1 unreachable state not drawn)"' in text
     assert '\tgo_ahead -> go_ahead [label="2: time_state > 9.0"]\n' in text
     assert plots.fsm_dot(hand_built) == text
 
@@ -217,9 +215,11 @@ def test_plot_stats_several_runs_with_labels(run_dir, tmp_path):
 
 def test_plot_stats_aggregate(run_dir, tmp_path):
     a = write_stats(tmp_path / "a.csv", [(0, 0.5, 0.2, 0.1), (1, 0.8, 0.5, 0.1), (2, 0.9, 0.7, 0.1)])
-    out = plots.plot_stats([run_dir, a], tmp_path / "agg.png", aggregate=True)
+    out = plots.plot_stats([run_dir, a], tmp_path / "agg.png", aggregate=True,
+                           allow_different=True)  # a.csv has no config.toml to compare
     assert_png(out, min_size=300)
-    assert plots.plot_stats([run_dir, a], tmp_path / "agg.pdf", aggregate=True).read_bytes().startswith(b"%PDF")
+    assert plots.plot_stats([run_dir, a], tmp_path / "agg.pdf", aggregate=True,
+                            allow_different=True).read_bytes().startswith(b"%PDF")
 
 
 def test_aggregate_stats_exact(tmp_path):
@@ -314,7 +314,9 @@ def test_genome_source_hall_of_fame_and_run_dir(tmpl, run_dir):
     entries = json.loads(hof.read_text())["individuals"]
     genome, title = plots.genome_source(hof, tmpl, rank=2)
     assert genome == genome_from_dict(entries[1]["genome"], tmpl.spec, "expected")
-    assert title == f"hall_of_fame.json rank 2 (uid {entries[1]['uid']}, fitness {entries[1]['fitness']:.4g})"
+    fresh = entries[1]["post_eval"]["kinematic"]  # the fresh-seed fitness first, as post-eval printed it
+    assert title == (f"hall_of_fame.json rank 2 (uid {entries[1]['uid']}, fresh-seed fitness {fresh['fitness']:.4g} "
+                     f"on {fresh['num_evals']} seeds (kinematic), in-run {entries[1]['fitness']:.4g})")
     genome, title = plots.genome_source(run_dir, tmpl)
     assert genome == genome_from_dict(entries[0]["genome"], tmpl.spec, "expected")
     assert title.startswith("run/hall_of_fame.json rank 1 (uid ")

@@ -56,12 +56,17 @@ def plot_stats_cmd(
     input: Annotated[Optional[list[Path]], typer.Option("--input", "-i", help="as the original's tool: "
                                                         "a stats.csv (repeatable)")] = None,
     output: OutputOpt = None,
-    aggregate: Annotated[bool, typer.Option(help="the mean across runs with a 95 % confidence band, "
-                                            "instead of one line per run")] = False,
+    aggregate: Annotated[bool, typer.Option(help="the mean across runs with a t-based 95 % confidence band, "
+                                            "instead of one line per run; only for runs whose config.toml "
+                                            "agree but for the seed")] = False,
+    allow_different: Annotated[bool, typer.Option(help="with --aggregate: average runs whose settings differ "
+                                                  "(the differences go into the legend)")] = False,
     dpi: DpiOpt = None, size: SizeOpt = None,
 ) -> None:
-    """Plot best, mean and mean ± std of fitness over generations from stats.csv files; for a
-    multi-objective run also each objective (mean, min to max) and the hypervolume, one panel each."""
+    """Plot the best (the hall of fame's rank 1, the individual the run reports, by its in-run mean),
+    the population's mean ± std and, after post-eval, the fresh-seed best over generations from
+    stats.csv files; for a multi-objective run also each objective (mean, min to max) and the
+    hypervolume, one panel each."""
     from .. import runs
     from ..plots import plot_stats
 
@@ -71,7 +76,9 @@ def plot_stats_cmd(
         _using("plot-stats", found)
         paths = [found.path]
     target = output or (paths[0] / "stats.png" if paths[0].is_dir() else paths[0].with_suffix(".png"))
-    out.print(f"wrote {plot_stats(paths, target, aggregate=aggregate, look=look(dpi, size))}")
+    written = plot_stats(paths, target, aggregate=aggregate, look=look(dpi, size), allow_different=allow_different,
+                         note=lambda line: out.print(f"note: {line}", markup=False))
+    out.print(f"wrote {written}")
 
 
 @app.command("plot-front")
@@ -139,7 +146,7 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
                config: Optional[Path], seed: Optional[int], time_eval: Optional[float], num_bots: Optional[int],
                layout: Optional[str], eval_mode: Optional[str] = None,
                physics: Optional[str] = None, time_timeout: Optional[float] = None,
-               fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str]:
+               fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str, Path]:
     from .. import runs
     from ..behaviour_plot import record
     from ..plots import genome_source
@@ -156,7 +163,8 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
             f"{prep.cfg.time_eval:g} s",
             f"seed {prep.cfg.seed}"]
     out.print(" · ".join(h for h in head if h), markup=False)
-    return record(prep, g, prep.cfg.seed), prep, title
+    place = found.path if found.path.is_dir() else found.path.parent  # like the other plot commands
+    return record(prep, g, prep.cfg.seed), prep, title, place / "behaviour.png"
 
 
 @app.command("plot-behaviour")
@@ -166,7 +174,10 @@ def plot_behaviour_cmd(
                                                      "run's own settings are used, flags override them "
                                                      "[default: the latest run's best]", show_default=False)]
     = None,
-    output: OutputOpt = None, rank: RankOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
+    output: Annotated[Optional[Path], typer.Option("--output", "-o", help="picture to write; the format follows "
+                                                   "the extension [default: behaviour.png in the run directory, "
+                                                   "or next to the genome file]", show_default=False)] = None,
+    rank: RankOpt = None, world: WorldOpt = None, worlds_dir: WorldsDirOpt = None,
     config: ConfigOpt = None, seed: SeedOpt = None, time_eval: TimeEvalOpt = None,
     num_bots: Annotated[Optional[int], typer.Option(help="bots of a shared world, one path each")] = None,
     layout: Annotated[Optional[str], typer.Option(help="isolated or shared")] = None,
@@ -181,13 +192,14 @@ def plot_behaviour_cmd(
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions. A fitness plug-in runs in a world process of its own: a hang is a TIMEOUT, a
     crash a CRASH, and nothing is drawn."""
-    from ..behaviour_plot import animate_behaviour, plot_behaviour
+    from ..behaviour_anim import animate_behaviour
+    from ..behaviour_plot import plot_behaviour
 
-    rec, prep, title = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots, layout,
-                                  eval_mode, physics, time_timeout, fitness, file_fitness)
+    rec, prep, title, default = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots,
+                                           layout, eval_mode, physics, time_timeout, fitness, file_fitness)
     from ..behaviour_plot import GIF_DPI
 
-    target = output or Path("behaviour.png")
+    target = output or default
     out.print(f"wrote {plot_behaviour(rec, target, title=title, look=look(dpi, size))}")
     if animate is not None:
         out.print(f"wrote {animate_behaviour(rec, animate, fps=fps, speed=speed, look=look(dpi or GIF_DPI, size))}")
