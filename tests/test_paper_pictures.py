@@ -13,6 +13,7 @@ import pytest
 
 from dse_cli import behaviour_plot as bp
 from dse_cli import picture
+from dse_cli.behaviour_anim import animate_behaviour
 from dse_cli.sim.worldspec import load_world
 
 matplotlib.use("Agg")
@@ -112,7 +113,7 @@ def test_gif_trail_is_coloured_by_state(tmp_path):
     states = {"a": "forward", "b": "left"}
     rows = [_row(i * 0.1, -1.8 + 0.04 * i, 1.0, "a" if i < 20 else "b") for i in range(40)]
     rec = _rec(rows, states)
-    out = bp.animate_behaviour(rec, tmp_path / "t.gif", fps=5, speed=4.0)
+    out = animate_behaviour(rec, tmp_path / "t.gif", fps=5, speed=4.0)
     with Image.open(out) as im:
         im.seek(im.n_frames - 1)
         img = np.asarray(im.convert("RGB"), dtype=float)[:380] / 255  # above the legend

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
 from dse_cli import picture, plots, run
+from dse_cli.behaviour_anim import animate_behaviour
 from dse_cli.cli import app
 from dse_cli.errors import DseError
 from dse_cli.sim.worldspec import load_world
@@ -146,10 +147,10 @@ def test_gif_legend_is_readable_and_fps_is_the_flag(tmp_path):
     from PIL import Image
 
     rows = [_row(i * 0.1, 0.01 * i, 0.0, 0.0) for i in range(40)]
-    out = bp.animate_behaviour(_rec(rows), tmp_path / "a.gif", fps=5, speed=2.0)
+    out = animate_behaviour(_rec(rows), tmp_path / "a.gif", fps=5, speed=2.0)
     assert bp.GIF_LEGEND_PT * bp.GIF_DPI / 72 >= 13  # the legend's letters: 13 pixels or more
     with Image.open(out) as im:
         assert im.size == (640, 480) and im.info["duration"] == 200 and im.n_frames == 10
-    out = bp.animate_behaviour(_rec(rows), tmp_path / "b.gif", fps=5, speed=2.0, look=picture.Look(50, (4.0, 3.0)))
+    out = animate_behaviour(_rec(rows), tmp_path / "b.gif", fps=5, speed=2.0, look=picture.Look(50, (4.0, 3.0)))
     with Image.open(out) as im:
         assert im.size == (200, 150)

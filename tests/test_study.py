@@ -152,6 +152,9 @@ class FakeCoordinator:
     def describe(self):
         return {"backend": "fake"}
 
+    def simulated(self):  # its worlds alone (no robots here): itself
+        return self
+
     def close(self, drain=False):
         pass
 
