@@ -25,7 +25,6 @@ def gate_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
                              "time_eval": 3.0, "seed": 5, "num_post_eval": 3, "size_hall_of_fame": 2},
                       cwd=Path("/nonexistent"))
     run.execute(run.plan(cfg, path))
-    cfgmod.set_current(cfgmod.DEFAULTS)
     return path
 
 

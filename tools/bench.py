@@ -257,7 +257,7 @@ def bench_ray(quick: bool) -> None:
 
 def physics_rtf(physics: str, num_bots: int, time_eval: float, rounds: int) -> float:
     """Median RTF of one world evaluating the example genome in arena_gate, one evaluation per slot."""
-    from dse_cli.sim.world import build_world
+    from dse_cli.sim.physics import build_world
 
     cfg = cfgmod.load(None, {"world": "arena_gate", "num_bots": num_bots, "time_eval": time_eval, "seed": 1,
                              "physics": physics}, cwd=Path("/nonexistent"))
@@ -348,7 +348,6 @@ def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]
     from dse_cli.evaluate import evaluate_genome, load_genome_file
 
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), "run").replace(num_bots=1, seed=seed)
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     genome = load_genome_file(run_dir / "hall_of_fame.json", prep.template, rank)
     with tempfile.TemporaryDirectory() as tmp:

@@ -137,7 +137,7 @@ def startup_cost(rounds: int) -> tuple[float, float]:
 def dynamic_rtf(num_bots: int, rounds: int, time_eval: float = 20.0) -> tuple[float, float]:
     """(simulated robot-s per CPU s, per wall s) of one dynamic-model world, example genome, arena_gate
     (best of rounds: the steadiest figure on a shared machine)."""
-    from dse_cli.sim.world import build_world
+    from dse_cli.sim.physics import build_world
 
     cfg = cfgmod.load(None, {"world": "arena_gate", "num_bots": num_bots, "time_eval": time_eval, "seed": 1,
                              "physics": "dynamic"}, cwd=Path("/nonexistent"))
@@ -306,7 +306,7 @@ def coordinator_work(generations: int = 100, **flags: object) -> dict[str, float
 
 
 def bench_core(quick: bool) -> None:
-    from dse_cli.worldproc import precompile
+    from dse_cli.corecache import precompile
 
     rounds = 2 if quick else 3
     t = time.perf_counter()

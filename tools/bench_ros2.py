@@ -134,7 +134,6 @@ def fsm_loop(seconds: float) -> list[float]:
     child = ctx.Process(target=_robot, args=(DOMAIN + 1, seconds, out))
     child.start()
     cfg = cfgmod.load(None, {"world": "arena_empty", "seed": 1, "time_eval": seconds}, cwd=Path("/nonexistent"))
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     genome = genome_to_dict(fixed_behaviour_genome(prep, "forward"))
     evaluate(prep, Ros2Target("bench", "/bench", DOMAIN + 1, watchdog_s=5.0), [EvalRequest(0, genome, 1, 0)],
