@@ -12,6 +12,7 @@ from pathlib import Path
 from . import picture
 from .behaviour_plot import (
     COL,
+    GIF_DPI,
     GIF_FIGSIZE,
     GIF_LEGEND_PT,
     Recording,
@@ -30,6 +31,12 @@ from .errors import DseError
 from .picture import Look
 from .sim import robot
 from .storage import atomic_write_bytes
+
+
+def animate_behaviour(rec: Recording, output: Path, fps: int = 20, speed: float = 10.0,
+                      look: Look = Look(GIF_DPI)) -> Path:
+    """A GIF of the run (here, not in behaviour_plot, which this module builds on: no import circle)."""
+    return animate(rec, output, fps, speed, look)
 
 
 def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) -> Path:

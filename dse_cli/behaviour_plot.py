@@ -1,7 +1,7 @@
 """The behaviour of a genome drawn top-down: the arena, the robots' paths coloured by FSM state (one
 bot) or by bot (several bots, the state then shown by the line style) with heading arrows, start,
 end, collisions (a cross where a contact begins) and turns on the spot (a circular arrow), titled
-with world, fitness and seed (plot_behaviour), or as a GIF of the run (animate_behaviour). Colours
+with world, fitness and seed (plot_behaviour), or as a GIF of the run (behaviour_anim.animate_behaviour). Colours
 are Okabe and Ito's colour-blind-safe palette (dse_cli.picture).
 
 `record` runs the genome once and keeps every control cycle's trace row (a fitness plug-in in a
@@ -378,11 +378,3 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
 def frame_count(rec: Recording, fps: int, speed: float) -> int:
     """Frames of animate_behaviour: `speed` simulated seconds per real second at `fps`."""
     return max(1, round(rec.duration_s * fps / speed))
-
-
-def animate_behaviour(rec: Recording, output: Path, fps: int = 20, speed: float = 10.0,
-                      look: Look = Look(GIF_DPI)) -> Path:
-    """A GIF of the run (dse_cli.behaviour_anim)."""
-    from .behaviour_anim import animate
-
-    return animate(rec, output, fps, speed, look)

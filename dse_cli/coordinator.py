@@ -11,23 +11,20 @@ same whatever num_worlds is.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import multiprocessing as mp
-import os
-import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection, wait
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from .config import Config
 from .errors import DseError
-from .proctree import signals_held
+from .localbackend import LocalBackend
 from .records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
+from .worldproc import RECORDED_KEY
 
 START_FAILURES = 3  # a world that dies this many times in a row before it is ready ends the run
 GRACE_S = 2.0  # the world process's own deadline check gets this long before the process is killed
@@ -46,74 +43,10 @@ class Job:
     fault_status: Status = CRASH  # what it ends as if that was its last attempt
 
 
-@contextlib.contextmanager
-def _sigint_deferred() -> Iterator[list[int]]:
-    """Ctrl-C held off while a child is spawned, so that it cannot cut a spawn in half (a child left
-    reading an empty pipe prints a traceback). SIGINT is blocked, which the child inherits through
-    exec and lifts only once it ignores SIGINT; and the handler is swapped for one that only notes
-    it, since a SIGINT that arrived just before the block may already wait for its Python handler.
-    The caller raises KeyboardInterrupt for a noted one once the child is in its books."""
-    caught: list[int] = []
-    try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    except ValueError:  # not the main thread: the block alone
-        previous = None
-    try:
-        with signals_held({signal.SIGINT}):  # on the way out a pending SIGINT is delivered ...
-            yield caught
-    finally:
-        if previous is not None:
-            try:
-                signal.signal(signal.SIGINT, previous)  # ... and noted: this call runs pending handlers first
-            finally:  # one of them (SIGTERM's) raised before the swap back: swap anyway
-                if signal.getsignal(signal.SIGINT) is not previous:
-                    signal.signal(signal.SIGINT, previous)
-
-
-class ProcessWorld:
-    """A world in a spawned local process, talked to over a pipe; its sentinel tells of its death."""
-
-    def __init__(self, ctx: Any, k: int, cfg_data: dict[str, Any]):
-        from . import worldproc
-
-        # multiprocessing starts its resource tracker on the first spawn, and unblocks SIGINT when it
-        # has: start it here, so that the block below holds for the whole of every world's start
-        resource_tracker.ensure_running()
-        self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=worldproc.main, args=(child, cfg_data, os.getpid()),
-                                   name=f"dse-world-{k}", daemon=True)
-        with _sigint_deferred() as caught:  # Ctrl-C is the coordinator's to handle
-            self.process.start()
-        child.close()
-        self.sentinel: Any = self.process.sentinel
-        self.interrupted = bool(caught)  # Ctrl-C came while it started: the coordinator raises it
-
-    def send(self, batch: list[tuple[int, EvalRequest]]) -> None:
-        self.conn.send(("eval", batch))
-
-    def dead(self) -> bool:
-        return not self.process.is_alive()
-
-    def stop(self) -> None:
-        try:
-            self.conn.send(("stop",))
-        except (OSError, ValueError):
-            pass
-
-    def join(self, timeout: float) -> None:
-        self.process.join(timeout)
-
-    def kill(self) -> None:
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(5)
-        self.conn.close()
-
-
 @dataclass
 class WorldHandle:
     index: int
-    world: Any  # ProcessWorld, or a raybackend.RayWorld: the same interface
+    world: Any  # a localbackend.ProcessWorld, or a raybackend.RayWorld: the same interface
     ready: bool = False
     pid: int = 0
     started: float = field(default_factory=time.monotonic)
@@ -129,22 +62,6 @@ class WorldHandle:
         return self.world.conn
 
 
-class LocalBackend:
-    """World processes on this machine, started with the spawn method."""
-
-    def __init__(self) -> None:
-        self.ctx = mp.get_context("spawn")
-
-    def start(self, k: int, cfg_data: dict[str, Any]) -> ProcessWorld:
-        return ProcessWorld(self.ctx, k, cfg_data)
-
-    def describe(self) -> dict[str, Any]:
-        return {"backend": "local"}
-
-    def close(self) -> None:
-        pass
-
-
 def config_data(cfg: Config) -> dict[str, Any]:
     """The configuration as a plain mapping a world process can load again (None: unset)."""
     return {k: v for k, v in dataclasses.asdict(cfg).items() if v is not None}
@@ -154,16 +71,19 @@ class Coordinator:
     """The one scheduler, over local world processes or (backend "ray") Ray actors."""
 
     def __init__(self, cfg: Config, on_event: Callable[[dict[str, Any]], None] | None = None,
-                 robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None):
+                 robots: list[dict[str, Any]] | None = None, say: Callable[[str], None] | None = None,
+                 files: dict[str, dict[str, str]] | None = None):
         """`robots`: ros2 targets (dse_cli.ros2.targets.Ros2Target as dicts), each a world of one slot
-        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); use_robots False keeps them idle.
-        `say`: where the line "compiling the simulation core, once per install" goes (default stderr)."""
+        after the num_worlds PyBullet ones (dse_cli/ros2/robotproc.py); `simulated()` leaves them idle.
+        `say`: where the line "compiling the simulation core, once per install" goes (default stderr).
+        `files`: the run's recorded files (versions.json's "files"): each world checks them as it starts."""
         self.cfg = cfg
         self.robots = robots or []
-        self.use_robots = True
+        self._use_robots = True  # False for the length of a simulated() evaluation
         self.on_event = on_event or (lambda e: None)
         self.counters = {"retries": 0, "restarts": 0, "timeouts": 0}
         self.data = config_data(cfg)
+        self.world_data = {**self.data, RECORDED_KEY: files} if files else self.data  # what a world starts from
         self.backend: Any = LocalBackend()
         if cfg.backend == "ray":
             from . import raybackend
@@ -198,7 +118,7 @@ class Coordinator:
             target = self.robots[k - self.cfg.num_worlds]
             return WorldHandle(k, RobotProcess(mp.get_context("spawn"), target["name"], target, self.data),
                                robot=target["name"])
-        return WorldHandle(k, self.backend.start(k, self.data))
+        return WorldHandle(k, self.backend.start(k, self.world_data))
 
     @staticmethod
     def _deferred_interrupt(w: WorldHandle) -> None:
@@ -240,13 +160,15 @@ class Coordinator:
         self._deferred_interrupt(self.worlds[w.index])
 
     # --- scheduling -----------------------------------------------------------------------------
-    def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:
+    # complexity over 10: the scheduler's one decision (which job to which free slot, shared or alone, suspects apart);
+    # split, its order is harder to see
+    def _dispatch(self, queue: deque[Job], results: dict[int, EvalResult]) -> None:  # noqa: C901
         shared = self.cfg.layout == "shared"
         for job in [j for j in queue if j.attempts >= self.cfg.max_attempts]:  # no world needed to give up
             queue.remove(job)
             results[job.pos] = self._give_up(job)
         for w in self.worlds:
-            if not w.ready or w.gone or (w.robot and not self.use_robots):
+            if not w.ready or w.gone or (w.robot and not self._use_robots):
                 continue
             free = [s for s in range(1 if w.robot else self.cfg.num_bots) if s not in w.busy]
             if shared and len(free) < self.cfg.num_bots:
@@ -288,7 +210,21 @@ class Coordinator:
         return EvalResult(job.request.uid, job.request.index, job.fault_status, math.nan, message=msg,
                           attempts=job.attempts)
 
-    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+    def simulated(self) -> "Simulated":
+        """This coordinator as an evaluator of its PyBullet worlds alone (its robots stay idle): what
+        post-evaluation on fresh seeds and the report's simulations take."""
+        return Simulated(self)
+
+    def evaluate(self, requests: list[EvalRequest], robots: bool = True) -> list[EvalResult]:
+        """One result per request, in request order; `robots` False: on the PyBullet worlds only."""
+        self._use_robots = robots
+        try:
+            return self._evaluate(requests)
+        finally:
+            self._use_robots = True
+
+    # complexity over 10: the wait loop over sentinels, pipes and deadlines: one place for every way a world ends
+    def _evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:  # noqa: C901
         queue: deque[Job] = deque(Job(i, r) for i, r in enumerate(requests))
         results: dict[int, EvalResult] = {}
         deadline = self.cfg.time_timeout + GRACE_S
@@ -327,7 +263,8 @@ class Coordinator:
                     self._restart(w, "did not start", queue, set())
         return [results[i] for i in range(len(requests))]
 
-    def _receive(self, w: WorldHandle, queue: deque[Job], results: dict[int, EvalResult]) -> None:
+    # complexity over 10: one branch per message of the world protocol
+    def _receive(self, w: WorldHandle, queue: deque[Job], results: dict[int, EvalResult]) -> None:  # noqa: C901
         try:
             while w.conn.poll():
                 msg = w.conn.recv()
@@ -405,6 +342,17 @@ class Coordinator:
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close(drain=exc_type is None)
+
+
+class Simulated:
+    """A coordinator's PyBullet worlds as an evaluator (Coordinator.simulated)."""
+
+    def __init__(self, coordinator: Coordinator) -> None:
+        self._coordinator = coordinator
+        self.counters = coordinator.counters
+
+    def evaluate(self, requests: list[EvalRequest]) -> list[EvalResult]:
+        return self._coordinator.evaluate(requests, robots=False)
 
 
 def evaluate_apart(cfg: Config, requests: list[EvalRequest]) -> list[EvalResult]:

@@ -21,19 +21,20 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
-from . import __version__, runs
 from . import config as cfgmod
-from .assembly import Prepared, discover, prepare
+from . import runs
+from .assembly import Prepared, discover, prepare, recorded_files
 from .config import Config
 from .errors import ConfigError, DseError, EvaluationFailed, Interrupted, WriteError, shorten, write_error
 from .evolution import Evolution
 from .outputs import Encoder, Writer, row_values, stats_header
 from .plugins import describe, load_evolver
 from .reading import read_json, read_text
-from .records import Event, StatsRow, Status
+from .records import EvalRequest, EvalResult, Event, StatsRow, Status
 from .seeds import fresh_seed
 from .sim.robot import SIM_MODEL, SIM_MODEL_SUMMARY
-from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text
+from .storage import RunPlace, atomic_write_files, atomic_write_text, csv_text, lock_run_dir
+from .version import __version__
 
 # what may differ on --resume: how the run is carried out, not what it computes
 RESUMABLE = {"num_generations", "num_worlds", "time_timeout", "max_attempts", "max_failed_generations", "backend",
@@ -58,26 +59,15 @@ def new_run_dir(root: Path, name: str | None) -> Path:
     return path
 
 
-def _sha(path: Path | str) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def versions(prep: Prepared, evolver_path: str | None) -> dict[str, Any]:
+def versions(prep: Prepared, evolver_path: str | None, files: dict[str, Any] | None = None) -> dict[str, Any]:
+    """versions.json: what produced the run's numbers; `files` as recorded when the run was planned."""
     libs: dict[str, str | None] = {}
     for dist in ("pybullet", "deap", "numpy", "typer"):
         try:
             libs[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             libs[dist] = None
-    files = {"world": {"path": str(prep.world.path), "sha256": prep.world.sha256},
-             "genome_template": {"path": str(prep.template.path), "sha256": prep.template.sha256},
-             "behaviour_set": {"path": str(prep.template.behaviours.path),
-                               "sha256": _sha(prep.template.behaviours.path)}}
-    if prep.cfg.file_fitness:
-        path = prep.cfg.file_fitness
-        files["fitness_plugin"] = {"path": str(Path(path).resolve()), "sha256": _sha(path)}
-    if evolver_path:
-        files["evolver_plugin"] = {"path": str(Path(evolver_path).resolve()), "sha256": _sha(evolver_path)}
+    files = files if files is not None else recorded_files(prep, evolver_path)
     return {"dse": __version__, "sim_model": SIM_MODEL, "python": platform.python_version(), **libs,
             "platform": platform.platform(), "files": files, "command": sys.argv}
 
@@ -132,6 +122,7 @@ class Plan:
     post_eval: list[dict[str, Any]] | None = None  # post_eval.csv's rows, once the run has post-evaluated
     plugins: list[str] = dataclasses.field(default_factory=list)  # for the header: each plug-in and its origin
     encoder: Encoder = dataclasses.field(default_factory=Encoder)  # the run's files, generation after generation
+    files: dict[str, Any] = dataclasses.field(default_factory=dict)  # its input files' hashes, when planned
 
 
 def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, name: str | None = None,
@@ -150,7 +141,6 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
         origins = {**{k: "--" + k.replace("_", "-") for k, v in (given or {}).items() if v is not None}, **found}
         if cfg.seed < 0:
             cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg, origins)
     cfg = prep.cfg  # the fitness resolved (a world may name its own), so config.toml records it
     from .ros2.targets import robots_of
@@ -175,8 +165,9 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
             raise DseError(f"{resume}/{exc}") from None
         raise
     assert run_dir is not None
+    files = (_recorded(resume) if resume is not None else None) or recorded_files(prep, evolver_path)
     return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
-                plugins=describe(cfg, prep.fitness_source, origins))
+                plugins=describe(cfg, prep.fitness_source, origins), files=files)
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")
@@ -209,6 +200,15 @@ def _check_unchanged(run_dir: Path, prep: Prepared, evolver_path: str | None) ->
         if what not in now:
             raise DseError(f"--resume: the run used the {what.replace('_', ' ')} {entry.get('path')}, which this "
                            "resume does not find; run from the same setup")
+
+
+def _recorded(run_dir: Path) -> dict[str, Any] | None:
+    """versions.json's "files" (None when it has none to give)."""
+    try:
+        files = read_json(run_dir / "versions.json", "versions.json")["files"]
+    except (DseError, KeyError, TypeError):
+        return None
+    return files if isinstance(files, dict) else None
 
 
 def _read_checkpoint(run_dir: Path, cfg: Config) -> dict[str, Any]:
@@ -306,13 +306,15 @@ class _FailWatch:
         self.events(event)
 
 
-def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,
+# complexity over 10: the run's sequence and its three ways out (failed generations, Ctrl-C, a failing disk), each
+# keeping the files
+def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901
             on_start: Callable[[], None] | None = None,
             on_post_eval: Callable[[int, int], None] | None = None,
-            on_end: Callable[[Any], None] | None = None) -> Evolution:
+            on_end: Callable[[Callable[[list[EvalRequest]], list[EvalResult]]], None] | None = None) -> Evolution:
     """Run (or continue) the plan's evolution to num_generations on world processes, then post-evaluate
     its hall of fame on fresh seeds (num_post_eval, post_eval_physics; see posteval); then
-    `on_end(coordinator)`, while the world processes still run.
+    `on_end(evaluate)`, while the world processes still run: `evaluate` simulates requests on them.
 
     Ends early with EvaluationFailed (exit code 1) after max_failed_generations generations in a row
     in which every evaluation failed, with Interrupted on Ctrl-C or SIGTERM, and with WriteError when
@@ -329,7 +331,7 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     writer = Writer()  # each generation's files, written while the next one breeds (its docstring: why safe)
     writer.saved = evo.generation  # generations in the checkpoint on disk
     events: Events | None = None
-    lock = _lock(p.run_dir)
+    lock = lock_run_dir(p.run_dir)
     place = RunPlace(p.run_dir)
     try:
         atomic_write_text(p.run_dir / "config.toml", cfgmod.to_toml(p.cfg), make_dirs=False)
@@ -341,15 +343,15 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             runs.set_latest(p.run_dir, p.runs_root)
         from .ros2.targets import robots_of
 
-        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg)) as coordinator:
+        # each world checks the files as the run recorded them (a resume: as versions.json has them)
+        with Coordinator(p.cfg, on_event=watch, robots=robots_of(p.cfg), files=p.files) as coordinator:
             if not (p.run_dir / "versions.json").exists() or not p.resumed:
-                info = versions(p.prep, p.evolver_path) | coordinator.describe()
+                info = versions(p.prep, p.evolver_path, p.files) | coordinator.describe()
                 atomic_write_text(p.run_dir / "versions.json", json.dumps(info, indent=1) + "\n", make_dirs=False)
             if on_start:
                 on_start()
-            evaluator = _AfterWrite(coordinator, writer)
             while not evo.done:
-                row = evo.step(evaluator)
+                row = _generation(evo, coordinator, writer)
                 place.check()
                 writer.submit(output_files(p), evo.generation)
                 if on_generation:
@@ -369,13 +371,12 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 from . import posteval
 
                 events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
-                coordinator.use_robots = False  # fresh seeds in simulation; robots: post-eval --targets
+                # fresh seeds in simulation (robots: post-eval --targets), on the run's worlds
                 p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
-                                                 p.cfg.num_post_eval, coordinator=coordinator, on_event=events,
-                                                 on_progress=on_post_eval)
+                                                 p.cfg.num_post_eval, coordinator=coordinator.simulated(),
+                                                 on_event=events, on_progress=on_post_eval)
             if on_end:  # the worlds still up: the CLI's report simulates the best on them
-                coordinator.use_robots = False
-                on_end(coordinator)
+                on_end(coordinator.simulated().evaluate)
         events({"event": Event.FINISH, "generation": evo.generation - 1})
     except KeyboardInterrupt:
         _try(writer.wait)  # the generation being written is saved before the run stops
@@ -398,17 +399,14 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
     return evo
 
 
-class _AfterWrite:
-    """The coordinator as the EA's evaluator: a generation's evaluations go out only once the files of the
-    generation before it are on disk (outputs.Writer: what keeps a killed run's loss to one generation)."""
-
-    def __init__(self, coordinator: Any, writer: Writer):
-        self.coordinator, self.writer = coordinator, writer
-        self.counters: dict[str, int] = coordinator.counters  # the same dict: the coordinator counts in it
-
-    def evaluate(self, requests: list[Any]) -> list[Any]:
-        self.writer.wait()
-        return self.coordinator.evaluate(requests)
+def _generation(evo: Evolution, coordinator: Any, writer: Writer) -> StatsRow:
+    """One generation: the EA asks; its evaluations go out only once the files of the generation before
+    it are on disk (outputs.Writer: what keeps a killed run's loss to one generation); the EA is told."""
+    before = dict(coordinator.counters)
+    requests = evo.ask()
+    writer.wait()
+    results = coordinator.evaluate(requests) if requests else []
+    return evo.tell(results, {k: v - before.get(k, 0) for k, v in coordinator.counters.items()})
 
 
 def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
@@ -420,32 +418,9 @@ def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
         pass
 
 
-def _lock(run_dir: Path) -> Any:
-    """An exclusive lock on the run directory for as long as a coordinator writes to it."""
-    import fcntl
-    import os
-    import stat
-
-    path = run_dir / ".lock"
-    try:  # without blocking: a FIFO there would hold open() until someone wrote to it
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
-    except OSError as exc:
-        raise write_error(path, exc) from None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise DseError(f"{path} is not a regular file; remove it (dse makes it), then try again")
-    fh = os.fdopen(fd, "a")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.close()
-        raise DseError(f"{run_dir} is in use by another dse evolve; wait for it to end, or stop it") from None
-    return fh
-
-
 def dry_run(p: Plan) -> str:
     """Validate everything and build one world in this process; nothing is written."""
-    from .sim.world import build_world
+    from .sim.physics import build_world
 
     t0 = time.perf_counter()
     world = build_world(p.prep.world, p.cfg)

@@ -100,7 +100,6 @@ def test_noise_drawn_in_chunks_is_the_same_stream(tmp_path, monkeypatch):
 
 @pytest.mark.sim
 def test_the_builtin_fitness_uses_the_configuration_it_was_given():
-    cfgmod.set_current(cfgmod.DEFAULTS)  # the process-wide view says 0.2 m
     prep = prepare(cfgmod.load(None, {"seed": 1, "dist_collision": 0.35, "time_eval": 1.0}, cwd=Path("/nonexistent")))
     world = World(prep.world, 1)
     try:
@@ -123,9 +122,36 @@ def test_precompile_compiles_what_a_world_process_runs():
     import subprocess
     import sys
 
-    code = ("from dse_cli import cycle, worldproc\nfrom dse_cli.sim import contact, kinematic\n"
-            "worldproc.precompile()\n"
+    code = ("from dse_cli import corecache, cycle\nfrom dse_cli.sim import contact, kinematic\n"
+            "corecache.precompile()\n"
             "print(*(len(f.signatures) for f in (cycle.advance, kinematic.drive_run, contact.clearance)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert all(int(n) >= 1 for n in out.stdout.split()), out.stdout
+
+
+@pytest.mark.sim
+def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path):
+    """The agreement tests above again, in a process whose Numba checks every index (NUMBA_BOUNDSCHECK=1,
+    compiled afresh into a cache of its own): a column or width typed wrong raises IndexError there instead
+    of writing past a row unseen."""
+    import os
+    import subprocess
+    import sys
+
+    from dse_cli import corecache
+
+    env = {k: v for k, v in os.environ.items() if k != corecache.NOTE_ENV}
+    env |= {"NUMBA_BOUNDSCHECK": "1", corecache.ENV: str(tmp_path / "cache")}
+    probe = ("import numba, numpy as np\n@numba.njit\ndef past(a):\n    return a[3]\n"
+             "try:\n    past(np.zeros(2))\nexcept IndexError:\n    print('checked')\n")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "checked", out.stderr  # the bounds checks are on in such a process
+    res = subprocess.run([sys.executable, "-m", "pytest", "-o", "addopts=--strict-markers", "-q", "-p",
+                          "no:cacheprovider", __file__, "-k",
+                          "guard_programs or hypot or arena_gate-distance2 or arena_gate-distance4"],
+                         env=env, capture_output=True, text=True, timeout=1500, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    # 5 guards, hypot, and the compiled fitness where its sample ring wraps and where it samples every cycle
+    # (the whole core is compiled with bounds checks for these; more settings add only their run time)
+    assert "8 passed" in res.stdout, res.stdout[-500:]

@@ -11,7 +11,7 @@ import signal
 
 import pytest
 
-from dse_cli import coordinator, proctree
+from dse_cli import localbackend, proctree
 from dse_cli.ros2 import target
 
 REAL = signal.pthread_sigmask
@@ -71,6 +71,6 @@ def test_the_safety_stop_sends_every_zero_before_the_ctrl_c(ctrl_c_pending, monk
 def test_a_spawn_s_deferred_ctrl_c_restores_mask_and_handler(ctrl_c_pending):
     before, handler = mask(), signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
-        with coordinator._sigint_deferred():
+        with localbackend._sigint_deferred():
             assert signal.SIGINT in mask()
     assert mask() == before and signal.getsignal(signal.SIGINT) is handler

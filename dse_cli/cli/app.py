@@ -13,8 +13,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .. import __version__
 from ..errors import ConfigError, DseError, Interrupted, readable, write_error
+from ..version import __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="dse: driving swarm evolution. Evolve and evaluate FSM controllers for "
@@ -143,7 +143,6 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     cfg, found = discover(cfgmod.load(config, given))
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg, {**flag_origins(given), **found})
     print_world_warnings(prep.world)
     return prep
@@ -177,7 +176,6 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     --seed. Also the header note that says where the settings came from ("" when not from a run)."""
     if run_dir is None:
         return _load(config, **flags, **(fixed or {})), ""
-    from .. import config as cfgmod
     from .. import runs
     from ..assembly import prepare
     from ..seeds import fresh_seed
@@ -186,7 +184,6 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     cfg, note = runs.settings(run_dir, given, config, fixed)
     if given.get("seed") is None:
         cfg = cfg.replace(seed=fresh_seed())
-    cfgmod.set_current(cfg)
     prep = prepare(cfg)
     print_world_warnings(prep.world)
     return prep, note

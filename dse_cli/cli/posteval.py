@@ -42,7 +42,7 @@ def post_eval_cmd(
     from .. import posteval, runs
     from ..assembly import prepare
     from ..errors import ConfigError, DseError, Interrupted
-    from ..run import _lock
+    from ..storage import lock_run_dir
     from .evolve import _raise_interrupt
 
     found = runs.resolve(run_dir, "post-eval")
@@ -57,7 +57,6 @@ def post_eval_cmd(
     if physics is not None and physics not in ("kinematic", "dynamic"):
         raise ConfigError(f"--physics: '{physics}' is not one of kinematic, dynamic")
     phs = posteval.physics_list(cfg, physics)
-    cfgmod.set_current(cfg)
     for ph in phs:  # everything checked before any world starts
         prepare(cfg.replace(physics=ph))
     k = repeats or cfg.num_post_eval or 10
@@ -71,7 +70,7 @@ def post_eval_cmd(
     from ..ros2.bag import check_free, open_bag
 
     check_free(bag)
-    lock = _lock(run_dir)
+    lock = lock_run_dir(run_dir)
     signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops it as Ctrl-C does
     try:
         with open_bag(bag) as recording["record"]:
@@ -124,7 +123,8 @@ def _robots(targets: Path, cfg: object, recording: dict[str, Any], opened: list[
     (each evaluator it opens is appended to `opened`); its sim entries are left out (post-eval evaluates
     the run's own world)."""
     from ..errors import ConfigError
-    from ..evaluate import load_targets, prepare
+    from ..evaluate import prepare
+    from ..ros2.targets import load_targets
     from .app import err
 
     entries = load_targets(targets)

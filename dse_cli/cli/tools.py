@@ -192,7 +192,8 @@ def plot_behaviour_cmd(
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions. A fitness plug-in runs in a world process of its own: a hang is a TIMEOUT, a
     crash a CRASH, and nothing is drawn."""
-    from ..behaviour_plot import animate_behaviour, plot_behaviour
+    from ..behaviour_anim import animate_behaviour
+    from ..behaviour_plot import plot_behaviour
 
     rec, prep, title, default = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots,
                                            layout, eval_mode, physics, time_timeout, fitness, file_fitness)

@@ -18,7 +18,7 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ..coordinator import ProcessWorld
+from ..localbackend import ProcessWorld
 
 PARENT_CHECK_S = 0.5
 
@@ -50,7 +50,9 @@ class RobotProcess(ProcessWorld):
         self.conn.close()
 
 
-def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], parent_pid: int) -> None:
+# complexity over 10: a process entry point: start-up, the request loop and every way out (SIGTERM, EOF, errors) in one
+# place
+def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
     try:
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: the coordinator's death stops the robot
     except (OSError, AttributeError):
@@ -59,8 +61,8 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
     if os.getppid() != parent_pid:
         return
     from .. import config as cfgmod
+    from ..assembly import prepare
     from ..errors import DseError, Interrupted
-    from ..evaluate import prepare
     from .target import RobotEvaluator, sigterm_stops
     from .targets import Ros2Target
 
@@ -72,7 +74,6 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
         with sigterm_stops():
             try:
                 cfg = cfgmod.from_mapping(cfg_data, "robot process")
-                cfgmod.set_current(cfg)
                 robot = RobotEvaluator(prepare(cfg), Ros2Target(**target), notify)
             except DseError as exc:
                 conn.send(("error", str(exc)))
