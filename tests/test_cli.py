@@ -53,12 +53,13 @@ def flat(text: str) -> str:
 
 
 def result_rows(stdout: str, first: str = "repeat") -> list[list[str]]:
-    """The rows of the results table: from its header line to the mean ± std line."""
+    """The rows of the results table: from its header line to the line that says what t_collision counts
+    (or the mean ± std line)."""
     lines = stdout.splitlines()
     start = next(i for i, line in enumerate(lines) if line.split()[:1] == [first])
     rows = []
     for line in lines[start + 1:]:
-        if line.startswith("fitness mean"):
+        if line.startswith(("fitness mean", "t_collision:")):
             break
         rows.append(line.split())
     return rows

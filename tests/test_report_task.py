@@ -100,3 +100,14 @@ def test_behaviour_marks_agree_with_the_fitness(seed):
     either = sum(1 for c, n in zip(contact, close) if c or n) * rec.time_cycle
     assert either == pytest.approx(comps["t_collision"], abs=2 * rec.time_cycle)
     assert comps["gate_passes"] == (2 if seed == 3 else 0) and (seed == 3 or comps["t_collision"] > 5)
+
+
+def test_test_eval_says_what_t_collision_counts(gate_run):
+    from conftest import cli
+
+    r = cli("test-eval", str(gate_run), "--time-eval", "2", "--seed", "1")
+    assert r.exit_code == 0, r.output
+    assert any(ln.split()[:1] == ["repeat"] and "t_collision" in ln.split()
+               for ln in r.stdout.splitlines())  # the table has the column ...
+    note = representative.collision_note(0.2)
+    assert [ln for ln in r.stdout.splitlines() if ln.strip() == note]  # ... and the one line that explains it

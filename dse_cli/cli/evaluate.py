@@ -75,6 +75,10 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
         table.add_row(label, str(s), fit, *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     print_table(table)
+    if "t_collision" in comp_names:  # what it counts, as the summary, the report and the behaviour plot say
+        from ..representative import collision_note
+
+        out.print(collision_note(prep.cfg.dist_collision), markup=False, soft_wrap=True)
     if files and report.status != Status.DONE:
         err.print(f"{files}: not written, since an evaluation ended {report.status}", markup=False)
     for i, r in enumerate(report.results):
