@@ -357,7 +357,7 @@ def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]
     return switches / cfg.time_eval, sum(int(r["contact"]) for r in rows) / len(rows)
 
 
-def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: str) -> None:
+def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: str, seed_start: int = 1) -> None:
     """`dse evolve --num-worlds 2 --world arena_gate` (its fitness: gate) with the default budget for
     each seed; each run's best post-evaluated on 10 fresh seeds (the run's own post-evaluation), also in
     `physics` when given. A run passes when its best passes the gate at least once per evaluation on
@@ -367,12 +367,14 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
 
     dse = str(Path(sys.executable).parent / "dse")
     n = 2 if quick else seeds
-    print(f"# dse evolve --num-worlds 2 --world arena_gate {' '.join(extra)} for seeds 1..{n}; best of each on "
+    run_seeds = list(range(seed_start, seed_start + n))
+    print(f"# dse evolve --num-worlds 2 --world arena_gate {' '.join(extra)} for seeds {seed_start}.."
+          f"{seed_start + n - 1}; best of each on "
           f"10 fresh seeds{' and in ' + physics + ' physics' if physics else ''}; runs in {out}")
     print(f"{'seed':>4} {'uid':>6} {'in-run':>8} {'n':>3} {'fresh':>8} {'std':>7} {'passes':>6} "
           f"{'dyn':>8} {'dyn pass':>8} {'switch/s':>8} {'contact':>7} {'wall':>7}")
-    passed, passed_dyn, fresh = 0, 0, []
-    for seed in range(1, n + 1):
+    passed, passed_dyn, fresh, bests = 0, 0, [], []
+    for seed in run_seeds:
         run_dir = out / f"gate_seed{seed}"
         args = [dse, "evolve", "--quiet", "--no-report", "--num-worlds", "2", "--world", "arena_gate",
                 "--seed", str(seed), *extra]
@@ -393,6 +395,7 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
         dyn, dyn_pass = best.get(f"fitness_post_{physics}", ""), best.get(f"gate_passes_post_{physics}", "")
         passed_dyn += bool(dyn_pass) and float(dyn_pass) >= 1.0
         switch_hz, contact = behaviour_of(run_dir, int(best["rank"]))
+        bests.append((run_dir, int(best["rank"])))
         print(f"{seed:>4} {best['uid']:>6} {float(best['fitness_run']):>8.2f} {best['num_evals_run']:>3} "
               f"{float(best['fitness_post']):>8.2f} {float(best['std_post']):>7.2f} {passes:>6.2f} "
               f"{(f'{float(dyn):.2f}' if dyn else '-'):>8} {(f'{float(dyn_pass):.2f}' if dyn_pass else '-'):>8} "
@@ -402,6 +405,18 @@ def bench_gate(quick: bool, seeds: int, out: Path, extra: list[str], physics: st
           + f"; fresh-seed fitness of the bests: mean {statistics.fmean(fresh):.2f}, "
             f"median {statistics.median(fresh):.2f}")
     print(f"curves: dse plot-stats {out}/gate_seed* --aggregate -o {out}/gate.png")
+    import bench_gate  # beside this file
+
+    repeats = 10 if quick else 100
+    print(f"# robustness of each best: {repeats} evaluations on fresh seeds per condition; p10 = 10th percentile "
+          f"of fitness / of gate passes; 'no pass': share of evaluations without one; written to {out}/robust.csv")
+    print(bench_gate.HEADER)
+    rows = []
+    for seed, (run_dir, rank) in zip(run_seeds, bests):
+        rows.append(bench_gate.robustness(run_dir, rank, repeats))
+        print(bench_gate.row(seed, rows[-1]), flush=True)
+    print(bench_gate.summary(rows))
+    bench_gate.write_csv(out / "robust.csv", run_seeds, rows)
 
 
 STUDY = """[study]
@@ -467,7 +482,9 @@ def main() -> None:
                     choices=["world", "imported", "evolve", "ray", "physics", "gate", "study", "ros2", "core",
                              "search"])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    ap.add_argument("--seeds", type=int, default=10, help="gate, search: runs (seeds 1..N)")
+    ap.add_argument("--seeds", type=int, default=10, help="gate, search: runs (seeds START..START+N-1)")
+    ap.add_argument("--seed-start", type=int, default=1, help="gate: the first seed (held-out seeds: one never "
+                    "used before)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_gate"), help="gate: where the runs go (a run "
                     "already there is only post-evaluated again)")
     ap.add_argument("--physics", default="dynamic", help="gate: also post-evaluate in this physics ('' for none)")
@@ -496,7 +513,7 @@ def run(ap: argparse.ArgumentParser, args: argparse.Namespace, extra: list[str])
                     if args.out == Path("runs/bench_gate") else args.out, args.parallel)
         return
     if args.what == "gate":
-        bench_gate(args.quick, args.seeds, args.out, extra, args.physics)
+        bench_gate(args.quick, args.seeds, args.out, extra, args.physics, args.seed_start)
         return
     if args.what == "search":
         from bench_search import bench_search
