@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 COMPILED := $(VENV)/.compiled
 
-.PHONY: setup evolve test test-fast bench lint clean ros2-peers
+.PHONY: setup evolve test test-fast bench lint typecheck clean ros2-peers
 
 setup: $(STAMP) graphviz $(COMPILED)
 
@@ -54,7 +54,8 @@ NUM_WORLDS ?= $(shell nproc 2>/dev/null || echo 2)
 evolve: setup
 	$(BIN)/dse evolve --num-worlds $(NUM_WORLDS) --num-bots 4
 
-test: setup ros2-peers
+# the type check is a step of its own (not a test inside pytest: ~20 s of one core, cached in .mypy_cache)
+test: setup ros2-peers typecheck
 	$(BIN)/python -m pytest tests -p no:cacheprovider
 
 test-fast: setup
@@ -65,8 +66,11 @@ bench: setup
 	$(BIN)/python tools/bench.py evolve
 	$(BIN)/python tools/bench.py ray
 
-lint: setup
+lint: setup typecheck
 	$(BIN)/ruff check dse_cli tests tools
+
+typecheck: setup
+	$(BIN)/mypy dse_cli
 
 clean:
 	rm -rf $(VENV) .venv-ros2 build *.egg-info
