@@ -1,13 +1,51 @@
-"""Shared fixtures of the config, worlds, plug-ins and CLI tests."""
+"""What the tests share, in one place: fixtures (the config reset, working directories, the shared
+reference run, serve-ros2 processes, Ray clusters) and the helpers test modules import from here
+(`from conftest import ...`), never from one another."""
 
 from __future__ import annotations
 
+import csv
+import functools
+import hashlib
+import json
+import os
+import shutil
+import signal
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.resources import data_dir
+from dse_cli.records import DONE, FAULT_COUNTERS, TIMING, EvalResult
+from dse_cli.resources import data_dir, template
+
+ROOT = Path(__file__).resolve().parent.parent
+DSE = str(Path(sys.executable).parent / "dse")
+GENOME = str(template("example_genome.json"))
+# two conditions of a study that differ in their fitness (tests/test_study.py, test_study_ray.py)
+GATE_VS_DRIVER = """
+[[conditions]]
+name = "gate"
+fitness = "gate"
+[[conditions]]
+name = "driver"
+fitness = "driver"
+"""
+# the shared reference run (small_run) and what most evolve tests compare with it
+SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0, "seed": 42}
+
+
+# fixtures that run real PyBullet worlds: a test that uses one is a simulating test, marked so here
+SIM_FIXTURES = {"small_run"}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SIM_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.sim)
 
 
 @pytest.fixture(autouse=True)
@@ -35,16 +73,200 @@ def in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
+# --- evolve runs ----------------------------------------------------------------------------------------
+def evolve_in_process(run_dir: Path, **flags) -> Path:
+    """`dse evolve` of SMALL (with `flags` over it) in this process, on real world processes."""
+    from dse_cli import run
+
+    cfg = cfgmod.load(None, {**SMALL, **flags}, cwd=Path("/nonexistent"))
+    run.execute(run.plan(cfg, run_dir))
+    return run_dir
+
+
+def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], str]:
+    """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame's text
+    (byte for byte: a resumed run's too)."""
+    rows = [{k: v for k, v in r.items() if k not in ignore} for r in csv.DictReader((run_dir / "stats.csv").open())]
+    return rows, (run_dir / "hall_of_fame.json").read_text()
+
+
+def events(run_dir: Path) -> list[dict]:
+    path = run_dir / "events.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def generations_done(run_dir: Path) -> int:
+    path = run_dir / "checkpoint.json"
+    try:
+        return json.loads(path.read_text())["generation"]
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def flags(values: dict) -> list[str]:
+    """Config keys as `dse evolve` flags."""
+    return [a for k, v in values.items() for a in (f"--{k.replace('_', '-')}", str(v))]
+
+
+def start_cli(run_dir: Path, *extra: str, **over):
+    """`dse evolve` of SMALL (with `over` over it) as a process of its own, for the tests of signals,
+    exit codes and process trees."""
+    import subprocess
+
+    args = [DSE, "evolve", "--quiet", "--run-dir", str(run_dir), *flags({**SMALL, **over})]
+    return subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(pred, timeout=60.0, step=0.05) -> bool:
+    """Poll `pred` until it holds (True) or `timeout` seconds passed (False)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie has exited; it only waits for its parent to read its status
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def world_pids(run_dir: Path) -> list[int]:
+    return [e["pid"] for e in events(run_dir) if e["event"] == "world_start"]
+
+
+def spawned_worlds(coordinator_pid: int) -> list[int]:
+    """The world processes of a coordinator, oldest first, from /proc: they exist from its start on, so
+    waiting for them does not depend on how fast a world starts (a busy machine starts the second one
+    after many generations of a short run, which then ends before the test acts)."""
+    from dse_cli import proctree
+
+    found = []
+    for pid in sorted(proctree.descendants({coordinator_pid})):
+        try:
+            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
+                found.append(pid)
+        except OSError:
+            continue
+    return found
+
+
+def fault_a_world(d: Path, reference: Path, sig: int, which: int, events_expected: tuple[str, ...],
+                  *extra: str, timeout: float = 180, **flags) -> None:
+    """Start a run, signal one world process once two generations are done, and check that the run
+    finishes, logged what happened, and ends with the unfaulted reference's results."""
+    proc = start_cli(d, *extra, num_worlds=2, **flags)
+    # a stopped world times out only if it was given an evaluation (a started one); Ray actors are not
+    # the coordinator's children: both go by the run's world_start events
+    if sig == signal.SIGSTOP or "ray" in extra:
+        assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
+        pids = world_pids(d)
+    else:
+        assert wait_for(lambda: generations_done(d) >= 2, timeout=timeout)
+        pids = spawned_worlds(proc.pid)
+        assert len(pids) == 2, pids
+    os.kill(pids[which], sig)
+    assert proc.wait(timeout + 120) == 0, proc.stderr.read()
+    kinds = [e["event"] for e in events(d)]
+    assert all(k in kinds for k in events_expected), kinds
+    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
+
+
+# --- evolution without worlds ---------------------------------------------------------------------------
+class FakeEvaluator:
+    """An evaluator without worlds: fitness = transitions + seed noise, a 'passes' component; it stops
+    (KeyboardInterrupt) after `stop` calls."""
+
+    counters = {"retries": 0, "restarts": 0, "timeouts": 0}
+
+    def __init__(self, offset: float = 0.0, stop: int | None = None):
+        self.offset, self.stop, self.requests = offset, stop, []
+
+    def evaluate(self, requests):
+        if self.stop is not None and len(self.requests) >= self.stop:
+            raise KeyboardInterrupt
+        self.requests.append(list(requests))
+        return [EvalResult(r.uid, r.index, DONE, len(r.genome["transitions"]) + (r.seed % 1000) / 1e4 + self.offset,
+                           {"passes": float(r.seed % 3)}) for r in requests]
+
+
+def evolved(tmp_path: Path) -> tuple[Path, cfgmod.Config, FakeEvaluator]:
+    """A finished evolution on FakeEvaluator: its run directory (a hall of fame only), config, evaluator."""
+    cfg = cfgmod.load(None, {"seed": 11, "num_population": 8, "num_generations": 6, "size_hall_of_fame": 4},
+                      cwd=Path("/nonexistent"))
+    from dse_cli.evolution import Evolution
+    from dse_cli.template import load_template
+
+    evo, ev = Evolution(cfg, load_template()), FakeEvaluator()
+    while not evo.done:
+        evo.step(ev)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir(parents=True)
+    (run_dir / "hall_of_fame.json").write_text(json.dumps(evo.hall_of_fame_json()))
+    return run_dir, cfg, ev
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory) -> Path:
+    """One real evolve run of SMALL (post-evaluated), shared by every test that only reads a run
+    directory. Read it, never write into it: copy it first (copy_run). The session's end checks that no
+    test changed it."""
+    d = evolve_in_process(tmp_path_factory.mktemp("small_run") / "run")
+    before = _digest(d)
+    yield d
+    after = _digest(d)
+    changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+    assert not changed, f"a test wrote into the shared reference run {d}: {changed}"
+
+
+def copy_run(run_dir: Path, tmp_path: Path) -> Path:
+    """A copy of a (shared) run directory that a test may change."""
+    d = tmp_path / "run"
+    shutil.copytree(run_dir, d, symlinks=True)
+    return d
+
+
+# --- the command line in this process -------------------------------------------------------------------
+def cli(*args: str):
+    """dse's Typer app run in this process (CliRunner), for the tests of its messages and exit codes."""
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def one_line_error(*args: str) -> str:
+    """The one `error:` line of a command that must refuse its input with exit code 2 and no traceback."""
+    r = cli(*args)
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    return lines[0]
+
+
+# --- ROS 2 ----------------------------------------------------------------------------------------------
 class ServeRos2:
     """`dse serve-ros2` in a process of its own (arena_gate, seed 1, no noise), ready once it has
     printed its 'serving' line: an event, not a guess. stop() ends it with SIGTERM and returns its stderr."""
 
     def __init__(self, domain_id: int, namespace: str, *extra: str, env: dict[str, str] | None = None):
         import subprocess
-        import sys
 
-        dse = str(Path(sys.executable).parent / "dse")
-        self.proc = subprocess.Popen([dse, "serve-ros2", "--world", "arena_gate", "--namespace", namespace,
+        self.proc = subprocess.Popen([DSE, "serve-ros2", "--world", "arena_gate", "--namespace", namespace,
                                       "--domain-id", str(domain_id), "--seed", "1", "--no-noise", *extra],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         assert self.proc.stderr is not None
@@ -74,6 +296,7 @@ def server():
         s.stop()
 
 
+@functools.cache
 def private_netns_works() -> bool:
     """Whether this process may make a network namespace of its own (`unshare --net`: root, or user
     namespaces), for the tests that prove nothing leaves the machine."""
@@ -85,20 +308,49 @@ def private_netns_works() -> bool:
         return False
 
 
-def cli(*args: str):
-    """dse's Typer app run in this process (CliRunner), for the tests of its messages and exit codes."""
-    from typer.testing import CliRunner
-
-    from dse_cli.cli import app
-
-    return CliRunner().invoke(app, list(args))
+# --- Ray ------------------------------------------------------------------------------------------------
+# a head node started here stays on 127.0.0.1 (Ray's single-machine mode), and so does its driver
+LOOPBACK = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+TAG = "DSE_TEST_CLUSTER"
 
 
-def one_line_error(*args: str) -> str:
-    """The one `error:` line of a command that must refuse its input with exit code 2 and no traceback."""
-    r = cli(*args)
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    return lines[0]
+def ray_processes(tag: str) -> list[int]:
+    """The processes of the clusters this test started: those whose environment carries its tag
+    (every Ray process inherits it from the driver or `ray start`), never any other process."""
+    mark = f"{TAG}={tag}".encode() + b"\0"
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if mark in (entry / "environ").read_bytes() and alive(int(entry.name)):
+                found.append(int(entry.name))
+        except OSError:  # gone, or not ours to read
+            continue
+    return found
+
+
+def stop_cluster(tag: str) -> None:
+    """End the processes of the test's own cluster: SIGTERM, then SIGKILL what is left."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in ray_processes(tag):
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        if wait_for(lambda: not ray_processes(tag), timeout=15):
+            return
+
+
+@pytest.fixture
+def tag(monkeypatch, request) -> str:
+    """A tag in this test's environment, inherited by every Ray process it starts; its clusters are
+    ended at the end of the test, whatever happened."""
+    value = f"{os.getpid()}-{request.node.name}-{time.monotonic_ns()}"
+    monkeypatch.setenv(TAG, value)
+    yield value
+    stop_cluster(value)
+
+
+def cluster_env() -> dict[str, str]:
+    return {**os.environ, **LOOPBACK}

@@ -358,14 +358,12 @@ def test_missing_targets_file():
     assert "nothere.json: file not found" in user_error("eval-genome", GENOME, "--targets", "nothere.json")
 
 
-def test_trace_with_targets_is_written_or_refused(in_tmp):
+def test_trace_with_targets_is_refused(in_tmp):
     (in_tmp / "t.json").write_text(json.dumps([{"name": "a", "type": "sim"}]))
-    r = run("eval-genome", GENOME, "--targets", "t.json", "--trace", "tr.csv", "--time-eval", "1", "--seed", "1")
-    assert "Traceback" not in r.output
-    if r.exit_code == 0:
-        assert (in_tmp / "tr.csv").is_file()
-    else:
-        assert "--trace" in r.stderr
+    line = user_error("eval-genome", GENOME, "--targets", "t.json", "--trace", "tr.csv", "--time-eval", "1", "--seed",
+                      "1")
+    assert "--trace cannot be combined with --targets" in line
+    assert not (in_tmp / "tr.csv").exists()
 
 
 # --- hall of fame files ------------------------------------------------------------------------------------

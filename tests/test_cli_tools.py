@@ -6,10 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import copy_run
 from typer.testing import CliRunner
 
-from dse_cli import config as cfgmod
-from dse_cli import run
 from dse_cli.cli import app
 from dse_cli.resources import template
 
@@ -30,13 +29,10 @@ def png_ok(path: Path) -> None:
     assert img.shape[0] > 100 and img.shape[1] > 100 and img.std() > 0.02
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("run") / "r"
-    cfg = cfgmod.load(None, {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0,
-                             "seed": 42}, cwd=Path("/nonexistent"))
-    run.execute(run.plan(cfg, d))
-    return d
+@pytest.fixture
+def run_dir(small_run: Path) -> Path:
+    """The session's shared reference run (tests/conftest.py): only read; a test that writes copies it."""
+    return small_run
 
 
 def test_plot_stats_of_runs_and_bad_csv(run_dir, tmp_path):
@@ -78,6 +74,7 @@ def test_plot_behaviour_and_test_eval_plot(run_dir, tmp_path):
 
 
 def test_report_of_a_run(run_dir, tmp_path):
+    run_dir = copy_run(run_dir, tmp_path)  # the report is written into the run directory
     res = dse("report", str(run_dir))
     assert res.exit_code == 0, res.output
     page = (run_dir / "report" / "index.html").read_text()

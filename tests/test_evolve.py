@@ -4,14 +4,25 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from conftest import (
+    DSE,
+    alive,
+    copy_run,
+    events,
+    evolve_in_process,
+    fault_a_world,
+    generations_done,
+    results_of,
+    spawned_worlds,
+    start_cli,
+    wait_for,
+)
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
@@ -20,111 +31,31 @@ from dse_cli.cli import app
 from dse_cli.records import FAULT_COUNTERS, TIMING
 
 pytestmark = pytest.mark.sim
-DSE = str(Path(sys.executable).parent / "dse")
-SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0, "seed": 42}
 
 
-def evolve_in_process(run_dir: Path, **flags) -> Path:
-    cfg = cfgmod.load(None, {**SMALL, **flags}, cwd=Path("/nonexistent"))
-    run.execute(run.plan(cfg, run_dir))
-    return run_dir
-
-
-def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], str]:
-    """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame's text
-    (byte for byte: a resumed run's too)."""
-    rows = [{k: v for k, v in r.items() if k not in ignore} for r in csv.DictReader((run_dir / "stats.csv").open())]
-    return rows, (run_dir / "hall_of_fame.json").read_text()
-
-
-def events(run_dir: Path) -> list[dict]:
-    path = run_dir / "events.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie has exited; it only waits for its parent to read its status
-        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def world_pids(run_dir: Path) -> list[int]:
-    return [e["pid"] for e in events(run_dir) if e["event"] == "world_start"]
-
-
-def spawned_worlds(coordinator_pid: int) -> list[int]:
-    """The world processes of a coordinator, oldest first, from /proc: they exist from its start on, so
-    waiting for them does not depend on how fast a world starts (a busy machine starts the second one
-    after many generations of a short run, which then ends before the test acts)."""
-    from dse_cli import proctree
-
-    found = []
-    for pid in sorted(proctree.descendants({coordinator_pid})):
-        try:
-            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
-                found.append(pid)
-        except OSError:
-            continue
-    return found
-
-
-def wait_for(pred, timeout=60.0, step=0.05):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
-
-
-def start_cli(run_dir: Path, *extra: str, **flags) -> subprocess.Popen:
-    args = [DSE, "evolve", "--quiet", "--run-dir", str(run_dir)]
-    for k, v in {**SMALL, **flags}.items():
-        args += [f"--{k.replace('_', '-')}", str(v)]
-    return subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def generations_done(run_dir: Path) -> int:
-    path = run_dir / "checkpoint.json"
-    try:
-        return json.loads(path.read_text())["generation"]
-    except (OSError, ValueError, KeyError):
-        return 0
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> Path:
-    return evolve_in_process(tmp_path_factory.mktemp("ref") / "run")
-
-
-def test_run_directory_contents(reference):
+def test_run_directory_contents(small_run):
     for name in run.FILES:
-        assert (reference / name).is_file(), name
-    rows = list(csv.DictReader((reference / "stats.csv").open()))
+        assert (small_run / name).is_file(), name
+    rows = list(csv.DictReader((small_run / "stats.csv").open()))
     assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3]
     assert int(rows[0]["evaluations"]) == 6 and int(rows[1]["evaluations"]) == 3 + 3
     assert list(rows[0])[-2:] == list(TIMING)
-    v = json.loads((reference / "versions.json").read_text())
+    v = json.loads((small_run / "versions.json").read_text())
     assert v["dse"] and v["pybullet"] and v["deap"] and v["numpy"] and len(v["files"]["world"]["sha256"]) == 64
-    cfg = cfgmod.from_mapping(cfgmod.read_toml(reference / "config.toml"), "stored")
+    cfg = cfgmod.from_mapping(cfgmod.read_toml(small_run / "config.toml"), "stored")
     assert cfg.seed == 42 and cfg.num_population == 6
-    hof = json.loads((reference / "hall_of_fame.json").read_text())
+    hof = json.loads((small_run / "hall_of_fame.json").read_text())
     assert hof["individuals"] and all(e["samples"] for e in hof["individuals"])
     from dse_cli.records import Event
 
-    kinds = [e["event"] for e in events(reference)]
+    kinds = [e["event"] for e in events(small_run)]
     assert set(kinds) <= set(Event) and kinds[0] == Event.START and Event.FINISH in kinds  # one vocabulary
 
 
 @pytest.mark.parametrize("worlds,bots", [(2, 1), (2, 3), (4, 2)])
-def test_same_seed_same_files_whatever_num_worlds_and_num_bots(reference, tmp_path, worlds, bots):
+def test_same_seed_same_files_whatever_num_worlds_and_num_bots(small_run, tmp_path, worlds, bots):
     other = evolve_in_process(tmp_path / "run", num_worlds=worlds, num_bots=bots)
-    assert results_of(other) == results_of(reference)
+    assert results_of(other) == results_of(small_run)
 
 
 def test_niche_runs_are_the_same_whatever_num_worlds_and_num_bots(tmp_path):
@@ -136,32 +67,11 @@ def test_niche_runs_are_the_same_whatever_num_worlds_and_num_bots(tmp_path):
     assert results_of(one) != results_of(fit)
 
 
-def test_hall_of_fame_loads_in_test_eval(reference):
-    res = CliRunner().invoke(app, ["test-eval", str(reference / "hall_of_fame.json"), "--rank", "1",
+def test_hall_of_fame_loads_in_test_eval(small_run):
+    res = CliRunner().invoke(app, ["test-eval", str(small_run / "hall_of_fame.json"), "--rank", "1",
                                    "--world", "arena_gate", "--time-eval", "3", "--seed", "1"])
     assert res.exit_code == 0, res.output
     assert "fitness mean ± std" in res.output
-
-
-def fault_a_world(d: Path, reference: Path, sig: int, which: int, events_expected: tuple[str, ...],
-                  *extra: str, timeout: float = 180, **flags) -> None:
-    """Start a run, signal one world process once two generations are done, and check that the run
-    finishes, logged what happened, and ends with the unfaulted reference's results."""
-    proc = start_cli(d, *extra, num_worlds=2, **flags)
-    # a stopped world times out only if it was given an evaluation (a started one); Ray actors are not
-    # the coordinator's children: both go by the run's world_start events
-    if sig == signal.SIGSTOP or "ray" in extra:
-        assert wait_for(lambda: generations_done(d) >= 2 and len(world_pids(d)) >= 2, timeout=timeout)
-        pids = world_pids(d)
-    else:
-        assert wait_for(lambda: generations_done(d) >= 2, timeout=timeout)
-        pids = spawned_worlds(proc.pid)
-        assert len(pids) == 2, pids
-    os.kill(pids[which], sig)
-    assert proc.wait(timeout + 120) == 0, proc.stderr.read()
-    kinds = [e["event"] for e in events(d)]
-    assert all(k in kinds for k in events_expected), kinds
-    assert results_of(d, TIMING + FAULT_COUNTERS) == results_of(reference, TIMING + FAULT_COUNTERS)
 
 
 def test_world_killed_mid_run_loses_nothing(longer_reference, tmp_path):
@@ -238,21 +148,18 @@ def test_sigterm_stops_cleanly_and_the_run_resumes(longer_reference, tmp_path):
     assert results_of(d) == results_of(longer_reference)
 
 
-def test_resume_extends_a_finished_run(reference, tmp_path):
-    import shutil
-
-    d = tmp_path / "run"
-    shutil.copytree(reference, d)
+def test_resume_extends_a_finished_run(small_run, tmp_path):
+    d = copy_run(small_run, tmp_path)
     res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
     assert res.exit_code == 0, res.output
     rows, _ = results_of(d)
     assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3, 4, 5]
-    assert rows[:4] == results_of(reference)[0]
+    assert rows[:4] == results_of(small_run)[0]
 
 
-def test_eight_worlds_on_two_cores_lose_no_evaluation(reference, tmp_path):
+def test_eight_worlds_on_two_cores_lose_no_evaluation(small_run, tmp_path):
     d = evolve_in_process(tmp_path / "run", num_worlds=8)
-    assert results_of(d) == results_of(reference)
+    assert results_of(d) == results_of(small_run)
     kinds = [e["event"] for e in events(d)]
     assert kinds.count("world_start") == 8 and "fail" not in kinds
 
@@ -271,11 +178,8 @@ def test_bad_input_fails_before_any_world_starts(tmp_path, monkeypatch):
     assert not (tmp_path / "runs").exists()
 
 
-def test_resume_refuses_a_changed_result_affecting_key(reference, tmp_path):
-    import shutil
-
-    d = tmp_path / "run"
-    shutil.copytree(reference, d)
+def test_resume_refuses_a_changed_result_affecting_key(small_run, tmp_path):
+    d = copy_run(small_run, tmp_path)
     res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--seed", "7"])
     assert res.exit_code == 2 and "seed cannot change on resume" in res.output
 
@@ -367,35 +271,29 @@ def test_resume_from_another_directory_uses_the_same_plugins(tmp_path, monkeypat
 
 @pytest.mark.parametrize("damage", ["[]", '{"format": "dse-evolution-checkpoint", "version": 1}',
                                     "not json"])
-def test_a_damaged_checkpoint_is_one_line(reference, tmp_path, damage):
-    import shutil
-
-    d = tmp_path / "run"
-    shutil.copytree(reference, d)
+def test_a_damaged_checkpoint_is_one_line(small_run, tmp_path, damage):
+    d = copy_run(small_run, tmp_path)
     (d / "checkpoint.json").write_text(damage)
     res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
     assert res.exit_code == 2, res.output
     assert "checkpoint.json" in res.output and "Traceback" not in res.output
 
 
-def test_a_run_directory_in_use_is_refused(reference, tmp_path):
+def test_a_run_directory_in_use_is_refused(small_run, tmp_path):
     import fcntl
-    import shutil
-
-    d = tmp_path / "run"
-    shutil.copytree(reference, d)
+    d = copy_run(small_run, tmp_path)
     with (d / ".lock").open("a") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         res = CliRunner().invoke(app, ["evolve", "--quiet", "--resume", str(d), "--num-generations", "5"])
     assert res.exit_code == 2 and "in use by another dse evolve" in res.output
 
 
-def test_hall_of_fame_ages_match_the_stats(reference):
-    rows, hof = results_of(reference)
+def test_hall_of_fame_ages_match_the_stats(small_run):
+    rows, hof = results_of(small_run)
     best = {e["uid"]: e for e in json.loads(hof)["individuals"]}
     last = rows[-1]
-    if int(last["best_uid"]) in best:
-        assert best[int(last["best_uid"])]["age"] == int(last["best_age"])
+    assert int(last["best_uid"]) in best, (last, sorted(best))  # seed 42: the last best is in the hall of fame
+    assert best[int(last["best_uid"])]["age"] == int(last["best_age"])
 
 
 SUBREAPER = """

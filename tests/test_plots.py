@@ -9,8 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import config as cfgmod
-from dse_cli import plots, run
+from dse_cli import plots
 from dse_cli.errors import DseError, GenomeError
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.resources import data_dir
@@ -65,15 +64,10 @@ def tmpl():
     return load_template()
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One real (tiny) evolution run."""
-    path = tmp_path_factory.mktemp("plots") / "run"
-    cfg = cfgmod.load(None, {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0,
-                             "seed": 42}, cwd=Path("/nonexistent"))
-    run.execute(run.plan(cfg, path))
-    cfgmod.set_current(cfgmod.DEFAULTS)
-    return path
+@pytest.fixture
+def run_dir(small_run: Path) -> Path:
+    """One real (tiny) evolution run: the session's shared one (tests/conftest.py), only read here."""
+    return small_run
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_evolve import DSE, events, evolve_in_process
+from conftest import DSE, events, evolve_in_process
 from typer.testing import CliRunner
 
 from dse_cli.cli import app

@@ -7,42 +7,13 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import FakeEvaluator as Fake
+from conftest import evolved
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
 from dse_cli import posteval, run
 from dse_cli.cli import app
-from dse_cli.evolution import Evolution
-from dse_cli.records import DONE, EvalResult
-from dse_cli.template import load_template
-
-
-class Fake:
-    """Fitness = transitions + seed noise, a 'passes' component; stops (KeyboardInterrupt) after `stop` calls."""
-
-    counters = {"retries": 0, "restarts": 0, "timeouts": 0}
-
-    def __init__(self, offset: float = 0.0, stop: int | None = None):
-        self.offset, self.stop, self.requests = offset, stop, []
-
-    def evaluate(self, requests):
-        if self.stop is not None and len(self.requests) >= self.stop:
-            raise KeyboardInterrupt
-        self.requests.append(list(requests))
-        return [EvalResult(r.uid, r.index, DONE, len(r.genome["transitions"]) + (r.seed % 1000) / 1e4 + self.offset,
-                           {"passes": float(r.seed % 3)}) for r in requests]
-
-
-def evolved(tmp_path: Path) -> tuple[Path, cfgmod.Config, Fake]:
-    cfg = cfgmod.load(None, {"seed": 11, "num_population": 8, "num_generations": 6, "size_hall_of_fame": 4},
-                      cwd=Path("/nonexistent"))
-    evo, ev = Evolution(cfg, load_template()), Fake()
-    while not evo.done:
-        evo.step(ev)
-    run_dir = tmp_path / "run"
-    run_dir.mkdir(parents=True)
-    (run_dir / "hall_of_fame.json").write_text(json.dumps(evo.hall_of_fame_json()))
-    return run_dir, cfg, ev
 
 
 def test_post_eval_seeds_are_fresh(tmp_path):

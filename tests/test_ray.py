@@ -3,7 +3,6 @@ fault injection into actors, and no Ray process left behind."""
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -12,14 +11,18 @@ import time
 from pathlib import Path
 
 import pytest
-from test_evolve import (
+from conftest import (
+    DSE,
     SMALL,
     alive,
+    cluster_env,
     evolve_in_process,
     fault_a_world,
     generations_done,
+    ray_processes,
     results_of,
     start_cli,
+    stop_cluster,
     wait_for,
     world_pids,
 )
@@ -27,55 +30,7 @@ from test_evolve import (
 ray = pytest.importorskip("ray")
 pytestmark = [pytest.mark.ray, pytest.mark.sim]
 RAY = str(Path(sys.executable).parent / "ray")
-DSE = str(Path(sys.executable).parent / "dse")
 LONG = {"num_generations": 6, "time_eval": 10.0}
-# a head node started here stays on 127.0.0.1 (Ray's single-machine mode), and so does its driver
-LOOPBACK = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-
-
-TAG = "DSE_TEST_CLUSTER"
-
-
-def ray_processes(tag: str) -> list[int]:
-    """The processes of the clusters this test started: those whose environment carries its tag
-    (every Ray process inherits it from the driver or `ray start`), never any other process."""
-    mark = f"{TAG}={tag}".encode() + b"\0"
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if mark in (entry / "environ").read_bytes() and alive(int(entry.name)):
-                found.append(int(entry.name))
-        except OSError:  # gone, or not ours to read
-            continue
-    return found
-
-
-def stop_cluster(tag: str) -> None:
-    """End the processes of the test's own cluster: SIGTERM, then SIGKILL what is left."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        for pid in ray_processes(tag):
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
-        if wait_for(lambda: not ray_processes(tag), timeout=15):
-            return
-
-
-@pytest.fixture
-def tag(monkeypatch, request) -> str:
-    """A tag in this test's environment, inherited by every Ray process it starts; its clusters are
-    ended at the end of the test, whatever happened."""
-    value = f"{os.getpid()}-{request.node.name}-{time.monotonic_ns()}"
-    monkeypatch.setenv(TAG, value)
-    yield value
-    stop_cluster(value)
-
-
-def cluster_env() -> dict[str, str]:
-    return {**os.environ, **LOOPBACK}
 
 
 def start_head(port: int, cpus: int, env: dict[str, str]) -> None:
@@ -90,14 +45,9 @@ def local_reference(tmp_path_factory) -> Path:
     return evolve_in_process(tmp_path_factory.mktemp("local") / "run", **LONG)
 
 
-@pytest.fixture(scope="module")
-def small_reference(tmp_path_factory) -> Path:
-    return evolve_in_process(tmp_path_factory.mktemp("small") / "run")
-
-
-def test_embedded_cluster_gives_the_local_results_and_leaves_nothing(small_reference, tmp_path, tag):
+def test_embedded_cluster_gives_the_local_results_and_leaves_nothing(small_run, tmp_path, tag):
     d = evolve_in_process(tmp_path / "run", backend="ray", num_worlds=2, num_bots=2)
-    assert results_of(d) == results_of(small_reference)
+    assert results_of(d) == results_of(small_run)
     import json
 
     v = json.loads((d / "versions.json").read_text())
@@ -111,7 +61,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_path, tag):
+def test_joins_a_running_head_node_and_leaves_it_running(small_run, tmp_path, tag):
     port = free_port()
     env = cluster_env()
     start_head(port, 2, env)
@@ -121,7 +71,7 @@ def test_joins_a_running_head_node_and_leaves_it_running(small_reference, tmp_pa
                               *[a for k, v in SMALL.items() for a in (f"--{k.replace('_', '-')}", str(v))]],
                              capture_output=True, text=True, timeout=300, env=env)
         assert res.returncode == 0, res.stderr
-        assert results_of(tmp_path / "run") == results_of(small_reference)
+        assert results_of(tmp_path / "run") == results_of(small_run)
         assert ray_processes(tag), "dse stopped the user's cluster"
         lines = [Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode() for pid in ray_processes(tag)]
         assert all("192." not in line and "10." not in line.split("--node_ip_address=")[-1][:3]

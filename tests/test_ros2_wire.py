@@ -205,23 +205,20 @@ def test_scan_reading_rotation_and_zero_range():
     assert np.isinf(ranges_of(msg, "far")[0])
 
 
-def test_the_template_targets_file_is_valid(templates_dir):
-    from dse_cli.evaluate import load_targets
-
-    t = load_targets(templates_dir / "eval_targets.json") if "wlan0" in _interfaces() else None
-    if t is None:  # the example names wlan0, which this machine may not have: that is the one complaint
-        from dse_cli.errors import ConfigError
-
-        with pytest.raises(ConfigError, match="network interface 'wlan0' does not exist"):
-            load_targets(templates_dir / "eval_targets.json")
-    else:
-        assert [x["name"] for x in t] == ["sim_gate", "tb3_0"]
-
-
-def _interfaces() -> list[str]:
+def test_the_template_targets_file_is_valid(templates_dir, monkeypatch):
+    """The example names wlan0: valid where the machine has it, and the one complaint where it has not
+    (both checked here, whatever this machine's interfaces)."""
     import socket
 
-    return [name for _, name in socket.if_nameindex()]
+    from dse_cli.errors import ConfigError
+    from dse_cli.evaluate import load_targets
+
+    real = socket.if_nameindex()
+    monkeypatch.setattr(socket, "if_nameindex", lambda: [i for i in real if i[1] != "wlan0"])
+    with pytest.raises(ConfigError, match="network interface 'wlan0' does not exist"):
+        load_targets(templates_dir / "eval_targets.json")
+    monkeypatch.setattr(socket, "if_nameindex", lambda: [*real, (999, "wlan0")])
+    assert [x["name"] for x in load_targets(templates_dir / "eval_targets.json")] == ["sim_gate", "tb3_0"]
 
 
 def test_evolve_refuses_a_bad_targets_file_before_writing(tmp_path, monkeypatch):

@@ -13,7 +13,18 @@ import time
 from pathlib import Path
 
 import pytest
-from test_evolve import DSE, SMALL, events, evolve_in_process, generations_done, results_of, start_cli, wait_for
+from conftest import (
+    DSE,
+    SMALL,
+    copy_run,
+    events,
+    evolve_in_process,
+    flags,
+    generations_done,
+    results_of,
+    start_cli,
+    wait_for,
+)
 from typer.testing import CliRunner
 
 from dse_cli import runrepeat, storage
@@ -25,17 +36,6 @@ ALWAYS_FAILS = ("from dse_cli.fitness import Driver\n"
                 "class Broken(Driver):\n"
                 "    def fitness_updater(self):\n"
                 "        raise ValueError('the sensor table is missing')\n")
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> Path:
-    return evolve_in_process(tmp_path_factory.mktemp("ref") / "run")
-
-
-def copy_of(reference: Path, tmp_path: Path) -> Path:
-    d = tmp_path / "run"
-    shutil.copytree(reference, d)
-    return d
 
 
 def one_line(res) -> str:
@@ -90,21 +90,21 @@ def test_runrepeat_reports_a_failed_run_as_failed(tmp_path):
 # --- item 3: places that cannot be written
 
 
-def test_unwritable_places_are_one_line_and_exit_2(reference, tmp_path, monkeypatch):
+def test_unwritable_places_are_one_line_and_exit_2(small_run, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("x")
     under = tmp_path / "afile" / "sub"
-    hof = str(reference / "hall_of_fame.json")
+    hof = str(small_run / "hall_of_fame.json")
     r = CliRunner()
     cases = [(["init", str(under)], "afile"),
-             (["plot-fsm", str(reference), "-o", str(under / "g.dot")], "g.dot"),
-             (["plot-stats", str(reference), "-o", str(under / "s.png")], "s.png"),
+             (["plot-fsm", str(small_run), "-o", str(under / "g.dot")], "g.dot"),
+             (["plot-stats", str(small_run), "-o", str(under / "s.png")], "s.png"),
              (["evolve", "--quiet", "--run-dir", str(tmp_path / "afile")], "is a file"),
              (["evolve", "--quiet", "--run-dir", str(under / "run"), "--num-generations", "0",
                "--num-population", "2", "--time-eval", "0.5"], "afile"),
              (["test-eval", hof, "--time-eval", "0.5", "--seed", "1", "--trace", str(under / "t.csv")], "t.csv"),
              (["test-eval", hof, "--time-eval", "0.5", "--seed", "1", "--plot", str(under / "p.png")], "p.png"),
-             (["plot-behaviour", str(reference), "--time-eval", "0.5", "-o", str(under / "b.png")], "b.png")]
+             (["plot-behaviour", str(small_run), "--time-eval", "0.5", "-o", str(under / "b.png")], "b.png")]
     for args, names in cases:
         res = r.invoke(app, args)
         assert res.exit_code == 2, (args, res.output)
@@ -112,7 +112,7 @@ def test_unwritable_places_are_one_line_and_exit_2(reference, tmp_path, monkeypa
     assert (tmp_path / "afile").read_text() == "x"
 
 
-def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes(reference, tmp_path, monkeypatch):
+def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes(small_run, tmp_path, monkeypatch):
     d = tmp_path / "run"
     real = storage._write
     writes = {"n": 0}
@@ -133,10 +133,10 @@ def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes(reference, tmp_path
     monkeypatch.setattr(storage, "_write", real)
     res = CliRunner().invoke(app, ["evolve", "--quiet", "--no-report", "--resume", str(d)])
     assert res.exit_code == 0, res.output
-    assert results_of(d) == results_of(reference)
+    assert results_of(d) == results_of(small_run)
 
 
-def test_a_real_full_filesystem(reference, tmp_path):
+def test_a_real_full_filesystem(tmp_path):
     mnt = tmp_path / "small"
     mnt.mkdir()
     if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(mnt)],
@@ -158,14 +158,10 @@ def test_a_real_full_filesystem(reference, tmp_path):
         subprocess.run(["umount", str(mnt)], check=False)
 
 
-def flags(values: dict) -> list[str]:
-    return [a for k, v in values.items() for a in (f"--{k.replace('_', '-')}", str(v))]
-
-
 # --- item 4: Ctrl-C at start-up, resume summary
 
 
-def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(reference, tmp_path):
+def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(small_run, tmp_path):
     for i, delay in enumerate([0.0, 0.3, 0.6, 1.0]):
         d = tmp_path / f"run{i}"
         proc = subprocess.Popen([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(d), *flags(SMALL),
@@ -192,22 +188,22 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(refere
     res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d)], capture_output=True,
                          text=True, timeout=180)
     assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(reference)
+    assert results_of(d) == results_of(small_run)
 
 
-def test_resume_summary_counts_the_generations_of_this_time(reference, tmp_path):
-    d = copy_of(reference, tmp_path)
+def test_resume_summary_counts_the_generations_of_this_time(small_run, tmp_path):
+    d = copy_run(small_run, tmp_path)
     res = CliRunner().invoke(app, ["evolve", "--no-report", "--resume", str(d), "--num-generations", "5"])
     assert res.exit_code == 0, res.output
     assert "6 (2 this time" in res.output
 
 
-def test_a_run_of_dse_0_6_resumes_while_the_new_key_keeps_its_default(reference, tmp_path):
+def test_a_run_of_dse_0_6_resumes_while_the_new_key_keeps_its_default(small_run, tmp_path):
     """dse 0.6 hashed a config without dist_niche (new in 0.7), and wrote no dist_niche into config.toml."""
     from dse_cli import config as cfgmod
     from dse_cli import run as runmod
 
-    d = copy_of(reference, tmp_path)
+    d = copy_run(small_run, tmp_path)
     text = (d / "config.toml").read_text()
     assert "dist_niche = 1.0\n" in text
     state = json.loads((d / "checkpoint.json").read_text())
@@ -232,7 +228,7 @@ def test_a_run_of_dse_0_6_resumes_while_the_new_key_keeps_its_default(reference,
 # --- resumes that must be refused
 
 
-def test_resume_refuses_what_it_should(reference, tmp_path):
+def test_resume_refuses_what_it_should(small_run, tmp_path):
     r = CliRunner()
 
     def refused(d: Path, *args: str) -> str:
@@ -240,7 +236,7 @@ def test_resume_refuses_what_it_should(reference, tmp_path):
         assert res.exit_code == 2, res.output
         return one_line(res)
 
-    d = copy_of(reference, tmp_path)
+    d = copy_run(small_run, tmp_path)
     state = json.loads((d / "checkpoint.json").read_text())
     (d / "checkpoint.json").write_text(json.dumps({**state, "generation": -5}))
     assert "generation -5 is impossible" in refused(d)

@@ -8,7 +8,7 @@ import json
 import math
 
 import pytest
-from test_posteval import evolved
+from conftest import evolved
 
 from dse_cli import posteval, swarm
 from dse_cli.errors import DseError

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import GATE_VS_DRIVER
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
@@ -30,14 +31,6 @@ size_hall_of_fame = 3
 """
 
 
-GATE_VS_DRIVER = """
-[[conditions]]
-name = "gate"
-fitness = "gate"
-[[conditions]]
-name = "driver"
-fitness = "driver"
-"""
 
 
 def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:

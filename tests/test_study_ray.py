@@ -9,8 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_ray import cluster_env, tag  # noqa: F401  (tag: the fixture that ends this test's clusters)
-from test_study import GATE_VS_DRIVER
+from conftest import GATE_VS_DRIVER, cluster_env
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim]
 
@@ -34,7 +33,7 @@ def results(path: Path) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k not in ("wall_s", "run_dir")} for r in csv.DictReader(fh)]
 
 
-def test_study_on_ray_gives_the_results_of_the_local_backend(tmp_path, tag):  # noqa: F811
+def test_study_on_ray_gives_the_results_of_the_local_backend(tmp_path, tag):
     (tmp_path / "study.toml").write_text(STUDY)
     dse = [sys.executable, "-m", "dse_cli.cli", "study", "study.toml", "--parallel", "2"]
     local = subprocess.run([*dse, "--dir", "local"], cwd=tmp_path, capture_output=True, text=True, timeout=600)

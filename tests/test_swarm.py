@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
-from test_evolve import evolve_in_process, results_of
+from conftest import evolve_in_process, results_of
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_evolve import events, evolve_in_process, results_of, start_cli, wait_for
+from conftest import events, evolve_in_process, results_of, start_cli, wait_for
 
 from dse_cli import config as cfgmod
 from dse_cli.coordinator import Coordinator
