@@ -37,6 +37,13 @@ fitness = "driver"
 SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0, "seed": 42}
 
 
+# A suite started in the background of a non-interactive shell (`make test &`, a CI step) inherits SIGINT
+# ignored, and so would every dse it starts: Ctrl-C would do nothing and the tests of what Ctrl-C does
+# would test nothing (they failed so). A handler, unlike SIG_IGN, is not inherited: children get SIGINT's
+# default, as when started from a terminal.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # fixtures that run real PyBullet worlds: a test that uses one is a simulating test, marked so here
 SIM_FIXTURES = {"small_run"}
 
