@@ -110,7 +110,9 @@ def test_rclpy_drives_serve_ros2_like_a_turtlebot3(distro, server, tmp_path):
     at 30 Hz (odom -> base_footprint), /clock, and simulated time never ahead of the wall clock."""
     d = domain(180, distro)
     server(d, f"/drv{U}")
-    peer = Peer(distro, d, "drive", f"/drv{U}", tmp_path / "drive.json", "--duration-s", "7", "--speed", "0.2")
+    # it ends 1.5 s after the robot stopped (an event; 20 s at the latest): ~5 s on an idle machine
+    peer = Peer(distro, d, "drive", f"/drv{U}", tmp_path / "drive.json", "--duration-s", "20", "--after-stop-s", "1.5",
+                "--speed", "0.2")
     got = peer.report()
     assert got["beams"] == [360] and got["scan_frames"] == ["base_scan"], got
     assert got["odom_frames"] == [["odom", "base_footprint"]] and got["clock"] > 0, got
@@ -334,8 +336,8 @@ def tx():  # packets sent out of veth0 (/proc/net/dev is this namespace's: the 1
 from conftest import ServeRos2
 srv = ServeRos2(198, "/iso")
 before = tx()
-peer = subprocess.run([{peer_python('kilted')!r}, {str(PEER)!r}, "drive", "/iso", "--duration-s", "5",
-                       "--speed", "0.2"], capture_output=True, text=True, env={peer_env('kilted', 198)!r}, timeout=120)
+peer = subprocess.run([{peer_python('kilted')!r}, {str(PEER)!r}, "drive", "/iso", "--duration-s", "20",
+                       "--after-stop-s", "1", "--speed", "0.2"], capture_output=True, text=True, env={peer_env('kilted', 198)!r}, timeout=120)
 srv.stop()
 after = tx()
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

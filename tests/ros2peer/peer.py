@@ -7,7 +7,8 @@ sets FASTDDS_DEFAULT_PROFILES_FILE / FASTRTPS_DEFAULT_PROFILES_FILE and ROS_DOMA
 - ``drive NS``: a controller of a TurtleBot3 (here `dse serve-ros2`): drives straight ahead at
   --speed until the scan's front is nearer than --stop-m, then sends zero; measures the rates, frames
   and QoS of what the robot publishes; a *reliable* scan subscriber checks that the scan is
-  best-effort (as the LDS driver publishes it: a reliable reader is refused).
+  best-effort (as the LDS driver publishes it: a reliable reader is refused). With --after-stop-s it
+  ends that long after the robot stopped, rather than at --duration-s.
 - ``robot NS``: a fake TurtleBot3 in a 4 x 3 m walled room (the shape of dse's arena_empty): scan
   (360 beams, 5 Hz, best-effort, frame base_scan), odom (30 Hz, reliable, odom -> base_footprint),
   obeys cmd_vel (reliable; Twist or, with --stamped, TwistStamped) and keeps every command it got.
@@ -115,7 +116,9 @@ def drive(node, args) -> dict:
             pub.publish(tw)
 
     node.create_timer(0.1, tick)
-    spin(node, args.duration_s)
+    # with --after-stop-s, the run ends that long after the robot stopped (an event), --duration-s at the latest
+    spin(node, args.duration_s, lambda: args.after_stop_s > 0 and got["stop_t"] is not None
+         and time.monotonic() - got["stop_t"] >= args.after_stop_s)
     names = sorted(graph(node))
     t = got["scan_t"]
     return {"scans": len(t), "scan_hz": rate(t), "odoms": len(got["odom_t"]), "odom_hz": rate(got["odom_t"]),
@@ -233,11 +236,11 @@ def as_dict(msg):
     return msg
 
 
-def spin(node, duration_s: float) -> None:
+def spin(node, duration_s: float, done=lambda: False) -> None:
     end = time.monotonic() + duration_s if duration_s > 0 else math.inf
     print("ready", flush=True)
     try:
-        while time.monotonic() < end:
+        while time.monotonic() < end and not done():
             rclpy.spin_once(node, timeout_sec=0.02)
     except Stop:
         pass
@@ -250,6 +253,7 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=0.0)
     ap.add_argument("--speed", type=float, default=0.15)
     ap.add_argument("--stop-m", type=float, default=0.35)
+    ap.add_argument("--after-stop-s", type=float, default=0.0, help="drive: end this long after the robot stopped")
     ap.add_argument("--stamped", action="store_true")
     ap.add_argument("--cmd-qos", choices=["reliable", "best_effort"], default="reliable")
     ap.add_argument("--report", default="")
