@@ -235,7 +235,9 @@ CRASHER = ("import os, signal\n"
 
 def test_a_crashing_evaluation_fails_alone_whatever_num_bots(tmp_path):
     (tmp_path / "crash.py").write_text(CRASHER)
-    flags = {"file_fitness": str(tmp_path / "crash.py"), "num_generations": 1, "max_attempts": 2}
+    # 2 fresh seeds per hall-of-fame entry (not 10): the post-evaluation's crashes are checked too, with
+    # ~20 world restarts per run instead of ~90 (each a world process start)
+    flags = {"file_fitness": str(tmp_path / "crash.py"), "num_generations": 1, "max_attempts": 2, "num_post_eval": 2}
     a = evolve_in_process(tmp_path / "a", num_bots=1, **flags)
     b = evolve_in_process(tmp_path / "b", num_bots=4, num_worlds=2, **flags)
     assert results_of(a, TIMING + FAULT_COUNTERS) == results_of(b, TIMING + FAULT_COUNTERS)

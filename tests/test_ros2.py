@@ -131,15 +131,20 @@ class FakeRobot(threading.Thread):
         self.odom = self.node.writer("odom", M.Odometry, "reliable", 10)
         self.cmd = self.node.reader("cmd_vel", M.Twist, "reliable", 100)
         self.scan_for_s, self.got, self.done = scan_for_s, [], threading.Event()
+        self.driven_at: float | None = None  # when the first non-zero command came
 
     def run(self) -> None:
-        t0, k = time.monotonic(), 0
+        k = 0
+        # it scans until scan_for_s after the evaluation began driving it (an event: not a time from its
+        # own start, which a slow start-up of the evaluation could use up before the first scan is read)
         while not self.done.is_set():
-            if k % 10 == 0 and time.monotonic() - t0 < self.scan_for_s:
+            if k % 10 == 0 and (self.driven_at is None or time.monotonic() - self.driven_at < self.scan_for_s):
                 self.scan.entity.write(M.LaserScan(angle_increment=2 * math.pi / 360, range_min=0.12, range_max=3.5,
                                                    ranges=[3.0] * 360))
             self.odom.entity.write(M.Odometry())
             self.got += [(c.linear.x, c.angular.z) for c in self.cmd.take()]
+            if self.driven_at is None and any(v or w for v, w in self.got):
+                self.driven_at = time.monotonic()
             k += 1
             time.sleep(0.02)
 
@@ -154,9 +159,9 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
 
     try:
         target = Ros2Target("w", f"/w{U}", 165)
-        t0 = time.monotonic()
         [result] = evaluate(prep, target, [EvalRequest(0, genome, 1, 0)], notify=lambda line: None)
-        assert time.monotonic() - t0 < 8  # ended by the watchdog, long before time_eval
+        assert robot.driven_at is not None
+        assert time.monotonic() - robot.driven_at < 8  # ended by the watchdog, long before time_eval (10 s)
     finally:
         robot.done.set()
         robot.join()
