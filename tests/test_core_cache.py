@@ -128,7 +128,8 @@ def test_two_processes_at_once_compile_once(tmp_path):
 def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp_path, busy_cores):
     """`pip install .` into a fresh venv, both cores busy, its install and HOME not writable: dse evolve
     --num-worlds 2 says where it caches (one line), compiles the core once (Numba's own cache log:
-    one save of each compiled function, in all processes together) and finishes."""
+    one save of each compiled function, in all processes together) and finishes. The plain install
+    ships its worlds and templates: test-eval runs from a folder that is not the checkout."""
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     py = venv / "bin" / "python"
@@ -168,6 +169,22 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     starts = [json.loads(ln) for ln in (run_dir / "events.jsonl").read_text().splitlines()]
     assert not [e for e in starts if e["event"] in ("restart", "crash")], starts
     print(f"fresh install, 2 busy loops: evolve with compile took {took:.0f} s")
+    # the same plain install ships its worlds and templates (run from a folder that is no checkout; this
+    # was tests/test_install.py, which compiled the core a third time in a venv of its own)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    code = ("from dse_cli.resources import data_dir; from dse_cli.sim.worldspec import known_worlds; "
+            "import dse_cli; print(dse_cli.__file__); print(data_dir('worlds')); print(','.join(known_worlds()))")
+    lines = subprocess.run([str(py), "-c", code], check=True, capture_output=True, text=True, cwd=elsewhere,
+                           env=env).stdout.splitlines()
+    assert str(venv) in lines[0] and str(venv) in lines[1]
+    assert lines[2] == "arena_box,arena_door,arena_empty,arena_empty_test,arena_gate,arena_gate_test"
+    res = subprocess.run([str(venv / "bin" / "dse"), "test-eval", str(src / "templates/example_genome.json"),
+                          "--time-eval", "2", "--seed", "1"], capture_output=True, text=True, cwd=elsewhere, env=env,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "fitness mean ± std" in res.stdout
+    assert "behaviours/basic_4.toml" not in res.stderr
 
 
 @pytest.mark.slow
