@@ -337,7 +337,8 @@ from conftest import ServeRos2
 srv = ServeRos2(198, "/iso")
 before = tx()
 peer = subprocess.run([{peer_python('kilted')!r}, {str(PEER)!r}, "drive", "/iso", "--duration-s", "20",
-                       "--after-stop-s", "1", "--speed", "0.2"], capture_output=True, text=True, env={peer_env('kilted', 198)!r}, timeout=120)
+                       "--after-stop-s", "1", "--speed", "0.2"], capture_output=True, text=True,
+                      env={peer_env('kilted', 198)!r}, timeout=120)
 srv.stop()
 after = tx()
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
