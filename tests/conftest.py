@@ -44,6 +44,35 @@ SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
+def _untracked() -> set[str] | None:
+    """The checkout's untracked, not ignored files (None outside a git checkout)."""
+    import subprocess
+
+    try:
+        res = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return {ln[3:] for ln in res.stdout.splitlines() if ln.startswith("??")} if res.returncode == 0 else None
+
+
+def pytest_sessionstart(session):
+    session.config.stash[_UNTRACKED] = _untracked()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """No test writes outside its tmp_path: a file the suite left in the checkout fails the run."""
+    before = session.config.stash.get(_UNTRACKED, None)
+    after = _untracked() if before is not None and not hasattr(session.config, "workerinput") else None
+    if after is not None and after - before:
+        tw = session.config.get_terminal_writer()
+        tw.line()
+        tw.line(f"error: the tests wrote into the checkout: {sorted(after - before)}", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+_UNTRACKED = pytest.StashKey[set[str] | None]()
+
 # fixtures that run real PyBullet worlds: a test that uses one is a simulating test, marked so here
 SIM_FIXTURES = {"small_run"}
 

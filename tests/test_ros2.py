@@ -32,7 +32,8 @@ from dse_cli.ros2 import messages as M  # noqa: E402
 from dse_cli.ros2.targets import Ros2Target  # noqa: E402
 from dse_cli.ros2.transport import Node  # noqa: E402
 
-pytestmark = pytest.mark.ros2
+# in_tmp: Cyclone DDS writes cyclonedds.log into the working directory of every process that uses it
+pytestmark = [pytest.mark.ros2, pytest.mark.usefixtures("in_tmp")]
 DSE = str(Path(sys.executable).parent / "dse")
 GENOME = str(template("example_genome.json"))
 TIMEOUT_S = 120

@@ -26,7 +26,8 @@ from conftest import ServeRos2, private_netns_works  # noqa: E402
 
 from dse_cli.resources import template  # noqa: E402
 
-pytestmark = pytest.mark.ros2
+# in_tmp: Cyclone DDS writes cyclonedds.log into the working directory of every process that uses it
+pytestmark = [pytest.mark.ros2, pytest.mark.usefixtures("in_tmp")]
 ROOT = Path(__file__).resolve().parent.parent
 PEER = ROOT / "tests" / "ros2peer" / "peer.py"
 PROFILE = ROOT / "tests" / "ros2peer" / "fastdds_loopback.xml"
