@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import hypothesis
 import pytest
 
 from dse_cli import config as cfgmod
@@ -43,6 +44,11 @@ SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time
 # default, as when started from a terminal.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+# hypothesis keeps no example database (it would write .hypothesis/ into the working directory)
+hypothesis.settings.register_profile("dse", database=None)
+hypothesis.settings.load_profile("dse")
+
 
 def _untracked() -> set[str] | None:
     """The checkout's untracked, not ignored files (None outside a git checkout)."""
