@@ -344,8 +344,9 @@ def test_dynamic_robot_does_not_pass_a_wall():
 def test_evolve_in_dynamic_physics_is_the_same_for_any_num_worlds_and_num_bots(tmp_path):
     from dse_cli import run
 
+    # 2 fresh seeds per hall-of-fame entry in the post-evaluation (not 10): still compared, a fifth of its cost
     small = {"world": "arena_gate", "num_population": 4, "num_generations": 2, "time_eval": 2.0, "seed": 5,
-             "physics": "dynamic"}
+             "physics": "dynamic", "num_post_eval": 2}
     outs = []
     for worlds, bots in ((1, 1), (2, 2)):
         d = tmp_path / f"run{worlds}{bots}"
