@@ -64,13 +64,19 @@ def command(name: str, tmp_path: Path, fitness_file: str, timeout_s: int) -> tup
 
 @pytest.mark.parametrize("way", list(WAYS))
 @pytest.mark.parametrize("name", ["test-eval", "test-eval --trace --plot --bag", "plot-behaviour", "test-fit"])
-def test_every_way_a_plugin_ends_is_one_line_and_its_exit_code(tmp_path, name, way):
+def test_every_way_a_plugin_ends_is_one_line_and_its_exit_code(tmp_path, name, way, monkeypatch, capfd):
     body, status, code, reason = WAYS[way]
     before = set(tmp_path.iterdir())
     # the plug-in ends its first control cycle; only the hang waits for time_timeout, a short one
     argv, head, files = command(name, tmp_path, plugin(tmp_path, body, after_s=-1), 1 if way == "hang" else 30)
     made = set(tmp_path.iterdir()) - before
-    res = subprocess.run([DSE, *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    if name == "test-eval":  # the dse process itself: its exit code and all it printed
+        res = subprocess.run([DSE, *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    else:  # the other commands in this process (CliRunner); the world process's own stderr through capfd
+        monkeypatch.chdir(tmp_path)
+        r = CliRunner().invoke(app, argv)
+        res = subprocess.CompletedProcess(argv, r.exit_code, r.stdout, capfd.readouterr().err + r.stderr)
+        assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
     assert res.returncode == code, (res.stdout, res.stderr)
     last = res.stderr.strip().splitlines()[-1]
     assert last.startswith(f"{head}{status}: ") and reason in last, res.stderr
