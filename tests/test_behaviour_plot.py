@@ -14,6 +14,7 @@ from dse_cli.errors import DseError
 from dse_cli.genome import load_genome
 from dse_cli.resources import template
 
+pytestmark = pytest.mark.sim  # every test records a real PyBullet run (its fixtures or its own)
 TIME_EVAL = 8.0
 
 
