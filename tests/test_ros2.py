@@ -32,7 +32,8 @@ from dse_cli.ros2 import messages as M  # noqa: E402
 from dse_cli.ros2.targets import Ros2Target  # noqa: E402
 from dse_cli.ros2.transport import Node  # noqa: E402
 
-pytestmark = pytest.mark.ros2
+# in_tmp: Cyclone DDS writes cyclonedds.log into the working directory of every process that uses it
+pytestmark = [pytest.mark.ros2, pytest.mark.usefixtures("in_tmp")]
 DSE = str(Path(sys.executable).parent / "dse")
 GENOME = str(template("example_genome.json"))
 TIMEOUT_S = 120
@@ -131,17 +132,20 @@ class FakeRobot(threading.Thread):
         self.odom = self.node.writer("odom", M.Odometry, "reliable", 10)
         self.cmd = self.node.reader("cmd_vel", M.Twist, "reliable", 100)
         self.scan_for_s, self.got, self.done = scan_for_s, [], threading.Event()
+        self.driven_at: float | None = None  # when the first non-zero command came
 
     def run(self) -> None:
-        driven, k = None, 0
+        k = 0
+        # it scans until scan_for_s after the evaluation began driving it (an event: not a time from its
+        # own start, which a slow start-up of the evaluation could use up before the first scan is read)
         while not self.done.is_set():
-            if k % 10 == 0 and (driven is None or time.monotonic() - driven < self.scan_for_s):
+            if k % 10 == 0 and (self.driven_at is None or time.monotonic() - self.driven_at < self.scan_for_s):
                 self.scan.entity.write(M.LaserScan(angle_increment=2 * math.pi / 360, range_min=0.12, range_max=3.5,
                                                    ranges=[3.0] * 360))
             self.odom.entity.write(M.Odometry())
             self.got += [(c.linear.x, c.angular.z) for c in self.cmd.take()]
-            if driven is None and self.got:
-                driven = time.monotonic()
+            if self.driven_at is None and any(v or w for v, w in self.got):
+                self.driven_at = time.monotonic()
             k += 1
             time.sleep(0.02)
 
@@ -157,7 +161,8 @@ def test_watchdog_fails_lidar_silent_and_stops_the_robot():
     try:
         target = Ros2Target("w", f"/w{U}", 165)
         [result] = evaluate(prep, target, [EvalRequest(0, genome, 1, 0)], notify=lambda line: None)
-        assert result.time_sim_s < cfg.time_eval / 2  # ended by the watchdog, long before time_eval
+        assert robot.driven_at is not None
+        assert result.time_sim_s < cfg.time_eval / 2  # ended by the watchdog, long before time_eval (10 s)
     finally:
         robot.done.set()
         robot.join()
