@@ -86,8 +86,8 @@ class Config:
     time_eval: float = key(60.0, "simulated time of one evaluation", "s", lo=0.01, hi=86400.0, section="eval")
     time_cycle: float = key(0.01, "control cycle of the FSM and behaviours", "s", lo=0.001, hi=1.0,
                             section="eval")
-    time_timeout: float = key(120.0, "wall-clock deadline of one evaluation", "s", lo=0.1, hi=86400.0,
-                              section="eval")
+    time_timeout: float = key(120.0, "wall-clock deadline of one evaluation, less its world's waits for a CPU",
+                              "s", lo=0.1, hi=86400.0, section="eval")
     file_template: str = key("", "genome template (behaviour set, guard variables, limits); "
                              "empty: the shipped templates/fsm_template.json", section="eval")
     file_targets: str = key("", "eval_targets.json listing evaluation targets; empty: none",

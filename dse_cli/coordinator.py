@@ -36,7 +36,8 @@ class Job:
     pos: int
     request: EvalRequest
     attempts: int = 0  # starts that count against max_attempts
-    started: float = 0.0
+    started: float = 0.0  # when its deadline starts to count (moved on by the time its world waited for a CPU)
+    waited: float = 0.0  # its world's wait for a CPU when `started` was last set
     requeued: bool = False
     suspect: bool = False  # its world died while it ran beside others: it runs alone until cleared
     fault: str = ""  # what happened to its world last time
@@ -49,7 +50,8 @@ class WorldHandle:
     world: Any  # a localbackend.ProcessWorld, or a raybackend.RayWorld: the same interface
     ready: bool = False
     pid: int = 0
-    started: float = field(default_factory=time.monotonic)
+    started: float = field(default_factory=time.monotonic)  # its start deadline counts from here (as Job's)
+    waited: float = 0.0
     busy: dict[int, Job] = field(default_factory=dict)
     last_words: str = ""  # what a Ray actor said when it died
     gone: bool = False  # its pipe is closed: it is dying, and is restarted once its sentinel says so
@@ -65,6 +67,23 @@ class WorldHandle:
 def config_data(cfg: Config) -> dict[str, Any]:
     """The configuration as a plain mapping a world process can load again (None: unset)."""
     return {k: v for k, v in dataclasses.asdict(cfg).items() if v is not None}
+
+
+def _waited(w: WorldHandle) -> float:
+    """Seconds world w has waited for a CPU since it started (0.0 for a world that cannot say)."""
+    waited = getattr(w.world, "waited", None)
+    return float(waited()) if waited is not None else 0.0
+
+
+def _excuse_waiting(w: WorldHandle) -> None:
+    """Move w's deadlines on by the time it waited for a CPU since they were set, so that a deadline
+    counts what the world could have used: on a loaded machine (or under `nice`) a world that starts
+    or evaluates slowly is not killed as hung; a stopped or spinning one still is."""
+    now_waited = _waited(w)
+    for job in w.busy.values():
+        job.started, job.waited = job.started + max(0.0, now_waited - job.waited), now_waited
+    if not w.ready:
+        w.started, w.waited = w.started + max(0.0, now_waited - w.waited), now_waited
 
 
 class Coordinator:
@@ -180,6 +199,7 @@ class Coordinator:
             if any(job.suspect for job in w.busy.values()):
                 continue  # a suspect runs alone
             batch: list[tuple[int, EvalRequest]] = []
+            waited = _waited(w) if free and queue else 0.0
             for slot in free:
                 if not queue or (queue[0].suspect and (w.busy or batch)):
                     break
@@ -189,7 +209,7 @@ class Coordinator:
                     self.on_event({"event": Event.RETRY, "uid": job.request.uid, "index": job.request.index,
                                    "attempt": job.attempts + 1, "world": w.index})
                 job.attempts += 1
-                job.started = time.monotonic()
+                job.started, job.waited = time.monotonic(), waited
                 w.busy[slot] = job
                 batch.append((slot, job.request))
                 if job.suspect:
@@ -252,6 +272,9 @@ class Coordinator:
                     self._restart(w, "died", queue, set())
             now = time.monotonic()
             for w in list(self.worlds):
+                if (any(now - job.started > deadline for job in w.busy.values())
+                        or (not w.ready and now - w.started > START_TIMEOUT_S)):
+                    _excuse_waiting(w)  # a busy machine slows a world down; that is not a hang
                 late = {job.pos for job in w.busy.values()
                         if now - job.started > deadline and not w.robot and not w.compiling}
                 if late:
@@ -277,9 +300,9 @@ class Coordinator:
                 elif msg[0] == "compiling":
                     w.compiling = True
                 elif msg[0] == "compiled":  # its deadlines count from the end of the compilation
-                    w.compiling, w.started = False, time.monotonic()
+                    w.compiling, w.started, w.waited = False, time.monotonic(), _waited(w)
                     for job in w.busy.values():
-                        job.started = w.started
+                        job.started, job.waited = w.started, w.waited
                 elif msg[0] == "result":
                     job = w.busy.pop(msg[1])
                     job.suspect = False

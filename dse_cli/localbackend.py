@@ -11,7 +11,7 @@ import signal
 from multiprocessing import resource_tracker
 from typing import Any, Iterator
 
-from .proctree import signals_held
+from .proctree import run_queue_wait, signals_held
 from .records import EvalRequest
 
 
@@ -74,6 +74,10 @@ class ProcessWorld(PipeWorld):
 
     def dead(self) -> bool:
         return not self.process.is_alive()
+
+    def waited(self) -> float:
+        """Seconds it has waited for a CPU since it started: its deadlines do not count them."""
+        return run_queue_wait(self.process.pid) if self.process.pid else 0.0
 
     def join(self, timeout: float) -> None:
         self.process.join(timeout)

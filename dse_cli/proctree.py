@@ -60,6 +60,16 @@ def become_subreaper() -> bool:
         return False
 
 
+def run_queue_wait(pid: int) -> float:
+    """Seconds the main thread of process `pid` has spent ready to run but waiting for a CPU (the
+    kernel's schedstat `run_delay`; 0.0 where there is none): time a busy machine took from it. The
+    kernel adds a wait when the thread next gets a CPU, so a wait still going on shows up late."""
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def table() -> dict[int, tuple[int, int, str]]:
     """Every process: pid -> (parent pid, start time in clock ticks, state letter)."""
     out: dict[int, tuple[int, int, str]] = {}

@@ -459,13 +459,24 @@ def lab(rgb: tuple[float, float, float]) -> tuple[float, float, float]:
 
 
 # --- a fake backend: the coordinator's scheduling without processes ------------------------------------
+SLOW_S = 1.5  # how long a "slow" fake world takes to start or to evaluate
+
+
+def _played(act):
+    """A fake world's script answer, played: "slow" takes SLOW_S (a world waiting for a CPU, say)."""
+    if act == "slow":
+        time.sleep(SLOW_S)
+    return act
+
+
 class FakeWorld(PipeWorld):
     """What the coordinator sees of a world process (a pipe that says ready and sends results, a
     sentinel that becomes readable when it dies), served by a thread of the test process: the
     scheduling semantics (order, retries, suspects, deadlines, start failures) in milliseconds. What
     it does is the backend's script: `on_start(k, n)` for the n-th start (from 1) of world k gives
-    "ready", "die" or "silent" (never says ready); `on_eval(k, n, slot, request)` gives a fitness,
-    "die" (the world dies) or "hang" (no answer)."""
+    "ready", "die", "slow" (ready after SLOW_S) or "silent" (never says ready); `on_eval(k, n, slot,
+    request)` gives a fitness, "die" (the world dies), "slow" (1.0 after SLOW_S) or "hang" (no answer);
+    `waited(seconds since its start)` how long it has waited for a CPU (its run-queue wait)."""
 
     def __init__(self, backend: "FakeBackend", k: int):
         import multiprocessing
@@ -474,6 +485,7 @@ class FakeWorld(PipeWorld):
         self.conn, peer = multiprocessing.Pipe()
         self.sentinel, self._alive = os.pipe()  # readable (EOF) once the write end is closed: its death
         self._dead = threading.Event()
+        self._backend, self._started = backend, time.monotonic()
         backend.starts[k] = n = backend.starts.get(k, 0) + 1
         self._thread = threading.Thread(target=self._serve, args=(backend, peer, k, n), daemon=True)
         self._thread.start()
@@ -485,10 +497,10 @@ class FakeWorld(PipeWorld):
 
     def _serve(self, backend: "FakeBackend", peer, k: int, n: int) -> None:
         try:
-            start = backend.on_start(k, n)
+            start = _played(backend.on_start(k, n))
             if start == "die":
                 return
-            if start == "ready":
+            if start in ("ready", "slow"):
                 peer.send(("ready", 100_000 + 100 * k + n))
             pending: set[int] = set()  # given and not answered: what runs beside an evaluation as it starts
             while not self._dead.is_set():
@@ -500,11 +512,12 @@ class FakeWorld(PipeWorld):
                 pending |= {request.uid for _, request in msg[1]}
                 for slot, request in msg[1]:
                     backend.log.append((k, n, slot, request.uid, request.index, tuple(sorted(pending))))
-                    act = backend.on_eval(k, n, slot, request)
+                    act = _played(backend.on_eval(k, n, slot, request))
                     if act == "die":
                         return
                     if act != "hang":
-                        peer.send(("result", slot, EvalResult(request.uid, request.index, DONE, float(act))))
+                        value = 1.0 if act == "slow" else float(act)
+                        peer.send(("result", slot, EvalResult(request.uid, request.index, DONE, value)))
                         pending.discard(request.uid)
         except (EOFError, OSError):
             pass
@@ -514,6 +527,9 @@ class FakeWorld(PipeWorld):
 
     def dead(self) -> bool:
         return self._dead.is_set()
+
+    def waited(self) -> float:
+        return self._backend.waited(time.monotonic() - self._started)
 
     def join(self, timeout: float) -> None:
         self._thread.join(timeout)
@@ -531,9 +547,10 @@ class FakeBackend:
     (world, start, slot, uid, index, the uids its world was running then, its own too), `starts` how
     often each world was started."""
 
-    def __init__(self, on_eval=None, on_start=None):
+    def __init__(self, on_eval=None, on_start=None, waited=None):
         self.on_eval = on_eval or (lambda k, n, slot, request: request.seed % 1000 / 10)
         self.on_start = on_start or (lambda k, n: "ready")
+        self.waited = waited or (lambda seconds_since_start: 0.0)  # its run-queue wait, as a process's
         self.log: list[tuple[int, int, int, int, int, tuple[int, ...]]] = []
         self.starts: dict[int, int] = {}
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import FakeBackend
+from conftest import SLOW_S, FakeBackend
 
 from dse_cli import config as cfgmod
 from dse_cli import coordinator as co
@@ -93,3 +93,25 @@ def test_a_world_that_never_says_ready_is_restarted_at_the_start_deadline(monkey
     backend = FakeBackend(on_start=lambda k, n: "silent")
     with pytest.raises(DseError, match="died 3 times while starting"):
         run(backend, 1, num_worlds=1)
+
+
+@pytest.mark.parametrize("what", ["start", "evaluation"])
+def test_a_world_that_waits_for_a_cpu_is_slow_not_hung(monkeypatch, what):
+    """A deadline counts what a world could have used: a world that took SLOW_S (three deadlines) while
+    it waited for a CPU the whole time (a loaded machine, `nice`) is not killed; the same world with
+    no wait to show for it is (the control: the deadline is real)."""
+    monkeypatch.setattr(co, "GRACE_S", 0.0)
+    monkeypatch.setattr(co, "START_TIMEOUT_S", SLOW_S / 3)
+    script = {"on_start": lambda k, n: "slow" if n == 1 else "ready"} if what == "start" else \
+        {"on_eval": lambda k, n, slot, r: "slow" if n == 1 else 1.0}
+    events: list[dict] = []
+    waiting = FakeBackend(**script, waited=lambda seconds: seconds)
+    results = run(waiting, 3, events, num_worlds=1, num_bots=1, time_timeout=SLOW_S / 3)
+    assert [(r.status, r.attempts) for r in results] == [(DONE, 1)] * 3
+    assert waiting.starts == {0: 1} and not [e for e in events if e["event"] in ("restart", "timeout")]
+    events.clear()
+    busy = FakeBackend(**script)  # the same slowness, no time spent waiting for a CPU
+    results = run(busy, 3, events, num_worlds=1, num_bots=1, time_timeout=SLOW_S / 3)
+    assert busy.starts == {0: 2}
+    assert [e["reason"] for e in events if e["event"] == "restart"] == \
+        ["did not start" if what == "start" else "hung"]
