@@ -119,35 +119,42 @@ class RayWorld:
         self._out.close()
 
 
+def start_ray(address: str, num_cpus: int, what: str) -> Any:
+    """Ray, connected to the cluster at `address`, or (address "") to an embedded local cluster of
+    `num_cpus` CPUs on loopback that serves this process alone; one line for every way it cannot.
+    `what` names the setting in that line (a config key, a flag). What the Ray backend and
+    `dse study --backend ray` both start with."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(f"{what}: ray is not installed; pip install 'dse[ray]' (on every node of the "
+                          "cluster)") from None
+    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
+    if not address:  # an embedded local cluster on loopback
+        # address "local": always a new cluster, never one found on the machine (a user's own, or a
+        # stale /tmp/ray/ray_current_cluster left by a cluster that has gone)
+        kwargs |= {"address": "local", "num_cpus": num_cpus, "_node_ip_address": "127.0.0.1"}
+        # Ray turns 127.0.0.1 into the machine's network address unless it is in its single-machine
+        # mode (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): an embedded cluster
+        # serves only this process, so keep it on loopback
+        from ray._private import ray_constants
+
+        ray_constants.ENABLE_RAY_CLUSTER = False
+    else:
+        kwargs["address"] = address
+    try:
+        ray.init(**kwargs)
+    except Exception as exc:
+        raise ConfigError(f"ray_address: cannot connect to the Ray cluster at '{address}': "
+                          f"{str(exc).splitlines()[0]}") from None
+    return ray
+
+
 class RayBackend:
     def __init__(self, cfg: Config):
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("backend: ray is not installed; pip install 'dse[ray]' (on every node of the "
-                              "cluster)") from None
-        self.ray = ray
         self.owns_cluster = not cfg.ray_address
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
-        if self.owns_cluster:  # an embedded local cluster on loopback, with room for every world
-            # address "local": always a new cluster, never one found on the machine (a user's own, or a
-            # stale /tmp/ray/ray_current_cluster left by a cluster that has gone)
-            kwargs |= {"address": "local", "num_cpus": max(cfg.num_worlds, os.cpu_count() or 1),
-                       "_node_ip_address": "127.0.0.1"}
-            # Ray turns 127.0.0.1 into the machine's network address unless it is in its single-machine
-            # mode (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): an embedded cluster
-            # serves only this process, so keep it on loopback
-            from ray._private import ray_constants
-
-            ray_constants.ENABLE_RAY_CLUSTER = False
-        else:
-            kwargs["address"] = cfg.ray_address
-        try:
-            ray.init(**kwargs)
-        except Exception as exc:
-            raise ConfigError(f"ray_address: cannot connect to the Ray cluster at '{cfg.ray_address}': "
-                              f"{str(exc).splitlines()[0]}") from None
+        self.ray = ray = start_ray(cfg.ray_address, max(cfg.num_worlds, os.cpu_count() or 1), "backend")
         cpus = ray.cluster_resources().get("CPU", 0)
         if cfg.num_worlds > cpus:
             self.close()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import ctypes
+import dataclasses
 import functools
 import hashlib
 import json
@@ -103,6 +104,45 @@ def pytest_collection_modifyitems(config, items):
         group = next((g for g in XDIST_GROUPS if item.get_closest_marker(g)), None)
         if group:
             item.add_marker(pytest.mark.xdist_group(group))
+
+
+@dataclasses.dataclass
+class ColdCompile:
+    """One world process that compiled the whole core into an empty cache, with Numba's bounds checks on."""
+    cache: Path  # that cache: a process with NUMBA_BOUNDSCHECK=1 and this NUMBA_CACHE_DIR finds the core compiled
+    result: object  # its one evaluation's EvalResult
+    events: list  # the coordinator's events
+    took: float  # seconds from the coordinator's start to the result
+    start_timeout: float  # the start deadline it ran under
+
+
+@pytest.fixture(scope="session")
+def cold_compile(tmp_path_factory) -> ColdCompile:
+    """The suite's one cold compile of the core by a world process (~30 s of CPU, shared by
+    test_core_cache and test_core's bounds-check run: both carry xdist_group("cold-compile")): the
+    compile-once step skipped, an empty cache, a start deadline of 8 s that the compile outlasts."""
+    from dse_cli import coordinator as co
+    from dse_cli import corecache
+    from dse_cli.genome import genome_to_dict, load_genome
+    from dse_cli.records import EvalRequest
+    from dse_cli.resources import template
+    from dse_cli.template import load_template
+
+    cache = tmp_path_factory.mktemp("cold-compile") / "cache"
+    cfg = cfgmod.load(None, {"time_eval": 1.0, "num_worlds": 1}, cwd=Path("/nonexistent"))
+    genome = genome_to_dict(load_genome(template("example_genome.json"), load_template().spec))
+    events: list[dict] = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NUMBA_CACHE_DIR", str(cache))
+        mp.setenv("NUMBA_BOUNDSCHECK", "1")  # read by the world process's Numba (this one read it at import)
+        mp.setenv(corecache.NOTE_ENV, "")
+        mp.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: False)
+        mp.setattr(co, "START_TIMEOUT_S", 8.0)
+        with co.Coordinator(cfg, on_event=events.append) as c:
+            t0 = time.monotonic()
+            [result] = c.evaluate([EvalRequest(0, genome, 1, 0)])
+            took = time.monotonic() - t0
+    return ColdCompile(cache, result, events, took, 8.0)
 
 
 @pytest.fixture

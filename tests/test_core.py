@@ -131,10 +131,11 @@ def test_precompile_compiles_what_a_world_process_runs():
 
 
 @pytest.mark.sim
-def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path):
+@pytest.mark.xdist_group("cold-compile")
+def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path, cold_compile):
     """The agreement tests above again, in a process whose Numba checks every index (NUMBA_BOUNDSCHECK=1,
-    compiled afresh into a cache of its own): a column or width typed wrong raises IndexError there instead
-    of writing past a row unseen."""
+    compiled afresh into a cache of its own: conftest's cold_compile, whose world process compiled it with
+    the checks on): a column or width typed wrong raises IndexError there instead of writing past a row unseen."""
     import os
     import subprocess
     import sys
@@ -142,7 +143,7 @@ def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path
     from dse_cli import corecache
 
     env = {k: v for k, v in os.environ.items() if k != corecache.NOTE_ENV}
-    env |= {"NUMBA_BOUNDSCHECK": "1", corecache.ENV: str(tmp_path / "cache")}
+    env |= {"NUMBA_BOUNDSCHECK": "1", corecache.ENV: str(cold_compile.cache)}
     probe = ("import numba, numpy as np\n@numba.njit\ndef past(a):\n    return a[3]\n"
              "try:\n    past(np.zeros(2))\nexcept IndexError:\n    print('checked')\n")
     out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=300)

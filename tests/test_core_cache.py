@@ -3,6 +3,7 @@ world starts, and a world that compiles is never killed as "did not start"."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -18,14 +19,16 @@ from dse_cli import corecache
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture
+@contextlib.contextmanager
 def busy_cores():
     """Both cores of the test machine kept busy (two spinning processes, ended by their pid)."""
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
-    yield
-    for p in spinners:
-        p.kill()
-        p.wait()
+    try:
+        yield
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
 
 
 def blocked_dir(tmp_path: Path, name: str) -> Path:
@@ -125,7 +128,7 @@ def test_two_processes_at_once_compile_once(tmp_path):
 # --- the real thing: a fresh install on a busy machine with nowhere to cache ---------------------------
 @pytest.mark.slow
 @pytest.mark.sim
-def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp_path, busy_cores):
+def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp_path):
     """`pip install .` into a fresh venv, both cores busy, its install and HOME not writable: dse evolve
     --num-worlds 2 says where it caches (one line), compiles the core once (Numba's own cache log:
     one save of each compiled function, in all processes together) and finishes. The plain install
@@ -151,10 +154,11 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     env |= {"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp), "NUMBA_DEBUG_CACHE": "1"}
     run_dir = tmp_path / "run"
     t0 = time.monotonic()
-    res = subprocess.run([str(venv / "bin" / "dse"), "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir),
-                          "--num-worlds", "2", "--num-bots", "2", "--num-population", "4", "--num-generations", "1",
-                          "--time-eval", "2", "--seed", "5"], env=env, cwd=tmp_path, capture_output=True,
-                         text=True, timeout=1500)
+    with busy_cores():  # while it compiles and starts its worlds (the install before, the checks after: idle)
+        res = subprocess.run([str(venv / "bin" / "dse"), "evolve", "--quiet", "--no-report", "--run-dir",
+                              str(run_dir), "--num-worlds", "2", "--num-bots", "2", "--num-population", "4",
+                              "--num-generations", "1", "--time-eval", "2", "--seed", "5"], env=env, cwd=tmp_path,
+                             capture_output=True, text=True, timeout=1500)
     took = time.monotonic() - t0
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Traceback" not in res.stderr
@@ -189,31 +193,17 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_world_that_compiles_is_not_killed_as_did_not_start(tmp_path, monkeypatch):
+@pytest.mark.xdist_group("cold-compile")
+def test_a_world_that_compiles_is_not_killed_as_did_not_start(cold_compile):
     """The compile-once step skipped and an empty cache: the world compiles the core itself, far longer
     than a start deadline of 8 s (20-50 s on an idle machine; its imports take ~1 s); it is left to finish
-    and its evaluation counts."""
-    from dse_cli import config as cfgmod
-    from dse_cli import coordinator as co
-    from dse_cli.genome import genome_to_dict, load_genome
-    from dse_cli.records import DONE, EvalRequest
-    from dse_cli.resources import template
-    from dse_cli.template import load_template
+    and its evaluation counts (conftest's cold_compile, which test_core's bounds-check run reuses)."""
+    from dse_cli.records import DONE
 
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv(corecache.NOTE_ENV, "")
-    monkeypatch.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: False)
-    monkeypatch.setattr(co, "START_TIMEOUT_S", 8.0)
-    cfg = cfgmod.load(None, {"time_eval": 1.0, "num_worlds": 1}, cwd=Path("/nonexistent"))
-    genome = genome_to_dict(load_genome(template("example_genome.json"), load_template().spec))
-    events: list[dict] = []
-    with co.Coordinator(cfg, on_event=events.append) as c:
-        t0 = time.monotonic()
-        [result] = c.evaluate([EvalRequest(0, genome, 1, 0)])
-        took = time.monotonic() - t0
-    assert result.status == DONE, result.message
-    assert not [e for e in events if e["event"] in ("restart", "crash")], events
-    assert took > 8.0, f"the world started in {took:.1f} s: it did not compile (the test proves nothing)"
+    assert cold_compile.result.status == DONE, cold_compile.result.message
+    assert not [e for e in cold_compile.events if e["event"] in ("restart", "crash")], cold_compile.events
+    assert cold_compile.took > cold_compile.start_timeout, \
+        f"the world started in {cold_compile.took:.1f} s: it did not compile (the test proves nothing)"
 
 
 @pytest.mark.sim

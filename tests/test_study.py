@@ -219,9 +219,9 @@ def results(directory: Path) -> list[dict[str, str]]:
 
 @pytest.fixture
 def fake(monkeypatch, tmp_path):
-    import dse_cli.coordinator
+    from dse_cli import coordinator
 
-    monkeypatch.setattr(dse_cli.coordinator, "Coordinator", FakeCoordinator)
+    monkeypatch.setattr(coordinator, "Coordinator", FakeCoordinator)
     monkeypatch.chdir(tmp_path)
     return tmp_path
 

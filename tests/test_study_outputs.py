@@ -60,9 +60,9 @@ def _width_px(rows: list[list[str]]) -> float:
 
 @pytest.fixture
 def two_seed_study(monkeypatch, tmp_path):
-    import dse_cli.coordinator
+    from dse_cli import coordinator
 
-    monkeypatch.setattr(dse_cli.coordinator, "Coordinator", FakeCoordinator)
+    monkeypatch.setattr(coordinator, "Coordinator", FakeCoordinator)
     monkeypatch.chdir(tmp_path)
     figures = []
     save = studyreport._save

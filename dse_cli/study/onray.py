@@ -1,8 +1,8 @@
 """`dse study --backend ray`: each run of a study as one Ray task, which runs its `dse evolve` command
 on whichever node has room (num_cpus = the run's num_worlds), in the same working directory: the
 study directory must be on a file system every node shares, and dse installed at the same path.
-Each run stays reproducible from its seed, wherever it runs. Ray is imported only here and in
-raybackend; with no ray_address an embedded local cluster on loopback serves the study alone."""
+Each run stays reproducible from its seed, wherever it runs. Ray is started by raybackend.start_ray
+(as for the Ray backend); with no ray_address an embedded local cluster on loopback serves the study alone."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import os
 import subprocess
 from pathlib import Path
 from typing import Any, Callable
-
-from ..errors import ConfigError
 
 
 def _run(cmd: list[str], cwd: str, log: str) -> int:
@@ -24,24 +22,9 @@ def _run(cmd: list[str], cwd: str, log: str) -> int:
 def run_on_ray(jobs: list[Any], dir_logs: Path, address: str, num_worlds: int,
                echo: Callable[[str], None]) -> dict[str, int]:
     """Run every job's command as a Ray task; returns run name -> exit code. Ctrl-C cancels them."""
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("--backend ray: ray is not installed; pip install 'dse[ray]' (on every node)") from None
-    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
-    if address:
-        kwargs["address"] = address
-    else:
-        from ray._private import ray_constants
+    from ..raybackend import start_ray
 
-        ray_constants.ENABLE_RAY_CLUSTER = False  # an embedded cluster stays on loopback (see raybackend)
-        kwargs |= {"address": "local", "num_cpus": os.cpu_count() or 1, "_node_ip_address": "127.0.0.1"}
-    try:
-        ray.init(**kwargs)
-    except Exception as exc:
-        raise ConfigError(f"ray_address: cannot connect to the Ray cluster at '{address}': "
-                          f"{str(exc).splitlines()[0]}") from None
+    ray = start_ray(address, os.cpu_count() or 1, "--backend ray")
     dir_logs.mkdir(parents=True, exist_ok=True)
     codes: dict[str, int] = {}
     try:
