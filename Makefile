@@ -23,9 +23,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 	@touch $(STAMP)
 
 # the compiled core (Numba, cached in __pycache__), compiled at set-up rather than by the first run
-# (dse_cli/corecache.py, which prints its own progress line); again whenever its sources change
+# (dse_cli/backends/corecache.py, which prints its own progress line); again whenever its sources change
 $(COMPILED): $(STAMP) $(wildcard dse_cli/*.py dse_cli/sim/*.py)
-	$(BIN)/python -m dse_cli.worldproc
+	$(BIN)/python -m dse_cli.backends.worldproc
 	@touch $(COMPILED)
 
 # the real ROS 2 the interop tests talk to (tests/test_ros2_interop.py): rclpy with Fast DDS, ROS 2's

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from .behaviours import BehaviourSet, load_behaviour_set
-from .controller import VARIABLES
+from .episodes.controller import VARIABLES
 from .errors import ConfigError, closest
 from .genome import GenomeSpec
 from .resources import template

@@ -30,7 +30,8 @@ is the start genome, every child a copy of its first parent):
 import random
 
 from dse_cli.config import config
-from dse_cli.genome import genome_from_dict, genome_to_dict, operators
+from dse_cli.genome import genome_from_dict, genome_to_dict
+from dse_cli.genome import operators
 from dse_cli.template import load_template
 
 

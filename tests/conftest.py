@@ -22,7 +22,7 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli import proctree
-from dse_cli.localbackend import PipeWorld
+from dse_cli.backends.local import PipeWorld
 from dse_cli.records import DONE, FAULT_COUNTERS, TIMING, EvalResult
 from dse_cli.resources import data_dir, template
 
@@ -121,8 +121,8 @@ def cold_compile(tmp_path_factory) -> ColdCompile:
     """The suite's one cold compile of the core by a world process (~30 s of CPU, shared by
     test_core_cache and test_core's bounds-check run: both carry xdist_group("cold-compile")): the
     compile-once step skipped, an empty cache, a start deadline of 8 s that the compile outlasts."""
-    from dse_cli import coordinator as co
-    from dse_cli import corecache
+    from dse_cli.backends import coordinator as co
+    from dse_cli.backends import corecache
     from dse_cli.genome import genome_to_dict, load_genome
     from dse_cli.records import EvalRequest
     from dse_cli.resources import template
@@ -168,7 +168,7 @@ START_TIMEOUT_S = 300  # generous: a start-up on a busy machine takes seconds; c
 # --- evolve runs ----------------------------------------------------------------------------------------
 def evolve_in_process(run_dir: Path, **flags) -> Path:
     """`dse evolve` of SMALL (with `flags` over it) in this process, on real world processes."""
-    from dse_cli import run
+    from dse_cli.run import evolve as run
 
     cfg = cfgmod.load(None, {**SMALL, **flags}, cwd=Path("/nonexistent"))
     run.execute(run.plan(cfg, run_dir))
@@ -304,7 +304,7 @@ def evolved(tmp_path: Path) -> tuple[Path, cfgmod.Config, FakeEvaluator]:
     """A finished evolution on FakeEvaluator: its run directory (a hall of fame only), config, evaluator."""
     cfg = cfgmod.load(None, {"seed": 11, "num_population": 8, "num_generations": 6, "size_hall_of_fame": 4},
                       cwd=Path("/nonexistent"))
-    from dse_cli.evolution import Evolution
+    from dse_cli.evolution.ea import Evolution
     from dse_cli.template import load_template
 
     evo, ev = Evolution(cfg, load_template()), FakeEvaluator()

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.behaviour_anim import animate_behaviour
+from dse_cli.episodes.assembly import prepare
 from dse_cli.errors import DseError
 from dse_cli.genome import load_genome
+from dse_cli.pictures import behaviour_plot as bp
+from dse_cli.pictures.behaviour_anim import animate_behaviour
 from dse_cli.resources import template
 
 pytestmark = pytest.mark.sim  # every test records a real PyBullet run (its fixtures or its own)

@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.episode import TRACE_HEADER
-from dse_cli.evaluate import evaluate_genome
+from dse_cli.episodes.assembly import prepare
+from dse_cli.episodes.episode import TRACE_HEADER
 from dse_cli.genome import genome_from_dict
+from dse_cli.run.evaluate import evaluate_genome
 
 BLEND = {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "start": "go",
          "states": {"go": {"behaviour": "forward"}, "turn": {"behaviour": "left"}},

@@ -1,4 +1,4 @@
-"""The compiled control cycle (dse_cli/cycle.py, dse_cli/sim/kinematic.py) against the Python it
+"""The compiled control cycle (dse_cli/episodes/cycle.py, dse_cli/sim/kinematic.py) against the Python it
 replaced: the guard language, CPython's hypot, the built-in fitnesses' Python classes (a plug-in
 that subclasses them runs the Python path), the noise stream in any chunks, and the configuration
 each evaluation is given."""
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli import cycle
-from dse_cli.controller import INDEX
-from dse_cli.episode import Batch, run_on_world
-from dse_cli.evaluate import derive_seed, prepare
+from dse_cli.episodes import cycle
+from dse_cli.episodes.controller import INDEX
+from dse_cli.episodes.episode import Batch, run_on_world
 from dse_cli.genome import genome_to_dict, load_genome
 from dse_cli.genome.expr import compile_guard, guard_program, parse
 from dse_cli.genome.operators import create, mutate
 from dse_cli.records import EvalRequest
 from dse_cli.resources import template
+from dse_cli.run.evaluate import derive_seed, prepare
 from dse_cli.sim import kinematic
 from dse_cli.sim.world import World
 
@@ -103,7 +103,7 @@ def test_the_builtin_fitness_uses_the_configuration_it_was_given():
     prep = prepare(cfgmod.load(None, {"seed": 1, "dist_collision": 0.35, "time_eval": 1.0}, cwd=Path("/nonexistent")))
     world = World(prep.world, 1)
     try:
-        from dse_cli.episode import Runner
+        from dse_cli.episodes.episode import Runner
 
         runner = Runner(world, prep.setup)
         runner.start(0, EvalRequest(0, genome_to_dict(load_genome(template("example_genome.json"),
@@ -117,7 +117,7 @@ def test_the_builtin_fitness_uses_the_configuration_it_was_given():
 
 @pytest.mark.sim
 def test_precompile_compiles_what_a_world_process_runs():
-    """make setup's step (python -m dse_cli.worldproc) in a fresh process: afterwards the control
+    """make setup's step (python -m dse_cli.backends.worldproc) in a fresh process: afterwards the control
     cycle, the Python drive and the contact have their compiled (or cached) machine code."""
     import subprocess
     import sys
@@ -140,7 +140,7 @@ def test_the_compiled_core_agrees_with_its_python_with_bounds_checks_on(tmp_path
     import subprocess
     import sys
 
-    from dse_cli import corecache
+    from dse_cli.backends import corecache
 
     env = {k: v for k, v in os.environ.items() if k != corecache.NOTE_ENV}
     env |= {"NUMBA_BOUNDSCHECK": "1", corecache.ENV: str(cold_compile.cache)}

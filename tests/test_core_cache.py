@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import corecache
+from dse_cli.backends import corecache
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -40,16 +40,25 @@ def blocked_dir(tmp_path: Path, name: str) -> Path:
 def package_with_unwritable_caches(tmp_path: Path) -> Path:
     """A copy of the package whose __pycache__ places are regular files (a read-only install, for root too)."""
     pkg = tmp_path / "pkg"
-    for sub in (".", "sim"):
+    for sub in corecache.CORE_FOLDERS:
         (pkg / sub).mkdir(parents=True, exist_ok=True)
         (pkg / sub / "__pycache__").write_text("")
     return pkg
 
 
+def test_the_core_folders_are_where_the_compiled_modules_are():
+    """Every module with cached compiled code (@jit, numba.njit(cache=True)) is in corecache.CORE_FOLDERS,
+    the folders whose __pycache__ decides whether the install's own cache can be used."""
+    compiled = {p.parent.name for p in corecache.PACKAGE.rglob("*.py")
+                if "\n@jit" in p.read_text() or "cache=True" in p.read_text()} - {"backends"}
+    assert compiled == set(corecache.CORE_FOLDERS)
+
+
 # --- where the cache lives -----------------------------------------------------------------------------
 def test_the_install_s_own_folders_when_they_are_writable(tmp_path):
     pkg = tmp_path / "pkg"
-    (pkg / "sim").mkdir(parents=True)
+    for sub in corecache.CORE_FOLDERS:
+        (pkg / sub).mkdir(parents=True)
     assert corecache.choose({"HOME": str(tmp_path)}, pkg) == (None, "")
 
 
@@ -146,8 +155,8 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     subprocess.run(["find", str(src), "-name", "__pycache__", "-prune", "-exec", "rm", "-rf", "{}", ";"], check=True)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-compile", str(src)], check=True,
                    cwd=tmp_path)
-    for sub in ("dse_cli", "dse_cli/sim"):  # a read-only install (for root too): no __pycache__ can be made
-        (site / sub / "__pycache__").write_text("")
+    for sub in corecache.CORE_FOLDERS:  # a read-only install (for root too): no __pycache__ can be made
+        (site / "dse_cli" / sub / "__pycache__").write_text("")
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_", "XDG_", "PYTHON"))}
@@ -210,7 +219,7 @@ def test_a_world_that_compiles_is_not_killed_as_did_not_start(cold_compile):
 def test_warm_up_leaves_the_control_cycle_compiled_in_this_process():
     """What a real-time caller (a ros2 target) runs before its clock starts: afterwards the compiled
     functions of the cycle have their machine code loaded here, so the first cycle does not compile."""
-    from dse_cli import cycle
+    from dse_cli.episodes import cycle
     from dse_cli.sim import contact, kinematic, lidar
 
     lines: list[str] = []

@@ -14,13 +14,13 @@ from conftest import lab
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import curves, picture
 from dse_cli.cli import app
 from dse_cli.errors import DseError
-from dse_cli.evolution import Evolution
-from dse_cli.outputs import stats_header
+from dse_cli.evolution.ea import Evolution
+from dse_cli.pictures import curves, picture
 from dse_cli.records import DONE, EvalRequest, EvalResult
-from dse_cli.run import stats_csv
+from dse_cli.run.evolve import stats_csv
+from dse_cli.run.outputs import stats_header
 from dse_cli.template import load_template
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli.errors import PluginError
-from dse_cli.evolution import Evolution, Individual, creation_count, effective_spec, load_evolver, rank_key
+from dse_cli.evolution.ea import Evolution, Individual, creation_count, effective_spec, load_evolver, rank_key
 from dse_cli.genome import genome_from_dict, genome_to_dict, operators
 from dse_cli.records import CRASH, DONE, FAIL, TIMEOUT, TIMING, EvalRequest, EvalResult
 from dse_cli.seeds import derive_seed
@@ -321,7 +321,7 @@ def test_an_evolver_plugin_draws_from_the_runs_rng(tmp_path, monkeypatch):
 
 
 def test_novelty_is_the_mean_distance_to_the_nearest_others():
-    from dse_cli.evolution import novelty
+    from dse_cli.evolution.ea import novelty
 
     points = [[0.0, 0.0], [3.0, 4.0], [6.0, 8.0]]
     assert novelty(points, 1) == [5.0, 5.0, 5.0]
@@ -336,7 +336,7 @@ def _placed(uid: int, fitness: float, xy: list[float]) -> Individual:
 
 
 def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_path, tmpl):
-    from dse_cli.selection import nsga2
+    from dse_cli.evolution.selection import nsga2
 
     evo = Evolution(make_cfg(tmp_path, num_population=2, num_novelty_neighbours=2, mode_survival="novelty"), tmpl)
     # three robots end in one corner; the worst one (uid 3) got across the arena; uid 4 failed
@@ -354,7 +354,7 @@ def test_novelty_survival_keeps_the_best_and_the_one_that_went_elsewhere(tmp_pat
 
 
 def test_niches_keep_the_best_of_each_cell_before_the_runners_up_of_a_crowded_one():
-    from dse_cli.evolution import niches
+    from dse_cli.evolution.ea import niches
 
     # four robots end in one corner cell; uid 4, the worst, got through to the other side
     crowd = [_placed(0, 5.0, [-1.5, 1.2]), _placed(1, 4.0, [-1.2, 1.5]), _placed(2, 3.0, [-1.9, 1.1]),

@@ -25,9 +25,9 @@ from conftest import (
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import run
 from dse_cli.cli import app
 from dse_cli.records import FAULT_COUNTERS, TIMING
+from dse_cli.run import evolve as run
 
 pytestmark = pytest.mark.sim
 

@@ -32,9 +32,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.parametrize("rank", [1, 2])
 def test_export_writes_the_entrys_genome_and_it_scores_its_in_run_sample(run: Path, tmp_path: Path, rank: int) -> None:
     from dse_cli import config as cfgmod
-    from dse_cli.assembly import prepare
-    from dse_cli.evaluate import run_requests
+    from dse_cli.episodes.assembly import prepare
     from dse_cli.records import EvalRequest
+    from dse_cli.run.evaluate import run_requests
     from dse_cli.seeds import derive_seed
 
     out = tmp_path / "genome.json"

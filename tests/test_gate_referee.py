@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.evaluate import evaluate_genome
+from dse_cli.episodes.assembly import prepare
 from dse_cli.fitness import GATE_HYSTERESIS_M, Gate, Odometry
 from dse_cli.genome import genome_from_dict
+from dse_cli.run.evaluate import evaluate_genome
 from dse_cli.sim import robot
 from dse_cli.sim.worldspec import load_world
 

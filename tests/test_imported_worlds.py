@@ -260,7 +260,7 @@ def test_sliced_meshes_are_what_the_lidar_sees(tmp_path):
 
 @pytest.mark.sim
 def test_evolve_and_test_eval_on_an_imported_world_are_deterministic(tmp_path):
-    from dse_cli import run
+    from dse_cli.run import evolve as run
 
     flags = {"world": ROOM, "num_population": 4, "num_generations": 2, "time_eval": 5.0, "seed": 11}
     dirs = []

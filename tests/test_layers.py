@@ -1,6 +1,6 @@
 """The layers of dse_cli, as tests/test_lint.py holds the other house rules: every module has a layer,
 no module imports (at the top or inside a function) a module of a higher layer, nothing below the
-EA (evolution.py) imports pybullet, and importing dse_cli.evolution loads no physics."""
+EA (evolution/ea.py) imports pybullet, and importing dse_cli.evolution.ea loads no physics."""
 
 from __future__ import annotations
 
@@ -17,25 +17,27 @@ PACKAGE = ROOT / "dse_cli"
 # ARCHITECTURE.md: the EA never reaches a world; a backend (local processes, Ray actors, ROS 2 robots) sits
 # below the coordinator that schedules over it; the targets' loader is ros2/'s
 LAYERS: list[tuple[str, set[str]]] = [
-    ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "ranking", "seeds", "version",
-              "ros2", "ros2.messages"}),
+    ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "evolution.ranking", "seeds",
+              "version", "ros2", "ros2.messages", "evolution", "episodes", "backends", "run", "pictures"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
-                "fitness", "swarmfitness", "pareto", "plugins", "controller", "template", "runs", "runrepeat",
-                "scaffold", "picture", "study", "study.stats", "sim.robot"}),
-    ("evolution", {"selection", "evolution", "outputs"}),
+                "fitness", "swarmfitness", "evolution.pareto", "plugins", "episodes.controller", "template",
+                "run.runs", "study.runrepeat", "cli.scaffold", "pictures.picture", "study", "study.stats",
+                "sim.robot"}),
+    ("evolution", {"evolution.selection", "evolution.ea", "run.outputs"}),
     ("world model and files", {"sim", "sim.worldmodel", "sim.sdfframes", "sim.sdfpaths",
                                "sim.sdfstate", "sim.meshes", "sim.bodies", "sim.rosmap", "sim.sdf", "sim.importers",
                                "sim.placement", "sim.worldspec"}),
     ("physics", {"sim.kinematic", "sim.contact", "sim.lidar", "sim.world", "sim.dynamic", "sim.physics",
                  "sim.fidelity", "sim.worldcheck"}),
-    ("episodes", {"cycle", "spawn", "swarm", "episode", "assembly"}),
-    ("world processes", {"corecache", "worldproc"}),
-    ("coordinator backends", {"localbackend", "raybackend", "ros2.targets", "ros2.transport", "ros2.reset",
+    ("episodes", {"episodes.cycle", "episodes.spawn", "episodes.swarm", "episodes.episode", "episodes.assembly"}),
+    ("world processes", {"backends.corecache", "backends.worldproc"}),
+    ("coordinator backends", {"backends.local", "backends.ray", "ros2.targets", "ros2.transport", "ros2.reset",
                               "ros2.target", "ros2.robotproc", "ros2.bag"}),
-    ("coordinator", {"coordinator"}),
-    ("runs", {"evaluate", "posteval", "run", "ros2.serve"}),
-    ("pictures", {"plots", "curves", "behaviour_plot", "behaviour_anim", "world_plot", "representative", "report"}),
+    ("coordinator", {"backends.coordinator"}),
+    ("runs", {"run.evaluate", "run.posteval", "run.evolve", "ros2.serve"}),
+    ("pictures", {"pictures.plots", "pictures.curves", "pictures.behaviour_plot", "pictures.behaviour_anim",
+                  "pictures.world_plot", "pictures.representative", "pictures.report"}),
     ("studies", {"study.jobs", "study.onray", "study.report", "study.results", "study.spec"}),
     ("commands", {"", "cli", "cli.__main__", "cli.app", "cli.evaluate", "cli.evolve", "cli.export", "cli.posteval",
                   "cli.runs", "cli.tools", "cli.world", "cli.study", "cli.ros2"}),
@@ -138,8 +140,9 @@ def test_nothing_is_handed_upward(tmp_path, monkeypatch):
     assert flipped == []
 
     from dse_cli import config as cfgmod
-    from dse_cli import coordinator, run
+    from dse_cli.backends import coordinator
     from dse_cli.records import DONE, EvalResult
+    from dse_cli.run import evolve as run
 
     class Worlds(coordinator.Coordinator):  # the real class's methods, with evaluations made up (no processes)
         def __init__(self, cfg, **_):
@@ -189,8 +192,8 @@ def test_nothing_below_evolution_imports_pybullet():
 
 
 def test_importing_the_ea_loads_no_physics():
-    code = ("import sys, dse_cli.evolution\n"
-            "print([m for m in ('pybullet', 'dse_cli.episode', 'dse_cli.sim.world') if m in sys.modules])\n")
+    code = ("import sys, dse_cli.evolution.ea\n"
+            "print([m for m in ('pybullet', 'dse_cli.episodes.episode', 'dse_cli.sim.world') if m in sys.modules])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stdout + res.stderr
 

@@ -15,14 +15,15 @@ import pytest
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import plots, run
 from dse_cli.cli import app
 from dse_cli.errors import ConfigError, DseError
-from dse_cli.evolution import Evolution, Individual
+from dse_cli.evolution.ea import Evolution, Individual
+from dse_cli.evolution.pareto import non_dominated
 from dse_cli.genome import genome_from_dict
 from dse_cli.genome.canonical import canonical_key
-from dse_cli.pareto import non_dominated
+from dse_cli.pictures import plots
 from dse_cli.records import DONE, FAIL, TIMING, EvalRequest, EvalResult
+from dse_cli.run import evolve as run
 from dse_cli.template import load_template
 
 # the files of a single-objective run (the multi-objective columns and keys are absent)
@@ -278,10 +279,10 @@ def test_plot_front_and_plot_stats_of_a_real_run(mo_run, tmp_path):
 
 @pytest.mark.sim
 def test_episode_fills_the_objectives(tmp_path):
-    from dse_cli.assembly import prepare
-    from dse_cli.evaluate import evaluate_genome
+    from dse_cli.episodes.assembly import prepare
     from dse_cli.genome import load_genome
     from dse_cli.resources import template
+    from dse_cli.run.evaluate import evaluate_genome
 
     cfg = cfgmod.load(None, {"world": "arena_gate", "time_eval": 2.0, "fitness": "gate"}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
@@ -308,7 +309,7 @@ def test_the_progress_line_shows_the_objectives_not_a_scalar_best(tmpl):
 def test_the_report_shows_the_objectives_and_the_front(mo_run, tmp_path):
     import shutil
 
-    from dse_cli.report import write_report
+    from dse_cli.pictures.report import write_report
 
     d = tmp_path / "r"
     shutil.copytree(mo_run, d)

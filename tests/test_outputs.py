@@ -10,12 +10,12 @@ import random
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli import run
-from dse_cli.evolution import Evolution
+from dse_cli.evolution.ea import Evolution
 from dse_cli.genome import genome_from_dict
 from dse_cli.genome.canonical import canonical_key
-from dse_cli.outputs import Encoder
 from dse_cli.records import DONE, FAIL, EvalRequest, EvalResult
+from dse_cli.run import evolve as run
+from dse_cli.run.outputs import Encoder
 from dse_cli.template import load_template
 
 

@@ -12,9 +12,9 @@ import matplotlib
 import pytest
 from conftest import lab
 
-from dse_cli import behaviour_plot as bp
-from dse_cli import picture
-from dse_cli.behaviour_anim import animate_behaviour
+from dse_cli.pictures import behaviour_plot as bp
+from dse_cli.pictures import picture
+from dse_cli.pictures.behaviour_anim import animate_behaviour
 from dse_cli.sim.worldspec import load_world
 
 matplotlib.use("Agg")
@@ -144,7 +144,7 @@ def fsm_genome():
 
 
 def test_fsm_drawing_leaves_out_unreachable_states_with_a_note(fsm_genome):
-    from dse_cli import plots
+    from dse_cli.pictures import plots
 
     src = plots.fsm_dot(fsm_genome)
     assert "lost1" not in src and "lost2" not in src and "lost3" not in src
@@ -159,7 +159,7 @@ def _boxes_overlap(a, b) -> bool:
 def test_fsm_self_loops_are_one_loop_per_state_and_labels_do_not_overlap(fsm_genome):
     import json
 
-    from dse_cli import plots
+    from dse_cli.pictures import plots
 
     layout = json.loads(plots.fsm_graph(fsm_genome).pipe(format="json"))
     loops = [e for e in layout["edges"] if e["tail"] == e["head"]]
@@ -181,7 +181,7 @@ def test_fsm_self_loops_are_one_loop_per_state_and_labels_do_not_overlap(fsm_gen
 def test_pareto_rank_labels_do_not_overlap(tmp_path):
     import json
 
-    from dse_cli import plots
+    from dse_cli.pictures import plots
 
     # 12 front members crowded into a small corner: their rank labels must still be readable
     individuals = [{"uid": k, "fitness": 1.0, "objectives": {"distance": 1.0 + 0.01 * k,

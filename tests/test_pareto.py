@@ -1,4 +1,4 @@
-"""dse_cli.pareto: dominance, the hypervolume (moocore's, against hand-computed values and the exact
+"""dse_cli.evolution.pareto: dominance, the hypervolume (moocore's, against hand-computed values and the exact
 pure-Python oracle) and the run's objectives."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli.errors import ConfigError, PluginError
-from dse_cli.pareto import (
+from dse_cli.evolution.pareto import (
     dominates,
     front_indices,
     front_order_key,

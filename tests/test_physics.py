@@ -10,12 +10,12 @@ import pytest
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
 from dse_cli.cli import app
+from dse_cli.episodes.assembly import prepare
 from dse_cli.errors import ConfigError, WorldError
-from dse_cli.evaluate import evaluate_genome
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.resources import template
+from dse_cli.run.evaluate import evaluate_genome
 from dse_cli.sim import fidelity, kinematic, robot
 from dse_cli.sim.worldspec import load_world
 
@@ -247,7 +247,7 @@ def test_switching_every_cycle_scores_below_honest_controllers(physics):
 
 @pytest.mark.sim
 def test_command_timing_comes_from_the_seed_in_any_slot_with_or_without_noise():
-    from dse_cli.episode import Runner
+    from dse_cli.episodes.episode import Runner
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
     from dse_cli.sim import kinematic as K
@@ -285,7 +285,7 @@ def test_wall_avoiding_genome_scores_alike_in_both_models():
 
 @pytest.mark.sim
 def test_dynamic_results_do_not_depend_on_slot_neighbours_or_history():
-    from dse_cli.episode import run_on_world
+    from dse_cli.episodes.episode import run_on_world
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
     from dse_cli.sim.physics import build_world
@@ -342,7 +342,7 @@ def test_dynamic_robot_does_not_pass_a_wall():
 
 @pytest.mark.sim
 def test_evolve_in_dynamic_physics_is_the_same_for_any_num_worlds_and_num_bots(tmp_path):
-    from dse_cli import run
+    from dse_cli.run import evolve as run
 
     # 2 fresh seeds per hall-of-fame entry in the post-evaluation (not 10): still compared, a fifth of its cost
     small = {"world": "arena_gate", "num_population": 4, "num_generations": 2, "time_eval": 2.0, "seed": 5,

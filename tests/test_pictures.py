@@ -1,4 +1,4 @@
-"""Pictures for a paper or a talk (dse_cli.picture and the plot commands that use it): titles that
+"""Pictures for a paper or a talk (dse_cli.pictures.picture and the plot commands that use it): titles that
 say world, fitness and seed, units on the axes, short legend labels, a colour-blind-safe palette,
 --dpi/--size/--fps, turns on the spot drawn apart from collisions, bots told apart by colour."""
 
@@ -9,12 +9,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
-from dse_cli import picture, plots, run
-from dse_cli.behaviour_anim import animate_behaviour
 from dse_cli.cli import app
 from dse_cli.errors import DseError
+from dse_cli.pictures import behaviour_plot as bp
+from dse_cli.pictures import picture, plots
+from dse_cli.pictures.behaviour_anim import animate_behaviour
+from dse_cli.run import evolve as run
 from dse_cli.sim.worldspec import load_world
 
 

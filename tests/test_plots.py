@@ -1,4 +1,4 @@
-"""dse_cli.plots: fitness plots from stats.csv and FSM graphs with the real matplotlib and Graphviz `dot`."""
+"""dse_cli.pictures.plots: fitness plots from stats.csv and FSM graphs with the real matplotlib and Graphviz `dot`."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import plots
 from dse_cli.errors import DseError, GenomeError
 from dse_cli.genome import genome_from_dict, load_genome
+from dse_cli.pictures import plots
 from dse_cli.resources import data_dir
 from dse_cli.template import load_template
 

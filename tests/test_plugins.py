@@ -503,7 +503,7 @@ def test_a_run_loads_its_fitness_plugin_once(in_tmp):
     """assembly.prepare loads and checks the plug-in; the EA is given that class, not a second load."""
     import sys
 
-    from dse_cli import run
+    from dse_cli.run import evolve as run
 
     path = plugin(in_tmp, IMPORT + "made = []\n\nclass Counted(FitnessFunction):\n"
                   "    OBJECTIVES = {'steps': 'max', 'idle': 'min'}\n\n"
@@ -526,8 +526,8 @@ def test_a_plugin_that_imports_scipy_loads_in_a_fresh_world_process(tmp_path):
 
     path = plugin(tmp_path, "from scipy.spatial import cKDTree\nimport scipy.linalg\n"
                             "from dse_cli.fitness import Driver\nclass Tree(Driver):\n    pass\n")
-    code = ("import sys\nfrom dse_cli import config as cfgmod\nfrom dse_cli.coordinator import config_data\n"
-            "from dse_cli.worldproc import open_world\n"
+    code = ("import sys\nfrom dse_cli import config as cfgmod\nfrom dse_cli.backends.coordinator import config_data\n"
+            "from dse_cli.backends.worldproc import open_world\n"
             f"cfg = cfgmod.load(None, {{'file_fitness': {str(path)!r}, 'world': 'arena_empty'}})\n"
             "runner = open_world(config_data(cfg), 'test')\n"
             "import numba.np.arraymath as a\n"  # loaded by open_world: was its probe skipped?

@@ -12,8 +12,9 @@ from conftest import evolved
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import posteval, run
 from dse_cli.cli import app
+from dse_cli.run import evolve as run
+from dse_cli.run import posteval
 
 
 def test_post_eval_seeds_are_fresh(tmp_path):

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.evolution import Evolution
+from dse_cli.evolution.ea import Evolution
+from dse_cli.evolution.ranking import Individual, choose_re_eval, evidence_key
 from dse_cli.genome import genome_from_dict, genome_to_dict, operators
 from dse_cli.genome.canonical import canonical_key
-from dse_cli.ranking import Individual, choose_re_eval, evidence_key
 from dse_cli.records import DONE, EvalResult
 from dse_cli.template import load_template
 

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import run
-from dse_cli.corecache import ensure_compiled
+from dse_cli.backends.corecache import ensure_compiled
 from dse_cli.resources import data_dir, template
+from dse_cli.run import evolve as run
 from tests.conftest import one_line_error
 
 

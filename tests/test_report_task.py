@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import behaviour_plot as bp
 from dse_cli import config as cfgmod
-from dse_cli import curves, picture, representative, run
+from dse_cli.pictures import behaviour_plot as bp
+from dse_cli.pictures import curves, picture, representative
+from dse_cli.run import evolve as run
 
 pytestmark = pytest.mark.sim
 
@@ -29,7 +30,7 @@ def gate_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_report_shows_task_columns_and_draws_the_median_fresh_seed(gate_run, monkeypatch):
-    from dse_cli.report import write_report
+    from dse_cli.pictures.report import write_report
 
     drawn = []
     real = bp.plot_behaviour
@@ -87,7 +88,7 @@ GATE_RUNNER = {"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4", "s
 
 @pytest.mark.parametrize("seed", [3, 1])  # seed 3: two gate passes; seed 1: 17 s near a wall
 def test_behaviour_marks_agree_with_the_fitness(seed):
-    from dse_cli.assembly import prepare
+    from dse_cli.episodes.assembly import prepare
     from dse_cli.genome import genome_from_dict
 
     cfg = cfgmod.load(None, {"world": "arena_gate", "fitness": "gate", "time_eval": 60.0, "seed": seed},

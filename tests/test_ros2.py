@@ -24,13 +24,13 @@ pytest.importorskip("rosbags")
 from conftest import private_netns_works  # noqa: E402
 
 from dse_cli import config as cfgmod  # noqa: E402
-from dse_cli.evaluate import prepare  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
 from dse_cli.records import EvalRequest  # noqa: E402
 from dse_cli.resources import template  # noqa: E402
 from dse_cli.ros2 import messages as M  # noqa: E402
 from dse_cli.ros2.targets import Ros2Target  # noqa: E402
 from dse_cli.ros2.transport import Node  # noqa: E402
+from dse_cli.run.evaluate import prepare  # noqa: E402
 
 # in_tmp: Cyclone DDS writes cyclonedds.log into the working directory of every process that uses it
 pytestmark = [pytest.mark.ros2, pytest.mark.usefixtures("in_tmp")]

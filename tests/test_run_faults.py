@@ -27,8 +27,9 @@ from conftest import (
 )
 from typer.testing import CliRunner
 
-from dse_cli import runrepeat, storage
+from dse_cli import storage
 from dse_cli.cli import app
+from dse_cli.study import runrepeat
 
 pytestmark = pytest.mark.sim
 
@@ -201,7 +202,7 @@ def test_resume_summary_counts_the_generations_of_this_time(small_run, tmp_path)
 def test_a_run_of_dse_0_6_resumes_while_the_new_key_keeps_its_default(small_run, tmp_path):
     """dse 0.6 hashed a config without dist_niche (new in 0.7), and wrote no dist_niche into config.toml."""
     from dse_cli import config as cfgmod
-    from dse_cli import run as runmod
+    from dse_cli.run import evolve as runmod
 
     d = copy_run(small_run, tmp_path)
     text = (d / "config.toml").read_text()

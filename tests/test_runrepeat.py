@@ -14,9 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from dse_cli import proctree, runrepeat
+from dse_cli import proctree
 from dse_cli.errors import ConfigError
 from dse_cli.resources import template
+from dse_cli.study import runrepeat
 
 PY = sys.executable
 FAST = "time_poll_procs = 0.05\ntime_sleep_runs = 0.05\ntime_wait_cmd = 0.05\ntime_wait_kill = 0.2\n"

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from dse_cli import runs
 from dse_cli.cli import app
 from dse_cli.resources import template
+from dse_cli.run import runs
 
 DSE = str(Path(sys.executable).parent / "dse")
 EXAMPLE = template("example_genome.json")
@@ -63,7 +63,7 @@ def fake_run(root: Path, name: str, generations_done: int, planned: int, events:
     (d / "config.toml").write_text(f'world = "arena_gate"\nfitness = "gate"\nnum_generations = {planned - 1}\n')
     (d / "stats.csv").write_text("generation\n" + "".join(f"{g}\n" for g in range(generations_done)))
     post = [{"post_eval": {"seed": 1, "kinematic": {"fitness": p, "std": 0.0}}} if p is not None else {}
-            for p in (post_eval or [None, None])]  # the shape dse_cli.posteval writes
+            for p in (post_eval or [None, None])]  # the shape dse_cli.run.posteval writes
     entries = [{"fitness": 10.0 - i, **extra} for i, extra in enumerate(post)]
     (d / "hall_of_fame.json").write_text(json.dumps({"individuals": entries}))
     if checkpoint:

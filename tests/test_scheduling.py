@@ -11,7 +11,7 @@ import pytest
 from conftest import SLOW_S, FakeBackend
 
 from dse_cli import config as cfgmod
-from dse_cli import coordinator as co
+from dse_cli.backends import coordinator as co
 from dse_cli.errors import DseError
 from dse_cli.records import CRASH, DONE, TIMEOUT, EvalRequest
 

@@ -11,7 +11,8 @@ import signal
 
 import pytest
 
-from dse_cli import localbackend, proctree
+from dse_cli import proctree
+from dse_cli.backends import local as localbackend
 from dse_cli.ros2 import target
 
 REAL = signal.pthread_sigmask

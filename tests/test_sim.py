@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.evaluate import evaluate_genome, fixed_behaviour_genome
+from dse_cli.episodes.assembly import prepare
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.resources import template
+from dse_cli.run.evaluate import evaluate_genome, fixed_behaviour_genome
 from dse_cli.sim import robot
 from dse_cli.sim.world import World
 from dse_cli.sim.worldspec import load_world
@@ -342,7 +342,7 @@ def test_target_status_codes_and_deadline(tmp_path):
         "    def fitness_updater(self):\n"
         "        super().fitness_updater()\n"
         "        time.sleep(0.002)\n")
-    from dse_cli.episode import run_on_world
+    from dse_cli.episodes.episode import run_on_world
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
 

@@ -81,7 +81,7 @@ def test_evolve_help_agrees_with_the_code() -> None:
 
 
 def test_a_damaged_stats_row_is_named_not_dropped(tmp_path: Path) -> None:
-    from dse_cli.plots import load_stats
+    from dse_cli.pictures.plots import load_stats
 
     path = tmp_path / "stats.csv"
     path.write_text("generation,fitness_max,fitness_mean,fitness_std\n0,1.0,0.5,nan\n1,2.0\n2,3.0,1.0,0.5\n")

@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
 from dse_cli.cli import app
+from dse_cli.episodes.spawn import JITTER_MAX_SIGMA, jittered
 from dse_cli.errors import ConfigError, WorldError
 from dse_cli.sim.placement import read_pose_file
 from dse_cli.sim.worldspec import Noise, load_world
-from dse_cli.spawn import JITTER_MAX_SIGMA, jittered
 
 ROOM = str(Path(__file__).parent / "fixtures" / "worlds" / "room.world")
 
@@ -55,7 +55,7 @@ def test_bad_pose_files_are_one_line(tmp_path, text, expect):
 
 
 def test_spawn_file_config_key_replaces_the_worlds_spawn_poses(tmp_path):
-    from dse_cli.assembly import prepare
+    from dse_cli.episodes.assembly import prepare
 
     (tmp_path / "p.yaml").write_text("- {x: 0.0, y: 1.0, yaw: 0.5}\n- {x: 0.5, y: 0.5, yaw: 0.0}\n")
     prep = prepare(cfgmod.load(None, {"world": ROOM, "spawn_file": str(tmp_path / "p.yaml")}))
@@ -106,9 +106,9 @@ def test_jitter_draws_are_cut_at_three_sigma():
 @pytest.mark.sim
 def test_jitter_never_puts_the_robot_inside_a_wall(tmp_path):
     """A spawn pose touching a wall, and draws that push into it: the robot starts outside the wall."""
+    from dse_cli.episodes.spawn import clearance_of
     from dse_cli.sim import robot
     from dse_cli.sim.world import World
-    from dse_cli.spawn import clearance_of
 
     front = robot.BODY_OFFSET_X_M + robot.HALF[0]  # the burger's body reaches this far ahead of its axle
     x = 1.0 - front - 0.001  # 1 mm from the wall's face at x = 1

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli import spawn
-from dse_cli.assembly import prepare
+from dse_cli.episodes import spawn
+from dse_cli.episodes.assembly import prepare
 from dse_cli.errors import ConfigError
 from dse_cli.sim.worldspec import load_world
 

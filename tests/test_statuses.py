@@ -10,9 +10,10 @@ import math
 import pytest
 from conftest import evolved
 
-from dse_cli import posteval, swarm
+from dse_cli.episodes import swarm
 from dse_cli.errors import DseError
 from dse_cli.records import CRASH, DONE, EXIT_CODES, FAIL, RESULTS, TIMEOUT, EvalRequest, EvalResult, worst
+from dse_cli.run import posteval
 
 
 def test_the_worst_status_decides_the_exit_code():
@@ -64,7 +65,7 @@ def test_post_eval_counts_each_status_and_reads_a_version_1_file(tmp_path):
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
 def test_a_plugin_value_that_is_not_finite_is_its_bug_with_a_reason(value):
-    from dse_cli.episode import BadValue, number
+    from dse_cli.episodes.episode import BadValue, number
 
     with pytest.raises(BadValue, match="self.fitness to .*it must be a finite number"):
         number(value, "self.fitness")

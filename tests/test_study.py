@@ -15,11 +15,11 @@ from conftest import GATE_VS_DRIVER
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import run
 from dse_cli.cli import app
 from dse_cli.errors import DseError, EvaluationFailed, Interrupted
 from dse_cli.records import DONE, FAIL, EvalResult
 from dse_cli.resources import template
+from dse_cli.run import evolve as run
 from dse_cli.study import jobs as study
 from dse_cli.study import report as studyreport
 from dse_cli.study.spec import load
@@ -219,7 +219,7 @@ def results(directory: Path) -> list[dict[str, str]]:
 
 @pytest.fixture
 def fake(monkeypatch, tmp_path):
-    from dse_cli import coordinator
+    from dse_cli.backends import coordinator
 
     monkeypatch.setattr(coordinator, "Coordinator", FakeCoordinator)
     monkeypatch.chdir(tmp_path)

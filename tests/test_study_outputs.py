@@ -60,7 +60,7 @@ def _width_px(rows: list[list[str]]) -> float:
 
 @pytest.fixture
 def two_seed_study(monkeypatch, tmp_path):
-    from dse_cli import coordinator
+    from dse_cli.backends import coordinator
 
     monkeypatch.setattr(coordinator, "Coordinator", FakeCoordinator)
     monkeypatch.chdir(tmp_path)

@@ -11,14 +11,14 @@ from conftest import evolve_in_process, results_of
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
-from dse_cli import swarm
-from dse_cli.assembly import prepare
 from dse_cli.cli import app
+from dse_cli.episodes import swarm
+from dse_cli.episodes.assembly import prepare
 from dse_cli.errors import ConfigError
-from dse_cli.evaluate import evaluate_genome
 from dse_cli.genome import genome_from_dict, load_genome
 from dse_cli.records import DONE, FAIL, EvalRequest, EvalResult
 from dse_cli.resources import template
+from dse_cli.run.evaluate import evaluate_genome
 
 EXAMPLE = template("example_genome.json")
 

@@ -7,13 +7,13 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
+from dse_cli.episodes.assembly import prepare
 from dse_cli.errors import ConfigError
-from dse_cli.evaluate import evaluate_genome
 from dse_cli.fitness import BUILTINS, Coverage, Odometry
 from dse_cli.genome import load_genome
 from dse_cli.records import DONE
 from dse_cli.resources import template
+from dse_cli.run.evaluate import evaluate_genome
 from dse_cli.swarmfitness import share_cells
 
 EXAMPLE = template("example_genome.json")
@@ -75,7 +75,7 @@ def test_swarm_coverage_is_shared_and_the_compiled_path_matches_python(tmp_path)
 def test_behaviour_plot_of_a_swarm_is_test_evals_first_repeat():
     """plot-behaviour of eval_mode swarm draws the one swarm evaluation test-eval scores (its seed, the
     bots' shared cells), not each bot on its own."""
-    from dse_cli.behaviour_plot import record
+    from dse_cli.pictures.behaviour_plot import record
 
     flags = {"eval_mode": "swarm", "num_bots": 2, "time_eval": 2.0, "fitness": "coverage"}
     prep = prepare(cfgmod.load(None, flags, cwd=Path("/x")))

@@ -13,7 +13,7 @@ import pytest
 from conftest import events, evolve_in_process, results_of, start_cli, wait_for
 
 from dse_cli import config as cfgmod
-from dse_cli.coordinator import Coordinator
+from dse_cli.backends.coordinator import Coordinator
 from dse_cli.records import FAULT_COUNTERS, TIMING, EvalRequest
 from dse_cli.seeds import derive_seed
 

@@ -30,8 +30,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dse_cli import config as cfgmod  # noqa: E402
-from dse_cli.assembly import prepare  # noqa: E402
-from dse_cli.episode import run_on_world  # noqa: E402
+from dse_cli.episodes.assembly import prepare  # noqa: E402
+from dse_cli.episodes.episode import run_on_world  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
 from dse_cli.records import EvalRequest  # noqa: E402
 from dse_cli.resources import template  # noqa: E402
@@ -191,8 +191,8 @@ def evolve_once(num_worlds: int, num_bots: int, generations: int, world: str, **
     import resource
     import tempfile
 
-    from dse_cli import run
-    from dse_cli.coordinator import Coordinator
+    from dse_cli.backends.coordinator import Coordinator
+    from dse_cli.run import evolve as run
 
     cfg = cfgmod.load(None, {"world": world, "num_worlds": num_worlds, "num_bots": num_bots, "seed": 1,
                              "num_generations": generations, **flags}, cwd=Path("/nonexistent"))
@@ -345,7 +345,7 @@ def behaviour_of(run_dir: Path, rank: int, seed: int = 1) -> tuple[float, float]
     import csv
     import tempfile
 
-    from dse_cli.evaluate import evaluate_genome, load_genome_file
+    from dse_cli.run.evaluate import evaluate_genome, load_genome_file
 
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), "run").replace(num_bots=1, seed=seed)
     prep = prepare(cfg)

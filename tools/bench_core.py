@@ -28,12 +28,12 @@ from datetime import datetime
 from pathlib import Path
 
 from dse_cli import config as cfgmod
-from dse_cli.episode import run_on_world
-from dse_cli.evaluate import derive_seed, prepare
+from dse_cli.episodes.episode import run_on_world
 from dse_cli.genome import genome_to_dict, load_genome
 from dse_cli.genome.operators import create, mutate
 from dse_cli.records import EvalRequest
 from dse_cli.resources import template
+from dse_cli.run.evaluate import derive_seed, prepare
 from dse_cli.sim.world import World
 
 PLUGIN = "from dse_cli.fitness import Driver\n\nclass Same(Driver):\n    pass\n"  # a plug-in: the Python path
@@ -71,7 +71,7 @@ def eval_split(n: int = 80, rounds: int = 3) -> dict[str, float]:
     """CPU ms per 60-s evaluation (EA genomes, one world of 4 bots, as cpu_per_eval) split into the
     compiled control cycles (Batch.advance), the lidar noise draws (Episode.draw_noise) and the rest
     (Python: the episode's set-up from the genome dict, wheel-slip draws, its result, the Runner)."""
-    from dse_cli import episode
+    from dse_cli.episodes import episode
 
     cfg = cfgmod.load(None, {"num_bots": 4, "seed": 1}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
@@ -114,8 +114,8 @@ STARTUP = """
 import time, resource
 t = time.perf_counter()
 from dse_cli import config as cfgmod
-from dse_cli.coordinator import config_data
-from dse_cli.worldproc import open_world
+from dse_cli.backends.coordinator import config_data
+from dse_cli.backends.worldproc import open_world
 from pathlib import Path
 runner = open_world(config_data(cfgmod.load(None, {"num_bots": 4}, cwd=Path("/nonexistent"))), "bench")
 u = resource.getrusage(resource.RUSAGE_SELF)
@@ -163,10 +163,10 @@ def full_run(generations: int = 100, **flags: object) -> dict[str, float]:
     events.jsonl; within the generations: waiting for evaluations, writing the generation's files,
     and the rest, the EA's own work), the coordinator's CPU seconds and the world processes' CPU
     seconds (all of it: start-up, evaluations, the report's simulation, idling)."""
-    from dse_cli import run
-    from dse_cli.coordinator import Coordinator
-    from dse_cli.outputs import Writer
-    from dse_cli.report import write_report
+    from dse_cli.backends.coordinator import Coordinator
+    from dse_cli.pictures.report import write_report
+    from dse_cli.run import evolve as run
+    from dse_cli.run.outputs import Writer
 
     cfg = cfgmod.load(None, {"num_worlds": 2, "num_bots": 4, "seed": 1, "num_generations": generations, **flags},
                       cwd=Path("/nonexistent"))
@@ -279,7 +279,7 @@ def coordinator_work(generations: int = 100, **flags: object) -> dict[str, float
     stand-in evaluator instead of worlds: the EA's step (breeding, survivors, hall of fame, stats row),
     encoding the generation's three files, and writing them (temp file, fsync, rename; the fsyncs' wait is
     not CPU: wall ms too)."""
-    from dse_cli import run
+    from dse_cli.run import evolve as run
     from dse_cli.storage import atomic_write_files
 
     cfg = cfgmod.load(None, {"num_worlds": 2, "num_bots": 4, "seed": 1, "num_generations": generations, **flags},
@@ -306,12 +306,12 @@ def coordinator_work(generations: int = 100, **flags: object) -> dict[str, float
 
 
 def bench_core(quick: bool) -> None:
-    from dse_cli.corecache import precompile
+    from dse_cli.backends.corecache import precompile
 
     rounds = 2 if quick else 3
     t = time.perf_counter()
     precompile()  # what make setup does: the world processes below load the compiled core, not compile it
-    print(f"# make setup's precompile step (python -m dse_cli.worldproc): {time.perf_counter() - t:.1f} s "
+    print(f"# make setup's precompile step (python -m dse_cli.backends.worldproc): {time.perf_counter() - t:.1f} s "
           "(compiles only when the sources changed since the last time)")
     r = full_run(10 if quick else 100)
     print_full_run(r, "the full default run (make evolve: 2 worlds x 4 bots")

@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.evaluate import load_genome_file, run_requests
+from dse_cli.episodes.assembly import prepare
 from dse_cli.genome import genome_to_dict
 from dse_cli.records import EvalRequest, EvalResult
+from dse_cli.run.evaluate import load_genome_file, run_requests
 from dse_cli.seeds import derive_seed
 
 SEED = 29_000_000  # the fresh-seed stream of these evaluations (the run's seeds are small integers)
@@ -54,7 +54,7 @@ def standing_still(result: EvalResult, time_cycle: float) -> tuple[float, float,
     the states it stands still or turns on the spot in (their share of those cycles)."""
     import math
 
-    from dse_cli.behaviour_plot import COL
+    from dse_cli.pictures.behaviour_plot import COL
 
     rows = result.trace
     still = spin = 0

@@ -123,11 +123,11 @@ def fsm_loop(seconds: float) -> list[float]:
     from pathlib import Path
 
     from dse_cli import config as cfgmod
-    from dse_cli.evaluate import fixed_behaviour_genome, prepare
     from dse_cli.genome import genome_to_dict
     from dse_cli.records import EvalRequest
     from dse_cli.ros2.target import evaluate
     from dse_cli.ros2.targets import Ros2Target
+    from dse_cli.run.evaluate import fixed_behaviour_genome, prepare
 
     ctx = mp.get_context("spawn")
     out = ctx.Queue()

@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from dse_cli import config as cfgmod
-from dse_cli.episode import run_on_world
-from dse_cli.evaluate import prepare
-from dse_cli.evolution import Evolution
+from dse_cli.episodes.episode import run_on_world
+from dse_cli.evolution.ea import Evolution
 from dse_cli.records import EvalRequest, EvalResult
+from dse_cli.run.evaluate import prepare
 from dse_cli.sim.world import World
 
 SETTINGS: dict[str, dict[str, Any]] = {

@@ -49,7 +49,7 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                                 help="print the version and exit")] = False) -> None:
-    from ..corecache import configure
+    from ..backends.corecache import configure
 
     _, note = configure()  # where the compiled core is cached, decided before anything imports Numba
     if note:
@@ -136,7 +136,7 @@ def _load(config: Optional[Path], **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
     evaluation needs (Prepared); flags that are None were not given."""
     from .. import config as cfgmod
-    from ..assembly import discover, prepare
+    from ..episodes.assembly import discover, prepare
     from ..seeds import fresh_seed
 
     given = _flag_values(flags)
@@ -176,8 +176,8 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     --seed. Also the header note that says where the settings came from ("" when not from a run)."""
     if run_dir is None:
         return _load(config, **flags, **(fixed or {})), ""
-    from .. import runs
-    from ..assembly import prepare
+    from ..episodes.assembly import prepare
+    from ..run import runs
     from ..seeds import fresh_seed
 
     given = _flag_values(flags)

@@ -76,7 +76,7 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     print_table(table)
     if "t_collision" in comp_names:  # what it counts, as the summary, the report and the behaviour plot say
-        from ..representative import collision_note
+        from ..pictures.representative import collision_note
 
         out.print(collision_note(prep.cfg.dist_collision), markup=False, soft_wrap=True)
     if files and report.status != Status.DONE:
@@ -136,14 +136,10 @@ def eval_genome(
                                                       "world's) or random (a free pose) [default: fixed]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
-    from .. import runs
-    from ..assembly import uses_plugin
-    from ..evaluate import (
-        evaluate_genome,
-        evaluate_on_targets,
-        load_genome_file,
-    )
+    from ..episodes.assembly import uses_plugin
     from ..ros2.targets import load_targets
+    from ..run import runs
+    from ..run.evaluate import evaluate_genome, evaluate_on_targets, load_genome_file
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
@@ -198,7 +194,7 @@ def eval_genome(
     if trace is not None:
         out.print(f"trace written to {trace}")
     if plot is not None:
-        from ..behaviour_plot import plot_behaviour, record
+        from ..pictures.behaviour_plot import plot_behaviour, record
 
         rec = record(prep, g, cfg.seed, in_process=in_process)
         out.print(f"behaviour plot written to {plot_behaviour(rec, plot, title=label)}")
@@ -206,14 +202,14 @@ def eval_genome(
 
 def _rank_or_best(path: Path, rank: Optional[int]) -> int:
     """--rank when given, else the best of a hall of fame (post-evaluated when it was)."""
-    from .. import runs
+    from ..run import runs
 
     return rank if rank is not None else runs.best_rank(path)[0]
 
 
 def _genome_label(found: Any, rank: Optional[int]) -> tuple[Path, str]:
     """The file to read (a run directory's hall_of_fame.json) and how the header names it."""
-    from .. import runs
+    from ..run import runs
 
     path = found.path / "hall_of_fame.json" if found.path.is_dir() else found.path
     label = str(path)
@@ -248,12 +244,12 @@ def test_fit(
     in_process: InProcessOpt = False, time_timeout: TimeTimeoutOpt = None,
 ) -> None:
     """Exercise a fitness function (built-in or plug-in) on a fixed behaviour or a genome."""
-    from ..assembly import uses_plugin
-    from ..evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
+    from ..episodes.assembly import uses_plugin
+    from ..run.evaluate import evaluate_genome, fixed_behaviour_genome, load_genome_file
 
     if genome is not None and behaviour is not None:
         raise DseError("give either --behaviour or --genome, not both")
-    from .. import runs
+    from ..run import runs
 
     run = runs.run_of(genome) if genome else None
     prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,

@@ -35,7 +35,7 @@ def _evolve(**kw: Any) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .. import config as cfgmod
-    from .. import run
+    from ..run import evolve as run
 
     config, run_dir, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("name")
     resume = _resume_target(kw.pop("resume"), kw.pop("resume_dir"), kw.get("num_generations"))
@@ -88,7 +88,7 @@ def _evolve(**kw: Any) -> None:
 
         def on_end(evaluate: Any) -> None:  # the report, its best simulated on the run's worlds
             if not no_report and p.evolution.hall_of_fame:
-                from ..report import write_report
+                from ..pictures.report import write_report
 
                 progress.update(task, info="writing the report")
                 report.append(write_report(p.run_dir, evaluate=evaluate))
@@ -111,7 +111,7 @@ def _evolve(**kw: Any) -> None:
     how = ", ".join(f"{k} {n}" for k, n in by_status.items() if n)
     table.add_row("failures / retries / restarts", f"{failures}{f' ({how})' if how else ''} / "
                   f"{sum(r.retries for r in evo.rows)} / {sum(r.restarts for r in evo.rows)} (events.jsonl)")
-    from ..posteval import best
+    from ..run.posteval import best
 
     top = best(p.post_eval) if p.post_eval else None
     table.add_row("look at the best", f"dse test-eval {p.run_dir} --rank {top['rank'] if top else 1}")
@@ -136,7 +136,7 @@ def progress_scores(row: Any, objectives: Any) -> str:
 
 def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Optional[int]) -> Optional[Path]:
     """--resume RUN_DIR continues that run; --resume alone the latest run in runs/ (dse runs lists them)."""
-    from .. import runs
+    from ..run import runs
 
     if resume_dir is not None and not resume:
         raise DseError(f"{resume_dir}: a run directory as argument is the run to continue with --resume; to "
@@ -149,7 +149,7 @@ def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Op
 def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, str]]:
     """The summary's best: the best post-evaluated individual (fresh seeds, n and std, in-run mean
     beside it, other physics after), else the hall of fame's first."""
-    from ..posteval import best
+    from ..run.posteval import best
 
     top = best(rows) if rows else None
     if top is None:
@@ -162,7 +162,7 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
             f"{std_text(top['std_post'], top['num_post'])} (n={top['num_post']}); in-run {top['fitness_run']:.3f} over "
             f"{top['num_evals_run']} evaluation(s)")
     lines = [("best individual", text)]
-    from ..representative import collision_note, task_text
+    from ..pictures.representative import collision_note, task_text
 
     comps = {k[:-len("_post")]: v for k, v in top.items() if k.endswith("_post")}
     task = task_text(comps, "gate_passes" in comps)

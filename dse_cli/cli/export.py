@@ -24,9 +24,9 @@ def export_cmd(
 ) -> None:
     """Write a hall-of-fame entry (--rank, default the best) out as a genome file: the genome exactly as
     the run evaluated it, checked against the run's own genome template."""
-    from .. import runs
-    from ..evaluate import load_genome_file
     from ..genome import genome_to_dict
+    from ..run import runs
+    from ..run.evaluate import load_genome_file
     from ..storage import atomic_write_text
     from ..template import load_template
 

@@ -39,9 +39,9 @@ def post_eval_cmd(
     run's own config.toml (world, fitness, plug-ins, ...), on world processes. What is already in
     post_eval.json is not evaluated again: a stopped post-eval resumes, a repeated one changes nothing."""
     from .. import config as cfgmod
-    from .. import posteval, runs
-    from ..assembly import prepare
+    from ..episodes.assembly import prepare
     from ..errors import ConfigError, DseError, Interrupted
+    from ..run import posteval, runs
     from ..storage import lock_run_dir
     from .evolve import _raise_interrupt
 
@@ -123,8 +123,8 @@ def _robots(targets: Path, cfg: object, recording: dict[str, Any], opened: list[
     (each evaluator it opens is appended to `opened`); its sim entries are left out (post-eval evaluates
     the run's own world)."""
     from ..errors import ConfigError
-    from ..evaluate import prepare
     from ..ros2.targets import load_targets
+    from ..run.evaluate import prepare
     from .app import err
 
     entries = load_targets(targets)

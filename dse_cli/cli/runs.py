@@ -22,7 +22,7 @@ def runs_cmd(
     of planned, best fitness (post-evaluated where the run was) and status: finished, interrupted,
     failed, running (a dse evolve holds its lock), or unreadable (a file of it cannot be read; a warning
     says which). The run the tools take by default is marked."""
-    from .. import runs
+    from ..run import runs
 
     if root is None:
         root = Path("runs")  # none yet is "no runs"; a folder given that is not there is a mistake

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ..errors import DseError
-from ..picture import look
+from ..pictures.picture import look
 from .app import (
     ConfigOpt,
     FitnessFileOpt,
@@ -67,8 +67,8 @@ def plot_stats_cmd(
     the population's mean ± std and, after post-eval, the fresh-seed best over generations from
     stats.csv files; for a multi-objective run also each objective (mean, min to max) and the
     hypervolume, one panel each."""
-    from .. import runs
-    from ..plots import plot_stats
+    from ..pictures.plots import plot_stats
+    from ..run import runs
 
     paths = list(inputs or []) + list(input or [])
     if not paths:
@@ -94,8 +94,8 @@ def plot_front_cmd(
 ) -> None:
     """Draw the Pareto front of a multi-objective run (hall_of_fame.json): 2 objectives as a scatter with
     the front line, 3 as pairwise panels; each point is labelled with its rank K for test-eval --rank K."""
-    from .. import runs
-    from ..plots import plot_front
+    from ..pictures.plots import plot_front
+    from ..run import runs
 
     found = runs.resolve(run_dir, "plot-front")
     _using("plot-front", found)
@@ -120,8 +120,8 @@ def plot_fsm_cmd(
     """Draw an FSM genome with Graphviz (PNG, SVG, PDF, or .dot which needs no binary).
 
     Exit code 3 when the dot binary is missing (the .dot file is written then)."""
-    from .. import runs
-    from ..plots import genome_source, plot_fsm
+    from ..pictures.plots import genome_source, plot_fsm
+    from ..run import runs
     from ..template import load_template
 
     found = runs.resolve(_one_input(genome, input, "genome"), "plot-fsm", genome_file=runs.CANDIDATE)
@@ -147,9 +147,9 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
                layout: Optional[str], eval_mode: Optional[str] = None,
                physics: Optional[str] = None, time_timeout: Optional[float] = None,
                fitness: Optional[str] = None, file_fitness: Optional[Path] = None) -> tuple[Any, Any, str, Path]:
-    from .. import runs
-    from ..behaviour_plot import record
-    from ..plots import genome_source
+    from ..pictures.behaviour_plot import record
+    from ..pictures.plots import genome_source
+    from ..run import runs
 
     found = runs.resolve(genome, "plot-behaviour")
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
@@ -192,12 +192,12 @@ def plot_behaviour_cmd(
     """Top-down drawing of a run: the world, the path coloured by FSM state, heading arrows, start,
     end and collisions. A fitness plug-in runs in a world process of its own: a hang is a TIMEOUT, a
     crash a CRASH, and nothing is drawn."""
-    from ..behaviour_anim import animate_behaviour
-    from ..behaviour_plot import plot_behaviour
+    from ..pictures.behaviour_anim import animate_behaviour
+    from ..pictures.behaviour_plot import plot_behaviour
 
     rec, prep, title, default = _behaviour(genome, rank, world, worlds_dir, config, seed, time_eval, num_bots,
                                            layout, eval_mode, physics, time_timeout, fitness, file_fitness)
-    from ..behaviour_plot import GIF_DPI
+    from ..pictures.behaviour_plot import GIF_DPI
 
     target = output or default
     out.print(f"wrote {plot_behaviour(rec, target, title=title, look=look(dpi, size))}")
@@ -216,7 +216,7 @@ def runrepeat_cmd(
     parallel: Annotated[int, typer.Option(min=1, help="variations to run at once")] = 1,
 ) -> None:
     """Run commands repeatedly from a rr.toml (the original's runrepeat.py)."""
-    from .. import runrepeat
+    from ..study import runrepeat
 
     spec = runrepeat.load(file)
     runs = runrepeat.expand(spec)
@@ -252,7 +252,7 @@ def init_cmd(
 ) -> None:
     """Scaffold the original's working directory: config.toml, fsm_template.json, evolver.py,
     fitness.py, rr.toml and test_candidate.json."""
-    from ..scaffold import init_dir
+    from .scaffold import init_dir
 
     for path, action in init_dir(directory, force):
         out.print(f"{action:<40} {path}", markup=False)
@@ -270,8 +270,8 @@ def report_cmd(run_dir: Annotated[Optional[Path], typer.Argument(
 ) -> None:
     """One self-contained HTML page for a run: settings, stats plot, the best individual's FSM and
     behaviour, the hall of fame, failures and restarts."""
-    from .. import runs
-    from ..report import write_report
+    from ..pictures.report import write_report
+    from ..run import runs
 
     found = runs.resolve(run_dir, "report")
     _using("report", found)

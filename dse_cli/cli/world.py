@@ -83,7 +83,7 @@ def show(world: WorldArg, output: Annotated[Optional[Path], typer.Option(
     for line in describe(spec):
         out.print(line, markup=False)
     if output is not None:
-        from ..world_plot import plot_world
+        from ..pictures.world_plot import plot_world
 
         out.print(f"wrote {plot_world(spec, output)}", markup=False)
 

@@ -306,7 +306,7 @@ GUARD_OPS = ("<", "<=", ">", ">=", "not", "and", "or")  # instruction codes of g
 
 def guard_program(expr: Expr, index: Mapping[str, int]) -> list[tuple[int, int, float]]:
     """``expr`` as a postfix program of (op, variable index, constant) for the compiled control cycle
-    (dse_cli/cycle.py guard): comparisons push, not/and/or pop. Same checks as compile_guard."""
+    (dse_cli/episodes/cycle.py guard): comparisons push, not/and/or pop. Same checks as compile_guard."""
     if isinstance(expr, Compare):
         compile_guard(expr, index)  # the same error for an unknown variable or operator
         return [(GUARD_OPS.index(expr.op), index[expr.var], float(expr.value))]

@@ -1,6 +1,6 @@
 """A ros2 robot as a world of the coordinator: one process, one slot, evaluations in real time.
 
-It speaks the world processes' protocol (dse_cli/worldproc.py): ("ready", pid) once the robot has
+It speaks the world processes' protocol (dse_cli/backends/worldproc.py): ("ready", pid) once the robot has
 matched on DDS (or ("error", message) when it cannot), then ("result", 0, EvalResult) per request.
 Unlike a PyBullet world it is never killed on a deadline: its evaluation enforces time_timeout and
 the topic watchdog itself, and a SIGKILL would leave the robot with its last command. To stop it
@@ -18,7 +18,7 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ..localbackend import ProcessWorld
+from ..backends.local import ProcessWorld
 
 PARENT_CHECK_S = 0.5
 
@@ -61,7 +61,7 @@ def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], par
     if os.getppid() != parent_pid:
         return
     from .. import config as cfgmod
-    from ..assembly import prepare
+    from ..episodes.assembly import prepare
     from ..errors import DseError, Interrupted
     from .target import RobotEvaluator, sigterm_stops
     from .targets import Ros2Target

@@ -63,7 +63,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
     returns the control cycles simulated and how often the loop slipped behind its schedule.
     `record(topic, msg, t_ns)` sees every message; `notify` gets a line when a cmd_vel publisher is
     refused (incompatible QoS)."""
-    from ..episode import MOTOR_STREAM
+    from ..episodes.episode import MOTOR_STREAM
     from ..sim import robot as rb
     from ..sim.physics import build_world
 
@@ -71,7 +71,7 @@ def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | No
     spec = prep.world
     noise = spec.noise if cfg.noise else spec.without_noise().noise
     rng = np.random.default_rng(cfg.seed)
-    from ..corecache import warm_up as compile_core
+    from ..backends.corecache import warm_up as compile_core
 
     compile_core(notify)  # once per install, before the clock (and the ready line)
     node = Node(opts.domain_id, opts.network, opts.interface, opts.namespace)

@@ -28,9 +28,9 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from ..controller import TIME_STATE
-from ..cycle import guard_variables
-from ..episode import Setup, failure, number
+from ..episodes.controller import TIME_STATE
+from ..episodes.cycle import guard_variables
+from ..episodes.episode import Setup, failure, number
 from ..errors import DseError, Interrupted
 from ..proctree import signals_held
 from ..records import DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, Status
@@ -299,7 +299,7 @@ class RobotEvaluator:
         from ..sim.worldspec import ImportOptions, load_world
 
         self.prep, self.target, self.notify = prep, target, notify
-        from ..corecache import warm_up as compile_core
+        from ..backends.corecache import warm_up as compile_core
 
         compile_core(notify)  # once per install; loaded here, so no evaluation's clock counts it
         self.world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) \

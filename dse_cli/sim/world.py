@@ -249,7 +249,7 @@ class World:
         Returns contact: True when the robot came within CONTACT_TOL_M of anything.
 
         The steps are kinematic.drive_run (compiled); this method answers its contact queries. An
-        episode runs the same code for all slots at once (dse_cli/cycle.py)."""
+        episode runs the same code for all slots at once (dse_cli/episodes/cycle.py)."""
         st = self.state
         gains = (1.0 + slip[0], 1.0 + slip[1]) if slip else (1.0, 1.0)
         K.drive_begin(st.f, st.n, st.m, st.p, i, v, w, *gains, delay_s)

@@ -23,8 +23,8 @@ from typing import Callable
 
 from .. import config as cfgmod
 from .. import reading
-from .. import runs as runsmod
 from ..errors import DseError, Interrupted
+from ..run import runs as runsmod
 from ..storage import atomic_write_text
 from .spec import Study
 
@@ -116,7 +116,7 @@ def execute(study: Study, directory: Path, jobs: list[Job], parallel: int = 1, b
     """Run the jobs that are not finished, up to `parallel` at once as `dse evolve` processes (local,
     through runrepeat: logs/ and logs/summary.json), as Ray tasks (backend ray), or one by one through
     `launcher` (in this process: tests); then make sure every finished run is post-evaluated."""
-    from .. import runrepeat
+    from . import runrepeat
 
     directory = Path(directory)
     write_setup(study, directory)
@@ -148,7 +148,7 @@ def execute(study: Study, directory: Path, jobs: list[Job], parallel: int = 1, b
 def post_evaluate(run: Path) -> None:
     """The run's post-evaluation as its config.toml asks (num_post_eval, post_eval_physics), for what
     dse evolve did not finish (post_eval.json keeps what is done: nothing is evaluated twice)."""
-    from .. import posteval
+    from ..run import posteval
     from ..storage import lock_run_dir
 
     cfg = cfgmod.from_mapping(cfgmod.read_toml(run / "config.toml"), str(run / "config.toml"))

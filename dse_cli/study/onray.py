@@ -1,7 +1,7 @@
 """`dse study --backend ray`: each run of a study as one Ray task, which runs its `dse evolve` command
 on whichever node has room (num_cpus = the run's num_worlds), in the same working directory: the
 study directory must be on a file system every node shares, and dse installed at the same path.
-Each run stays reproducible from its seed, wherever it runs. Ray is started by raybackend.start_ray
+Each run stays reproducible from its seed, wherever it runs. Ray is started by backends/ray.start_ray
 (as for the Ray backend); with no ray_address an embedded local cluster on loopback serves the study alone."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def _run(cmd: list[str], cwd: str, log: str) -> int:
 def run_on_ray(jobs: list[Any], dir_logs: Path, address: str, num_worlds: int,
                echo: Callable[[str], None]) -> dict[str, int]:
     """Run every job's command as a Ray task; returns run name -> exit code. Ctrl-C cancels them."""
-    from ..raybackend import start_ray
+    from ..backends.ray import start_ray
 
     ray = start_ray(address, os.cpu_count() or 1, "--backend ray")
     dir_logs.mkdir(parents=True, exist_ok=True)

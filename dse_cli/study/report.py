@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from .. import config as cfgmod
-from .. import picture, reading, representative
+from .. import reading
 from ..errors import DseError
+from ..pictures import picture, representative
 from ..storage import atomic_write_bytes, atomic_write_text
 from . import results as studyresults
 from . import stats as studystats
@@ -169,7 +170,7 @@ def curves(study: Study, jobs: list[Job], path: Path) -> Path | None:
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    from ..curves import BEST_LABEL, aggregate_stats, best_column, load_stats
+    from ..pictures.curves import BEST_LABEL, aggregate_stats, best_column, load_stats
 
     fig = Figure(figsize=(8, 5), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
@@ -206,10 +207,10 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
     """Per condition its best run's final best: FSM graph and behaviour plot (one episode of the run's
     settings on the run's seed). Returns condition -> (caption, pictures)."""
 
-    from ..assembly import prepare
-    from ..behaviour_plot import plot_behaviour, record
+    from ..episodes.assembly import prepare
     from ..genome import genome_from_dict
-    from ..plots import MissingDotError, plot_fsm
+    from ..pictures.behaviour_plot import plot_behaviour, record
+    from ..pictures.plots import MissingDotError, plot_fsm
 
     ph = study.post_eval.physics[0]
     result: dict[str, tuple[str, list[Path]]] = {}
@@ -245,7 +246,7 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
 
 
 def _html_tables(tabs: dict[str, Any]) -> str:
-    from ..report import _table
+    from ..pictures.report import _table
 
     parts = []
     for ph, (summaries, pairs) in tabs.items():
@@ -264,7 +265,7 @@ def _html_tables(tabs: dict[str, Any]) -> str:
 def results_table(cols: list[str], rows: list[dict[str, Any]]) -> str:
     """results.csv as an HTML table that fits a 1400-pixel page: headings with spaces for underscores
     (so they wrap), run directories by their name, numbers to 4 significant digits."""
-    from ..report import _table
+    from ..pictures.report import _table
 
     def cell(r: dict[str, Any], c: str) -> Any:
         v = r.get(c, "")
@@ -275,7 +276,7 @@ def results_table(cols: list[str], rows: list[dict[str, Any]]) -> str:
 
 def write_html(study: Study, directory: Path, tabs: dict[str, Any], rows: list[dict[str, Any]],
                figures: list[Path], best: dict[str, tuple[str, list[Path]]]) -> Path:
-    from ..report import _img
+    from ..pictures.report import _img
 
     parts = [f"<h1>dse study {html.escape(study.name)}</h1><p>{html.escape(_intro(study))}</p>",
              "<h2>Post-evaluation</h2>" + _html_tables(tabs)]

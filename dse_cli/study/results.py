@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from .. import reading
-from .. import runs as runsmod
 from ..errors import DseError
 from ..records import Event
+from ..run import runs as runsmod
 from ..storage import atomic_write_text, csv_text
 from .jobs import Job
 from .spec import Study

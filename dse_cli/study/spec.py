@@ -12,7 +12,7 @@ from typing import Any
 from .. import config as cfgmod
 from ..config import Config
 from ..errors import ConfigError, DseError, closest, shorten
-from ..runrepeat import table
+from .runrepeat import table
 
 TOP_KEYS = ("study", "base", "conditions")
 STUDY_KEYS = ("name", "seeds", "post_eval")
@@ -119,7 +119,7 @@ def _overrides(data: dict[str, Any], where: str) -> dict[str, Any]:
 def run_config(base: dict[str, Any], overrides: dict[str, Any], post: PostEval, where: str) -> Config:
     """defaults < base < overrides, plus the post-evaluation keys; checked (values, ranges, world,
     fitness and plug-ins) as dse evolve checks them."""
-    from ..assembly import prepare
+    from ..episodes.assembly import prepare
 
     cfg = cfgmod.from_mapping({**base, **overrides}, where)
     extra = next((ph for ph in post.physics if ph != cfg.physics), "")

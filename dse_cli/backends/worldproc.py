@@ -1,0 +1,150 @@
+"""One world process: one PyBullet DIRECT client, one world with num_bots robot slots.
+
+It receives evaluation requests from the coordinator over a pipe, steps all its busy slots together
+and sends each result back as soon as it ends. Every failure inside an evaluation is reported as
+data (a FAIL result); the process itself only ends when told to, or when its parent is gone: it
+asks the kernel for SIGKILL on the parent's death and also watches its parent's pid.
+
+Messages, coordinator -> world: ("eval", [(slot, EvalRequest), ...]) and ("stop",).
+World -> coordinator: ("ready", pid), ("result", slot, EvalResult), ("error", message), and
+("compiling",) / ("compiled",) around any compilation of the core (Numba's "numba:compile" events: a
+cache that is missing or stale), so that the coordinator's deadlines leave a compiling world alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+import time
+from multiprocessing.connection import Connection
+from typing import Any
+
+PARENT_CHECK_S = 0.5
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the pid watch below still ends us
+        pass
+
+
+def _numba_without_blas_probe() -> None:
+    """Numba, when it loads its first compiled function, imports numba.np.arraymath, which imports
+    scipy.linalg only to learn whether np.dot and the like may use BLAS (`_HAVE_BLAS`): 0.35 s of a
+    world's 1.2-s start-up (bench.py core), for functions the compiled core does not call. That one
+    import is made here with scipy.linalg.cython_blas blocked, so the probe fails at once; nothing
+    else is blocked: scipy (and trimesh's use of it) imports as usual afterwards, in dse and in a
+    plug-in. Only a plug-in's own Numba code calling np.dot would find no BLAS in a world process."""
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules or "numba.np.arraymath" in sys.modules:
+        return
+    sys.modules[name] = None  # type: ignore[assignment]
+    try:
+        import numba.np.arraymath  # noqa: F401  (its BLAS probe runs now, and fails fast)
+    finally:
+        if name in sys.modules and sys.modules[name] is None:
+            del sys.modules[name]
+
+
+RECORDED_KEY = "_recorded_files"  # beside the config keys a world starts from: the files it must find unchanged
+
+
+def open_world(cfg_data: dict[str, Any], source: str) -> Any:
+    """The configuration loaded in this process, and a Runner over a new world built from it: what a
+    world process and a Ray world actor both start with. When `cfg_data` carries the run's recorded
+    files (RECORDED_KEY), a world, template, behaviour set or fitness plug-in edited since is refused."""
+    from .corecache import configure
+
+    configure()  # NUMBA_CACHE_DIR, inherited from the coordinator; decided afresh on another Ray node
+    _numba_without_blas_probe()
+    from .. import config as cfgmod
+    from ..episodes.assembly import check_recorded, prepare
+    from ..episodes.episode import Runner
+    from ..sim.physics import build_world
+
+    data = dict(cfg_data)
+    recorded = data.pop(RECORDED_KEY, None)
+    cfg = cfgmod.from_mapping(data, source)
+    prep = prepare(cfg)
+    if recorded:
+        check_recorded(prep, recorded)
+    return Runner(build_world(prep.world, cfg), prep.setup)
+
+
+def _report_compiling(conn: Connection) -> None:
+    """Tell the coordinator when Numba starts and ends compiling (outermost events only)."""
+    from numba.core import event
+
+    class Reporter(event.Listener):
+        depth = 0
+
+        def on_start(self, ev: Any) -> None:
+            self.depth += 1
+            if self.depth == 1:
+                conn.send(("compiling",))
+
+        def on_end(self, ev: Any) -> None:
+            self.depth -= 1
+            if self.depth == 0:
+                conn.send(("compiled",))
+
+    event.register("numba:compile", Reporter())
+
+
+# complexity over 10: a process entry point: start-up, the request loop and every way out in one place
+def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
+    """Entry point of a spawned world process."""
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
+    if os.getppid() != parent_pid:
+        return
+    from ..errors import DseError
+
+    try:
+        from .corecache import configure
+
+        configure()
+        _report_compiling(conn)
+        runner = open_world(cfg_data, "world process")
+        world = runner.world
+    except Exception as exc:  # it cannot start: say why, rather than die and be restarted for ever
+        import traceback
+
+        conn.send(("error", str(exc) if isinstance(exc, DseError) else traceback.format_exc().strip()))
+        return
+    conn.send(("ready", os.getpid()))
+    last_check = time.monotonic()
+    try:
+        while True:
+            if not runner.active:
+                if not conn.poll(PARENT_CHECK_S) and os.getppid() != parent_pid:
+                    return
+            while conn.poll():
+                msg = conn.recv()
+                if msg[0] == "stop":
+                    return
+                for slot, request in msg[1]:
+                    runner.start(slot, request)
+            for slot, result in runner.step():
+                conn.send(("result", slot, result))
+            now = time.monotonic()
+            if now - last_check > PARENT_CHECK_S:
+                last_check = now
+                if os.getppid() != parent_pid:
+                    return
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the coordinator is gone
+        return
+    except DseError as exc:
+        conn.send(("error", str(exc)))
+    finally:
+        world.close()
+
+
+if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
+    from .corecache import ensure_compiled, precompile
+
+    ensure_compiled(compile_fn=precompile)

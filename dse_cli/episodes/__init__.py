@@ -1,0 +1,1 @@
+"""An evaluation in a world: the compiled control cycle, spawn poses, swarms, episodes."""

@@ -1,0 +1,1 @@
+"""The evolutionary algorithm: ask/tell generations, survivor selection, ranking, Pareto fronts."""

@@ -1,0 +1,1 @@
+"""Every picture and report: curves, behaviour plots and animations, world plots, run reports."""
