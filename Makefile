@@ -24,7 +24,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 # the compiled core (Numba, cached in __pycache__), compiled at set-up rather than by the first run
 # (dse_cli/backends/corecache.py, which prints its own progress line); again whenever its sources change
-$(COMPILED): $(STAMP) $(wildcard dse_cli/*.py dse_cli/sim/*.py)
+$(COMPILED): $(STAMP) $(wildcard dse_cli/*.py dse_cli/*/*.py)
 	$(BIN)/python -m dse_cli.backends.worldproc
 	@touch $(COMPILED)
 

@@ -104,6 +104,10 @@ def pytest_collection_modifyitems(config, items):
         group = next((g for g in XDIST_GROUPS if item.get_closest_marker(g)), None)
         if group:
             item.add_marker(pytest.mark.xdist_group(group))
+    # the xdist groups first (stable: files keep their order): each is one worker's serial chain (real-time
+    # ROS 2 drives, Ray clusters, the docs, the cold compile) that the other workers then overlap instead
+    # of waiting for at the end
+    items.sort(key=lambda item: item.get_closest_marker("xdist_group") is None)
 
 
 @dataclasses.dataclass
@@ -375,13 +379,23 @@ class ServeRos2:
         assert self.proc.stderr is not None
         import selectors
 
-        with selectors.DefaultSelector() as sel:  # a server that hangs before its first line fails the test
+        from dse_cli.backends.corecache import COMPILING
+
+        self.ready_line = ""
+        with selectors.DefaultSelector() as sel:  # a server that hangs before its ready line fails the test
             sel.register(self.proc.stderr, selectors.EVENT_READ)
-            if not sel.select(timeout=START_TIMEOUT_S):
-                self.proc.kill()
-                raise AssertionError(f"serve-ros2 printed nothing in {START_TIMEOUT_S} s: {self.proc.communicate()}")
-        self.ready_line = self.proc.stderr.readline()  # the server is up (or has died)
-        assert self.ready_line.startswith("serving world arena_gate"), self.ready_line + self.proc.stderr.read()
+            end = time.monotonic() + START_TIMEOUT_S
+            while not self.ready_line or self.ready_line.startswith(COMPILING):  # the core compiled first: wait on
+                if not sel.select(timeout=max(0.0, end - time.monotonic())):
+                    self.proc.kill()
+                    raise AssertionError(f"serve-ros2 printed no ready line in {START_TIMEOUT_S} s: "
+                                         f"{self.ready_line!r} {self.proc.communicate()}")
+                self.ready_line = self.proc.stderr.readline()  # the server is up (or has died: "")
+                if not self.ready_line:
+                    break
+        if not self.ready_line.startswith("serving world arena_gate"):
+            self.proc.kill()  # before reading the rest: a live server's stderr never ends
+            raise AssertionError(self.ready_line + self.proc.communicate()[1])
 
     def stop(self) -> str:
         import signal

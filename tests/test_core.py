@@ -122,7 +122,8 @@ def test_precompile_compiles_what_a_world_process_runs():
     import subprocess
     import sys
 
-    code = ("from dse_cli import corecache, cycle\nfrom dse_cli.sim import contact, kinematic\n"
+    code = ("from dse_cli.backends import corecache\nfrom dse_cli.episodes import cycle\n"
+            "from dse_cli.sim import contact, kinematic\n"
             "corecache.precompile()\n"
             "print(*(len(f.signatures) for f in (cycle.advance, kinematic.drive_run, contact.clearance)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)

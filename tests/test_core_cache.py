@@ -109,7 +109,7 @@ def test_configure_sets_the_variable_numba_reads_and_children_inherit_the_decisi
 COMPILE_PROBE = """
 import sys, time
 from pathlib import Path
-from dse_cli import corecache
+from dse_cli.backends import corecache
 log = Path(sys.argv[1])
 def fake_compile():
     with log.open("a") as fh:

@@ -231,8 +231,8 @@ def test_switching_every_cycle_scores_below_honest_controllers(physics):
     from the last counted position: chatter 1.6 / 1.9 m, switcher 1.9 / 2.2 m, seed 1)."""
     prep = prep_for(world="arena_gate", fitness="gate", physics=physics)
 
-    def score(genome):
-        report = evaluate_genome(prep, genome, 1, 4)
+    def score(genome):  # 4 evaluations each (dynamic: 2, ~1 s of CPU each; the margins are tenfold)
+        report = evaluate_genome(prep, genome, 1, 4 if physics == "kinematic" else 2)
         assert {r.status for r in report.results} == {"DONE"}
         return report.mean_std()[0], float(np.mean([r.components["distance"] for r in report.results]))
 

@@ -269,7 +269,9 @@ def test_evolve_goes_on_when_its_robot_dies(tmp_path):
     what the robot did not finish, and ends normally."""
     d = domain(194, "kilted")
     robot = Peer("kilted", d, "robot", f"/ed{U}", tmp_path / "robot.json")
-    file = targets_file(tmp_path / "t.json", namespace=f"/ed{U}", domain_id=d, reset="none")
+    # a watchdog of 5 s, not 1: on a loaded machine the live robot's scans can stall for a second (a FAIL
+    # "lidar silent" before the kill, failed once beside two busy loops); the killed one is silent for good
+    file = targets_file(tmp_path / "t.json", namespace=f"/ed{U}", domain_id=d, reset="none", watchdog_s=5.0)
     run_dir = tmp_path / "run"
     proc, out, err = kill_once_driven(robot, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir),
                                       "--world", "arena_empty", "--num-population", "6", "--num-generations", "2",
@@ -279,7 +281,8 @@ def test_evolve_goes_on_when_its_robot_dies(tmp_path):
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     lost = [e for e in events if e["event"] == "robot_lost"]
     assert len(lost) == 1 and lost[0]["reason"].startswith("bot: robot silent"), lost
-    assert not [e for e in events if e["event"] == "fail"], events  # the robot's loss is no genome's failure
+    fails = [e for e in events if e["event"] == "fail"]
+    assert not fails, fails  # the robot's loss is no genome's failure
     assert (run_dir / "stats.csv").read_text().count("\n") == 1 + 3  # generations 0-2 all there
 
 

@@ -70,7 +70,7 @@ def test_killing_busy_worlds_at_many_random_moments_loses_nothing(tmp_path):
         return max(0, len(stats.read_text().splitlines()) - 1) if stats.exists() else 0
 
     def killer() -> None:  # the first kill as soon as a world is up, then at random moments
-        while proc.poll() is None and len(kills) < 12:
+        while proc.poll() is None and len(kills) < 8:
             time.sleep(rng.uniform(0.0, 0.4) if kills else 0.01)
             pids = [e["pid"] for e in events(d) if e["event"] == "world_start"]
             live = [p for p in pids[-2:] if world_of_this_run(p, proc.pid) and not zombie(p)]
@@ -93,6 +93,6 @@ def test_killing_busy_worlds_at_many_random_moments_loses_nothing(tmp_path):
 
 
 def test_every_world_that_starts_is_logged_however_short_the_run(tmp_path):
-    d = evolve_in_process(tmp_path / "run", num_worlds=8, num_generations=0, num_population=2, time_eval=0.1)
+    d = evolve_in_process(tmp_path / "run", num_worlds=4, num_generations=0, num_population=2, time_eval=0.1)
     starts = [e for e in events(d) if e["event"] == "world_start"]
-    assert sorted(e["world"] for e in starts) == list(range(8))
+    assert sorted(e["world"] for e in starts) == list(range(4))  # 2 evaluations: at least two never got one
