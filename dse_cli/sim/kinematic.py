@@ -81,7 +81,7 @@ def _address(typingctx, addr):  # the integer address as a void pointer
 def _bare(a):
     if not isinstance(a, types.Array) or a.layout != "C":
         raise TypingError(f"bare() takes a C-contiguous array, not {a}")
-    return lambda a: numba.carray(_address(a.ctypes.data), a.shape, a.dtype)
+    return lambda a: numba.carray(_address(a.ctypes.data), a.shape, a.dtype)  # type: ignore[call-arg]  # an intrinsic: typingctx is Numba's
 
 
 @jit
