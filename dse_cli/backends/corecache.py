@@ -146,7 +146,8 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
                 fcntl.flock(lock, fcntl.LOCK_EX)
         if stamp.is_file():  # the other process compiled it
             return False
-        say(f"{COMPILING}: ~20-50 s, longer on a busy machine (cache: {folder})")
+        where = os.environ.get(ENV) or f"{PACKAGE}'s own __pycache__ folders"
+        say(f"{COMPILING}: ~20-50 s, longer on a busy machine (cache: {where})")
         t0 = time.monotonic()
         compile_fn()
         try:
