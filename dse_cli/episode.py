@@ -23,7 +23,7 @@ from . import swarm
 from .behaviours import BehaviourSet
 from .config import Config
 from .controller import VARIABLES, Controller
-from .fitness import GATE_HYSTERESIS_M, Coverage, Door, Driver, FitnessFunction, Gate, LaserScan, Odometry
+from .fitness import GATE_HYSTERESIS_M, Coverage, Driver, FitnessFunction, Gate, LaserScan, Odometry
 from .records import DONE, FAIL, PROG, REST, TIMEOUT, WAIT, EvalRequest, EvalResult
 from .sim import kinematic as K
 from .sim import robot
@@ -49,7 +49,7 @@ class Setup:
         """A fresh fitness function: a built-in made for this configuration (its dist_collision,
         val_gate_bonus, …), a plug-in made as the user wrote it (it reads the documented config view)."""
         make: Any = self.make_fitness
-        return make(cfg=self.cfg) if make in (Driver, Gate, Coverage, Door) else make()
+        return make(cfg=self.cfg) if make in (Driver, Gate, Coverage) else make()
 
 
 class Batch:
@@ -175,11 +175,10 @@ class Episode:
         self.shared = ff.shared = world.layout == "shared"
         ff.reset()
         ff.running = True
-        # exactly these: a subclass is a plug-in; coverage (door) is driver's (gate's) compiled part plus its
-        # samples here (post)
-        kinds: dict[type, int] = {Driver: C.F_DRIVER, Gate: C.F_GATE, Coverage: C.F_DRIVER, Door: C.F_GATE}
+        # exactly these: a subclass is a plug-in; coverage is driver's compiled part plus its samples here (post)
+        kinds: dict[type, int] = {Driver: C.F_DRIVER, Gate: C.F_GATE, Coverage: C.F_DRIVER}
         self.kind = kinds.get(type(ff), C.F_PLUGIN)
-        self.cover_every = ff.sample_every if type(ff) in (Coverage, Door) else 0
+        self.cover_every = ff.sample_every if type(ff) is Coverage else 0
         if self.kind == C.F_PLUGIN:
             lid = spec.lidar
             self.odom_msg = Odometry()
@@ -232,13 +231,13 @@ class Episode:
         ff.t_robot_collision = float(e[C.TRCOL])
         if isinstance(ff, Gate):
             ff.gate_bonus, ff.gate_passes = float(e[C.GBONUS]), int(n[C.GPASSES])
-        if isinstance(ff, (Coverage, Door)):
+        if isinstance(ff, Coverage):
             ff.fitness = ff.score()
 
     def _cover(self, k: int) -> None:
         """A coverage sample (the built-in coverage, after the sync: visit() reads the distance)."""
         ff = self.ff
-        if self.cover_every and k % self.cover_every == 0 and isinstance(ff, (Coverage, Door)):
+        if self.cover_every and k % self.cover_every == 0 and isinstance(ff, Coverage):
             ff.visit(*ff.pose[:2])
             ff.fitness = ff.score()
 

@@ -41,7 +41,6 @@ import numpy as np
 
 from .config import DEFAULTS, Config, distance_every, move_samples
 from .sim.robot import BOUND_RADIUS_M
-from .doorfitness import Approach
 from .swarmfitness import SweptArea
 
 
@@ -319,8 +318,4 @@ class Coverage(SweptArea, Driver):
     """f = coverage_m2 · (1 − t_collision / t): the area the swarm swept (dse_cli/swarmfitness.py)."""
 
 
-class Door(Approach, Gate):
-    """f = gate's + val_door_approach · (1 − d_min / d_start): credit for getting to the gate (dse_cli/doorfitness.py)."""
-
-
-BUILTINS: dict[str, type[FitnessFunction]] = {"driver": Driver, "gate": Gate, "coverage": Coverage, "door": Door}
+BUILTINS: dict[str, type[FitnessFunction]] = {"driver": Driver, "gate": Gate, "coverage": Coverage}
