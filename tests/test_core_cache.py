@@ -60,6 +60,22 @@ def test_the_install_s_own_folders_when_they_are_writable(tmp_path):
     for sub in corecache.CORE_FOLDERS:
         (pkg / sub).mkdir(parents=True)
     assert corecache.choose({"HOME": str(tmp_path)}, pkg) == (None, "")
+    assert (pkg / "__pycache__").is_dir()  # where the stamp and the lock go, made if missing
+
+
+def test_the_stamp_is_written_in_a_fresh_install_s_own_folders(tmp_path, monkeypatch):
+    """A fresh install whose package has no __pycache__ yet (the core's code goes to episodes/ and sim/):
+    the first ensure_compiled compiles and leaves its stamp, the next finds it and compiles nothing."""
+    pkg = tmp_path / "pkg"
+    for sub in corecache.CORE_FOLDERS:
+        (pkg / sub).mkdir(parents=True)
+    monkeypatch.setattr(corecache, "PACKAGE", pkg)
+    monkeypatch.delenv(corecache.ENV, raising=False)
+    monkeypatch.delenv(corecache.NOTE_ENV, raising=False)
+    compiled: list[int] = []
+    assert corecache.ensure_compiled(lambda line: None, lambda: compiled.append(1)) is True
+    assert corecache.ensure_compiled(lambda line: None, lambda: compiled.append(1)) is False
+    assert compiled == [1] and list((pkg / "__pycache__").glob("dse-core-*.ok"))
 
 
 def test_a_read_only_install_falls_back_to_the_user_cache_with_one_line(tmp_path):

@@ -78,7 +78,9 @@ def choose(environ: Mapping[str, str], package: Path | None = None) -> tuple[Pat
     if given and _writable(Path(given)):
         return Path(given), ""
     why = f"{ENV}={given} cannot be written; " if given else ""
-    if all(_writable(package / sub / "__pycache__") for sub in CORE_FOLDERS):
+    # the stamp and its lock go into the package's own __pycache__ (made here when missing: since the
+    # core moved into episodes/ and sim/, nothing else makes it), the code into the core folders'
+    if all(_writable(package / sub / "__pycache__") for sub in (".", *CORE_FOLDERS)):
         return None, why and f"{why}using {package}'s own __pycache__"
     user = _user_dir(environ)
     if user is not None and _writable(user):
