@@ -1,8 +1,8 @@
 """docs/gate_finder.json, docs/arena-gate.md's hand-written measuring stick (issue 29): a gate finder exists
 in basic_4 and the gate fitness pays it more than anything that does not pass earns. From random start
 poses in the real kinematic arena_gate it passes the gate (a referee's pass) at least once per evaluation
-on average, and its mean fitness is above 12, the most a robot earns in 60 s without a pass (distance at
-the behaviours' 0.2 m/s, minus collision time)."""
+on average, and its mean fitness is above 12, about the most a robot earns in 60 s without a pass (distance at
+the behaviours' 0.2 m/s with zero-mean wheel slip, minus collision time; evolved shuttles: 11.4-11.7)."""
 
 from __future__ import annotations
 
@@ -32,5 +32,5 @@ def test_the_hand_written_finder_passes_from_random_poses_and_outscores_any_non_
     passes = sum(c["gate_passes"] for c in comps) / len(comps)
     fitness = sum(c["fitness"] for c in comps) / len(comps)
     assert passes >= 1.0
-    assert fitness > 12.0  # 60 s x 0.2 m/s: no machine without a pass scores more
+    assert fitness > 12.0  # 60 s x 0.2 m/s: about the most without a pass
     assert any(c["gate_passes"] == 0 for c in comps)  # and no perfect finder (7 of 20)
