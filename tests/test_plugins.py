@@ -535,3 +535,21 @@ def test_a_plugin_that_imports_scipy_loads_in_a_fresh_world_process(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["Runner", "False", "True"], out.stdout
+
+
+def test_a_plugin_s_traceback_shows_its_frames_not_those_of_dse_in_any_package(tmp_path):
+    """plugin_traceback hides every frame of dse_cli (the fitness in dse_cli/, the episode runner in
+    dse_cli/episodes/), not only those of the runner's own folder, and keeps the plug-in's."""
+    import dse_cli
+    from dse_cli.episodes.episode import plugin_traceback
+
+    plugin = {}
+    exec(compile("def fitness_updater():\n    raise ValueError('bad')\n", str(tmp_path / "fit.py"), "exec"), plugin)
+    ours: dict = {"call": plugin["fitness_updater"]}
+    exec(compile("def step():\n    call()\n", str(Path(dse_cli.__file__).parent / "fitness.py"), "exec"), ours)
+    try:
+        ours["step"]()
+    except ValueError as exc:
+        tb = plugin_traceback(exc)
+    assert "fit.py" in tb and "ValueError: bad" in tb
+    assert "dse_cli" not in tb, tb
