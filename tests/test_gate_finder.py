@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from dse_cli import config as cfgmod
-from dse_cli.assembly import prepare
-from dse_cli.evaluate import evaluate_genome
+from dse_cli.episodes.assembly import prepare
 from dse_cli.genome import load_genome
+from dse_cli.run.evaluate import evaluate_genome
 
 pytestmark = pytest.mark.sim
 

@@ -41,12 +41,13 @@ ROOM = (-2.0, 2.0, -1.5, 1.5)  # x_min, x_max, y_min, y_max of the fake robot's 
 LIDAR_X = -0.032  # the LDS-01 sits 3.2 cm behind the burger's centre
 
 
-class Stop(Exception):
-    pass
+STOPPED: list[int] = []  # the signals that asked this peer to end
 
 
 def on_signal(signum, frame):
-    raise Stop()
+    # a flag the spin loop reads, not an exception: raised from a handler, one can land in a __del__ (rclpy's
+    # Future), where Python ignores it, and the peer spun on until it was killed (seen with two busy loops)
+    STOPPED.append(signum)
 
 
 def stamp_s(msg) -> float:
@@ -239,11 +240,8 @@ def as_dict(msg):
 def spin(node, duration_s: float, done=lambda: False) -> None:
     end = time.monotonic() + duration_s if duration_s > 0 else math.inf
     print("ready", flush=True)
-    try:
-        while time.monotonic() < end and not done():
-            rclpy.spin_once(node, timeout_sec=0.02)
-    except Stop:
-        pass
+    while time.monotonic() < end and not done() and not STOPPED:
+        rclpy.spin_once(node, timeout_sec=0.02)
 
 
 def main() -> None:
