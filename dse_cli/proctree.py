@@ -64,8 +64,12 @@ def run_queue_wait(pid: int) -> float:
     """Seconds the main thread of process `pid` has spent ready to run but waiting for a CPU (the
     kernel's schedstat `run_delay`; 0.0 where there is none): time a busy machine took from it. The
     kernel adds a wait when the thread next gets a CPU, so a wait still going on shows up late."""
-    try:
-        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[1]) / 1e9
+    try:  # os.open/os.read, not Path.read_text: 10 µs, not 48 (the coordinator reads it at each dispatch)
+        fd = os.open(f"/proc/{pid}/schedstat", os.O_RDONLY)
+        try:
+            return int(os.read(fd, 128).split()[1]) / 1e9
+        finally:
+            os.close(fd)
     except (OSError, IndexError, ValueError):
         return 0.0
 
