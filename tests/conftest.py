@@ -129,10 +129,9 @@ def cold_compile(tmp_path_factory) -> ColdCompile:
     from dse_cli.backends import corecache
     from dse_cli.genome import genome_to_dict, load_genome
     from dse_cli.records import EvalRequest
-    from dse_cli.resources import template
     from dse_cli.template import load_template
 
-    cache = tmp_path_factory.mktemp("cold-compile") / "cache"
+    cache, start_timeout = tmp_path_factory.mktemp("cold-compile") / "cache", 8.0
     cfg = cfgmod.load(None, {"time_eval": 1.0, "num_worlds": 1}, cwd=Path("/nonexistent"))
     genome = genome_to_dict(load_genome(template("example_genome.json"), load_template().spec))
     events: list[dict] = []
@@ -141,12 +140,12 @@ def cold_compile(tmp_path_factory) -> ColdCompile:
         mp.setenv("NUMBA_BOUNDSCHECK", "1")  # read by the world process's Numba (this one read it at import)
         mp.setenv(corecache.NOTE_ENV, "")
         mp.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: False)
-        mp.setattr(co, "START_TIMEOUT_S", 8.0)
+        mp.setattr(co, "START_TIMEOUT_S", start_timeout)
         with co.Coordinator(cfg, on_event=events.append) as c:
             t0 = time.monotonic()
             [result] = c.evaluate([EvalRequest(0, genome, 1, 0)])
             took = time.monotonic() - t0
-    return ColdCompile(cache, result, events, took, 8.0)
+    return ColdCompile(cache, result, events, took, start_timeout)
 
 
 @pytest.fixture

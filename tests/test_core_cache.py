@@ -40,7 +40,7 @@ def blocked_dir(tmp_path: Path, name: str) -> Path:
 def package_with_unwritable_caches(tmp_path: Path) -> Path:
     """A copy of the package whose __pycache__ places are regular files (a read-only install, for root too)."""
     pkg = tmp_path / "pkg"
-    for sub in corecache.CORE_FOLDERS:
+    for sub in corecache.OWN_FOLDERS:
         (pkg / sub).mkdir(parents=True, exist_ok=True)
         (pkg / sub / "__pycache__").write_text("")
     return pkg
@@ -171,7 +171,7 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     subprocess.run(["find", str(src), "-name", "__pycache__", "-prune", "-exec", "rm", "-rf", "{}", ";"], check=True)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-compile", str(src)], check=True,
                    cwd=tmp_path)
-    for sub in corecache.CORE_FOLDERS:  # a read-only install (for root too): no __pycache__ can be made
+    for sub in corecache.OWN_FOLDERS:  # a read-only install (for root too): no __pycache__ can be made
         (site / "dse_cli" / sub / "__pycache__").write_text("")
     tmp = tmp_path / "tmp"
     tmp.mkdir()

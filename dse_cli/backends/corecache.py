@@ -32,6 +32,9 @@ from typing import Callable, Mapping, MutableMapping
 
 PACKAGE = Path(__file__).resolve().parent.parent  # dse_cli
 CORE_FOLDERS = ("episodes", "sim")  # where the compiled modules are (cycle; kinematic, lidar, contact)
+# the install's own folders the cache needs: the stamp and its lock in the package's __pycache__, the
+# code in the core folders' (each __pycache__ made here when missing: nothing else makes the first)
+OWN_FOLDERS = (".", *CORE_FOLDERS)
 ENV = "NUMBA_CACHE_DIR"
 NOTE_ENV = "DSE_CORE_CACHE_NOTE"  # the fallback's note, for the one process that prints it
 COMPILING = "compiling the simulation core, once per install"
@@ -78,9 +81,7 @@ def choose(environ: Mapping[str, str], package: Path | None = None) -> tuple[Pat
     if given and _writable(Path(given)):
         return Path(given), ""
     why = f"{ENV}={given} cannot be written; " if given else ""
-    # the stamp and its lock go into the package's own __pycache__ (made here when missing: since the
-    # core moved into episodes/ and sim/, nothing else makes it), the code into the core folders'
-    if all(_writable(package / sub / "__pycache__") for sub in (".", *CORE_FOLDERS)):
+    if all(_writable(package / sub / "__pycache__") for sub in OWN_FOLDERS):
         return None, why and f"{why}using {package}'s own __pycache__"
     user = _user_dir(environ)
     if user is not None and _writable(user):
