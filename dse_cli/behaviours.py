@@ -1,4 +1,4 @@
-"""Behaviour sets: named velocity commands with an obstacle stop (the original's basic_drive).
+"""Behaviour sets: named velocity commands with an obstacle stop (the original's basic_drive), and wall followers.
 
 A behaviour set is data, a TOML file: the shipped ones are found by name in
 ``templates/behaviours/``, a user's by path. See templates/behaviours/basic_4.toml.
@@ -16,6 +16,8 @@ from .config import read_toml
 from .errors import ConfigError, closest
 from .resources import template
 
+FOLLOW_SIDES = {"": 0, "left": 1, "right": -1}
+
 
 @dataclass(frozen=True)
 class Behaviour:
@@ -25,6 +27,16 @@ class Behaviour:
     index_obstacle: int  # scan index the obstacle check looks at (0 ahead, counter-clockwise)
     dist_obstacle: float  # m; 0 disables the check
     num_obstacle_med: int  # scan values around index_obstacle to take the median of
+    # a reactive behaviour: keep a wall on this side ("left", "right"; "" a fixed command) at dist_follow m,
+    # turning gain_follow rad/s per m of error, at most |vel_angular| rad/s (episodes/cycle.follow_command)
+    follow: str = ""
+    dist_follow: float = 0.3
+    gain_follow: float = 2.0
+
+    @property
+    def side(self) -> int:
+        """+1 keeps the wall on the left, -1 on the right, 0 drives (vel_linear, vel_angular) as given."""
+        return FOLLOW_SIDES[self.follow]
 
     def indices(self, num_rays: int) -> np.ndarray:
         half = self.num_obstacle_med // 2
@@ -96,19 +108,36 @@ def load_behaviour_set(name: str, relative_to: Path | None = None) -> BehaviourS
     table = data.get("behaviours")
     if not isinstance(table, dict) or not table:
         raise ConfigError(f"{path}: behaviours: expected at least one [behaviours.NAME] table")
-    keys = {"vel_linear", "vel_angular", "index_obstacle", "dist_obstacle", "num_obstacle_med"}
-    out = []
-    for bname, b in table.items():
-        where = f"behaviours.{bname}"
-        if not isinstance(b, dict):
-            raise ConfigError(f"{path}: {where}: expected a table")
-        for k in b:
-            if k not in keys:
-                raise ConfigError(f"{path}: {where}.{k}: unknown key{closest(k, keys)}; "
-                                  f"allowed: {', '.join(sorted(keys))}")
-        out.append(Behaviour(bname, _num(path, f"{where}.vel_linear", b.get("vel_linear", 0.0), -0.22, 0.22),
-                             _num(path, f"{where}.vel_angular", b.get("vel_angular", 0.0), -2.84, 2.84),
-                             _int(path, f"{where}.index_obstacle", b.get("index_obstacle", 0), 0, 359),
-                             _num(path, f"{where}.dist_obstacle", b.get("dist_obstacle", dist), 0, 3.5),
-                             _int(path, f"{where}.num_obstacle_med", b.get("num_obstacle_med", med), 1, 359)))
-    return BehaviourSet(path.stem, path, tuple(out))
+    return BehaviourSet(path.stem, path, tuple(_behaviour(path, bname, b, dist, med) for bname, b in table.items()))
+
+
+KEYS = {"vel_linear", "vel_angular", "index_obstacle", "dist_obstacle", "num_obstacle_med", "follow", "dist_follow",
+        "gain_follow"}
+
+
+def _behaviour(path: Path, bname: str, b: object, dist: float, med: int) -> Behaviour:
+    """One [behaviours.NAME] table, checked (the set's dist_obstacle and num_obstacle_med as defaults)."""
+    where = f"behaviours.{bname}"
+    if not isinstance(b, dict):
+        raise ConfigError(f"{path}: {where}: expected a table")
+    for k in b:
+        if k not in KEYS:
+            raise ConfigError(f"{path}: {where}.{k}: unknown key{closest(k, KEYS)}; allowed: {', '.join(sorted(KEYS))}")
+    follow = b.get("follow", "")
+    if follow not in FOLLOW_SIDES:
+        raise ConfigError(f"{path}: {where}.follow: expected \"left\" or \"right\" (the side to keep a wall on), "
+                          f"got {follow!r}")
+    beh = Behaviour(bname, _num(path, f"{where}.vel_linear", b.get("vel_linear", 0.0), -0.22, 0.22),
+                    _num(path, f"{where}.vel_angular", b.get("vel_angular", 0.0), -2.84, 2.84),
+                    _int(path, f"{where}.index_obstacle", b.get("index_obstacle", 0), 0, 359),
+                    _num(path, f"{where}.dist_obstacle", b.get("dist_obstacle", dist), 0, 3.5),
+                    _int(path, f"{where}.num_obstacle_med", b.get("num_obstacle_med", med), 1, 359), follow,
+                    _num(path, f"{where}.dist_follow", b.get("dist_follow", 0.3), 0.05, 3.5),
+                    _num(path, f"{where}.gain_follow", b.get("gain_follow", 2.0), 0.0, 50.0))
+    if follow and beh.vel_angular <= 0:
+        raise ConfigError(f"{path}: {where}.vel_angular: a follow behaviour turns at most vel_angular rad/s; "
+                          f"give it a positive number (e.g. 1.0)")
+    if not follow and any(k in b for k in ("dist_follow", "gain_follow")):
+        raise ConfigError(f"{path}: {where}: dist_follow and gain_follow are for a follow behaviour; "
+                          f"add follow = \"left\" or \"right\", or remove them")
+    return beh

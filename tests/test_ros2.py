@@ -77,6 +77,32 @@ def test_evaluation_over_ros2_matches_the_simulation(server, tmp_path):
     assert stamps == sorted(stamps)
 
 
+def test_a_follow_behaviour_over_ros2_drives_the_arc_it_drives_in_the_simulation(server, tmp_path):
+    """A wall follower (follow_6's follow_left: its command is computed from each scan) on serve-ros2 scores
+    as in-process and ends where it ends there; its commands turn by different rates, as its scans ask."""
+    srv = server(174, f"/fo{U}")
+    genome = tmp_path / "follower.json"
+    genome.write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6", "start": "f",
+                                  "states": {"f": {"behaviour": "follow_left"}}, "transitions": []}))
+    file = targets_file(tmp_path / "t.json", {"name": "sim", "type": "sim", "world": "arena_gate"},
+                        {"name": "bot", "type": "ros2", "namespace": f"/fo{U}", "domain_id": 174})
+    bag = tmp_path / "bag"
+    res = subprocess.run([DSE, "test-eval", str(genome), "--template", str(template("fsm_template_follow.json")),
+                          "--world", "arena_gate", "--targets", file, "--time-eval", "6", "--seed", "1", "--no-noise",
+                          "--bag", str(bag)], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = {line.split()[0]: line.split() for line in res.stdout.splitlines() if line.split()[:1] in (["sim"], ["bot"])}
+    sim, bot = float(rows["sim"][2]), float(rows["bot"][2])
+    assert sim > 0.5  # it drives (from the spawn pose, 0.5 m from the north wall, towards the middle wall)
+    assert abs(bot - sim) < 0.1 * sim, (sim, bot)
+    srv.stop()
+    from dse_cli.ros2.bag import read_bag
+
+    cmds = [m for t, _, m in read_bag(bag) if t == f"/fo{U}/cmd_vel"]
+    turns = {round(c.angular.z, 2) for c in cmds}
+    assert len(turns) >= 5 and max(abs(c.linear.x) for c in cmds) <= 0.22, sorted(turns)
+
+
 def test_serve_ros2_bag_round_trips(tmp_path):
     bag = tmp_path / "serve_bag"
     res = subprocess.run([DSE, "serve-ros2", "--world", "arena_gate", "--domain-id", "162", "--rate", "20",

@@ -176,9 +176,11 @@ def precompile() -> None:
     runs once, in this process: ensure_compiled calls it (under its lock) before any world
     starts, and `make setup` through it, so that world processes find the core compiled."""
     configure()
+    import numpy as np
+
     from .. import config as cfgmod
     from ..episodes.assembly import prepare
-    from ..episodes.cycle import guard_variables
+    from ..episodes.cycle import behaviour_command, guard_variables
     from ..episodes.episode import run_on_world
     from ..genome import genome_to_dict, load_genome
     from ..records import EvalRequest
@@ -195,6 +197,8 @@ def precompile() -> None:
         world.drive(0, 0.1, 0.1)  # the Python drive (a shared arena's, the ros2 target's)
         world.clearance(0, 0.0, 0.0, 0.0, 0.0)
         guard_variables(world.scan_raw(0), 0.12, 3.5)
+        # a ros2 target's behaviour commands (a follow behaviour's included)
+        behaviour_command(np.array([[0.2, 1.0, -1.0, 0.3, 2.0]]), 0, False, world.scan_raw(0), 0.12, 3.5)
     finally:
         world.close()
 

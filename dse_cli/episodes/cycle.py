@@ -30,6 +30,7 @@ from ..sim import kinematic as K
 from ..sim.contact import MARGIN_M, clearance
 from ..sim.kinematic import bare, inline, jit
 from ..sim.lidar import cast_dense, finish_into, ray_directions
+from ..sim.robot import MAX_LINEAR_MPS, WHEEL_SEPARATION_M
 
 # episode float columns
 E_V, E_W, DIST, TCOL, TRCOL, FIT, GBONUS, TLAST, PREVX, PREVY, PREVS, \
@@ -71,6 +72,71 @@ def guard(prog: np.ndarray, i: int, lo: int, hi: int, x: np.ndarray, stack: np.n
             top -= 1
             stack[top - 1] = (stack[top - 1] and stack[top]) if op == OP_AND else (stack[top - 1] or stack[top])
     return bool(stack[0])
+
+
+@inline
+def cone_min(r: np.ndarray, centre: int, half: int, range_min: float, range_max: float) -> float:
+    """The nearest return of a finished scan from ray centre - half to centre + half (too close reads
+    range_min, no return range_max, as in the guard variables)."""
+    n = r.shape[0]
+    m = range_max
+    for j in range(centre - half, centre + half + 1):
+        v = r[j % n]
+        v = range_min if v == 0.0 else (range_max if v > range_max else v)
+        if v < m:
+            m = v
+    return m
+
+
+@inline
+def follow_command(v: float, w_max: float, side: float, dist: float, gain: float, r: np.ndarray, range_min: float,
+                   range_max: float) -> tuple[float, float]:
+    """The command of a follow behaviour (behaviours.Behaviour.follow) from the finished scan r (ray j at
+    2πj/n counter-clockwise from ahead): keep the nearest wall on `side` (+1 left, -1 right) square to
+    that side, `dist` m away. Its nearest return on that side (bearings 0 to ±180°) farther than 3 dist:
+    straight on, until a wall comes near; else turn 4 rad/s per rad that return's bearing is off ±90°
+    plus gain rad/s per m it is off dist, at most w_max: round a wall's end (a corner, a gate's post)
+    that keeps the robot on an arc of about dist. Something within ±15° of ahead: slower from 1.7 dist
+    on, and nearer than 0.7 dist a turn away from that side on the spot. Slower too where the outer
+    wheel would exceed the burger's wheel speed, so that the arc is the one asked for in either physics,
+    not one the motors clip. The compiled cycle and the ros2 target both run this (behaviour_command)."""
+    n = r.shape[0]
+    cone = max(1, n // 24)
+    front, near, bearing = range_max, range_max, 0.0
+    for a in range(-cone, n // 2 + 1):  # from 15° past ahead round that side to straight behind
+        j = (a if side > 0.0 else -a) % n
+        d = r[j]
+        d = range_min if d == 0.0 else (range_max if d > range_max else d)
+        if a <= cone and d < front:
+            front = d
+        if a >= 0 and d < near:
+            near, bearing = d, (2.0 * math.pi * j / n if j <= n // 2 else 2.0 * math.pi * j / n - 2.0 * math.pi)
+    if front < 0.7 * dist:
+        return 0.0, -side * w_max
+    slow = (front - 0.7 * dist) / dist
+    v = v * (slow if slow < 1.0 else 1.0)
+    if near > 3.0 * dist:
+        return v, 0.0
+    err = bearing - side * 0.5 * math.pi
+    err = err - 2.0 * math.pi if err > math.pi else (err + 2.0 * math.pi if err < -math.pi else err)
+    w = 4.0 * err + side * gain * (near - dist)
+    w = w_max if w > w_max else -w_max if w < -w_max else w
+    room = MAX_LINEAR_MPS - abs(w) * 0.5 * WHEEL_SEPARATION_M
+    return (v if v < room else (room if room > 0.0 else 0.0)), w
+
+
+@inline
+def behaviour_command(b_cmd: np.ndarray, b: int, blocked: bool, r: np.ndarray, range_min: float,
+                      range_max: float) -> tuple[float, float]:
+    """What behaviour b commands this cycle: (0, 0) while its obstacle stop sees something, a follow
+    behaviour's command from the finished scan r, else its fixed (v, w). b_cmd rows: (v, w, side,
+    dist_follow, gain_follow) (episode.Batch). The compiled cycle and the ros2 target both run this."""
+    if blocked:
+        return 0.0, 0.0
+    if b_cmd[b, 2] != 0.0:
+        return follow_command(b_cmd[b, 0], b_cmd[b, 1], b_cmd[b, 2], b_cmd[b, 3], b_cmd[b, 4], r, range_min,
+                              range_max)
+    return b_cmd[b, 0], b_cmd[b, 1]
 
 
 @jit
@@ -241,7 +307,7 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise,
                 break
         b = beh_of[i, ei[i, STATE]]
         ei[i, BEH] = b
-        v, w = (0.0, 0.0) if blocked[i, b] else (b_cmd[b, 0], b_cmd[b, 1])
+        v, w = behaviour_command(b_cmd, b, blocked[i, b], ranges[i], c[C_RMIN], c[C_RMAX])
         ef[i, E_V], ef[i, E_W] = v, w
         gl, gr, dl = (1.0 + act[i, k, 0], 1.0 + act[i, k, 1], act[i, k, 2]) if act.shape[1] else (1.0, 1.0, 0.0)
         if not c[C_KINEMATIC]:

@@ -78,7 +78,8 @@ class Batch:
         for j, b in enumerate(behaviours):
             b_idx[j, :b.num_obstacle_med] = b.indices(nr)
         caster = world.caster
-        self.fixed = (np.array([robot.clamp_command(b.vel_linear, b.vel_angular) for b in behaviours], dtype=float),
+        self.fixed = (np.array([(*robot.clamp_command(b.vel_linear, b.vel_angular), b.side, b.dist_follow,
+                                 b.gain_follow) for b in behaviours], dtype=float),
                       np.array([b.dist_obstacle for b in behaviours]), b_idx,
                       np.array([b.num_obstacle_med for b in behaviours], dtype=np.int64),
                       caster.ca, caster.sa, caster._static, caster._circles, world.contact_shapes, np.empty((2, nr)))

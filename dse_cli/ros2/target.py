@@ -29,7 +29,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from ..episodes.controller import TIME_STATE
-from ..episodes.cycle import guard_variables
+from ..episodes.cycle import behaviour_command, guard_variables
 from ..episodes.episode import Setup, failure, number
 from ..errors import DseError, Interrupted
 from ..proctree import signals_held
@@ -184,14 +184,16 @@ def silent(result: EvalResult) -> bool:
     return result.status == FAIL and result.message.startswith(SILENT)
 
 
-def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360) -> None:
-    """Run once what a control cycle runs (the compiled scan sectors, the obstacle stops, every guard),
-    before the real-time clock starts: in a new process the compiled code loads (or compiles) on its
-    first call, which inside the loop stalled the first cycle for seconds."""
+def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | None = None) -> None:
+    """Run once what a control cycle runs (the compiled scan sectors, the obstacle stops, the behaviours'
+    commands, every guard), before the real-time clock starts: in a new process the compiled code loads
+    (or compiles) on its first call, which inside the loop stalled the first cycle for seconds."""
     r = np.full(n_rays, 1.0)
     x = guard_variables(r, 0.12, 3.5) + [0.0]
-    for b in behaviours:
+    for k, b in enumerate(behaviours):
         b.sees_obstacle(r, b.indices(n_rays))
+        if cmds is not None:
+            behaviour_command(cmds, k, False, r, 0.12, 3.5)
     for ts in ctrl.transitions:
         for guard, _ in ts:
             guard(x)
@@ -213,14 +215,17 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
         return failure(request, exc, wall0)
     spawn = world.spawn[0] if world is not None else None
     behaviours = setup.behaviours.behaviours
-    cmds = [rb.clamp_command(b.vel_linear, b.vel_angular) for b in behaviours]
+    cmds = np.array([(*rb.clamp_command(b.vel_linear, b.vel_angular), b.side, b.dist_follow, b.gain_follow)
+                     for b in behaviours], dtype=float)  # the compiled cycle's rows (episode.Batch)
     dt, n_cycles = cfg.time_cycle, max(1, round(cfg.time_eval / cfg.time_cycle))
     x = [0.0] * 6
     blocked = [False] * len(behaviours)
     idx: list[np.ndarray] = []
     n_rays = -1
+    r = np.full(len(scan.ranges) or 360, np.inf)  # the last scan, as the follow behaviours read it
+    r_min, r_max = float(scan.range_min), float(scan.range_max)
     state, k_enter = ctrl.start, 0
-    warm_up(ctrl, behaviours, len(scan.ranges) or 360)
+    warm_up(ctrl, behaviours, len(scan.ranges) or 360, cmds)
     link.say_state(ctrl.state_names[state])
     t_start = time.monotonic()  # cycle k is due at t_start + k * dt; an overrun moves it (slips), never bursts
     last_scan = last_odom = t_start
@@ -237,7 +242,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                 r = M.ranges_of(scan, t.zero_range)
                 if len(r) != n_rays:
                     n_rays, idx = len(r), [b.indices(len(r)) for b in behaviours]
-                x[:5] = guard_variables(r, float(scan.range_min), float(scan.range_max))
+                r_min, r_max = float(scan.range_min), float(scan.range_max)
+                x[:5] = guard_variables(r, r_min, r_max)
                 blocked = [b.sees_obstacle(r, i) for b, i in zip(behaviours, idx)]
                 scan.ranges = r
                 ff.scan_handler(scan)
@@ -256,7 +262,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                     link.say_state(ctrl.state_names[state])
                     break
             b = ctrl.behaviour_of[state]
-            link.send(*((0.0, 0.0) if blocked[b] else cmds[b]))
+            link.send(*behaviour_command(cmds, b, blocked[b], r, r_min, r_max))
             k += 1
             ff.time_s = k * dt
             if odom is not None:
