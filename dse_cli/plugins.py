@@ -33,6 +33,7 @@ from .config import PLUGIN_NAME, Config
 from .errors import ConfigError, DseError, GenomeError, PluginError, closest
 from .fitness import BUILTINS, FitnessFunction
 from .genome import Genome, GenomeSpec, genome_from_dict, genome_to_dict
+from .resources import shown
 
 if TYPE_CHECKING:
     from .template import Template
@@ -64,7 +65,7 @@ def describe(cfg: Config, fitness_source: str, origins: dict[str, str]) -> list[
     if cfg.file_evolver:
         parts.append(f"evolver Evolver from {cfg.file_evolver} ({origins.get('file_evolver', 'the config file')})")
     if cfg.file_template:
-        parts.append(f"template {cfg.file_template} ({origins.get('file_template', 'the config file')})")
+        parts.append(f"template {shown(cfg.file_template)} ({origins.get('file_template', 'the config file')})")
     if cfg.file_evolver and cfg.file_start_genome:
         parts.append(f"start genome {cfg.file_start_genome} ({origins.get('file_start_genome', 'the config file')})")
     return parts

@@ -21,3 +21,23 @@ def data_dir(name: str) -> Path:
 def template(name: str) -> Path:
     """A file shipped in templates/ (config.toml, fsm_template.json, example_genome.json, …)."""
     return data_dir("templates") / name
+
+
+def shown(path: str | Path) -> str:
+    """A file as a header line names it: a shipped template by its name (fsm_template_follow.json, which
+    the template options and a world's [evolve] table take as it is), anything else as given."""
+    p = Path(path)
+    return p.name if p.parent == data_dir("templates") and p.is_file() else str(path)
+
+
+def shipped_template_of(behaviour_set: str) -> Path | None:
+    """The first genome template in templates/ that uses `behaviour_set` (e.g. follow_6), else None."""
+    import json
+
+    for path in sorted(template("").glob("fsm_template*.json")):
+        try:
+            if json.loads(path.read_text()).get("behaviour_set") == behaviour_set:
+                return path
+        except (OSError, ValueError, AttributeError):
+            continue
+    return None

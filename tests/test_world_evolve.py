@@ -18,8 +18,22 @@ def _world(tmp_path: Path, table: str, name: str = "w") -> Path:
     return tmp_path
 
 
-def test_arena_gate_keeps_the_originals_settings():
-    assert load_world("arena_gate").evolve == ()  # a measured random-start table evolved no passer
+def test_arena_gate_asks_for_random_starts_and_the_wall_followers():
+    from dse_cli.resources import template
+
+    assert dict(load_world("arena_gate").evolve) == {
+        "spawn_mode": "random", "file_template": str(template("fsm_template_follow.json").resolve())}
+
+
+def test_a_template_named_by_the_world_is_found_beside_it_or_among_the_shipped_ones(tmp_path):
+    (tmp_path / "mine.json").write_text("{}")
+    assert dict(load_world("w", _world(tmp_path, '[evolve]\nfile_template = "mine.json"\n')).evolve) == {
+        "file_template": str((tmp_path / "mine.json").resolve())}
+    with pytest.raises(WorldError) as exc:
+        load_world("w", _world(tmp_path, '[evolve]\nfile_template = "nowhere.json"\n'))
+    msg = str(exc.value)
+    assert msg.startswith(f"{tmp_path / 'w.toml'}: evolve.file_template: no file") and "\n" not in msg
+    assert "relative to the world file" in msg
 
 
 def test_the_table_applies_only_where_neither_flag_nor_config_file_sets_the_key(tmp_path):
@@ -70,3 +84,21 @@ def test_dse_evolve_names_the_world_settings_on_its_first_line(tmp_path, monkeyp
     first = r.output.strip().splitlines()[0]
     assert "world w's evolve table:" in first and "spawn_mode random" in first
     assert "num_generations" not in first  # the flag set it
+
+
+@pytest.mark.sim
+def test_a_template_from_the_world_is_the_one_evolve_uses_and_says_so(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+    from dse_cli.resources import template
+
+    monkeypatch.chdir(tmp_path)
+    wd = _world(tmp_path, '[evolve]\nfile_template = "fsm_template_follow.json"\n')
+    r = CliRunner().invoke(app, ["evolve", "--world", "w", "--worlds-dir", str(wd), "--dry-run"])
+    assert r.exit_code == 0, r.output
+    first = " ".join(r.output.split())  # (rich wraps the header)
+    assert "template fsm_template_follow.json (world w's evolve table)" in first  # a shipped one by its name
+    r = CliRunner().invoke(app, ["evolve", "--world", "w", "--worlds-dir", str(wd), "--template",
+                                 str(template("fsm_template.json")), "--dry-run"])
+    assert r.exit_code == 0 and "evolve table" not in r.output  # the flag wins

@@ -48,7 +48,6 @@ def prepare(cfg: Config, origins: dict[str, str] | None = None,  # noqa: C901
     resolved: its fitness is the world file's `fitness` when neither fitness nor file_fitness is set.
     `origins` says where keys came from (for the fitness source: "--fitness-file", "./fitness.py, found
     in the working directory", ...)."""
-    tmpl = load_template(cfg.file_template or None)
     world = load_world(cfg.world, cfg.worlds_dir or None, ImportOptions.of(cfg))
     from ..sim.worldspec import check_physics, check_rates
 
@@ -56,6 +55,7 @@ def prepare(cfg: Config, origins: dict[str, str] | None = None,  # noqa: C901
     if explicit is not None and world.evolve:  # dse evolve: the world's [evolve] where no flag or file set a key
         applied = tuple((k, v) for k, v in world.evolve if k not in explicit)
         cfg = config_from_mapping(dict(applied), f"{world.path}: evolve", cfg)
+    tmpl = load_template(cfg.file_template or None)  # (after the world's [evolve]: it may name the template)
     check_physics(world, cfg.physics)
     check_rates(world, cfg.time_cycle)
     if cfg.spawn and cfg.spawn_file:

@@ -168,7 +168,8 @@ def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # no
         raise check.fail(
             "behaviour_set",
             f"the genome uses behaviour set '{behaviour_set}' but the template uses '{spec.behaviour_set}'; "
-            f"{valid_set}, or give a template of '{behaviour_set}' with --template FILE",
+            f"{valid_set}, or give a template of '{behaviour_set}' with --template FILE"
+            f"{_shipped(behaviour_set)}",
         )
 
     raw_states = top["states"]
@@ -296,3 +297,11 @@ def reachable_states(g: Genome) -> set[str]:
                 seen.add(t.dst)
                 todo.append(t.dst)
     return seen
+
+
+def _shipped(behaviour_set: str) -> str:
+    """' (shipped: PATH)' when a template in templates/ uses `behaviour_set`, else ''."""
+    from ..resources import shipped_template_of
+
+    path = shipped_template_of(behaviour_set)
+    return f" (shipped: {path})" if path else ""

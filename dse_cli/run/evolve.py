@@ -171,15 +171,18 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     assert run_dir is not None
     files = (_recorded(resume) if resume is not None else None) or recorded_files(prep, evolver_path)
     return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
-                plugins=world_settings(prep) + describe(cfg, prep.fitness_source, origins), files=files)
+                plugins=world_settings(prep) + describe(cfg, prep.fitness_source, {
+                    **{k: f"world {prep.world.name}'s evolve table" for k, _ in prep.world_settings}, **origins}),
+                files=files)
 
 
 def world_settings(prep: Prepared) -> list[str]:
     """The header's part naming what the world's [evolve] table set, e.g. "world arena_gate's evolve table:
     num_population 100, spawn_mode random" (the words, not "[evolve]": rich reads brackets as markup)."""
-    if not prep.world_settings:
+    shown_here = [(k, v) for k, v in prep.world_settings if k != "file_template"]  # describe() names the template
+    if not shown_here:
         return []
-    return [f"world {prep.world.name}'s evolve table: " + ", ".join(f"{k} {v}" for k, v in prep.world_settings)]
+    return [f"world {prep.world.name}'s evolve table: " + ", ".join(f"{k} {v}" for k, v in shown_here)]
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")

@@ -286,9 +286,10 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
                      fitness=fitness, evolve=_evolve_table(data.get("evolve", {}), path), **extra)
 
 
-# what a world's [evolve] table may set: the settings of the search, the start poses and the evaluation
-# time its task needs (not where or on what it runs: world, num_worlds, backend, seed, ...)
-EVOLVE_EXTRA = ("spawn_mode", "spawn_region", "time_eval")
+# what a world's [evolve] table may set: the settings of the search, the start poses, the evaluation
+# time and the genome template (its behaviour set) its task needs (not where or on what it runs: world,
+# num_worlds, backend, seed, ...)
+EVOLVE_EXTRA = ("spawn_mode", "spawn_region", "time_eval", "file_template")
 
 
 def _evolve_table(data: Any, path: Path) -> tuple[tuple[str, Any], ...]:
@@ -305,6 +306,15 @@ def _evolve_table(data: Any, path: Path) -> tuple[tuple[str, Any], ...]:
             why = "a world may not set this key" if k in cfgmod.FIELDS else f"unknown key{closest(k, allowed)}"
             raise WorldError(f"{path}: evolve.{k}: {why}; a world's [evolve] sets only the evolution keys of "
                              f"templates/config.toml and {', '.join(EVOLVE_EXTRA)} (others: a config file or flag)")
+    if isinstance(data.get("file_template"), str):  # a file beside the world, or a shipped template's name
+        from ..resources import template
+
+        beside, shipped = path.parent / data["file_template"], template(data["file_template"])
+        found = beside if beside.is_file() else shipped if shipped.is_file() else None
+        if found is None:
+            raise WorldError(f"{path}: evolve.file_template: no file {beside} and no shipped template "
+                             f"'{data['file_template']}'; give a genome template's path relative to the world file")
+        data = {**data, "file_template": str(found.resolve())}
     try:
         cfgmod.from_mapping(data, f"{path}: evolve", cfgmod.DEFAULTS)
     except ConfigError as exc:
