@@ -54,6 +54,7 @@ def test_labels_tell_runs_apart_by_what_differs():
     assert picture.short_labels([a, same]) == ["alpha", "alpha2"]  # nothing differs: names without timestamps
     assert picture.short_labels([a, a]) == ["run 1", "run 2"]
     assert picture.title([a, b], "fitness") == "fitness · arena_gate · fitness gate · seeds 7, 8 · 2 runs"
+    assert picture.seed_ranges([90, 81, 82, 83, 84, 85, 86, 87, 88, 89, 5, 7, 8, 8]) == "5, 7, 8, 81–90"
 
 
 def test_plot_stats_titles_units_and_legend(runs, tmp_path):

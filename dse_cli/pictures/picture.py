@@ -148,6 +148,20 @@ def join_values(values: Sequence[Any]) -> str:
     return ", ".join(dict.fromkeys(str(v) for v in values))
 
 
+def seed_ranges(seeds: Sequence[int]) -> str:
+    """The distinct seeds, ascending, three or more consecutive ones as a range: "1, 5, 81–90" (a title
+    that lists ten seeds one by one runs off the picture)."""
+    out: list[str] = []
+    todo = sorted(set(seeds))
+    while todo:
+        end = 0
+        while end + 1 < len(todo) and todo[end + 1] == todo[end] + 1:
+            end += 1
+        out += [f"{todo[0]}–{todo[end]}"] if end >= 2 else [str(s) for s in todo[:end + 1]]
+        todo = todo[end + 1:]
+    return ", ".join(out)
+
+
 def title(infos: Sequence[RunInfo], what: str) -> str:
     """`what` with the runs' world, fitness and seed(s): "fitness over generations · arena_gate ·
     fitness gate · seed 7"."""
@@ -160,7 +174,7 @@ def title(infos: Sequence[RunInfo], what: str) -> str:
     if fits:
         parts.append(f"fitness {join_values(fits)}")
     if seeds:
-        parts.append(f"seed{'s' if len(set(seeds)) > 1 else ''} {join_values(seeds)}")
+        parts.append(f"seed{'s' if len(set(seeds)) > 1 else ''} {seed_ranges(seeds)}")
     if len(infos) > 1:
         parts.append(f"{len(infos)} runs")
     return " · ".join(parts)
