@@ -42,7 +42,8 @@ fitness = "driver"
 # the keys arena_gate's [evolve] table sets, at their built-in defaults' values: `dse evolve` of SMALL as a
 # process (flags) and in this process (run.plan of a Config, which does not apply the table) are one run
 SMALL = {"world": "arena_gate", "num_population": 6, "num_generations": 3, "time_eval": 3.0, "seed": 42,
-         "spawn_mode": "fixed", "num_re_eval": 3, "min_evals_hall_of_fame": 3}
+         "spawn_mode": "fixed", "file_template": str(template("fsm_template.json")), "num_re_eval": 3,
+         "min_evals_hall_of_fame": 3}
 
 
 # A suite started in the background of a non-interactive shell (`make test &`, a CI step) inherits SIGINT

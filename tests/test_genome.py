@@ -328,7 +328,8 @@ def test_a_template_whose_behaviour_set_is_not_a_name_lists_the_known_sets(tmp_p
     from dse_cli.template import load_template
 
     data = json.loads(template("fsm_template.json").read_text())
-    for value, words in ((5, "expected the name of a behaviour set (known: basic_4) or the path of a .toml file"),
+    for value, words in ((5, "expected the name of a behaviour set (known: basic_4, follow_6) or the path of a "
+                             ".toml file"),
                          ("basic_5", "did you mean 'basic_4'?); known: basic_4")):
         (tmp_path / "t.json").write_text(json.dumps({**data, "behaviour_set": value}))
         with pytest.raises(ConfigError) as info:

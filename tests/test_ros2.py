@@ -38,6 +38,9 @@ DSE = str(Path(sys.executable).parent / "dse")
 GENOME = str(template("example_genome.json"))
 TIMEOUT_S = 120
 U = f"_{os.getpid()}"  # in every namespace: two test runs on one machine never share a topic
+# the original's template and start pose: a 2-individual initial population of follow_6 (arena_gate's
+# [evolve] table) can hold one genome twice, and these tests need two in the hall of fame
+BASIC = ["--template", str(template("fsm_template.json")), "--spawn-mode", "fixed"]
 
 
 def targets_file(path: Path, *entries: dict) -> str:
@@ -260,8 +263,8 @@ def test_post_eval_on_a_robot_with_manual_reset(server, tmp_path):
     evaluations dse waits for the manual reset, here said by an empty message on <ns>/dse_ready."""
     run_dir = tmp_path / "run"
     subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
-                    "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2", "--time-eval",
-                    "1.5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
+                    *BASIC, "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2",
+                    "--time-eval", "1.5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
                    check=True, capture_output=True, timeout=TIMEOUT_S)
     server(168, f"/pe{U}")
     file = targets_file(tmp_path / "t.json", {"name": "tb3", "type": "ros2", "namespace": f"/pe{U}", "domain_id": 168})
@@ -389,8 +392,8 @@ def test_a_killed_serve_ros2_is_one_fail_line(server, tmp_path, command):
         args = [GENOME, "--targets", file, "--time-eval", "30", "--seed", "1"]
     else:
         subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_gate",
-                        "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2", "--time-eval",
-                        "30", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
+                        *BASIC, "--num-population", "2", "--num-generations", "0", "--size-hall-of-fame", "2",
+                        "--time-eval", "30", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1"],
                        check=True, capture_output=True, timeout=TIMEOUT_S)  # 30-s evaluations: killed in the first
         args = [str(run_dir), "--targets", file, "--repeats", "1", "--target-repeats", "2"]
     watcher = Node(d, "loopback", namespace=f"/kill{U}")

@@ -234,10 +234,11 @@ def test_tools_given_a_gate_run_use_its_world_fitness_and_time(workdir, tmp_path
         assert "gate_passes" in res.stdout.splitlines()[1]  # the gate fitness's own column
     best = json.loads((run / "hall_of_fame.json").read_text())["individuals"][0]["genome"]
     (tmp_path / "best.json").write_text(json.dumps(best))
+    follow = str(template("fsm_template_follow.json"))  # what arena_gate's [evolve] table gave the run
     explicit = dse(tmp_path, "test-eval", "best.json", "--world", "arena_gate", "--fitness", "gate",
-                   "--time-eval", "2", "--seed", "1")
+                   "--time-eval", "2", "--seed", "1", "--template", follow, "--spawn-mode", "random")
     assert explicit.stdout.splitlines()[-1] == res.stdout.splitlines()[-1]  # the same fitness, bit for bit
-    default = dse(tmp_path, "test-eval", "best.json", "--time-eval", "2", "--seed", "1")
+    default = dse(tmp_path, "test-eval", "best.json", "--time-eval", "2", "--seed", "1", "--template", follow)
     assert "world arena_empty" in first_line(default) and "gate_passes" not in default.stdout
     res = dse(workdir, "test-eval", str(run), "--world", "arena_empty", "--seed", "1")
     assert "(--world from the command line)" in first_line(res) and "world arena_empty" in first_line(res)
