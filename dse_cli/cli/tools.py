@@ -121,6 +121,7 @@ def plot_fsm_cmd(
 
     Exit code 3 when the dot binary is missing (the .dot file is written then)."""
     from ..pictures.plots import genome_source, plot_fsm
+    from ..resources import shown
     from ..run import runs
     from ..template import load_template
 
@@ -133,7 +134,7 @@ def plot_fsm_cmd(
         if template is None:  # the run's own template
             cfg, _ = runs.settings(found.run_dir, {})
             template = Path(cfg.file_template) if cfg.file_template else None
-            head += [f"template {template} from {found.run_dir}/config.toml"] if template else []
+            head += [f"template {shown(template)} from {found.run_dir}/config.toml"] if template else []
     elif template is None and (template := _template_of_genome_file(path)) is not None:
         head.append(f"template {template.name} (the shipped one of its behaviour set)")
     if found.how or found.run_dir is not None or template is not None:
