@@ -56,3 +56,14 @@ class Controller:
         self.transitions = [tuple(ts) for ts in trans]
         # the same, as the compiled cycle runs them: per state, its transitions' (postfix guard, target)
         self.programs = progs
+
+    def step(self, state: int, x: Sequence[float]) -> int:
+        """The FSM's step of one control cycle as the ros2 target runs it (the compiled cycle's,
+        episodes/cycle.py, in Python): the first of `state`'s transitions whose guard holds for the guard
+        variables x (time_state counted from the cycle the state was entered) gives the next state, which
+        then starts at time_state 0; -1 when none holds. tests/test_fsm_agreement.py replays the compiled
+        cycle's traces through it."""
+        for guard, dst in self.transitions[state]:
+            if guard(x):
+                return dst
+        return -1

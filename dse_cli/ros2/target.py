@@ -256,11 +256,9 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
             if now - last_odom > t.watchdog_s:
                 return fail(f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s")
             x[TIME_STATE] = (k - k_enter) * dt
-            for guard, dst in ctrl.transitions[state]:
-                if guard(x):
-                    state, k_enter, x[TIME_STATE] = dst, k, 0.0
-                    link.say_state(ctrl.state_names[state])
-                    break
+            if (dst := ctrl.step(state, x)) >= 0:
+                state, k_enter, x[TIME_STATE] = dst, k, 0.0
+                link.say_state(ctrl.state_names[state])
             b = ctrl.behaviour_of[state]
             link.send(*behaviour_command(cmds, b, blocked[b], r, r_min, r_max))
             k += 1
