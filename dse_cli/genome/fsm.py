@@ -136,8 +136,8 @@ def _state_path(name: str) -> str:
     return f"states[{shown}]"
 
 
-# complexity over 10: genome validation: one check per field, each a one-line message naming it
-def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # noqa: C901
+# complexity over 10, over 60 statements: genome validation: one check per field, each a one-line message naming it
+def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # noqa: C901, PLR0915
     if not isinstance(data, dict):
         raise check.fail("", f'expected a JSON object with "format": "{FORMAT}", got {_show(data)}')
     if "format" not in data:

@@ -39,7 +39,8 @@ def animate_behaviour(rec: Recording, output: Path, fps: int = 20, speed: float 
     return animate(rec, output, fps, speed, look)
 
 
-def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) -> Path:
+# over 60 statements: one GIF's figure, legend, frames and writer, read top to bottom
+def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) -> Path:  # noqa: PLR0915
     """A GIF of the run: footprints coloured by state (outlined in each bot's colour when there are
     several), the trail so far coloured by state, moving bodies at each frame's time; a legend readable
     on a slide."""

@@ -55,8 +55,8 @@ class Robot:
         return self.cmd.take()
 
 
-# complexity over 10: a real-time server loop: set-up, the clock, and the shut-down paths together
-def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | None = None,  # noqa: C901
+# complexity over 10, over 60 statements: a real-time server loop: set-up, the clock, and the shut-down paths together
+def serve(prep: Any, opts: ServeOptions, *, on_ready: Callable[[str], None] | None = None,  # noqa: C901, PLR0915
           record: Callable[[str, Any, int], None] | None = None,
           notify: Callable[[str], None] | None = None) -> tuple[int, int]:
     """Run the robot until Ctrl-C / SIGTERM (KeyboardInterrupt reaches the caller) or opts.duration_s;

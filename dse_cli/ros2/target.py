@@ -199,8 +199,9 @@ def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | No
             guard(x)
 
 
-# complexity over 10: one real-time evaluation: its watchdogs, timeouts and the safety stop in one loop
-def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:  # noqa: C901
+# complexity over 10, over 60 statements: one real-time evaluation: its watchdogs, timeouts and the safety
+# stop in one loop
+def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:  # noqa: C901, PLR0915
     cfg, t = setup.cfg, link.target
     scan, odom = link.connect()  # the robot's own messages (Any: the plug-ins see them duck-typed)
     try:

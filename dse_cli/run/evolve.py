@@ -321,9 +321,9 @@ class _FailWatch:
         self.events(event)
 
 
-# complexity over 10: the run's sequence and its three ways out (failed generations, Ctrl-C, a failing disk), each
-# keeping the files
-def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901
+# complexity over 10, over 60 statements: the run's sequence and its three ways out (failed generations,
+# Ctrl-C, a failing disk), each keeping the files
+def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901, PLR0915
             on_start: Callable[[], None] | None = None,
             on_post_eval: Callable[[int, int], None] | None = None,
             on_end: Callable[[Callable[[list[EvalRequest]], list[EvalResult]]], None] | None = None) -> Evolution:

@@ -183,8 +183,8 @@ def _shape(t: _Table, kind: str) -> Shape:
     return Shape("cylinder", x, y, 0.0, 0.0, 0.0, r, z0, z0 + h)
 
 
-# complexity over 10: a world file: one check per table, each a one-line message naming it
-def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) -> WorldSpec:  # noqa: C901
+# complexity over 10, over 60 statements: a world file: one check per table, each a one-line message naming it
+def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) -> WorldSpec:  # noqa: C901, PLR0915
     top = _Table(data, "", path, TOP_KEYS)
     if data.get("format") != "dse-world":
         raise WorldError(f"{path}: format: expected \"dse-world\"")
