@@ -124,19 +124,26 @@ def _behaviour(path: Path, bname: str, b: object, dist: float, med: int) -> Beha
         if k not in KEYS:
             raise ConfigError(f"{path}: {where}.{k}: unknown key{closest(k, KEYS)}; allowed: {', '.join(sorted(KEYS))}")
     follow = b.get("follow", "")
-    if follow not in FOLLOW_SIDES:
+    if "follow" in b and follow not in ("left", "right"):  # (a list or table is not in it either)
         raise ConfigError(f"{path}: {where}.follow: expected \"left\" or \"right\" (the side to keep a wall on), "
                           f"got {follow!r}")
+    # a follower has no obstacle stop unless it asks for one: the set's 0.25 m would stop it for good in
+    # front of a wall before it turns away from it (at 0.7 dist_follow)
     beh = Behaviour(bname, _num(path, f"{where}.vel_linear", b.get("vel_linear", 0.0), -0.22, 0.22),
                     _num(path, f"{where}.vel_angular", b.get("vel_angular", 0.0), -2.84, 2.84),
                     _int(path, f"{where}.index_obstacle", b.get("index_obstacle", 0), 0, 359),
-                    _num(path, f"{where}.dist_obstacle", b.get("dist_obstacle", dist), 0, 3.5),
+                    _num(path, f"{where}.dist_obstacle", b.get("dist_obstacle", 0.0 if follow else dist), 0, 3.5),
                     _int(path, f"{where}.num_obstacle_med", b.get("num_obstacle_med", med), 1, 359), follow,
-                    _num(path, f"{where}.dist_follow", b.get("dist_follow", 0.3), 0.05, 3.5),
+                    # at most 1 m: the side's nearest return must be able to read farther than 3 dist_follow
+                    # (no wall: straight on) within the lidar's 3.5 m
+                    _num(path, f"{where}.dist_follow", b.get("dist_follow", 0.3), 0.05, 1.0),
                     _num(path, f"{where}.gain_follow", b.get("gain_follow", 2.0), 0.0, 50.0))
     if follow and beh.vel_angular <= 0:
         raise ConfigError(f"{path}: {where}.vel_angular: a follow behaviour turns at most vel_angular rad/s; "
                           f"give it a positive number (e.g. 1.0)")
+    if follow and beh.vel_linear <= 0:
+        raise ConfigError(f"{path}: {where}.vel_linear: a follow behaviour drives forward along the wall; "
+                          f"give it a positive speed (e.g. 0.2)")
     if not follow and any(k in b for k in ("dist_follow", "gain_follow")):
         raise ConfigError(f"{path}: {where}: dist_follow and gain_follow are for a follow behaviour; "
                           f"add follow = \"left\" or \"right\", or remove them")

@@ -24,8 +24,9 @@ def template(name: str) -> Path:
 
 
 def shown(path: str | Path) -> str:
-    """A file as a header line names it: a shipped template by its name (fsm_template_follow.json, which
-    the template options and a world's [evolve] table take as it is), anything else as given."""
+    """A file as a header line names it: a shipped template by its file name (fsm_template_follow.json,
+    as a world's [evolve] table names it; the --template options take its path, templates/NAME), anything
+    else as given."""
     p = Path(path)
     return p.name if p.parent == data_dir("templates") and p.is_file() else str(path)
 

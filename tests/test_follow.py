@@ -95,14 +95,32 @@ def test_a_blocked_or_fixed_behaviour_commands_as_before():
     ('follow = "up"\nvel_angular = 1.0', "behaviours.wf.follow", 'expected "left" or "right"'),
     ('follow = "right"\nvel_angular = 0.0', "behaviours.wf.vel_angular", "positive"),
     ('dist_follow = 0.3', "behaviours.wf", 'add follow = "left" or "right"'),
-    ('follow = "left"\nvel_angular = 1.0\ndist_follow = 9.0', "behaviours.wf.dist_follow", "from 0.05 to 3.5"),
+    ('follow = "left"\nvel_angular = 1.0\ndist_follow = 1.5', "behaviours.wf.dist_follow", "from 0.05 to 1,"),
+    ('follow = ["left"]\nvel_angular = 1.0', "behaviours.wf.follow", "got ['left']"),
+    ('follow = {side = "left"}\nvel_angular = 1.0', "behaviours.wf.follow", 'expected "left" or "right"'),
+    ('follow = ""\nvel_angular = 1.0', "behaviours.wf.follow", "got ''"),
+    ('follow = "left"\nvel_angular = 1.0\ndist_follow = "near"', "behaviours.wf.dist_follow", "got 'near'"),
+    ('follow = "left"\nvel_angular = 1.0\nvel_linear = -0.1', "behaviours.wf.vel_linear", "positive speed"),
 ])
 def test_a_bad_follow_behaviour_is_one_line_naming_file_and_key(tmp_path, body, key, fix):
     path = tmp_path / "mine.toml"
-    path.write_text(f'format = "dse-behaviours"\nversion = 1\n[behaviours.wf]\nvel_linear = 0.2\n{body}\n')
+    speed = "" if "vel_linear" in body else "vel_linear = 0.2\n"
+    path.write_text(f'format = "dse-behaviours"\nversion = 1\n[behaviours.wf]\n{speed}{body}\n')
     with pytest.raises(ConfigError) as exc:
         load_behaviour_set(str(path))
     assert str(exc.value).startswith(f"{path}: {key}") and fix in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_follower_has_no_obstacle_stop_unless_it_sets_one(tmp_path):
+    """The set's dist_obstacle (0.25 m ahead) would stop a follower for good in front of a wall, before it
+    turns away at 0.7 dist_follow: a follow behaviour's default is 0; one it gives is kept."""
+    path = tmp_path / "mine.toml"
+    path.write_text('format = "dse-behaviours"\nversion = 1\ndist_obstacle = 0.25\n'
+                    '[behaviours.go]\nvel_linear = 0.2\n'
+                    '[behaviours.wf]\nvel_linear = 0.2\nvel_angular = 1.0\nfollow = "left"\n'
+                    '[behaviours.wf2]\nvel_linear = 0.2\nvel_angular = 1.0\nfollow = "left"\ndist_obstacle = 0.1\n')
+    go, wf, wf2 = load_behaviour_set(str(path)).behaviours
+    assert (go.dist_obstacle, wf.dist_obstacle, wf2.dist_obstacle) == (0.25, 0.0, 0.1)
 
 
 def test_the_shipped_follow_set_is_basic_4_and_two_followers():

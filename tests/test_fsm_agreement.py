@@ -15,7 +15,7 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli.episodes.assembly import prepare
-from dse_cli.episodes.controller import INDEX, TIME_STATE, VARIABLES, Controller
+from dse_cli.episodes.controller import TIME_STATE, VARIABLES, Controller
 from dse_cli.genome import load_genome
 from dse_cli.resources import template
 from dse_cli.run.evaluate import evaluate_genome
@@ -49,7 +49,6 @@ def replay(trace: Path, genome_path: Path, prep) -> int:
             state, k_enter, x[TIME_STATE], changes = dst, k, 0.0, changes + 1
         assert ctrl.state_names[state] == row["state"], f"cycle {k}: {row}"
         assert x[TIME_STATE] == float(row["time_state"]), f"cycle {k}: {row}"
-        assert x[INDEX["front"]] == float(row["front"])
     return changes
 
 

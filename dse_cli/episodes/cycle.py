@@ -75,20 +75,6 @@ def guard(prog: np.ndarray, i: int, lo: int, hi: int, x: np.ndarray, stack: np.n
 
 
 @inline
-def cone_min(r: np.ndarray, centre: int, half: int, range_min: float, range_max: float) -> float:
-    """The nearest return of a finished scan from ray centre - half to centre + half (too close reads
-    range_min, no return range_max, as in the guard variables)."""
-    n = r.shape[0]
-    m = range_max
-    for j in range(centre - half, centre + half + 1):
-        v = r[j % n]
-        v = range_min if v == 0.0 else (range_max if v > range_max else v)
-        if v < m:
-            m = v
-    return m
-
-
-@inline
 def follow_command(v: float, w_max: float, side: float, dist: float, gain: float, r: np.ndarray, range_min: float,
                    range_max: float) -> tuple[float, float]:
     """The command of a follow behaviour (behaviours.Behaviour.follow) from the finished scan r (ray j at
@@ -96,7 +82,8 @@ def follow_command(v: float, w_max: float, side: float, dist: float, gain: float
     that side, `dist` m away. Its nearest return on that side (bearings 0 to ±180°) farther than 3 dist:
     straight on, until a wall comes near; else turn 4 rad/s per rad that return's bearing is off ±90°
     plus gain rad/s per m it is off dist, at most w_max: round a wall's end (a corner, a gate's post)
-    that keeps the robot on an arc of about dist. Something within ±15° of ahead: slower from 1.7 dist
+    that keeps the robot on an arc of about dist. Something within ±15° of ahead (one ray either side
+    when the scan has fewer than 24): slower from 1.7 dist
     on, and nearer than 0.7 dist a turn away from that side on the spot. Slower too where the outer
     wheel would exceed the burger's wheel speed, so that the arc is the one asked for in either physics,
     not one the motors clip. The compiled cycle and the ros2 target both run this (behaviour_command)."""
