@@ -171,3 +171,21 @@ def test_plot_fsm_of_an_exported_follow_genome_uses_its_sets_shipped_template(tm
     path.write_text(json.dumps(basic))
     res = cli("plot-fsm", str(path), "-o", str(tmp_path / "basic.dot"))
     assert res.exit_code == 0 and "template" not in res.output, res.output
+
+
+@pytest.mark.sim
+def test_test_eval_of_an_exported_follow_genome_uses_its_sets_template_unless_one_is_given(tmp_path, monkeypatch):
+    """A genome file outside a run, no --template and no config naming one: its set's shipped template
+    (said on the first line); a --template or a config file's file_template wins (and refuses it)."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "best.json"
+    path.write_text(json.dumps(FOLLOWER))
+    res = cli("test-eval", str(path), "--world", "arena_gate", "--time-eval", "2", "--seed", "1")
+    assert res.exit_code == 0, res.output
+    first = " ".join(res.output.split("\n")[0].split())
+    assert "template fsm_template_follow.json (the shipped one of its behaviour set) · world arena_gate" in first
+    res = cli("test-eval", str(path), "--time-eval", "2", "--template", str(template("fsm_template.json")))
+    assert res.exit_code != 0 and "uses behaviour set 'follow_6' but the template uses 'basic_4'" in res.output
+    (tmp_path / "config.toml").write_text(f'file_template = "{template("fsm_template.json")}"\n')
+    res = cli("test-eval", str(path), "--time-eval", "2")
+    assert res.exit_code != 0 and "but the template uses 'basic_4'" in res.output

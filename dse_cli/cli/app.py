@@ -170,12 +170,19 @@ def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:
 
 
 def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[dict[str, Any]] = None,
-              **flags: Any) -> tuple[Any, str]:
+              genome: Optional[Path] = None, **flags: Any) -> tuple[Any, str]:
     """As _load, but for a run (a run directory or its hall_of_fame.json) its own config.toml, or the
     --config given instead, under the flags given and what the command fixes; a fresh seed unless
-    --seed. Also the header note that says where the settings came from ("" when not from a run)."""
+    --seed. Also the header note that says where the settings came from ("" when not from a run). A
+    genome file outside a run whose behaviour set needs another template than the default, when neither
+    a flag nor the config file names one, gets the shipped template of its set, and the note says so."""
     if run_dir is None:
-        return _load(config, **flags, **(fixed or {})), ""
+        prep = _load(config, **flags, **(fixed or {}))
+        auto = genome_file_template(genome) if genome is not None and not prep.cfg.file_template else None
+        if auto is None:
+            return prep, ""
+        return (_load(config, **{**flags, "file_template": auto}, **(fixed or {})),
+                f"template {auto.name} (the shipped one of its behaviour set)")
     from ..episodes.assembly import prepare
     from ..run import runs
     from ..seeds import fresh_seed
@@ -187,6 +194,27 @@ def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[d
     prep = prepare(cfg)
     print_world_warnings(prep.world)
     return prep, note
+
+
+def genome_file_template(path: Path) -> Optional[Path]:
+    """For a genome file outside a run whose behaviour set is not the default template's (e.g. a follow_6
+    genome exported from an arena_gate run): the shipped template of its set, if there is one."""
+    import json
+
+    from ..resources import shipped_template_of
+    from ..template import load_template
+
+    try:
+        data = json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError, RecursionError):
+        return None  # the genome loader says what is wrong with it
+    if isinstance(data, dict) and isinstance(data.get("individuals"), list) and data["individuals"]:
+        first = data["individuals"][0]
+        data = first.get("genome") if isinstance(first, dict) else None
+    bset = data.get("behaviour_set") if isinstance(data, dict) else None
+    if not isinstance(bset, str) or bset == load_template(None).spec.behaviour_set:
+        return None
+    return shipped_template_of(bset)
 
 
 def join_models_path(flags: dict[str, Any]) -> None:

@@ -144,8 +144,8 @@ def eval_genome(
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
                          genome_first=True)
-    prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
-                               time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
+    prep, settings = _load_run(found.run_dir, config, genome=found.path, world=world, worlds_dir=worlds_dir,
+                               seed=seed, time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
                                fitness=fitness, file_fitness=file_fitness, file_template=file_template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
                                spawn=spawn, spawn_file=spawn_file, models_path=models_path,

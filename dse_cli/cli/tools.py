@@ -23,6 +23,7 @@ from .app import (
     _load_run,
     app,
     flags_of,
+    genome_file_template,
     out,
     user_errors,
 )
@@ -135,7 +136,7 @@ def plot_fsm_cmd(
             cfg, _ = runs.settings(found.run_dir, {})
             template = Path(cfg.file_template) if cfg.file_template else None
             head += [f"template {shown(template)} from {found.run_dir}/config.toml"] if template else []
-    elif template is None and (template := _template_of_genome_file(path)) is not None:
+    elif template is None and (template := genome_file_template(path)) is not None:
         head.append(f"template {template.name} (the shipped one of its behaviour set)")
     if found.how or found.run_dir is not None or template is not None:
         out.print(", ".join(head), markup=False)
@@ -143,27 +144,6 @@ def plot_fsm_cmd(
     target = output or (path / "best_fsm.png" if path.is_dir() else path.with_suffix(".png"))
     given = look(dpi, size) if dpi is not None or size is not None else None
     out.print(f"wrote {plot_fsm(g, target, title=title, look=given)}")
-
-
-def _template_of_genome_file(path: Path) -> Optional[Path]:
-    """For a genome file outside a run whose behaviour set is not the default template's (e.g. a follow_6
-    genome exported from an arena_gate run): the shipped template of its set, if there is one."""
-    import json
-
-    from ..resources import shipped_template_of
-    from ..template import load_template
-
-    try:
-        data = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError, RecursionError):
-        return None  # the genome loader says what is wrong with it
-    if isinstance(data, dict) and isinstance(data.get("individuals"), list) and data["individuals"]:
-        first = data["individuals"][0]
-        data = first.get("genome") if isinstance(first, dict) else None
-    bset = data.get("behaviour_set") if isinstance(data, dict) else None
-    if not isinstance(bset, str) or bset == load_template(None).spec.behaviour_set:
-        return None
-    return shipped_template_of(bset)
 
 
 def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str], worlds_dir: Optional[str],
@@ -179,7 +159,7 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
     prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
                                time_eval=time_eval, num_bots=num_bots, layout=layout, eval_mode=eval_mode,
                                physics=physics, time_timeout=time_timeout, fitness=fitness,
-                               file_fitness=file_fitness, fixed={"num_worlds": 1})
+                               file_fitness=file_fitness, fixed={"num_worlds": 1}, genome=found.path)
     r, which = (rank, f"rank {rank}") if rank is not None else runs.best_rank(found.path)
     g, title = genome_source(found.path, prep.template, r)
     head = [f"plot-behaviour: {found.how or found.path}", which if found.run_dir else "", settings,
