@@ -34,13 +34,15 @@ from ..sim.robot import MAX_LINEAR_MPS, WHEEL_SEPARATION_M
 
 # episode float columns
 E_V, E_W, DIST, TCOL, TRCOL, FIT, GBONUS, TLAST, PREVX, PREVY, PREVS, \
-    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN, MIN_MOVE, RING = range(22)
+    DIST_COLLISION, TC_FIT, VGB, TGB, GAX, GAY, GBX, GBY, GLEN, MIN_MOVE, CMD_V, CMD_W, RING = range(24)
 MOVE_RING = MOVE_SAMPLES_MAX + 1  # the last distance samples (x, y, path up to it): ef[RING + 3 * (j % MOVE_RING)]
 NEF = RING + 3 * MOVE_RING
 # episode int columns (NEI of them: the unpacking checks that there are as many names)
-NEI = 26
+NEI = 27
 PH, KK, KENTER, STATE, BEH, FIT_EVERY, FKIND, STEPMODE, HIST, DONE, SCANNED, NSCAN, CACC, RCACC, LIDCOL, \
-    NSAMP, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY, COUNTED, MOVE_W = range(NEI)
+    NSAMP, GSIDE, GTHROUGH, HASPREV, GPASSES, SHARED, HASGATE, NOISE_POS, DIST_EVERY, COUNTED, MOVE_W, \
+    CMD_B = range(NEI)
+# (CMD_B: the behaviour whose command from the current scan ef[CMD_V], ef[CMD_W] hold; -1 none yet)
 # world constants (c[...])
 NC = 10
 C_DT, C_RMIN, C_RMAX, C_LIDAR_X, C_SCAN_EVERY, C_PY_SCAN, C_KINEMATIC, C_NCYC, C_HYST, C_CONTACT = range(NC)
@@ -177,6 +179,7 @@ def _scan_done(i, c, ef, ei, vars_, raw, ranges, blocked, noise, b_dist, b_idx, 
         finish_into(raw[i], raw[i, :0], c[C_RMIN], c[C_RMAX], r)
     ei[i, NSCAN] += 1
     ei[i, SCANNED] = 1
+    ei[i, CMD_B] = -1  # a new scan: each behaviour's command is computed anew
     sector_minima(r, c[C_RMIN], c[C_RMAX], vars_[i])
     for b in range(b_dist.shape[0]):
         blocked[i, b] = b_dist[b] > 0 and median_below(r, b_idx[b], b_nmed[b], b_dist[b])
@@ -253,9 +256,9 @@ def _fitness(i, c, ef, ei, wf, wi, k) -> None:  # noqa: C901
 
 # at most 30 arguments: CPython passes more as *args, which Numba cannot inline
 @inline
-# complexity over 10: the compiled control cycle, one flat function so Numba inlines it into one loop (a call per cycle
-# costs)
-def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start, t_dst,  # noqa: C901
+# complexity over 10, over 60 statements: the compiled control cycle, one flat function so Numba inlines it into
+# one loop (a call per cycle costs)
+def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of, t_start, t_dst,  # noqa: C901, PLR0915
           p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack) -> int:
     """Slot i's control cycle (episode.py's order: scan, guards, drive, fitness): 0 when done, else a
     pause code; called again after the pause is served, it goes on."""
@@ -294,7 +297,10 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise,
                 break
         b = beh_of[i, ei[i, STATE]]
         ei[i, BEH] = b
-        v, w = behaviour_command(b_cmd, b, blocked[i, b], ranges[i], c[C_RMIN], c[C_RMAX])
+        if ei[i, CMD_B] != b:  # once per scan and behaviour, not every cycle: a follower's reads the whole scan
+            ef[i, CMD_V], ef[i, CMD_W] = behaviour_command(b_cmd, b, blocked[i, b], ranges[i], c[C_RMIN], c[C_RMAX])
+            ei[i, CMD_B] = b
+        v, w = ef[i, CMD_V], ef[i, CMD_W]
         ef[i, E_V], ef[i, E_W] = v, w
         gl, gr, dl = (1.0 + act[i, k, 0], 1.0 + act[i, k, 1], act[i, k, 2]) if act.shape[1] else (1.0, 1.0, 0.0)
         if not c[C_KINEMATIC]:

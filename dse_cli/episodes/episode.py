@@ -202,6 +202,7 @@ class Episode:
         n[C.HIST] = math.gcd(self.history_every, self.cover_every)  # post() at each history and coverage sample
         n[C.STEPMODE] = self.kind == C.F_PLUGIN or self.trace is not None or self.world.gui or self.record is not None
         n[C.NOISE_POS] = batch.noise.shape[1]  # none drawn yet
+        n[C.CMD_B] = -1  # no behaviour's command computed yet
         if self.kind != C.F_PLUGIN:
             e[C.DIST_COLLISION], e[C.TC_FIT] = ff.params["dist_collision"], ff.params["time_cycle"]
             assert isinstance(ff, Driver)
