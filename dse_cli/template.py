@@ -36,7 +36,9 @@ def load_template(path: str | Path | None = None) -> Template:  # noqa: C901
     from .reading import read_bytes
 
     if not path.exists() and not path.is_symlink():
-        raise ConfigError(f"genome template {path} not found")
+        shipped = template(path.name)
+        hint = f"; the shipped {path.name} is {shipped}" if path.name and shipped.is_file() else ""
+        raise ConfigError(f"genome template {path} not found{hint}")
     raw = read_bytes(path, "JSON genome template", error=ConfigError)
     try:
         data = json.loads(raw)

@@ -55,6 +55,9 @@ def test_labels_tell_runs_apart_by_what_differs():
     assert picture.short_labels([a, a]) == ["run 1", "run 2"]
     assert picture.title([a, b], "fitness") == "fitness · arena_gate · fitness gate · seeds 7, 8 · 2 runs"
     assert picture.seed_ranges([90, 81, 82, 83, 84, 85, 86, 87, 88, 89, 5, 7, 8, 8]) == "5, 7, 8, 81–90"
+    # a world file by its name, as the world calls itself (a path ran off plot-stats' title)
+    assert [picture.world_shown(w) for w in ("arena_gate", "/a/b/room.world", "maps/lab_map.yaml", "my.toml")] == [
+        "arena_gate", "room", "lab_map", "my"]
 
 
 def test_plot_stats_titles_units_and_legend(runs, tmp_path):

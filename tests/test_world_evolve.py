@@ -102,3 +102,27 @@ def test_a_template_from_the_world_is_the_one_evolve_uses_and_says_so(tmp_path, 
     r = CliRunner().invoke(app, ["evolve", "--world", "w", "--worlds-dir", str(wd), "--template",
                                  str(template("fsm_template.json")), "--dry-run"])
     assert r.exit_code == 0 and "evolve table" not in r.output  # the flag wins
+
+
+def test_an_imported_world_evolves_the_wall_followers_unless_told_otherwise(tmp_path):
+    """A Gazebo world or ROS map has no [evolve] table: dse evolve takes follow_6 there (basic_4's best was
+    below the example genome in half of room.world's seeds), named on the first line; a flag or config
+    file wins, and the other commands keep the template they are given."""
+    from dse_cli.plugins import describe
+    from dse_cli.resources import template
+    from dse_cli.run.evolve import evolve_origin
+
+    room = str(Path(__file__).parent / "fixtures" / "worlds" / "room.world")
+    follow = str(template("fsm_template_follow.json").resolve())
+    cfg, explicit = cfgmod.load_with_keys(None, {"world": room}, cwd=tmp_path)
+    prep = prepare(cfg, explicit=explicit)
+    assert prep.cfg.file_template == follow and prep.template.behaviours.name == "follow_6"
+    assert prep.world_settings == (("file_template", follow),)
+    origin = evolve_origin(prep)
+    assert origin == "dse's default for an imported world"
+    header = " ".join(describe(prep.cfg, prep.fitness_source, {"file_template": origin}))
+    assert "template fsm_template_follow.json (dse's default for an imported world)" in header
+    basic = str(template("fsm_template.json"))
+    cfg, explicit = cfgmod.load_with_keys(None, {"world": room, "file_template": basic}, cwd=tmp_path)
+    assert prepare(cfg, explicit=explicit).cfg.file_template == basic  # the flag wins
+    assert prepare(cfgmod.load(None, {"world": room}, cwd=tmp_path)).cfg.file_template == ""  # test-eval & co.

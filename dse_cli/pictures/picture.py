@@ -125,8 +125,14 @@ def run_info(path: Path) -> RunInfo:
         cfg = cfgmod.from_mapping(cfgmod.read_toml(run_dir / "config.toml"), str(run_dir / "config.toml"))
     except (DseError, OSError):
         return RunInfo(name)
-    return RunInfo(name, cfg.world, fitness_name(cfg), cfg.seed,
+    return RunInfo(name, world_shown(cfg.world), fitness_name(cfg), cfg.seed,
                    tuple((k, str(v)) for k, v in cfgmod.config_items(cfg) if k != "seed"))
+
+
+def world_shown(world: str) -> str:
+    """A world as a title names it: a shipped name as it is, a world file by its name (the stem, as the
+    world itself calls it): a path in a title ran off the picture."""
+    return Path(world).stem if "/" in world or Path(world).suffix else world
 
 
 def fitness_name(cfg: Any) -> str:

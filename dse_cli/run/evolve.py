@@ -172,7 +172,7 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
     files = (_recorded(resume) if resume is not None else None) or recorded_files(prep, evolver_path)
     return Plan(cfg, prep, run_dir, evolution, evolver_path, resume is not None, runs_root,
                 plugins=world_settings(prep) + describe(cfg, prep.fitness_source, {
-                    **{k: f"world {prep.world.name}'s evolve table" for k, _ in prep.world_settings}, **origins}),
+                    **{k: evolve_origin(prep) for k, _ in prep.world_settings}, **origins}),
                 files=files)
 
 
@@ -182,7 +182,12 @@ def world_settings(prep: Prepared) -> list[str]:
     shown_here = [(k, v) for k, v in prep.world_settings if k != "file_template"]  # describe() names the template
     if not shown_here:
         return []
-    return [f"world {prep.world.name}'s evolve table: " + ", ".join(f"{k} {v}" for k, v in shown_here)]
+    return [f"{evolve_origin(prep)}: " + ", ".join(f"{k} {v}" for k, v in shown_here)]
+
+
+def evolve_origin(prep: Prepared) -> str:
+    """Who set the world's evolve keys: its [evolve] table, or dse for an imported world."""
+    return prep.world.evolve_origin or f"world {prep.world.name}'s evolve table"
 
 
 PATH_KEYS = ("worlds_dir", "file_template", "file_targets", "file_fitness", "file_evolver", "file_start_genome")

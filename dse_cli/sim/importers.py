@@ -16,6 +16,19 @@ from .worldmodel import ImportOptions, Lidar, Mesh, Noise, Shape, WorldSpec
 
 DEFAULT_SIZE_M = (4.0, 3.0)
 PAD_M = 0.001
+# What `dse evolve` uses in an imported world where no flag or config file says otherwise (as a dse world's
+# [evolve] table; the first line names it): the wall-following set follow_6. With basic_4 (the original's
+# template) the default-budget best of room.world was below the hand-written example genome in 5 of 10
+# seeds (101-110: 3.0-6.8 against 7.55); with follow_6 all 10 beat it (9.83-11.74), and lab_map.yaml's
+# too (11.15-11.68 against 7.91; issue 29, docs/own-worlds.md).
+IMPORTED_ORIGIN = "dse's default for an imported world"
+
+
+def imported_evolve() -> tuple[tuple[str, str], ...]:
+    """The evolve keys of an imported world (the template's path where this dse is installed)."""
+    from ..resources import template
+
+    return (("file_template", str(template("fsm_template_follow.json").resolve())),)
 
 
 def _bounds(shapes: Sequence[Shape], meshes: Sequence[Mesh],
@@ -93,6 +106,7 @@ def import_world(path: Path, opts: ImportOptions | None = None) -> WorldSpec:
     size = (x1 - x0, y1 - y0)
     return WorldSpec(path.stem, path, digest, description, 0.005, size, tuple(shapes), (),
                      tuple((float(x), float(y), float(t)) for x, y, t in spawn), None, Lidar(), Noise(),
+                     evolve=imported_evolve(), evolve_origin=IMPORTED_ORIGIN,
                      meshes=tuple(meshes), center_m=((x0 + x1) / 2, (y0 + y1) / 2), parts=tuple([summary, *parts]),
                      warnings=tuple(warnings), notes=tuple(notes))
 

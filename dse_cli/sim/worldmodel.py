@@ -155,6 +155,7 @@ class WorldSpec:
     motor: Motor = Motor()
     fitness: str = ""  # the world's default fitness function (a name); empty: none
     evolve: tuple[tuple[str, Any], ...] = ()  # its [evolve] table: (config key, value) its task needs
+    evolve_origin: str = ""  # who set `evolve`, as the first line says it; "": "world NAME's evolve table"
     meshes: tuple[Mesh, ...] = ()
     center_m: tuple[float, float] = (0.0, 0.0)  # the arena's centre; (0, 0) for dse worlds
     parts: tuple[str, ...] = ()  # where the geometry came from, one line per source
