@@ -217,3 +217,16 @@ def test_statuses_and_events_are_one_vocabulary():
     assert json.dumps({"event": Event.FAIL, "status": Status.DONE}) == '{"event": "fail", "status": "DONE"}'
     assert set(COUNTED.values()) <= {f.name for f in dataclasses.fields(StatsRow)}
     assert set(FAULT_COUNTERS) < set(COUNTED.values())
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A name with a leading underscore is its module's own (issue 28: `from ..run import _lock` and the
+    like made private helpers an interface nobody owned); `from .bodies import quat as _quat` is fine."""
+    found = []
+    for name, path in MODULES.items():
+        for node in _import_nodes(ast.parse(path.read_text()), True):
+            ours = isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("dse_cli"))
+            if ours:
+                found += [f"{name}: from {'.' * node.level}{node.module or ''} import {a.name}"
+                          for a in node.names if a.name.startswith("_") and a.name != "__version__"]
+    assert not found, found

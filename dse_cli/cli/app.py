@@ -132,7 +132,7 @@ RankOpt = Annotated[Optional[int], typer.Option(min=1, help="entry of a hall_of_
                                                  "when the run was post-evaluated, else 1]", show_default=False)]
 
 
-def _load(config: Optional[Path], **flags: Any) -> Any:
+def load_prepared(config: Optional[Path], **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
     evaluation needs (Prepared); flags that are None were not given."""
     from .. import config as cfgmod
@@ -169,19 +169,19 @@ def _flag_values(flags: dict[str, Any]) -> dict[str, Any]:
     return flags
 
 
-def _load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[dict[str, Any]] = None,
+def load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[dict[str, Any]] = None,
               genome: Optional[Path] = None, **flags: Any) -> tuple[Any, str]:
-    """As _load, but for a run (a run directory or its hall_of_fame.json) its own config.toml, or the
+    """As load_prepared, but for a run (a run directory or its hall_of_fame.json) its own config.toml, or the
     --config given instead, under the flags given and what the command fixes; a fresh seed unless
     --seed. Also the header note that says where the settings came from ("" when not from a run). A
     genome file outside a run whose behaviour set needs another template than the default, when neither
     a flag nor the config file names one, gets the shipped template of its set, and the note says so."""
     if run_dir is None:
-        prep = _load(config, **flags, **(fixed or {}))
+        prep = load_prepared(config, **flags, **(fixed or {}))
         auto = genome_file_template(genome) if genome is not None and not prep.cfg.file_template else None
         if auto is None:
             return prep, ""
-        return (_load(config, **{**flags, "file_template": auto}, **(fixed or {})),
+        return (load_prepared(config, **{**flags, "file_template": auto}, **(fixed or {})),
                 f"template {auto.name} (the shipped one of its behaviour set)")
     from ..episodes.assembly import prepare
     from ..run import runs
@@ -232,7 +232,7 @@ def print_world_warnings(spec: Any) -> None:
         err.print(f"warning: {w}", markup=False)
 
 
-def _fmt(x: float) -> str:
+def fitness_text(x: float) -> str:
     return "FAIL" if math.isnan(x) else f"{x:.3f}"
 
 

@@ -32,10 +32,10 @@ from .app import (
     TimeTimeoutOpt,
     WorldOpt,
     WorldsDirOpt,
-    _fmt,
-    _load_run,
     app,
     err,
+    fitness_text,
+    load_run,
     out,
     print_table,
     std_text,
@@ -71,8 +71,8 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
     for i, (r, s) in enumerate(zip(report.results, report.seeds)):
         rtf = r.time_sim_s / r.wall_s if r.wall_s > 0 and r.time_sim_s else math.nan
         label = report.targets[i] if report.targets else str(i + 1)
-        fit = _fmt(r.fitness) if r.status == Status.DONE else str(r.status)
-        table.add_row(label, str(s), fit, *(_fmt(r.components.get(k, math.nan)) for k in comp_names),
+        fit = fitness_text(r.fitness) if r.status == Status.DONE else str(r.status)
+        table.add_row(label, str(s), fit, *(fitness_text(r.components.get(k, math.nan)) for k in comp_names),
                       "-" if math.isnan(rtf) else f"{rtf:.0f}x")
     print_table(table)
     if "t_collision" in comp_names:  # what it counts, as the summary, the report and the behaviour plot say
@@ -89,7 +89,8 @@ def _render_results(prep: Any, report: Any, seed: int, files: str = "") -> None:
     mean, std = report.mean_std()
     n = len(report.fitnesses)
     if n:
-        out.print(f"fitness mean ± std: {_fmt(mean)} ± {std_text(std, n, _fmt)} (n={n}, run seed {seed})")
+        spread = std_text(std, n, fitness_text)
+        out.print(f"fitness mean ± std: {fitness_text(mean)} ± {spread} (n={n}, run seed {seed})")
     else:
         out.print(f"fitness mean ± std: none, no evaluation ended DONE (run seed {seed})")
 
@@ -144,7 +145,7 @@ def eval_genome(
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
                          genome_first=True)
-    prep, settings = _load_run(found.run_dir, config, genome=found.path, world=world, worlds_dir=worlds_dir,
+    prep, settings = load_run(found.run_dir, config, genome=found.path, world=world, worlds_dir=worlds_dir,
                                seed=seed, time_eval=time_eval, time_limit=time_limit, num_bots=num_bots, layout=layout,
                                fitness=fitness, file_fitness=file_fitness, file_template=file_template, noise=noise,
                                lidar=lidar, physics=physics, eval_mode=eval_mode, swarm_aggregate=swarm_aggregate,
@@ -252,7 +253,7 @@ def test_fit(
     from ..run import runs
 
     run = runs.run_of(genome) if genome else None
-    prep, settings = _load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
+    prep, settings = load_run(run, config, world=world, worlds_dir=worlds_dir, seed=seed, time_eval=time_eval,
                                time_limit=time_limit, fitness=fitness, file_fitness=file_fitness,
                                file_template=file_template, noise=noise, physics=physics, models_path=models_path,
                                map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict,

@@ -14,8 +14,8 @@ from ..config import DEFAULTS
 from ..errors import ConfigError, DseError
 from .app import (
     ConfigOpt,
-    _fmt,
     app,
+    fitness_text,
     flags_of,
     join_models_path,
     out,
@@ -57,7 +57,7 @@ def _evolve(**kw: Any) -> None:
     if dry:
         out.print(run.dry_run(p))
         return
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGTERM, raise_interrupt)
     total = cfg.num_generations + 1
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=out, disable=quiet)
@@ -128,10 +128,10 @@ def progress_scores(row: Any, objectives: Any) -> str:
     """The progress line's scores: best and mean fitness, or for a multi-objective run each objective's
     best in the population (max of a maximised one, min of a minimised one) and the hypervolume."""
     if objectives is None:
-        return f"best {_fmt(row.fitness_max)} mean {_fmt(row.fitness_mean)}"
-    best = [f"{n} {'max' if d == 'max' else 'min'} {_fmt(row.extra[f'{n}_{d}'])}"
+        return f"best {fitness_text(row.fitness_max)} mean {fitness_text(row.fitness_mean)}"
+    best = [f"{n} {'max' if d == 'max' else 'min'} {fitness_text(row.extra[f'{n}_{d}'])}"
             for n, d in zip(objectives.names, objectives.directions)]
-    return f"{' · '.join(best)} · hypervolume {_fmt(row.extra['hypervolume'])}"
+    return f"{' · '.join(best)} · hypervolume {fitness_text(row.extra['hypervolume'])}"
 
 
 def _resume_target(resume: bool, resume_dir: Optional[Path], num_generations: Optional[int]) -> Optional[Path]:
@@ -180,7 +180,7 @@ def best_lines(evo: Any, rows: list[dict[str, Any]] | None) -> list[tuple[str, s
     return lines
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
+def raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 

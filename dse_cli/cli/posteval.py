@@ -43,7 +43,7 @@ def post_eval_cmd(
     from ..errors import ConfigError, DseError, Interrupted
     from ..run import posteval, runs
     from ..storage import lock_run_dir
-    from .evolve import _raise_interrupt
+    from .evolve import raise_interrupt
 
     found = runs.resolve(run_dir, "post-eval")
     if found.how:
@@ -71,7 +71,7 @@ def post_eval_cmd(
 
     check_free(bag)
     lock = lock_run_dir(run_dir)
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops it as Ctrl-C does
+    signal.signal(signal.SIGTERM, raise_interrupt)  # SIGTERM stops it as Ctrl-C does
     try:
         with open_bag(bag) as recording["record"]:
             rows = posteval.on_worlds(run_dir, cfg, phs, counts, seed, robots=robots)

@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..errors import ConfigError, Interrupted
-from .app import ConfigOpt, NoiseOpt, PhysicsOpt, SeedOpt, WorldOpt, WorldsDirOpt, _load, app, err, user_errors
+from .app import ConfigOpt, NoiseOpt, PhysicsOpt, SeedOpt, WorldOpt, WorldsDirOpt, app, err, load_prepared, user_errors
 
 
 def parse_rate(text: str) -> float:
@@ -61,7 +61,7 @@ def serve_ros2(
     target: Ros2Target = parse({"name": "serve-ros2", "type": "ros2", "namespace": namespace, "domain_id": domain_id,
                                 "network": network, "interface": interface, "cmd_vel": cmd_vel}, "serve-ros2")
     factor = parse_rate(rate)
-    prep = _load(config, world=world, worlds_dir=worlds_dir, physics=physics, seed=seed, noise=noise)
+    prep = load_prepared(config, world=world, worlds_dir=worlds_dir, physics=physics, seed=seed, noise=noise)
     from ..ros2.bag import open_bag
     from ..ros2.serve import ServeOptions, serve
 

@@ -20,10 +20,10 @@ from .app import (
     TimeTimeoutOpt,
     WorldOpt,
     WorldsDirOpt,
-    _load_run,
     app,
     flags_of,
     genome_file_template,
+    load_run,
     out,
     user_errors,
 )
@@ -156,7 +156,7 @@ def _behaviour(genome: Optional[Path], rank: Optional[int], world: Optional[str]
     from ..run import runs
 
     found = runs.resolve(genome, "plot-behaviour")
-    prep, settings = _load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
+    prep, settings = load_run(found.run_dir, config, world=world, worlds_dir=worlds_dir, seed=seed,
                                time_eval=time_eval, num_bots=num_bots, layout=layout, eval_mode=eval_mode,
                                physics=physics, time_timeout=time_timeout, fitness=fitness,
                                file_fitness=file_fitness, fixed={"num_worlds": 1}, genome=found.path)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ..errors import DseError
 from ..sim import robot
+from ..sim.placement import box_corners
 from ..storage import atomic_write_bytes
 from . import picture
 from .behaviour_plot import (
@@ -19,15 +20,14 @@ from .behaviour_plot import (
     GIF_FIGSIZE,
     GIF_LEGEND_PT,
     Recording,
-    _check_ext,
-    _corners,
-    _draw_world,
-    _mover_patch,
-    _shape_patch,
     bot_colours,
+    check_ext,
+    draw_world,
     frame_count,
     heading,
     legend_states,
+    mover_patch,
+    shape_patch,
     state_colours,
 )
 from .picture import Look
@@ -45,7 +45,7 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
     several), the trail so far coloured by state, moving bodies at each frame's time; a legend readable
     on a slide."""
     output = Path(output)
-    _check_ext(output, (".gif",), "animation")
+    check_ext(output, (".gif",), "animation")
     if fps < 1 or not speed > 0:
         raise DseError(f"animation: fps must be >= 1 and speed > 0 (got fps {fps}, speed {speed})")
     import matplotlib
@@ -62,12 +62,12 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
     with matplotlib.rc_context(picture.style()):
         fig, ax = plt.subplots(figsize=look.figsize(GIF_FIGSIZE), dpi=look.dpi)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.26, top=0.9)
-    _draw_world(ax, rec.world)
+    draw_world(ax, rec.world)
     movers = []
     for m in rec.world.moving:
         px, py = zip(*m.path)
         ax.plot(px, py, ls=":", color=picture.colour(1), lw=1)
-        movers.append(ax.add_patch(_shape_patch(m.shape, *m.pose_at(0.0), facecolor=picture.colour(1), zorder=2)))
+        movers.append(ax.add_patch(shape_patch(m.shape, *m.pose_at(0.0), facecolor=picture.colour(1), zorder=2)))
     times = [rec.column(b, "time_s") for b in range(len(rec.bots))]
     xs = [rec.column(b, "x_m") for b in range(len(rec.bots))]
     ys = [rec.column(b, "y_m") for b in range(len(rec.bots))]
@@ -77,7 +77,7 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
     paths = [LineCollection([], lw=2.0, zorder=3) for _ in rec.bots]
     for path in paths:
         ax.add_collection(path)
-    bodies = [Polygon(_corners(0, 0, 0, 0, 0), closed=True, edgecolor=bots[b] if many else "black",
+    bodies = [Polygon(box_corners(0, 0, 0, 0, 0), closed=True, edgecolor=bots[b] if many else "black",
                       lw=2.0 if many else 0.5, zorder=4) for b in range(len(rec.bots))]
     for body in bodies:
         ax.add_patch(body)
@@ -96,14 +96,14 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
             for j in range(n):
                 t = duration * (j + 1) / n
                 for m, patch in zip(rec.world.moving, movers):
-                    _mover_patch(m.shape, *m.pose_at(t), patch)
+                    mover_patch(m.shape, *m.pose_at(t), patch)
                 for b, rows in enumerate(rec.bots):
                     k = bisect.bisect_right(times[b], t + 1e-9) - 1
                     if k < 0:
                         bodies[b].set_visible(False)
                         continue
                     x, y, th = rows[k][COL["x_m"]], rows[k][COL["y_m"]], rows[k][COL["yaw_rad"]]
-                    bodies[b].set_xy(_corners(*robot.footprint_box(x, y, th)))
+                    bodies[b].set_xy(box_corners(*robot.footprint_box(x, y, th)))
                     bodies[b].set_facecolor(colours[rows[k][COL["state"]]])
                     bodies[b].set_visible(True)
                     paths[b].set_segments(segments[b][:k])

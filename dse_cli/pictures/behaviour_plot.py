@@ -24,6 +24,7 @@ from ..errors import DseError, EvaluationFailed
 from ..genome import Genome, genome_to_dict
 from ..records import DONE, EXIT_CODES, EvalRequest, EvalResult
 from ..seeds import derive_seed
+from ..sim.placement import box_corners
 from ..sim.worldspec import Shape, WorldSpec
 from ..storage import atomic_write_bytes
 from . import picture
@@ -227,27 +228,22 @@ def heading(rec: Recording) -> str:
     return f"{rec.world.name} · fitness {name}{fit} · seed {rec.seed}"
 
 
-def _corners(cx: float, cy: float, yaw: float, hx: float, hy: float) -> list[tuple[float, float]]:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return [(cx + c * dx - s * dy, cy + s * dx + c * dy) for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
-
-
-def _shape_patch(shape: Shape, x: float, y: float, **kw: Any) -> Any:
+def shape_patch(shape: Shape, x: float, y: float, **kw: Any) -> Any:
     from matplotlib.patches import Circle, Polygon
 
     if shape.kind != "box":
         return Circle((x, y), shape.r, **kw)
-    return Polygon(_corners(x, y, shape.yaw, shape.hx, shape.hy), closed=True, **kw)
+    return Polygon(box_corners(x, y, shape.yaw, shape.hx, shape.hy), closed=True, **kw)
 
 
-def _mover_patch(shape: Shape, x: float, y: float, patch: Any) -> None:
+def mover_patch(shape: Shape, x: float, y: float, patch: Any) -> None:
     if shape.kind != "box":
         patch.set_center((x, y))
     else:
-        patch.set_xy(_corners(x, y, shape.yaw, shape.hx, shape.hy))
+        patch.set_xy(box_corners(x, y, shape.yaw, shape.hx, shape.hy))
 
 
-def _draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
+def draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
     """Arena, static shapes, meshes and gate; returns legend handles."""
     from matplotlib.lines import Line2D
 
@@ -264,7 +260,7 @@ def _draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
     return handles
 
 
-def _check_ext(output: Path, allowed: tuple[str, ...], what: str) -> str:
+def check_ext(output: Path, allowed: tuple[str, ...], what: str) -> str:
     ext = Path(output).suffix.lower()
     if ext not in allowed:
         raise DseError(f"{output}: unknown {what} format '{ext or '(none)'}'; use one of {', '.join(allowed)}")
@@ -275,7 +271,7 @@ def plot_behaviour(rec: Recording, output: Path, title: str | None = None, look:
     """Draw the recording top-down into `output` (.png, .svg or .pdf, from the extension); the title
     is world, fitness and seed, under `title` (e.g. which genome) when given."""
     output = Path(output)
-    ext = _check_ext(output, PLOT_FORMATS, "plot")
+    ext = check_ext(output, PLOT_FORMATS, "plot")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -311,14 +307,14 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
 
     colours, by_bot = state_colours(rec), len(rec.bots) > 1
     bots, styles = bot_colours(rec), state_styles(rec)
-    handles = _draw_world(ax, rec.world)
+    handles = draw_world(ax, rec.world)
     duration = rec.duration_s
     for m in rec.world.moving:
         px, py = zip(*m.path)
         ax.plot(px, py, ls=":", color="0.45", lw=1.2, zorder=2)
         for t in [duration * k / 5 for k in range(6)]:
             x, y = m.pose_at(t)
-            ax.add_patch(_shape_patch(m.shape, x, y, facecolor="0.45", edgecolor="0.45", alpha=0.2, lw=0.5, zorder=1))
+            ax.add_patch(shape_patch(m.shape, x, y, facecolor="0.45", edgecolor="0.45", alpha=0.2, lw=0.5, zorder=1))
     if rec.world.moving:
         handles.append(Line2D([], [], ls=":", color="0.45", marker="s", alpha=0.5, label="moving body (path)"))
     step = max(1, round(ARROW_EVERY_S / rec.time_cycle))

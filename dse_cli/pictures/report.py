@@ -19,13 +19,13 @@ from ..storage import atomic_write_text
 from . import representative
 
 
-def _img(path: Path) -> str:
+def html_img(path: Path) -> str:
     mime = "image/svg+xml" if path.suffix == ".svg" else "image/png"
     data = base64.b64encode(path.read_bytes()).decode()
     return f'<img src="data:{mime};base64,{data}" alt="{html.escape(path.name)}">'
 
 
-def _table(header: list[str], rows: list[list[Any]]) -> str:
+def html_table(header: list[str], rows: list[list[Any]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
@@ -54,9 +54,9 @@ def _front_section(run_dir: Path, out: Path, objectives: dict[str, str]) -> str:
             for k, (n, d) in enumerate(objectives.items())]
     text = (f"<h2>Objectives and the Pareto front</h2><p>{len(hof['individuals'])} individuals on the front "
             "(the hall of fame below); stats.csv's hypervolume is measured against the reference point</p>"
-            + _table(["objective", "direction", "hypervolume reference"], rows))
+            + html_table(["objective", "direction", "hypervolume reference"], rows))
     if 2 <= len(objectives) <= 3:
-        text += _img(plot_front(run_dir, out / "front.png"))
+        text += html_img(plot_front(run_dir, out / "front.png"))
     return text
 
 
@@ -94,7 +94,7 @@ def _best_section(run_dir: Path, out: Path, cfg: Any, hof: list[dict[str, Any]],
     parts.append(f"<h2>The best individual</h2><p>{html.escape(title)}</p><p>{html.escape(shown)}"
                  f"{'; each gate pass is marked ★' if prep.world.gate is not None else ''}.</p>")
     try:
-        parts.append(_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
+        parts.append(html_img(plot_fsm(genome, out / "best_fsm.png", title=f"uid {best['uid']}")))
     except MissingDotError as exc:
         parts.append(f"<p>(no FSM drawing: {html.escape(str(exc))})</p>")
     rec = record(prep, genome, cfg.seed, evaluate=evaluate if same else None,  # on the run's worlds: as here
@@ -103,7 +103,7 @@ def _best_section(run_dir: Path, out: Path, cfg: Any, hof: list[dict[str, Any]],
     label = f"uid {best['uid']} (rank {rank})" + (
         f", fresh-seed fitness {best['post_eval'][cfg.physics]['fitness']:.3f}; drawn: median seed {pick[1] + 1}/"
         f"{pick[3]}" if pick else "")
-    parts.append(_img(plot_behaviour(rec, out / "best_behaviour.png", title=label)))
+    parts.append(html_img(plot_behaviour(rec, out / "best_behaviour.png", title=label)))
     return parts
 
 
@@ -135,7 +135,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     with ThreadPoolExecutor(1, thread_name_prefix="dse-report") as pool:
         stats = pool.submit(plot_stats, [run_dir], out / "stats.png")
         behaviour = _best_section(run_dir, out, cfg, hof, time_eval, evaluate, stats)
-        parts.append("<h2>Fitness over generations</h2>" + _img(stats.result()))
+        parts.append("<h2>Fitness over generations</h2>" + html_img(stats.result()))
     objectives = reading.read_json(run_dir / "hall_of_fame.json", "hall of fame").get("objectives")
     if isinstance(objectives, dict) and objectives and hof:
         parts.append(_front_section(run_dir, out, objectives))
@@ -164,7 +164,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
                  "post-evaluation on seeds the run never used (post_eval.csv), with what the robot did per "
                  "evaluation (the task columns; "
                  f"{html.escape(representative.collision_note(cfg.dist_collision))})"
-                 f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>" + _table(
+                 f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>" + html_table(
         ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, *task_head, "birth", "age",
          "states", "transitions"],
         [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
@@ -173,12 +173,12 @@ def write_report(run_dir: Path, time_eval: float | None = None,
          for i, e in enumerate(hof)]))
     events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
     parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
-    parts.append(_table(["time", "event", "world", "uid", "detail"],
+    parts.append(html_table(["time", "event", "world", "uid", "detail"],
                         [[e.get("time", ""), f"{e['event']} ({e.get('status', Status.FAIL)})"
                           if e["event"] == Event.FAIL else e["event"], e.get("world", ""), e.get("uid", ""),
                           e.get("reason", e.get("exitcode", ""))] for e in events]) if events else "<p>none</p>")
     settings = [[k, v] for k, v in sorted(cfgmod.config_items(cfg))]
-    parts.append("<h2>Settings</h2>" + _table(["key", "value"], settings))
+    parts.append("<h2>Settings</h2>" + html_table(["key", "value"], settings))
     versions = run_dir / "versions.json"
     if versions.is_file():
         parts.append("<h2>Versions</h2><pre>" + html.escape(reading.read_text(versions, "versions")) + "</pre>")

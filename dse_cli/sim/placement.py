@@ -15,14 +15,15 @@ if TYPE_CHECKING:
     from .worldmodel import Shape
 
 
-def _corners(cx: float, cy: float, yaw: float, hx: float, hy: float) -> list[tuple[float, float]]:
+def box_corners(cx: float, cy: float, yaw: float, hx: float, hy: float) -> list[tuple[float, float]]:
+    """The four corners of a rectangle centred at (cx, cy), turned by yaw, half-sizes hx, hy."""
     c, s = math.cos(yaw), math.sin(yaw)
     return [(cx + c * dx - s * dy, cy + s * dx + c * dy) for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
 
 
 def _boxes_overlap(a: tuple[float, float, float, float, float], b: tuple[float, float, float, float, float]) -> bool:
     """Two oriented rectangles (cx, cy, yaw, hx, hy) overlap (separating axis test; touching is not)."""
-    ca, cb = _corners(*a), _corners(*b)
+    ca, cb = box_corners(*a), box_corners(*b)
     for yaw in (a[2], b[2]):
         for ax in ((math.cos(yaw), math.sin(yaw)), (-math.sin(yaw), math.cos(yaw))):
             pa = [x * ax[0] + y * ax[1] for x, y in ca]

@@ -246,16 +246,16 @@ def best_pictures(study: Study, rows: list[dict[str, Any]], out: Path) -> dict[s
 
 
 def _html_tables(tabs: dict[str, Any]) -> str:
-    from ..pictures.report import _table
+    from ..pictures.report import html_table
 
     parts = []
     for ph, (summaries, pairs) in tabs.items():
-        parts.append(f"<h3>{html.escape(ph)} physics</h3>" + _table(
+        parts.append(f"<h3>{html.escape(ph)} physics</h3>" + html_table(
             ["condition", "n", "median", "IQR (Q1–Q3)", "mean", "± 95 % CI (t)"],
             [[s.condition, s.n, _f(s.median), f"{_f(s.iqr)} ({_f(s.q1)}–{_f(s.q3)})", _f(s.mean), _f(s.ci)]
              for s in summaries]))
         if pairs:
-            parts.append(_table(["a", "b", "U", "p", "p (Holm)", "A12", "effect"],
+            parts.append(html_table(["a", "b", "U", "p", "p (Holm)", "A12", "effect"],
                                 [[q.a, q.b, _f(q.u), _p(q.p), _p(q.p_holm) + (" *" if q.significant else ""),
                                   _f(q.a12), q.magnitude] for q in pairs]))
             parts += [f"<p class='warning'>{html.escape(w)}</p>" for w in studystats.underpowered(pairs)]
@@ -265,25 +265,25 @@ def _html_tables(tabs: dict[str, Any]) -> str:
 def results_table(cols: list[str], rows: list[dict[str, Any]]) -> str:
     """results.csv as an HTML table that fits a 1400-pixel page: headings with spaces for underscores
     (so they wrap), run directories by their name, numbers to 4 significant digits."""
-    from ..pictures.report import _table
+    from ..pictures.report import html_table
 
     def cell(r: dict[str, Any], c: str) -> Any:
         v = r.get(c, "")
         return _f(v) if isinstance(v, float) else Path(v).name if c == "run_dir" and v else v
 
-    return _table([c.replace("_", " ") for c in cols], [[cell(r, c) for c in cols] for r in rows])
+    return html_table([c.replace("_", " ") for c in cols], [[cell(r, c) for c in cols] for r in rows])
 
 
 def write_html(study: Study, directory: Path, tabs: dict[str, Any], rows: list[dict[str, Any]],
                figures: list[Path], best: dict[str, tuple[str, list[Path]]]) -> Path:
-    from ..pictures.report import _img
+    from ..pictures.report import html_img
 
     parts = [f"<h1>dse study {html.escape(study.name)}</h1><p>{html.escape(_intro(study))}</p>",
              "<h2>Post-evaluation</h2>" + _html_tables(tabs)]
-    parts += [_img(f) for f in figures]
+    parts += [html_img(f) for f in figures]
     parts.append("<h2>The best controller of each condition</h2>")
     for caption, pics in best.values():
-        parts.append(f"<h3>{html.escape(caption)}</h3>" + "".join(_img(p) for p in pics))
+        parts.append(f"<h3>{html.escape(caption)}</h3>" + "".join(html_img(p) for p in pics))
     cols = studyresults.header(rows)
     parts.append("<h2>Runs (results.csv)</h2><p>run directories under the study directory; columns as in "
                  "results.csv, with spaces for underscores</p>" + results_table(cols, rows))
