@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -147,3 +148,26 @@ def test_animate_bad_extension(gate: bp.Recording, tmp_path: Path) -> None:
         animate_behaviour(gate, tmp_path / "a.png")
     with pytest.raises(DseError):
         animate_behaviour(gate, tmp_path / "a.gif", fps=0)
+
+
+def test_a_path_out_of_the_arena_stays_in_the_picture(tmp_path):
+    """In a world without walls (tb3_like.world) a best drives out of the arena's bounds: the axes take in
+    its whole path (they ran off it at the arena's edge)."""
+    from matplotlib.figure import Figure
+
+    world = str(Path(__file__).parent / "fixtures" / "gazebo" / "tb3_package" / "worlds" / "tb3_like.world")
+    cfg = cfgmod.load(None, {"world": world, "time_eval": 20.0, "seed": 1}, cwd=Path("/nonexistent"))
+    prep = prepare(cfg)
+    (tmp_path / "back.json").write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4",
+                                                    "start": "back", "states": {"back": {"behaviour": "backward"}},
+                                                    "transitions": []}))
+    genome = load_genome(tmp_path / "back.json", prep.template.spec)
+    rec = bp.record(prep, genome, 1)
+    xs, ys = rec.column(0, "x_m"), rec.column(0, "y_m")
+    (cx, cy), (sx, sy) = rec.world.center_m, rec.world.size_m
+    assert min(xs) < cx - sx / 2 or max(xs) > cx + sx / 2 or min(ys) < cy - sy / 2 or max(ys) > cy + sy / 2
+    ax = Figure().add_subplot()
+    bp._draw_behaviour(ax, rec)  # what plot_behaviour draws
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert x0 < min(xs) and max(xs) < x1 and y0 < min(ys) and max(ys) < y1
+    bp.plot_behaviour(rec, tmp_path / "b.png")  # and the picture is drawn so

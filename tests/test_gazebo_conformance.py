@@ -213,3 +213,18 @@ def test_a_lab_model_holding_a_robot_keeps_its_walls_and_the_robot_spawns(tmp_pa
     w = load_world(str(path))
     box_at(w.static, 2.0, 0.0, 0.0, (0.1, 4.0, 0.5), 0.0)
     assert len(w.static) == 1 and np.allclose(w.spawn, [(0.5, 0.5, 0.0)])
+
+
+def test_a_world_that_is_not_closed_is_said_before_a_robot_drives_out_of_it():
+    """tb3_like.world has no outer wall (as `world check` says): every command that drives in it warns once,
+    naming the ways out, since a robot can drive out of it and the fitness counts that distance; a closed
+    world (room.world, arena_gate) gets no such line."""
+    from dse_cli.sim.worldcheck import open_arena
+
+    line = open_arena(load_world(str(TB3 / "worlds" / "tb3_like.world")))
+    assert line.startswith("world tb3_like is not closed: ") and "towards 0.0°..19.5°" in line and "\n" not in line
+    assert open_arena(load_world(str(GZ.parent / "worlds" / "room.world"))) == ""
+    assert open_arena(load_world("arena_gate")) == ""
+    r = cli("evolve", "--world", str(TB3 / "worlds" / "tb3_like.world"), "--dry-run")
+    assert r.exit_code == 0, r.output
+    assert [ln for ln in r.stderr.splitlines() if "is not closed" in ln] == [f"warning: {line}"], r.stderr

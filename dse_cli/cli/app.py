@@ -228,8 +228,12 @@ def join_models_path(flags: dict[str, Any]) -> None:
 
 
 def print_world_warnings(spec: Any) -> None:
-    for w in spec.warnings:
-        err.print(f"warning: {w}", markup=False)
+    """What an import skipped or changed, and a world that is not closed around its spawn pose."""
+    from ..sim.worldcheck import open_arena
+
+    for w in [*spec.warnings, open_arena(spec)]:
+        if w:
+            err.print(f"warning: {w}", markup=False)
 
 
 def fitness_text(x: float) -> str:

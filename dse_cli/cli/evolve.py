@@ -54,6 +54,8 @@ def _evolve(**kw: Any) -> None:
         cfg, explicit = cfgmod.load_with_keys(config, given)
     p = run.plan(cfg, run_dir, resume, name, given, explicit=explicit)
     cfg = p.cfg
+    if not quiet:  # (a dry run too: it checks what the run would start with)
+        print_world_warnings(p.prep.world)
     if dry:
         out.print(run.dry_run(p))
         return
@@ -62,7 +64,6 @@ def _evolve(**kw: Any) -> None:
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=out, disable=quiet)
     if not quiet:
-        print_world_warnings(p.prep.world)
         out.print(f"{'resuming' if p.resumed else 'evolving'} in {p.run_dir} · world {p.prep.world.name} · "
                   f"{' · '.join(p.plugins)} · {cfg.num_worlds} world(s) x {cfg.num_bots} bot(s) · "
                   f"seed {cfg.seed}")

@@ -25,12 +25,13 @@ from .behaviour_plot import (
     draw_world,
     frame_count,
     heading,
+    include_paths,
     legend_states,
     mover_patch,
-    shape_patch,
     state_colours,
 )
 from .picture import Look
+from .world_plot import shape_patch
 
 
 def animate_behaviour(rec: Recording, output: Path, fps: int = 20, speed: float = 10.0,
@@ -63,6 +64,7 @@ def animate(rec: Recording, output: Path, fps: int, speed: float, look: Look) ->
         fig, ax = plt.subplots(figsize=look.figsize(GIF_FIGSIZE), dpi=look.dpi)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.26, top=0.9)
     draw_world(ax, rec.world)
+    include_paths(ax, rec)
     movers = []
     for m in rec.world.moving:
         px, py = zip(*m.path)

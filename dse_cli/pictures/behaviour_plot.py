@@ -29,6 +29,7 @@ from ..sim.worldspec import Shape, WorldSpec
 from ..storage import atomic_write_bytes
 from . import picture
 from .picture import Look
+from .world_plot import shape_patch
 
 PLOT_FORMATS = (".png", ".svg", ".pdf")
 FIGSIZE, DPI = (9.0, 6.0), 100  # plot_behaviour: 900 x 600 pixels
@@ -228,19 +229,24 @@ def heading(rec: Recording) -> str:
     return f"{rec.world.name} · fitness {name}{fit} · seed {rec.seed}"
 
 
-def shape_patch(shape: Shape, x: float, y: float, **kw: Any) -> Any:
-    from matplotlib.patches import Circle, Polygon
-
-    if shape.kind != "box":
-        return Circle((x, y), shape.r, **kw)
-    return Polygon(box_corners(x, y, shape.yaw, shape.hx, shape.hy), closed=True, **kw)
-
-
 def mover_patch(shape: Shape, x: float, y: float, patch: Any) -> None:
     if shape.kind != "box":
         patch.set_center((x, y))
     else:
         patch.set_xy(box_corners(x, y, shape.yaw, shape.hx, shape.hy))
+
+
+def include_paths(ax: Any, rec: Recording, margin: float = 0.15) -> None:
+    """Widen the axes (fitted to the arena) to every bot's whole path: in a world without walls a robot
+    drives out of the arena's bounds, and its path ran off the picture."""
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    for b, rows in enumerate(rec.bots):
+        if rows:
+            xs, ys = rec.column(b, "x_m"), rec.column(b, "y_m")
+            x0, x1, y0, y1 = min(x0, min(xs) - margin), max(x1, max(xs) + margin), \
+                min(y0, min(ys) - margin), max(y1, max(ys) + margin)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
 
 
 def draw_world(ax: Any, spec: WorldSpec) -> list[Any]:
@@ -369,6 +375,7 @@ def _draw_behaviour(ax: Any, rec: Recording) -> None:
         lidar_s += sum(close) * rec.time_cycle
         if by_bot:
             ax.annotate(f"bot {b}", (xs[0], ys[0]), xytext=(6, -14), textcoords="offset points", color=bots[b])
+    include_paths(ax, rec)
     for s, label in legend_states(rec):
         handles.append(Line2D([], [], color="0.2" if by_bot else colours[s], ls=styles[s], lw=2.5, label=label))
     if by_bot:

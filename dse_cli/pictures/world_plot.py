@@ -11,6 +11,7 @@ from typing import Any
 
 from ..errors import DseError
 from ..sim import robot
+from ..sim.placement import box_corners
 from ..sim.worldspec import WorldSpec
 from ..storage import atomic_write_bytes
 from . import picture
@@ -19,15 +20,13 @@ FORMATS = (".png", ".svg", ".pdf")
 MAX_FOOTPRINT_TRIANGLES = 200_000  # beyond this, only the slice of a mesh is drawn
 
 
-def _patch(shape: Any, **kw: Any) -> Any:
+def shape_patch(shape: Any, x: float, y: float, **kw: Any) -> Any:
+    """A matplotlib patch of a box or circle shape centred at (x, y) (a moving body's pose, or its own)."""
     from matplotlib.patches import Circle, Polygon
 
     if shape.kind != "box":
-        return Circle((shape.x, shape.y), shape.r, **kw)
-    c, s = math.cos(shape.yaw), math.sin(shape.yaw)
-    pts = [(shape.x + c * dx - s * dy, shape.y + s * dx + c * dy)
-           for dx, dy in ((shape.hx, shape.hy), (-shape.hx, shape.hy), (-shape.hx, -shape.hy), (shape.hx, -shape.hy))]
-    return Polygon(pts, closed=True, **kw)
+        return Circle((x, y), shape.r, **kw)
+    return Polygon(box_corners(x, y, shape.yaw, shape.hx, shape.hy), closed=True, **kw)
 
 
 def draw_geometry(ax: Any, spec: WorldSpec, margin: float = 0.15) -> None:
@@ -37,7 +36,7 @@ def draw_geometry(ax: Any, spec: WorldSpec, margin: float = 0.15) -> None:
     from ..sim.meshes import slice_segments
 
     for shape in spec.static:
-        ax.add_patch(_patch(shape, facecolor="0.55", edgecolor="0.3", lw=0.5, zorder=1))
+        ax.add_patch(shape_patch(shape, shape.x, shape.y, facecolor="0.55", edgecolor="0.3", lw=0.5, zorder=1))
     if spec.meshes:
         if sum(len(m.faces) for m in spec.meshes) <= MAX_FOOTPRINT_TRIANGLES:
             tris = [m.vertices[m.faces][:, :, :2] for m in spec.meshes]
@@ -76,7 +75,7 @@ def plot_world(spec: WorldSpec, output: Path) -> Path:
         for m in spec.moving:
             px, py = zip(*m.path)
             ax.plot(px, py, ls=":", color=picture.colour(1), lw=1.2, zorder=2)
-            ax.add_patch(_patch(m.shape, facecolor=picture.colour(1), alpha=0.4, zorder=1))
+            ax.add_patch(shape_patch(m.shape, m.shape.x, m.shape.y, facecolor=picture.colour(1), alpha=0.4, zorder=1))
         if spec.moving:
             handles.append(Line2D([], [], ls=":", color=picture.colour(1), label="moving body (path)"))
         if spec.gate is not None:

@@ -30,12 +30,33 @@ def _open_sectors(open_: np.ndarray) -> list[tuple[float, float]]:
     return runs
 
 
+def _probe(spec: WorldSpec) -> AnalyticCaster:
+    far = 2 * math.hypot(*spec.size_m) + 10.0
+    return AnalyticCaster(spec.static, Lidar(NUM_PROBE_RAYS, 5.0, 0.0, far), robot.LIDAR_OFFSET_M[2], spec.meshes)
+
+
+def ways_out(caster: AnalyticCaster, x: float, y: float) -> str:
+    """The bearings (degrees, up to four runs) in which a ray from (x, y) at the lidar's height never
+    hits anything ("0.0°..19.5°, 136.0°"); "" when every ray hits: the arena is closed around it."""
+    open_ = np.isinf(caster.cast(x, y, 0.0))
+    return ", ".join(f"{a:.1f}°" if a == b else f"{a:.1f}°..{b:.1f}°" for a, b in _open_sectors(open_)[:4])
+
+
+def open_arena(spec: WorldSpec) -> str:
+    """One line when the world is not closed around its first spawn pose (a robot can drive out of it,
+    and a fitness counts that distance), else ""."""
+    if not spec.spawn:
+        return ""
+    x, y, _ = spec.spawn[0]
+    out = ways_out(_probe(spec), x, y)
+    return (f"world {spec.name} is not closed: at the lidar's height nothing stops the way out of spawn pose 0 "
+            f"towards {out}; a robot can drive out of it, and its distance counts (dse world check)") if out else ""
+
+
 def check_world(spec: WorldSpec) -> list[str]:
     """Problems with `spec`, one line each naming the file and the element; empty: none found."""
     problems = list(spec.warnings)
-    far = 2 * math.hypot(*spec.size_m) + 10.0
-    caster = AnalyticCaster(spec.static, Lidar(NUM_PROBE_RAYS, 5.0, 0.0, far), robot.LIDAR_OFFSET_M[2],
-                            spec.meshes)
+    caster = _probe(spec)
     world = World(spec, 1)
     try:
         for i, (x, y, th) in enumerate(spec.spawn):
@@ -47,10 +68,8 @@ def check_world(spec: WorldSpec) -> list[str]:
                 problems.append(f"{where}: the robot lies inside an obstacle ({-d:.3f} m deep)")
             elif d <= CONTACT_TOL_M:
                 problems.append(f"{where}: the robot touches an obstacle")
-            open_ = np.isinf(caster.cast(x, y, 0.0))
-            if open_.any():
-                sectors = ", ".join(f"{a:.1f}°" if a == b else f"{a:.1f}°..{b:.1f}°"
-                                    for a, b in _open_sectors(open_)[:4])
+            sectors = ways_out(caster, x, y)
+            if sectors:
                 problems.append(f"{where}: no closed arena: at the lidar's height nothing stops the way out "
                                 f"towards {sectors}")
     finally:
