@@ -12,7 +12,7 @@ import pytest
 
 from dse_cli import config as cfgmod
 from dse_cli.episodes.assembly import prepare
-from dse_cli.episodes.episode import TRACE_HEADER
+from dse_cli.episodes.controller import TRACE_HEADER
 from dse_cli.genome import genome_from_dict
 from dse_cli.run.evaluate import evaluate_genome
 

@@ -30,7 +30,8 @@ LAYERS: list[tuple[str, set[str]]] = [
                                "sim.placement", "sim.worldspec"}),
     ("physics", {"sim.kinematic", "sim.contact", "sim.lidar", "sim.world", "sim.dynamic", "sim.physics",
                  "sim.fidelity", "sim.worldcheck"}),
-    ("episodes", {"episodes.cycle", "episodes.spawn", "episodes.swarm", "episodes.episode", "episodes.assembly"}),
+    ("episodes", {"episodes.setup", "episodes.cycle", "episodes.spawn", "episodes.swarm", "episodes.episode",
+                  "episodes.assembly"}),
     ("world processes", {"backends.corecache", "backends.worldproc"}),
     ("coordinator backends", {"backends.local", "backends.ray", "ros2.targets", "ros2.transport", "ros2.reset",
                               "ros2.target", "ros2.robotproc", "ros2.bag"}),
@@ -194,6 +195,16 @@ def test_nothing_below_evolution_imports_pybullet():
 def test_importing_the_ea_loads_no_physics():
     code = ("import sys, dse_cli.evolution.ea\n"
             "print([m for m in ('pybullet', 'dse_cli.episodes.episode', 'dse_cli.sim.world') if m in sys.modules])\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0 and res.stdout.strip() == "[]", res.stdout + res.stderr
+
+
+def test_the_coordinator_side_of_a_run_imports_no_numba():
+    """`dse evolve`'s own process prepares, schedules, writes and reports but never steps a world: it does
+    without Numba's import (0.3 s of CPU per run; the report records the best on the run's worlds)."""
+    code = ("import sys, dse_cli.cli.evolve, dse_cli.run.evolve, dse_cli.run.evaluate, dse_cli.pictures.report, "
+            "dse_cli.backends.coordinator, dse_cli.episodes.assembly, dse_cli.pictures.behaviour_plot\n"
+            "print([m for m in ('numba', 'dse_cli.episodes.episode', 'dse_cli.sim.kinematic') if m in sys.modules])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stdout + res.stderr
 

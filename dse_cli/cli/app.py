@@ -228,10 +228,14 @@ def join_models_path(flags: dict[str, Any]) -> None:
 
 
 def print_world_warnings(spec: Any) -> None:
-    """What an import skipped or changed, and a world that is not closed around its spawn pose."""
-    from ..sim.worldcheck import open_arena
+    """What an import skipped or changed, and an imported world that is not closed around its spawn pose
+    (the probe casts rays with the compiled caster: only where there is imported geometry to probe)."""
+    lines = list(spec.warnings)
+    if spec.parts:
+        from ..sim.worldcheck import open_arena
 
-    for w in [*spec.warnings, open_arena(spec)]:
+        lines.append(open_arena(spec))
+    for w in lines:
         if w:
             err.print(f"warning: {w}", markup=False)
 

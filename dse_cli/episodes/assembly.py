@@ -17,7 +17,7 @@ from ..genome import genome_from_dict
 from ..plugins import discover, fitness_factory
 from . import swarm
 from .controller import Controller
-from .episode import Setup
+from .setup import Setup
 
 __all__ = ["Prepared", "discover", "prepare", "uses_plugin"]
 from ..sim.worldspec import ImportOptions, WorldSpec, load_world

@@ -27,6 +27,8 @@ from ..genome import Genome, compile_guard
 from ..genome.expr import guard_program
 
 VARIABLES = ("front", "back", "left", "right", "min", "time_state")
+# the columns of a trace (`--trace`), per control cycle of a bot
+TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
 UNITS = {"front": "m", "back": "m", "left": "m", "right": "m", "min": "m", "time_state": "s"}
 INDEX = {name: i for i, name in enumerate(VARIABLES)}
 TIME_STATE = INDEX["time_state"]

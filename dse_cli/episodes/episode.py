@@ -13,14 +13,12 @@ import dataclasses
 import math
 import time
 import traceback
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from ..behaviours import BehaviourSet
 from ..config import Config
-from ..fitness import GATE_HYSTERESIS_M, Coverage, Driver, FitnessFunction, Gate, LaserScan, Odometry
+from ..fitness import GATE_HYSTERESIS_M, Coverage, Driver, Gate, LaserScan, Odometry
 from ..records import DONE, FAIL, PROG, REST, TIMEOUT, WAIT, EvalRequest, EvalResult
 from ..sim import kinematic as K
 from ..sim import robot
@@ -29,29 +27,11 @@ from ..sim.world import World
 from ..swarmfitness import share_cells
 from . import cycle as C
 from . import swarm
-from .controller import VARIABLES, Controller
+from .controller import Controller
+from .setup import Setup
 from .spawn import clearance_of, jittered, start_pose
 
 MOTOR_STREAM = 0x6D6F746F72  # "motor": the seed's second stream, for the command timing
-TRACE_HEADER = ["bot", "time_s", "x_m", "y_m", "yaw_rad", "state", "behaviour", *VARIABLES, "contact", "fitness"]
-
-
-@dataclass(frozen=True)
-class Setup:
-    """What a world needs besides the request to run an evaluation."""
-
-    cfg: Config
-    behaviours: BehaviourSet
-    make_controller: Callable[[dict[str, Any]], Controller]
-    make_fitness: Callable[[], FitnessFunction]
-
-    def new_fitness(self) -> FitnessFunction:
-        """A fresh fitness function: a built-in made for this configuration (its dist_collision,
-        val_gate_bonus, …), a plug-in made as the user wrote it (it reads the documented config view)."""
-        make: Any = self.make_fitness
-        return make(cfg=self.cfg) if make in (Driver, Gate, Coverage) else make()
-
-
 class Batch:
     """The arrays of the compiled control cycle (dse_cli/episodes/cycle.py) for all slots of one world."""
 

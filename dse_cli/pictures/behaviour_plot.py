@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..episodes.assembly import Prepared
-from ..episodes.episode import TRACE_HEADER
+from ..episodes.controller import TRACE_HEADER
 from ..errors import DseError, EvaluationFailed
 from ..genome import Genome, genome_to_dict
 from ..records import DONE, EXIT_CODES, EvalRequest, EvalResult

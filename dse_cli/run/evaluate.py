@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from ..behaviours import Behaviour
 from ..episodes.assembly import Prepared, prepare, uses_plugin
-from ..episodes.episode import TRACE_HEADER, run_on_world
+from ..episodes.controller import TRACE_HEADER
 from ..errors import ConfigError, GenomeError
 from ..genome import Genome, genome_from_dict, genome_to_dict, load_genome
 from ..records import DONE, EXIT_CODES, REST, RESULTS, TIMEOUT, EvalRequest, EvalResult, Status, worst
@@ -132,6 +132,8 @@ def run_requests(prep: Prepared, requests: list[EvalRequest], *, apart: bool, gu
         for t, comps in results[0].history if on_sample else ():
             on_sample(t, comps)  # type: ignore[misc]
         return results
+    from ..episodes.episode import run_on_world  # (here: the compiled core, Numba, only where a world runs here)
+
     world = _world(prep, gui)
     why = "--gui" if gui else "--time-factor" if time_factor else why_here
     watch = Watchdog(prep.cfg.time_timeout, why) if uses_plugin(prep) else None

@@ -43,9 +43,10 @@ def ways_out(caster: AnalyticCaster, x: float, y: float) -> str:
 
 
 def open_arena(spec: WorldSpec) -> str:
-    """One line when the world is not closed around its first spawn pose (a robot can drive out of it,
-    and a fitness counts that distance), else ""."""
-    if not spec.spawn:
+    """One line when an imported world (a Gazebo world or ROS map, or a dse world over one) is not closed
+    around its first spawn pose (a robot can drive out of it, and a fitness counts that distance), else "".
+    dse's own arenas have their walls; their check is `dse world check`'s (it costs a compiled caster)."""
+    if not spec.spawn or not spec.parts:
         return ""
     x, y, _ = spec.spawn[0]
     out = ways_out(_probe(spec), x, y)
