@@ -22,6 +22,7 @@ guard is a postfix program of comparisons and not/and/or.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -333,19 +334,62 @@ def cycle(i, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise,
     return STEP_END
 
 
+class WorldArrays(NamedTuple):
+    """A world's robot state (sim/world.State): per bot its floats, ints, motor and the world's parameters."""
+
+    f: np.ndarray  # (bots, K.NWF)
+    n: np.ndarray  # (bots, K.NWI) int64
+    m: np.ndarray  # (bots, K.NWM)
+    p: np.ndarray  # (K.NWP,)
+
+
+class SlotArrays(NamedTuple):
+    """Per slot (bot) of a world: its episode's columns, scan, noise and genome tables."""
+
+    ef: np.ndarray  # (bots, NEF) episode floats
+    ei: np.ndarray  # (bots, NEI) int64 episode ints
+    vars: np.ndarray  # (bots, 6) the guard variables
+    raw: np.ndarray  # (bots, rays) the last scan as cast
+    ranges: np.ndarray  # (bots, rays) the last scan as the robot reads it
+    blocked: np.ndarray  # (bots, behaviours) bool: a behaviour's obstacle stop holds
+    act: np.ndarray  # (bots, cycles or 0, 3) each cycle's wheel slips and command delay
+    noise: np.ndarray  # (bots, scans, rays) lidar noise drawn ahead
+    beh_of: np.ndarray  # (bots, states) int64: each state's behaviour
+    t_start: np.ndarray  # (bots, states + 1) int64: a state's first transition (CSR)
+    t_dst: np.ndarray  # (bots, transitions) int64: a transition's destination
+    p_start: np.ndarray  # (bots, transitions + 1) int64: a transition's first guard instruction (CSR)
+    prog: np.ndarray  # (bots, instructions, 3): the guards as instructions
+
+
+class FixedArrays(NamedTuple):
+    """What stays for a world's life: the behaviour set's table and the lidar's and contact's geometry."""
+
+    b_cmd: np.ndarray  # (behaviours, 5): v, w (clamped), follow side, dist_follow, gain_follow
+    b_dist: np.ndarray  # (behaviours,) dist_obstacle
+    b_idx: np.ndarray  # (behaviours, num_obstacle_med) int64: the obstacle stop's ray indices
+    b_nmed: np.ndarray  # (behaviours,) int64: how many of them
+    ca: np.ndarray  # (rays,) the rays' cosines
+    sa: np.ndarray  # (rays,) and sines
+    s_box: np.ndarray  # the static boxes (lidar)
+    s_circ: np.ndarray  # the static circles (lidar)
+    shapes: np.ndarray  # the contact shapes
+    dxy: np.ndarray  # (2, rays) scratch
+
+
 @jit
-def advance(order, cur, max_steps, c, wf, wi, wm, wp, ef, ei, vars_, raw, ranges, blocked, act, noise, beh_of,
-            t_start, t_dst, p_start, prog, b_cmd, b_dist, b_idx, b_nmed, ca, sa, s_box, s_circ, shapes, dxy, stack):
+def advance(order, cur, max_steps, c, world, slots, fixed, stack):
     """World steps of the slots in `order` from cursor cur[0] (see the module's docstring):
     (pause code, slot), or (STEP_END, -1) after a whole step in which an episode ended, or after
-    max_steps steps."""
+    max_steps steps. `world`, `slots`, `fixed`: a WorldArrays, SlotArrays, FixedArrays."""
     # every array as a view without an owner (kinematic.bare): no atomic reference counts in the loop
-    order, cur, c, wf, wi, wm, wp = bare(order), bare(cur), bare(c), bare(wf), bare(wi), bare(wm), bare(wp)
-    ef, ei, vars_, raw, ranges, blocked = bare(ef), bare(ei), bare(vars_), bare(raw), bare(ranges), bare(blocked)
-    act, noise, beh_of, t_start, t_dst = bare(act), bare(noise), bare(beh_of), bare(t_start), bare(t_dst)
-    p_start, prog, b_cmd, b_dist, b_idx = bare(p_start), bare(prog), bare(b_cmd), bare(b_dist), bare(b_idx)
-    b_nmed, ca, sa, s_box, s_circ = bare(b_nmed), bare(ca), bare(sa), bare(s_box), bare(s_circ)
-    shapes, dxy, stack = bare(shapes), bare(dxy), bare(stack)
+    order, cur, c, stack = bare(order), bare(cur), bare(c), bare(stack)
+    wf, wi, wm, wp = bare(world.f), bare(world.n), bare(world.m), bare(world.p)
+    ef, ei, vars_, raw, ranges = bare(slots.ef), bare(slots.ei), bare(slots.vars), bare(slots.raw), bare(slots.ranges)
+    blocked, act, noise, beh_of = bare(slots.blocked), bare(slots.act), bare(slots.noise), bare(slots.beh_of)
+    t_start, t_dst, p_start, prog = bare(slots.t_start), bare(slots.t_dst), bare(slots.p_start), bare(slots.prog)
+    b_cmd, b_dist, b_idx, b_nmed = bare(fixed.b_cmd), bare(fixed.b_dist), bare(fixed.b_idx), bare(fixed.b_nmed)
+    ca, sa, s_box, s_circ = bare(fixed.ca), bare(fixed.sa), bare(fixed.s_box), bare(fixed.s_circ)
+    shapes, dxy = bare(fixed.shapes), bare(fixed.dxy)
     steps = 0
     while True:
         while cur[0] < order.shape[0]:

@@ -58,11 +58,12 @@ class Batch:
         for j, b in enumerate(behaviours):
             b_idx[j, :b.num_obstacle_med] = b.indices(nr)
         caster = world.caster
-        self.fixed = (np.array([(*robot.clamp_command(b.vel_linear, b.vel_angular), b.side, b.dist_follow,
-                                 b.gain_follow) for b in behaviours], dtype=float),
-                      np.array([b.dist_obstacle for b in behaviours]), b_idx,
-                      np.array([b.num_obstacle_med for b in behaviours], dtype=np.int64),
-                      caster.ca, caster.sa, caster._static, caster._circles, world.contact_shapes, np.empty((2, nr)))
+        self.fixed = C.FixedArrays(
+            np.array([(*robot.clamp_command(b.vel_linear, b.vel_angular), b.side, b.dist_follow, b.gain_follow)
+                      for b in behaviours], dtype=float),
+            np.array([b.dist_obstacle for b in behaviours]), b_idx,
+            np.array([b.num_obstacle_med for b in behaviours], dtype=np.int64),
+            caster.ca, caster.sa, caster._static, caster._circles, world.contact_shapes, np.empty((2, nr)))
         self.c = c
         self.ef, self.ei = np.zeros((nb, C.NEF)), np.zeros((nb, C.NEI), dtype=np.int64)
         self.vars, self.raw, self.ranges = np.zeros((nb, 6)), np.zeros((nb, nr)), np.zeros((nb, nr))
@@ -71,7 +72,7 @@ class Batch:
         self.act = np.zeros((nb, self.n_cycles if noise.wheel_slip > 0 or spec.motor.delay_max_s > 0 else 0, 3))
         rows = min(self.NOISE_ROWS, -(-self.n_cycles // world.scan_every)) if self.lidar_sigma > 0 else 0
         self.noise = np.zeros((nb, rows, nr))
-        self.world_arrays = (st.f, st.n, st.m, st.p)
+        self.world_arrays = C.WorldArrays(st.f, st.n, st.m, st.p)
         self._genome_arrays(1, 1, 1)
         # the compiled code is loaded (or, the first time after an install, compiled) now, not in the
         # first evaluation, whose time_timeout would count it
@@ -111,9 +112,9 @@ class Batch:
         self.p_start[i, t:] = pos
 
     def advance(self, order: np.ndarray, cur: np.ndarray, max_steps: int) -> tuple[int, int]:
-        return C.advance(order, cur, max_steps, self.c, *self.world_arrays, self.ef, self.ei, self.vars, self.raw,
-                         self.ranges, self.blocked, self.act, self.noise, self.beh_of, self.t_start, self.t_dst,
-                         self.p_start, self.prog, *self.fixed, self.stack)
+        slots = C.SlotArrays(self.ef, self.ei, self.vars, self.raw, self.ranges, self.blocked, self.act, self.noise,
+                             self.beh_of, self.t_start, self.t_dst, self.p_start, self.prog)  # (genome tables grow)
+        return C.advance(order, cur, max_steps, self.c, self.world_arrays, slots, self.fixed, self.stack)
 
 
 class Episode:
