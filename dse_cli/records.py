@@ -69,7 +69,7 @@ class EvalRequest:
     index: int = 0  # which evaluation of this genome (0 = first, then re-evaluations)
     bots: int = 1  # bots it drives at once: num_bots in a swarm evaluation (one genome, one shared arena)
     history_every_s: float = 0.0  # > 0: the result carries the fitness components sampled this often
-    trace: bool = False  # the result carries its trace rows (episode.TRACE_HEADER, bot first)
+    trace: bool = False  # the result carries its trace rows (episodes.controller.TRACE_HEADER, bot first)
     record: bool = False  # the result carries its simulated ROS 2 topics (a bag's messages)
 
 

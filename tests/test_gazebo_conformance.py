@@ -228,3 +228,25 @@ def test_a_world_that_is_not_closed_is_said_before_a_robot_drives_out_of_it():
     r = cli("evolve", "--world", str(TB3 / "worlds" / "tb3_like.world"), "--dry-run")
     assert r.exit_code == 0, r.output
     assert [ln for ln in r.stderr.splitlines() if "is not closed" in ln] == [f"warning: {line}"], r.stderr
+
+
+@pytest.mark.sim
+def test_the_open_world_warning_comes_once_from_test_eval_and_post_eval(tmp_path):
+    """test-eval of a follow_6 genome file (prepared twice: for the default template, then its set's) and
+    post-eval of a run say it once each."""
+    import json
+
+    world = str(TB3 / "worlds" / "tb3_like.world")
+    genome = tmp_path / "f6.json"
+    genome.write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6", "start": "a",
+                                  "states": {"a": {"behaviour": "follow_left"}}, "transitions": []}))
+    r = cli("test-eval", str(genome), "--world", world, "--time-eval", "1", "--seed", "1")
+    assert r.exit_code == 0, r.output
+    assert r.stderr.count("is not closed") == 1, r.stderr
+    run = tmp_path / "run"
+    r = cli("evolve", "--quiet", "--no-report", "--run-dir", str(run), "--world", world, "--num-population", "4",
+            "--num-generations", "1", "--time-eval", "1", "--num-worlds", "1", "--num-post-eval", "0", "--seed", "2")
+    assert r.exit_code == 0, r.output
+    r = cli("post-eval", str(run), "--repeats", "1", "--num-worlds", "1")
+    assert r.exit_code == 0, r.output
+    assert r.stderr.count("is not closed") == 1, r.stderr

@@ -200,10 +200,17 @@ def test_importing_the_ea_loads_no_physics():
 
 
 def test_the_coordinator_side_of_a_run_imports_no_numba():
-    """`dse evolve`'s own process prepares, schedules, writes and reports but never steps a world: it does
-    without Numba's import (0.3 s of CPU per run; the report records the best on the run's worlds)."""
+    """`dse evolve`'s own process prepares, schedules, writes and reports but never steps a world: in dse's
+    own worlds it does without Numba's import (0.3 s of CPU per run; the report records the best on the
+    run's worlds; an imported world's open-arena probe needs the compiled caster)."""
     code = ("import sys, dse_cli.cli.evolve, dse_cli.run.evolve, dse_cli.run.evaluate, dse_cli.pictures.report, "
             "dse_cli.backends.coordinator, dse_cli.episodes.assembly, dse_cli.pictures.behaviour_plot\n"
+            "from pathlib import Path\n"
+            "from dse_cli import config\n"
+            "from dse_cli.cli.app import print_world_warnings\n"
+            "cfg = config.load(None, {'world': 'arena_gate'}, cwd=Path('/nonexistent'))\n"
+            "prep = dse_cli.episodes.assembly.prepare(cfg)\n"
+            "print_world_warnings(prep.world)\n"
             "print([m for m in ('numba', 'dse_cli.episodes.episode', 'dse_cli.sim.kinematic') if m in sys.modules])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stdout + res.stderr

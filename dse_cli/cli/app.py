@@ -132,9 +132,10 @@ RankOpt = Annotated[Optional[int], typer.Option(min=1, help="entry of a hall_of_
                                                  "when the run was post-evaluated, else 1]", show_default=False)]
 
 
-def load_prepared(config: Optional[Path], **flags: Any) -> Any:
+def load_prepared(config: Optional[Path], warn: bool = True, **flags: Any) -> Any:
     """Flags over the config file over defaults, a fresh seed when none is set, then everything an
-    evaluation needs (Prepared); flags that are None were not given."""
+    evaluation needs (Prepared), its world's warnings printed unless `warn` is False; flags that are None
+    were not given."""
     from .. import config as cfgmod
     from ..episodes.assembly import discover, prepare
     from ..seeds import fresh_seed
@@ -144,7 +145,8 @@ def load_prepared(config: Optional[Path], **flags: Any) -> Any:
     if cfg.seed < 0:
         cfg = cfg.replace(seed=fresh_seed())
     prep = prepare(cfg, {**flag_origins(given), **found})
-    print_world_warnings(prep.world)
+    if warn:
+        print_world_warnings(prep.world)
     return prep
 
 
@@ -177,9 +179,10 @@ def load_run(run_dir: Optional[Path], config: Optional[Path], fixed: Optional[di
     genome file outside a run whose behaviour set needs another template than the default, when neither
     a flag nor the config file names one, gets the shipped template of its set, and the note says so."""
     if run_dir is None:
-        prep = load_prepared(config, **flags, **(fixed or {}))
+        prep = load_prepared(config, False, **flags, **(fixed or {}))
         auto = genome_file_template(genome) if genome is not None and not prep.cfg.file_template else None
         if auto is None:
+            print_world_warnings(prep.world)  # (once: not again for the template chosen below)
             return prep, ""
         return (load_prepared(config, **{**flags, "file_template": auto}, **(fixed or {})),
                 f"template {auto.name} (the shipped one of its behaviour set)")

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Optional
 import typer
 from rich.table import Table
 
-from .app import app, out, print_table, std_text, user_errors
+from .app import app, out, print_table, print_world_warnings, std_text, user_errors
 
 
 @app.command("post-eval")
@@ -58,7 +58,8 @@ def post_eval_cmd(
         raise ConfigError(f"--physics: '{physics}' is not one of kinematic, dynamic")
     phs = posteval.physics_list(cfg, physics)
     for ph in phs:  # everything checked before any world starts
-        prepare(cfg.replace(physics=ph))
+        prep = prepare(cfg.replace(physics=ph))
+    print_world_warnings(prep.world)
     k = repeats or cfg.num_post_eval or 10
     if bag is not None and targets is None:
         raise ConfigError("--bag records the ros2 robots of post-eval: give it with --targets")

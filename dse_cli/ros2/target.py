@@ -30,7 +30,8 @@ import numpy as np
 
 from ..episodes.controller import TIME_STATE
 from ..episodes.cycle import behaviour_command, guard_variables
-from ..episodes.episode import Setup, failure, number
+from ..episodes.episode import failure, number
+from ..episodes.setup import Setup
 from ..errors import DseError, Interrupted
 from ..proctree import signals_held
 from ..records import DONE, FAIL, TIMEOUT, EvalRequest, EvalResult, Status
