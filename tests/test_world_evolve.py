@@ -126,3 +126,30 @@ def test_an_imported_world_evolves_the_wall_followers_unless_told_otherwise(tmp_
     cfg, explicit = cfgmod.load_with_keys(None, {"world": room, "file_template": basic}, cwd=tmp_path)
     assert prepare(cfg, explicit=explicit).cfg.file_template == basic  # the flag wins
     assert prepare(cfgmod.load(None, {"world": room}, cwd=tmp_path)).cfg.file_template == ""  # test-eval & co.
+
+
+@pytest.mark.sim
+def test_an_evolver_whose_start_genome_is_of_another_set_than_the_worlds_template_is_warned(tmp_path, monkeypatch):
+    """arena_gate evolves follow_6 genomes; the evolver plug-in's default config.start_genome is the basic_4
+    example, which an evolver that starts from it cannot use: dse evolve (and its dry run) says so in one
+    line; a follow_6 start genome, or basic_4's template, gives no such line."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from dse_cli.cli import app
+    from dse_cli.resources import template
+
+    monkeypatch.chdir(tmp_path)
+    evolver = str(template("evolver.py"))
+    r = CliRunner().invoke(app, ["evolve", "--world", "arena_gate", "--file-evolver", evolver, "--dry-run"])
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "start_genome" in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning: config.start_genome, templates/example_genome.json")
+    assert "is a basic_4 genome, but template fsm_template_follow.json evolves follow_6 genomes" in lines[0]
+    (tmp_path / "f6.json").write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6",
+                                                  "start": "a", "states": {"a": {"behaviour": "follow_left"}},
+                                                  "transitions": []}))
+    for extra in (["--file-start-genome", "f6.json"], ["--template", str(template("fsm_template.json"))]):
+        r = CliRunner().invoke(app, ["evolve", "--world", "arena_gate", "--file-evolver", evolver, "--dry-run", *extra])
+        assert r.exit_code == 0 and "start_genome" not in r.stderr, r.output

@@ -15,6 +15,7 @@ from ..errors import ConfigError, DseError
 from .app import (
     ConfigOpt,
     app,
+    err,
     fitness_text,
     flags_of,
     join_models_path,
@@ -56,6 +57,8 @@ def _evolve(**kw: Any) -> None:
     cfg = p.cfg
     if not quiet:  # (a dry run too: it checks what the run would start with)
         print_world_warnings(p.prep.world)
+        if not p.resumed and (line := run.start_genome_warning(cfg, p.prep)):
+            err.print(f"warning: {line}", markup=False)
     if dry:
         out.print(run.dry_run(p))
         return

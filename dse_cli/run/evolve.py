@@ -176,6 +176,23 @@ def plan(cfg: Config, run_dir: Path | None = None, resume: Path | None = None, n
                 files=files)
 
 
+def start_genome_warning(cfg: Config, prep: Prepared) -> str:
+    """One line when an evolver plug-in's config.start_genome (file_start_genome, the basic_4 example by
+    default) is of another behaviour set than the template's: an evolver that starts from it fails at
+    generation 0 (a plug-in may not use it, so this warns rather than refuses)."""
+    if not cfg.file_evolver:
+        return ""
+    data = cfg.start_genome
+    bset = data.get("behaviour_set", "basic_4") if isinstance(data, dict) else None
+    want = prep.template.behaviours.name
+    if not isinstance(bset, str) or bset == want:
+        return ""
+    where = cfg.file_start_genome or "templates/example_genome.json (file_start_genome's default)"
+    return (f"config.start_genome, {where}, is a {bset} genome, but template {prep.template.path.name} evolves "
+            f"{want} genomes: an evolver that starts from it fails; give --file-start-genome a {want} genome "
+            f"or --template one of {bset}")
+
+
 def world_settings(prep: Prepared) -> list[str]:
     """The header's part naming what the world's [evolve] table set, e.g. "world arena_gate's evolve table:
     num_population 100, spawn_mode random" (the words, not "[evolve]": rich reads brackets as markup)."""
