@@ -396,3 +396,20 @@ def test_sigterm_to_runrepeat_stops_the_commands_like_ctrl_c(tmp_path):
     assert not alive(child) and not alive(grandchild)
     [entry] = json.loads((tmp_path / "logs" / "summary.json").read_text())
     assert entry["status"] == "interrupted"
+
+
+def test_ending_the_orphans_spares_what_the_caller_had_before(tmp_path):
+    """run_all with `orphans` (a subreaper caller: dse runrepeat, dse study) ends the strays of the runs, never
+    a process that was already the caller's: run in-process, it killed the host's children (a pytest worker's
+    multiprocessing resource tracker)."""
+    mine = subprocess.Popen(["sleep", "120"])
+    try:
+        pid = tmp_path / "pid"
+        path = write_rr(tmp_path, f"[[runs]]\ncmds = [{escaper(pid, then='pass')}]\n")
+        assert proctree.become_subreaper()
+        [entry] = go(path, orphans=True)
+        assert entry["status"] == "ok" and not alive(int(wait_for(pid)))  # the run's stray is ended
+        assert mine.poll() is None  # the caller's own child lives on
+    finally:
+        mine.kill()
+        mine.wait()

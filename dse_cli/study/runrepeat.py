@@ -377,8 +377,10 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
 
     Returns the summary entries of `runs` (skipped ones as recorded); summary.json is rewritten after every run.
     On KeyboardInterrupt the running commands' process groups are stopped, the summary written, and it re-raised.
-    With `orphans` (the caller is a child subreaper with no children of its own besides the runs'), every
-    descendant left once no run is running is ended too: those that escaped before they were seen.
+    With `orphans` (the caller is a child subreaper), every descendant left once no run is running is
+    ended too: those that escaped before they were seen; never a process that was already the caller's
+    before the runs began (run in-process, as by a test, the host's own children: multiprocessing's
+    resource tracker was killed so).
     """
     if parallel < 1:
         raise ConfigError(f"parallel: {parallel} must be >= 1")
@@ -403,6 +405,7 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
     for name in sorted(done):
         echo(f"{name}: ok in {summary_path}: skipped (force reruns it)")
     queue = deque(r for r in runs if r.name not in done)
+    theirs = proctree.descendants({os.getpid()}) if orphans else {}  # pid -> start: not the runs' to end
     lock = threading.Lock()
     stop = threading.Event()
     active = [0]  # runs in progress
@@ -426,7 +429,8 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
                     with lock:
                         active[0] -= 1
                         if orphans and not active[0]:
-                            proctree.end(proctree.descendants({os.getpid()}), spec.time_wait_kill)
+                            left = proctree.descendants({os.getpid()})
+                            proctree.end({p: t for p, t in left.items() if theirs.get(p) != t}, spec.time_wait_kill)
                 if queue and stop.wait(spec.time_sleep_runs):
                     return
         finally:
