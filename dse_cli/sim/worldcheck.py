@@ -44,14 +44,18 @@ def ways_out(caster: AnalyticCaster, x: float, y: float) -> str:
 
 def open_arena(spec: WorldSpec) -> str:
     """One line when an imported world (a Gazebo world or ROS map, or a dse world over one) is not closed
-    around its first spawn pose (a robot can drive out of it, and a fitness counts that distance), else "".
-    dse's own arenas have their walls; their check is `dse world check`'s (it costs a compiled caster)."""
+    around one of its spawn poses, naming the first (a robot can drive out of it, and a fitness counts that
+    distance), else "". dse's own arenas have their walls; their check is `dse world check`'s (it costs a
+    compiled caster)."""
     if not spec.spawn or not spec.parts:
         return ""
-    x, y, _ = spec.spawn[0]
-    out = ways_out(_probe(spec), x, y)
-    return (f"world {spec.name} is not closed: at the lidar's height nothing stops the way out of spawn pose 0 "
-            f"towards {out}; a robot can drive out of it, and its distance counts (dse world check)") if out else ""
+    caster = _probe(spec)
+    for i, (x, y, _) in enumerate(spec.spawn):
+        out = ways_out(caster, x, y)
+        if out:
+            return (f"world {spec.name} is not closed: at the lidar's height nothing stops the way out of spawn "
+                    f"pose {i} towards {out}; a robot can drive out of it, and its distance counts (dse world check)")
+    return ""
 
 
 def check_world(spec: WorldSpec) -> list[str]:
