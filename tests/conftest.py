@@ -338,6 +338,12 @@ def small_run(tmp_path_factory) -> Path:
     assert not changed, f"a test wrote into the shared reference run {d}: {changed}"
 
 
+def one_state(behaviour: str, behaviour_set: str = "basic_4", state: str = "s") -> dict:
+    """A genome of one state that runs `behaviour` for good (no transition)."""
+    return {"format": "dse-fsm", "version": 1, "behaviour_set": behaviour_set, "start": state,
+            "states": {state: {"behaviour": behaviour}}, "transitions": []}
+
+
 def copy_run(run_dir: Path, tmp_path: Path) -> Path:
     """A copy of a (shared) run directory that a test may change."""
     d = tmp_path / "run"

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_state
 
 from dse_cli import config as cfgmod
 from dse_cli.episodes.assembly import prepare
@@ -158,9 +159,7 @@ def test_a_path_out_of_the_arena_stays_in_the_picture(tmp_path):
     world = str(Path(__file__).parent / "fixtures" / "gazebo" / "tb3_package" / "worlds" / "tb3_like.world")
     cfg = cfgmod.load(None, {"world": world, "time_eval": 20.0, "seed": 1}, cwd=Path("/nonexistent"))
     prep = prepare(cfg)
-    (tmp_path / "back.json").write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "basic_4",
-                                                    "start": "back", "states": {"back": {"behaviour": "backward"}},
-                                                    "transitions": []}))
+    (tmp_path / "back.json").write_text(json.dumps(one_state("backward", state="back")))
     genome = load_genome(tmp_path / "back.json", prep.template.spec)
     rec = bp.record(prep, genome, 1)
     xs, ys = rec.column(0, "x_m"), rec.column(0, "y_m")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import cli
+from conftest import cli, one_state
 
 from dse_cli import config as cfgmod
 from dse_cli.behaviours import load_behaviour_set
@@ -131,8 +131,7 @@ def test_the_shipped_follow_set_is_basic_4_and_two_followers():
     assert json.loads(template("fsm_template_follow.json").read_text())["behaviour_set"] == "follow_6"
 
 
-FOLLOWER = {"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6", "start": "f",
-            "states": {"f": {"behaviour": "follow_right"}}, "transitions": []}
+FOLLOWER = one_state("follow_right", "follow_6", "f")
 
 
 @pytest.mark.sim

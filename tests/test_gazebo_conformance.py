@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_state
 from typer.testing import CliRunner
 
 from dse_cli.cli import app
@@ -238,8 +239,7 @@ def test_the_open_world_warning_comes_once_from_test_eval_and_post_eval(tmp_path
 
     world = str(TB3 / "worlds" / "tb3_like.world")
     genome = tmp_path / "f6.json"
-    genome.write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6", "start": "a",
-                                  "states": {"a": {"behaviour": "follow_left"}}, "transitions": []}))
+    genome.write_text(json.dumps(one_state("follow_left", "follow_6", "a")))
     r = cli("test-eval", str(genome), "--world", world, "--time-eval", "1", "--seed", "1")
     assert r.exit_code == 0, r.output
     assert r.stderr.count("is not closed") == 1, r.stderr

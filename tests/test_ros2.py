@@ -21,7 +21,7 @@ import pytest
 pytest.importorskip("cyclonedds")
 pytest.importorskip("rosbags")
 
-from conftest import private_netns_works  # noqa: E402
+from conftest import one_state, private_netns_works  # noqa: E402
 
 from dse_cli import config as cfgmod  # noqa: E402
 from dse_cli.genome import genome_to_dict, load_genome  # noqa: E402
@@ -85,8 +85,7 @@ def test_a_follow_behaviour_over_ros2_drives_the_arc_it_drives_in_the_simulation
     as in-process and ends where it ends there; its commands turn by different rates, as its scans ask."""
     srv = server(174, f"/fo{U}")
     genome = tmp_path / "follower.json"
-    genome.write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6", "start": "f",
-                                  "states": {"f": {"behaviour": "follow_left"}}, "transitions": []}))
+    genome.write_text(json.dumps(one_state("follow_left", "follow_6", "f")))
     file = targets_file(tmp_path / "t.json", {"name": "sim", "type": "sim", "world": "arena_gate"},
                         {"name": "bot", "type": "ros2", "namespace": f"/fo{U}", "domain_id": 174})
     bag = tmp_path / "bag"

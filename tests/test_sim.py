@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_state
 
 from dse_cli import config as cfgmod
 from dse_cli.episodes.assembly import prepare
@@ -263,8 +264,7 @@ def test_shared_bots_collide_and_never_overlap(tmp_path):
                                         '"blind.toml", "variables": {"front": [0.12, 3.5]}}')
     prep = prep_for(worlds_dir=wd, world="facing", layout="shared", num_bots=2, noise=False, time_eval=6.0,
                     file_template=str(tmp_path / "tmpl.json"))
-    genome = genome_from_dict({"format": "dse-fsm", "version": 1, "behaviour_set": "blind.toml", "start": "s",
-                               "states": {"s": {"behaviour": "forward"}}, "transitions": []},
+    genome = genome_from_dict(one_state("forward", "blind.toml"),
                               prep.template.spec, "test")
     report, rows = trace_of(prep, genome, repeats=2)
     assert all(r.components["t_collision"] > 1.0 for r in report.results)

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
-from conftest import evolve_in_process, results_of
+from conftest import evolve_in_process, one_state, results_of
 from typer.testing import CliRunner
 
 from dse_cli import config as cfgmod
@@ -68,8 +68,7 @@ def test_two_bots_facing_each_other_register_a_robot_collision(tmp_path):
                              "noise": False, "time_eval": 6.0, "seed": 1, "file_template": str(tmp_path / "tmpl.json")},
                       cwd=Path("/x"))
     prep = prepare(cfg)
-    g = genome_from_dict({"format": "dse-fsm", "version": 1, "behaviour_set": "blind.toml", "start": "s",
-                          "states": {"s": {"behaviour": "forward"}}, "transitions": []}, prep.template.spec, "t")
+    g = genome_from_dict(one_state("forward", "blind.toml"), prep.template.spec, "t")
     r = evaluate_genome(prep, g, 1).results[0]
     assert r.status == DONE
     assert r.components["t_robot_collision"] > 2.0  # they meet after ~2.6 s and push for the rest

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import one_state
 
 from dse_cli import config as cfgmod
 from dse_cli.episodes.assembly import prepare
@@ -147,9 +148,7 @@ def test_an_evolver_whose_start_genome_is_of_another_set_than_the_worlds_templat
     lines = [ln for ln in r.stderr.splitlines() if "start_genome" in ln]
     assert len(lines) == 1 and lines[0].startswith("warning: config.start_genome, templates/example_genome.json")
     assert "is a basic_4 genome, but template fsm_template_follow.json evolves follow_6 genomes" in lines[0]
-    (tmp_path / "f6.json").write_text(json.dumps({"format": "dse-fsm", "version": 1, "behaviour_set": "follow_6",
-                                                  "start": "a", "states": {"a": {"behaviour": "follow_left"}},
-                                                  "transitions": []}))
+    (tmp_path / "f6.json").write_text(json.dumps(one_state("follow_left", "follow_6", "a")))
     for extra in (["--file-start-genome", "f6.json"], ["--template", str(template("fsm_template.json"))]):
         r = CliRunner().invoke(app, ["evolve", "--world", "arena_gate", "--file-evolver", evolver, "--dry-run", *extra])
         assert r.exit_code == 0 and "start_genome" not in r.stderr, r.output

@@ -32,6 +32,8 @@ from .setup import Setup
 from .spawn import clearance_of, jittered, start_pose
 
 MOTOR_STREAM = 0x6D6F746F72  # "motor": the seed's second stream, for the command timing
+
+
 class Batch:
     """The arrays of the compiled control cycle (dse_cli/episodes/cycle.py) for all slots of one world."""
 
