@@ -33,8 +33,8 @@ def write_world(tmp_path: Path, name: str, text: str) -> str:
     return str(tmp_path)
 
 
-def trace_of(prep, genome, seed=1, tmp=None, repeats=1):
-    path = (tmp or Path("/tmp")) / f"trace_{seed}_{id(prep)}.csv"
+def trace_of(tmp: Path, prep, genome, seed=1, repeats=1):
+    path = tmp / f"trace_{seed}_{id(prep)}.csv"
     report = evaluate_genome(prep, genome, seed, repeats, trace_path=path)
     import csv
 
@@ -146,9 +146,9 @@ def test_straight_and_turn_match_commanded_within_2_percent():
         world.close()
 
 
-def test_forward_behaviour_episode_drives_commanded_distance():
+def test_forward_behaviour_episode_drives_commanded_distance(tmp_path):
     prep = prep_for(noise=False, time_eval=5.0, dist_min_move=0.0)
-    report, rows = trace_of(prep, fixed_behaviour_genome(prep, "forward"))
+    report, rows = trace_of(tmp_path, prep, fixed_behaviour_genome(prep, "forward"))
     x0, xe = -1.0, float(rows[-1]["x_m"])
     # 5 s at 0.2 m/s, less the 0.08-s ramp at 2.5 m/s² (0.008 m) and the wait for the motor's first tick
     # (its random phase, up to 1/30 s, and the command's delay, up to 0.01 s: at most 0.009 m)
@@ -203,23 +203,23 @@ def test_robot_never_passes_through_a_wall(name):
 
 
 @pytest.mark.parametrize("name", ["arena_empty", "arena_gate"])
-def test_default_worlds_reproduce_test_worlds(name):
+def test_default_worlds_reproduce_test_worlds(name, tmp_path):
     """Noise off: the example genome's final position after 20 s within 5 cm of the _test world's."""
     finals = []
     for world in (name, f"{name}_test"):
         prep = prep_for(world=world, noise=False, time_eval=20.0)
-        report, rows = trace_of(prep, load_genome(EXAMPLE, prep.template.spec))
+        report, rows = trace_of(tmp_path, prep, load_genome(EXAMPLE, prep.template.spec))
         finals.append((float(rows[-1]["x_m"]), float(rows[-1]["y_m"])))
     assert math.dist(*finals) < 0.05, finals
 
 
 # --- determinism and layouts ----------------------------------------------------------------------
-def test_same_seed_identical_different_seed_different():
+def test_same_seed_identical_different_seed_different(tmp_path):
     prep = prep_for(world="arena_gate", time_eval=20.0)
     g = load_genome(EXAMPLE, prep.template.spec)
-    _, a = trace_of(prep, g, seed=7)
-    _, b = trace_of(prep, g, seed=7)
-    _, c = trace_of(prep, g, seed=8)
+    _, a = trace_of(tmp_path, prep, g, seed=7)
+    _, b = trace_of(tmp_path, prep, g, seed=7)
+    _, c = trace_of(tmp_path, prep, g, seed=8)
     assert a == b
     assert (a[-1]["x_m"], a[-1]["y_m"]) != (c[-1]["x_m"], c[-1]["y_m"])
 
@@ -248,7 +248,7 @@ pose = [0.6, 0.0, 3.141592653589793]
 def test_shared_bots_see_and_stop_for_each_other(tmp_path):
     wd = two_bots_world(tmp_path)
     prep = prep_for(worlds_dir=wd, world="facing", layout="shared", num_bots=2, noise=False, time_eval=6.0)
-    report, rows = trace_of(prep, fixed_behaviour_genome(prep, "forward"), repeats=2)
+    report, rows = trace_of(tmp_path, prep, fixed_behaviour_genome(prep, "forward"), repeats=2)
     assert all(r.status == "DONE" for r in report.results)
     last = {r["repeat"]: r for r in rows}
     x0, x1 = float(last["0"]["x_m"]), float(last["1"]["x_m"])
@@ -266,7 +266,7 @@ def test_shared_bots_collide_and_never_overlap(tmp_path):
                     file_template=str(tmp_path / "tmpl.json"))
     genome = genome_from_dict(one_state("forward", "blind.toml"),
                               prep.template.spec, "test")
-    report, rows = trace_of(prep, genome, repeats=2)
+    report, rows = trace_of(tmp_path, prep, genome, repeats=2)
     assert all(r.components["t_collision"] > 1.0 for r in report.results)
     last = {r["repeat"]: r for r in rows}
     gap = float(last["1"]["x_m"]) - float(last["0"]["x_m"])
