@@ -3,7 +3,6 @@ world starts, and a world that compiles is never killed as "did not start"."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import subprocess
@@ -17,18 +16,6 @@ import pytest
 from dse_cli.backends import corecache
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@contextlib.contextmanager
-def busy_cores():
-    """Both cores of the test machine kept busy (two spinning processes, ended by their pid)."""
-    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
-    try:
-        yield
-    finally:
-        for p in spinners:
-            p.kill()
-            p.wait()
 
 
 def blocked_dir(tmp_path: Path, name: str) -> Path:
@@ -150,14 +137,16 @@ def test_two_processes_at_once_compile_once(tmp_path):
     assert again.stdout == "False\n" and log.read_text() == "compiled\n"  # the stamp: no line, no compile
 
 
-# --- the real thing: a fresh install on a busy machine with nowhere to cache ---------------------------
+# --- the real thing: a fresh install with nowhere to cache -------------------------------------------
 @pytest.mark.slow
 @pytest.mark.sim
-def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp_path):
-    """`pip install .` into a fresh venv, both cores busy, its install and HOME not writable: dse evolve
+def test_fresh_install_nowhere_to_cache_two_worlds_compile_once(tmp_path):
+    """`pip install .` into a fresh venv, its install and HOME not writable: dse evolve
     --num-worlds 2 says where it caches (one line), compiles the core once (Numba's own cache log:
     one save of each compiled function, in all processes together) and finishes. The plain install
-    ships its worlds and templates: test-eval runs from a folder that is not the checkout."""
+    ships its worlds and templates: test-eval runs from a folder that is not the checkout.
+    The cores are busy while it compiles: make test runs it beside two other pytest workers on two cores
+    (its own two spinning processes, until stop 37, added nothing a test can see but ~25 CPU s of waste)."""
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     py = venv / "bin" / "python"
@@ -179,11 +168,10 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     env |= {"HOME": str(blocked_dir(tmp_path, "home")), "TMPDIR": str(tmp), "NUMBA_DEBUG_CACHE": "1"}
     run_dir = tmp_path / "run"
     t0 = time.monotonic()
-    with busy_cores():  # while it compiles and starts its worlds (the install before, the checks after: idle)
-        res = subprocess.run([str(venv / "bin" / "dse"), "evolve", "--quiet", "--no-report", "--run-dir",
-                              str(run_dir), "--num-worlds", "2", "--num-bots", "2", "--num-population", "4",
-                              "--num-generations", "1", "--time-eval", "2", "--seed", "5"], env=env, cwd=tmp_path,
-                             capture_output=True, text=True, timeout=1500)
+    res = subprocess.run([str(venv / "bin" / "dse"), "evolve", "--quiet", "--no-report", "--run-dir",
+                          str(run_dir), "--num-worlds", "2", "--num-bots", "2", "--num-population", "4",
+                          "--num-generations", "1", "--time-eval", "2", "--seed", "5"], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=1500)
     took = time.monotonic() - t0
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Traceback" not in res.stderr
@@ -197,7 +185,7 @@ def test_fresh_install_busy_machine_nowhere_to_cache_two_worlds_compile_once(tmp
     assert all(str(tmp) in ln for ln in saves)
     starts = [json.loads(ln) for ln in (run_dir / "events.jsonl").read_text().splitlines()]
     assert not [e for e in starts if e["event"] in ("restart", "crash")], starts
-    print(f"fresh install, 2 busy loops: evolve with compile took {took:.0f} s")
+    print(f"fresh install: evolve with compile took {took:.0f} s")
     # the same plain install ships its worlds and templates (run from a folder that is no checkout; this
     # was tests/test_install.py, which compiled the core a third time in a venv of its own)
     elsewhere = tmp_path / "elsewhere"

@@ -13,6 +13,7 @@ import pytest
 from conftest import DSE, events, evolve_in_process
 from typer.testing import CliRunner
 
+from dse_cli.backends import coordinator
 from dse_cli.cli import app
 from dse_cli.resources import template
 
@@ -74,6 +75,9 @@ def test_every_way_a_plugin_ends_is_one_line_and_its_exit_code(tmp_path, name, w
         res = subprocess.run([DSE, *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     else:  # the other commands in this process (CliRunner); the world process's own stderr through capfd
         monkeypatch.chdir(tmp_path)
+        # a hung world is killed at time_timeout, not 2 s later: the grace is for a world's own deadline
+        # check, which a spinning plug-in never lets run (the dse process above keeps the real grace)
+        monkeypatch.setattr(coordinator, "GRACE_S", 0.0)
         r = CliRunner().invoke(app, argv)
         res = subprocess.CompletedProcess(argv, r.exit_code, r.stdout, capfd.readouterr().err + r.stderr)
         assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
