@@ -137,10 +137,8 @@ def eval_genome(
                                                       "world's) or random (a free pose) [default: fixed]")] = None,
 ) -> None:
     """Evaluate a genome in a world and print its fitness (alias: test-eval)."""
-    from ..episodes.assembly import uses_plugin
-    from ..ros2.targets import load_targets
     from ..run import runs
-    from ..run.evaluate import evaluate_genome, evaluate_on_targets, load_genome_file
+    from ..run.evaluate import load_genome_file
 
     # --rank K alone means the latest run's; with neither, the original's ./test_candidate.json first
     found = runs.resolve(genome, "test-eval", genome_file=None if rank is not None else runs.CANDIDATE,
@@ -160,6 +158,22 @@ def eval_genome(
               markup=False)
     if targets is not None and trace is not None:
         raise DseError("--trace cannot be combined with --targets; trace one world at a time")
+    report = _evaluate(prep, g, repeats, targets, trace, bag, gui, in_process)
+    _render_results(prep, report, cfg.seed, ", ".join(
+        f"{what} {p}" for what, p in (("trace", trace), ("bag", bag), ("plot", plot))
+        if p is not None and not (targets is not None and what == "bag")))
+    _exit(report)
+    _write_outputs(prep, g, report, label, trace, bag if targets is None else None, plot, in_process)
+
+
+def _evaluate(prep: Any, g: Any, repeats: int, targets: Optional[Path], trace: Optional[Path], bag: Optional[Path],
+              gui: bool, in_process: bool) -> Any:
+    """test-eval's evaluations: once on each of --targets (a bag recorded as it drives), else `repeats` in
+    simulation (a bag's topics kept in the first repeat's result, written once every repeat is DONE)."""
+    from ..episodes.assembly import uses_plugin
+    from ..ros2.targets import load_targets
+    from ..run.evaluate import evaluate_genome, evaluate_on_targets
+
     apart = uses_plugin(prep) and not in_process
     if targets is not None:
         from ..ros2.bag import check_free, open_bag
@@ -167,37 +181,39 @@ def eval_genome(
         entries = load_targets(targets)
         check_free(bag)
         with open_bag(bag) as recorder:
-            report = evaluate_on_targets(prep, g, cfg.seed, entries, apart=apart, record=recorder,
+            report = evaluate_on_targets(prep, g, prep.cfg.seed, entries, apart=apart, record=recorder,
                                          notify=lambda line: err.print(line, markup=False))
         if bag is not None:
             out.print(f"bag written to {bag}")
-    else:  # a bag: the first repeat's simulated topics, in sim time, written once every repeat is DONE
-        if bag is not None:
-            from ..ros2 import require
-            from ..ros2.bag import check_free
+        return report
+    if bag is not None:
+        from ..ros2 import require
+        from ..ros2.bag import check_free
 
-            require()
-            check_free(bag)
-        report = evaluate_genome(prep, g, cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart,
-                                 record=bag is not None)
-    _render_results(prep, report, cfg.seed, ", ".join(
-        f"{what} {p}" for what, p in (("trace", trace), ("bag", bag), ("plot", plot))
-        if p is not None and not (targets is not None and what == "bag")))
-    _exit(report)
-    if bag is not None and targets is None:
+        require()
+        check_free(bag)
+    return evaluate_genome(prep, g, prep.cfg.seed, repeats, trace_path=trace, gui=gui, apart=apart,
+                           record=bag is not None)
+
+
+def _write_outputs(prep: Any, g: Any, report: Any, label: str, trace: Optional[Path], sim_bag: Optional[Path],
+                   plot: Optional[Path], in_process: bool) -> None:
+    """What test-eval writes once every evaluation is DONE: the simulated bag (repeat 1), and it names the
+    trace; the behaviour plot."""
+    if sim_bag is not None:
         from ..ros2.bag import open_bag
 
-        with open_bag(bag) as recorder:
+        with open_bag(sim_bag) as recorder:
             assert recorder is not None
             for topic, msg, t_ns in report.results[0].recorded:
                 recorder(topic, msg, t_ns)
-        out.print(f"bag written to {bag} (repeat 1, sim time)")
+        out.print(f"bag written to {sim_bag} (repeat 1, sim time)")
     if trace is not None:
         out.print(f"trace written to {trace}")
     if plot is not None:
         from ..pictures.behaviour_plot import plot_behaviour, record
 
-        rec = record(prep, g, cfg.seed, in_process=in_process)
+        rec = record(prep, g, prep.cfg.seed, in_process=in_process)
         out.print(f"behaviour plot written to {plot_behaviour(rec, plot, title=label)}")
 
 

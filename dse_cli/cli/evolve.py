@@ -35,30 +35,13 @@ def _evolve(**kw: Any) -> None:
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from .. import config as cfgmod
     from ..run import evolve as run
 
-    config, run_dir, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("name")
-    resume = _resume_target(kw.pop("resume"), kw.pop("resume_dir"), kw.get("num_generations"))
     dry, quiet, no_report = kw.pop("dry_run"), kw.pop("quiet"), kw.pop("no_report")
-    for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
-        if kw.get(k) is not None:
-            kw[k] = str(kw[k])
-    join_models_path(kw)
-    given = {k: v for k, v in kw.items() if v is not None}
-    if resume is not None:
-        if config is not None:
-            raise ConfigError(f"--resume {resume} uses the run's own config.toml; drop --config {config} (only "
-                              "flags such as --num-generations may change on resume)")
-        cfg, explicit = cfgmod.DEFAULTS, None
-    else:
-        cfg, explicit = cfgmod.load_with_keys(config, given)
-    p = run.plan(cfg, run_dir, resume, name, given, explicit=explicit)
+    p = _plan(kw)
     cfg = p.cfg
     if not quiet:  # (a dry run too: it checks what the run would start with)
-        print_world_warnings(p.prep.world)
-        if not p.resumed and (line := run.start_genome_warning(cfg, p.prep)):
-            err.print(f"warning: {line}", markup=False)
+        _warn(p)
     if dry:
         out.print(run.dry_run(p))
         return
@@ -98,10 +81,49 @@ def _evolve(**kw: Any) -> None:
                 report.append(write_report(p.run_dir, evaluate=evaluate))
 
         evo = run.execute(p, on_generation, on_post_eval=on_post_eval, on_end=on_end)
+    if not quiet:
+        print_table(_summary(p, evo, first, time.perf_counter() - t0, report[0] if report else None))
+    out.print(str(p.run_dir))
+
+
+def _plan(kw: dict[str, Any]) -> Any:
+    """The run the flags ask for (run.plan): a new one from --config and the flags, or --resume's, whose
+    own config.toml only flags such as --num-generations may change."""
+    from .. import config as cfgmod
+    from ..run import evolve as run
+
+    config, run_dir, name = kw.pop("config"), kw.pop("run_dir"), kw.pop("name")
+    resume = _resume_target(kw.pop("resume"), kw.pop("resume_dir"), kw.get("num_generations"))
+    for k in ("file_fitness", "file_template", "file_evolver", "file_start_genome", "file_targets"):
+        if kw.get(k) is not None:
+            kw[k] = str(kw[k])
+    join_models_path(kw)
+    given = {k: v for k, v in kw.items() if v is not None}
+    if resume is not None:
+        if config is not None:
+            raise ConfigError(f"--resume {resume} uses the run's own config.toml; drop --config {config} (only "
+                              "flags such as --num-generations may change on resume)")
+        cfg, explicit = cfgmod.DEFAULTS, None
+    else:
+        cfg, explicit = cfgmod.load_with_keys(config, given)
+    return run.plan(cfg, run_dir, resume, name, given, explicit=explicit)
+
+
+def _warn(p: Any) -> None:
+    """What a run should know before it starts: an open world, a start genome of another behaviour set."""
+    from ..run import evolve as run
+
+    print_world_warnings(p.prep.world)
+    if not p.resumed and (line := run.start_genome_warning(p.cfg, p.prep)):
+        err.print(f"warning: {line}", markup=False)
+
+
+def _summary(p: Any, evo: Any, first: int, took_s: float, report: Optional[Path]) -> Table:
+    """The table dse evolve ends with: where the run is, what it found, what failed, what to run next."""
     table = Table(box=None, show_header=False, pad_edge=False)
     table.add_row("run directory", str(p.run_dir))
     table.add_row("generations", f"{evo.generation} ({evo.generation - first} this time, "
-                  f"{time.perf_counter() - t0:.1f} s)")
+                  f"{took_s:.1f} s)")
     for label, text in best_lines(evo, p.post_eval):
         table.add_row(label, text)
     if evo.objectives is not None and evo.rows:
@@ -121,11 +143,9 @@ def _evolve(**kw: Any) -> None:
     table.add_row("look at the best", f"dse test-eval {p.run_dir} --rank {top['rank'] if top else 1}")
     table.add_row("plot it", f"dse plot-stats {p.run_dir} · dse plot-fsm {p.run_dir} · "
                   f"dse plot-behaviour {p.run_dir}")
-    if report:
-        table.add_row("report", str(report[0]))
-    if not quiet:
-        print_table(table)
-    out.print(str(p.run_dir))
+    if report is not None:
+        table.add_row("report", str(report))
+    return table
 
 
 def progress_scores(row: Any, objectives: Any) -> str:

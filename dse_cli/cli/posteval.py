@@ -85,6 +85,20 @@ def post_eval_cmd(
         lock.close()
     if bag is not None:
         out.print(f"bag written to {bag}")
+    _print_rows(rows, phs)
+    out.print(f"wrote {run_dir / 'post_eval.csv'}")
+    lost = [robot.lost for robot in opened if robot.lost]
+    if lost:  # said when it happened; the exit code of a FAIL (the README's table)
+        from ..records import EXIT_CODES, FAIL
+
+        raise typer.Exit(EXIT_CODES[FAIL])
+
+
+def _print_rows(rows: list[dict[str, Any]], phs: list[str]) -> None:
+    """post-eval's table: each hall-of-fame entry's in-run and fresh-seed fitness, one pair of columns
+    (fitness, gap) per further physics or robot, and the best on fresh seeds."""
+    from ..run import posteval
+
     table = Table(box=None, pad_edge=False)
     for col in ("rank", "uid", "in-run", "n", "fresh seeds", "std", "n", "failed"):
         table.add_column(col, justify="right")
@@ -111,12 +125,6 @@ def post_eval_cmd(
     if top is not None:
         out.print(f"best on fresh seeds: uid {top['uid']} (rank {top['rank']}) {f(top['fitness_post'])} ± "
                   f"{std_text(top['std_post'], top['num_post'], f)} (n={top['num_post']})")
-    out.print(f"wrote {run_dir / 'post_eval.csv'}")
-    lost = [robot.lost for robot in opened if robot.lost]
-    if lost:  # said when it happened; the exit code of a FAIL (the README's table)
-        from ..records import EXIT_CODES, FAIL
-
-        raise typer.Exit(EXIT_CODES[FAIL])
 
 
 def _robots(targets: Path, cfg: object, recording: dict[str, Any], opened: list[Any]) -> dict[str, Any]:

@@ -136,8 +136,8 @@ def _state_path(name: str) -> str:
     return f"states[{shown}]"
 
 
-# complexity over 10, over 60 statements: genome validation: one check per field, each a one-line message naming it
-def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # noqa: C901, PLR0915
+def _check_header(data: object, spec: GenomeSpec, check: _Checker) -> str:
+    """format, version and behaviour_set present and of their kind; returns the line naming the valid set."""
     if not isinstance(data, dict):
         raise check.fail("", f'expected a JSON object with "format": "{FORMAT}", got {_show(data)}')
     if "format" not in data:
@@ -161,18 +161,11 @@ def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # no
         raise check.fail("behaviour_set", f'missing key; {valid_set}: add "behaviour_set": "{spec.behaviour_set}"')
     if not isinstance(data["behaviour_set"], str):
         raise check.fail("behaviour_set", f"expected a string, got {_show(data['behaviour_set'])}; {valid_set}")
-    top = check.obj(data, "", TOP_KEYS, TOP_KEYS[:-1])
+    return valid_set
 
-    behaviour_set = top["behaviour_set"]
-    if behaviour_set != spec.behaviour_set:
-        raise check.fail(
-            "behaviour_set",
-            f"the genome uses behaviour set '{behaviour_set}' but the template uses '{spec.behaviour_set}'; "
-            f"{valid_set}, or give a template of '{behaviour_set}' with --template FILE"
-            f"{_shipped(behaviour_set)}",
-        )
 
-    raw_states = top["states"]
+def _states(raw_states: Any, spec: GenomeSpec, check: _Checker) -> list[State]:
+    """A genome's "states": at least one, at most max_states, each a valid name with a known behaviour."""
     if not isinstance(raw_states, dict):
         raise check.fail("states", f"expected an object of states, got {_show(raw_states)}")
     if not raw_states:
@@ -197,11 +190,11 @@ def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # no
                 + closest(behaviour, behaviours),
             )
         states.append(State(name, behaviour))
-    names = [s.name for s in states]
+    return states
 
-    start = check.state_ref(top["start"], "start", names)
 
-    raw_transitions = top["transitions"]
+def _transitions(raw_transitions: Any, spec: GenomeSpec, check: _Checker, names: list[str]) -> list[Transition]:
+    """A genome's "transitions": between its states, each guard parsed, within max_transitions(_same)."""
     if not isinstance(raw_transitions, list):
         raise check.fail("transitions", f"expected an array of transitions, got {_show(raw_transitions)}")
     if len(raw_transitions) > spec.max_transitions:
@@ -229,6 +222,29 @@ def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:  # no
                 f"max_transitions_same {spec.max_transitions_same}",
             )
         transitions.append(Transition(src, dst, guard))
+    return transitions
+
+
+def _from_dict(data: object, spec: GenomeSpec, check: _Checker) -> Genome:
+    """A genome's JSON object, checked key by key (one line naming the first that is wrong)."""
+    valid_set = _check_header(data, spec, check)
+    top = check.obj(data, "", TOP_KEYS, TOP_KEYS[:-1])
+
+    behaviour_set = top["behaviour_set"]
+    if behaviour_set != spec.behaviour_set:
+        raise check.fail(
+            "behaviour_set",
+            f"the genome uses behaviour set '{behaviour_set}' but the template uses '{spec.behaviour_set}'; "
+            f"{valid_set}, or give a template of '{behaviour_set}' with --template FILE"
+            f"{_shipped(behaviour_set)}",
+        )
+
+    states = _states(top["states"], spec, check)
+    names = [s.name for s in states]
+
+    start = check.state_ref(top["start"], "start", names)
+
+    transitions = _transitions(top["transitions"], spec, check, names)
 
     meta = top.get("meta", {})
     if not isinstance(meta, dict):

@@ -183,8 +183,8 @@ def _shape(t: _Table, kind: str) -> Shape:
     return Shape("cylinder", x, y, 0.0, 0.0, 0.0, r, z0, z0 + h)
 
 
-# complexity over 10, over 60 statements: a world file: one check per table, each a one-line message naming it
-def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) -> WorldSpec:  # noqa: C901, PLR0915
+def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) -> WorldSpec:
+    """A world file's tables, each checked (one line naming the key of the first that is wrong)."""
     top = _Table(data, "", path, TOP_KEYS)
     if data.get("format") != "dse-world":
         raise WorldError(f"{path}: format: expected \"dse-world\"")
@@ -193,21 +193,7 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
                          "supported (this dse reads version 1)")
     step = top.num("step_s", 0.005, lo=1e-5, hi=0.1)
     own_arena = imported is None or "arena" in data
-    lt = _Table(data.get("lidar", {}), "lidar", path, set(Lidar.__dataclass_fields__))
-    num_rays = lt.num("num_rays", 360, lo=8, hi=16384)  # at least 2 rays in each of the 4 sectors
-    if num_rays != int(num_rays):
-        raise WorldError(f"{path}: lidar.num_rays: expected a whole number")
-    lidar = Lidar(int(num_rays), lt.num("rate_hz", 5.0, lo=0.1, hi=1000),
-                  lt.num("range_min_m", 0.12, lo=0, hi=100), lt.num("range_max_m", 3.5, lo=0.1, hi=100))
-    if lidar.range_min_m >= lidar.range_max_m:
-        raise WorldError(f"{path}: lidar.range_min_m must be below lidar.range_max_m")
-    nt = _Table(data.get("noise", {}), "noise", path, set(Noise.__dataclass_fields__))
-    noise = Noise(*(nt.num(k, getattr(Noise(), k), lo=0, hi=10) for k in Noise.__dataclass_fields__))
-    mot = _Table(data.get("motor", {}), "motor", path, set(Motor.__dataclass_fields__))
-    motor = Motor(mot.num("accel_mps2", Motor.accel_mps2, lo=0.01, hi=1000),
-                  mot.num("rate_hz", Motor.rate_hz, lo=1, hi=10000),
-                  mot.num("max_torque_nm", Motor.max_torque_nm, lo=0.001, hi=1000),
-                  mot.num("delay_max_s", Motor.delay_max_s, lo=0, hi=1))
+    lidar, noise, motor = _robot_tables(data, path)
     at = _Table(data.get("arena", {}), "arena", path, {"size_m", "wall_thickness_m", "wall_height_m"})
     sx, sy = at.vec("size_m", 2, [4.0, 3.0])
     if sx <= 0 or sy <= 0:
@@ -225,7 +211,56 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
             {"name", "center_m", "radius_m", "height_m", "z_m"}
         for i, item in enumerate(top.list_of_tables(key_)):
             static.append(_shape(_Table(item, f"{key_}[{i}]", path, allowed), kind))
-    moving = []
+    moving = _moving(top, path)
+    spawn = _spawns(data, top, path, imported, center, (sx, sy), static, moving, len(walls))
+    gate = _gate(data["gate"], path) if "gate" in data else None
+    raw = path.read_bytes() + (imported.sha256.encode() if imported else b"")
+    extra: dict[str, Any] = {}
+    if imported is not None:
+        extra = {"meshes": imported.meshes, "center_m": center, "warnings": imported.warnings, "notes": imported.notes,
+                 "parts": imported.parts + (f"{path}: {'the arena, ' if own_arena else ''}"
+                                            f"{len(static) - len(imported.static)} shape(s), spawn, gate and "
+                                            "settings over the base",)}
+    fitness = data.get("fitness", "")
+    if not isinstance(fitness, str):
+        raise WorldError(f"{path}: fitness: expected the name of a fitness function, e.g. \"gate\"")
+    return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
+                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, motor,
+                     fitness=fitness, evolve=_evolve_table(data.get("evolve", {}), path), **extra)
+
+
+def _gate(table: Any, path: Path) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A world file's [gate]: the doorway's two ends."""
+    gt = _Table(table, "gate", path, {"a_m", "b_m"})
+    a, b = gt.vec("a_m", 2), gt.vec("b_m", 2)
+    if a == b:
+        raise WorldError(f"{path}: gate: a_m and b_m must differ")
+    return (a[0], a[1]), (b[0], b[1])
+
+
+def _robot_tables(data: dict[str, Any], path: Path) -> tuple[Lidar, Noise, Motor]:
+    """A world file's [lidar], [noise] and [motor] tables, each key checked."""
+    lt = _Table(data.get("lidar", {}), "lidar", path, set(Lidar.__dataclass_fields__))
+    num_rays = lt.num("num_rays", 360, lo=8, hi=16384)  # at least 2 rays in each of the 4 sectors
+    if num_rays != int(num_rays):
+        raise WorldError(f"{path}: lidar.num_rays: expected a whole number")
+    lidar = Lidar(int(num_rays), lt.num("rate_hz", 5.0, lo=0.1, hi=1000),
+                  lt.num("range_min_m", 0.12, lo=0, hi=100), lt.num("range_max_m", 3.5, lo=0.1, hi=100))
+    if lidar.range_min_m >= lidar.range_max_m:
+        raise WorldError(f"{path}: lidar.range_min_m must be below lidar.range_max_m")
+    nt = _Table(data.get("noise", {}), "noise", path, set(Noise.__dataclass_fields__))
+    noise = Noise(*(nt.num(k, getattr(Noise(), k), lo=0, hi=10) for k in Noise.__dataclass_fields__))
+    mot = _Table(data.get("motor", {}), "motor", path, set(Motor.__dataclass_fields__))
+    motor = Motor(mot.num("accel_mps2", Motor.accel_mps2, lo=0.01, hi=1000),
+                  mot.num("rate_hz", Motor.rate_hz, lo=1, hi=10000),
+                  mot.num("max_torque_nm", Motor.max_torque_nm, lo=0.001, hi=1000),
+                  mot.num("delay_max_s", Motor.delay_max_s, lo=0, hi=1))
+    return lidar, noise, motor
+
+
+def _moving(top: _Table, path: Path) -> list[Moving]:
+    """A world file's [[moving]] obstacles, each key checked."""
+    moving: list[Moving] = []
     for i, item in enumerate(top.list_of_tables("moving")):
         mt = _Table(item, f"moving[{i}]", path, {"name", "shape", "size_m", "radius_m", "height_m", "z_m",
                                                   "path_m", "speed_mps", "wait_s", "mode"})
@@ -245,7 +280,16 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
         moving.append(Moving(str(item.get("name", f"moving{i}")), _shape(mt, kind), path_pts,
                              mt.num("speed_mps", positive=True), mt.num("wait_s", 0.0, lo=0, hi=1e6),
                              mode == "loop"))
-    spawn = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
+    return moving
+
+
+def _spawns(data: dict[str, Any], top: _Table, path: Path, imported: WorldSpec | None, center: tuple[float, float],
+            size: tuple[float, float], static: list[Shape], moving: list[Moving],
+            num_walls: int) -> tuple[tuple[float, float, float], ...]:
+    """The spawn poses ([[spawn]], a spawn_file, else the base's, else the origin), each inside the arena
+    and clear of every shape."""
+    sx, sy = size
+    spawn: tuple[tuple[float, float, float], ...] = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
                   for i, s in enumerate(top.list_of_tables("spawn")))
     where: Callable[[int], str] = lambda i: f"{path}: spawn[{i}].pose"  # noqa: E731
     if "spawn_file" in data:
@@ -263,27 +307,8 @@ def _parse(data: dict[str, Any], path: Path, imported: WorldSpec | None = None) 
             lo_x, hi_x, lo_y, hi_y = center[0] - sx / 2, center[0] + sx / 2, center[1] - sy / 2, center[1] + sy / 2
             raise WorldError(f"{where(i)}: ({x:g}, {y:g}) lies outside the arena (x {lo_x:.3f} .. {hi_x:.3f} m, "
                              f"y {lo_y:.3f} .. {hi_y:.3f} m)")
-    check_spawn(spawn, static, moving, where, len(walls))
-    gate = None
-    if "gate" in data:
-        gt = _Table(data["gate"], "gate", path, {"a_m", "b_m"})
-        a, b = gt.vec("a_m", 2), gt.vec("b_m", 2)
-        if a == b:
-            raise WorldError(f"{path}: gate: a_m and b_m must differ")
-        gate = ((a[0], a[1]), (b[0], b[1]))
-    raw = path.read_bytes() + (imported.sha256.encode() if imported else b"")
-    extra: dict[str, Any] = {}
-    if imported is not None:
-        extra = {"meshes": imported.meshes, "center_m": center, "warnings": imported.warnings, "notes": imported.notes,
-                 "parts": imported.parts + (f"{path}: {'the arena, ' if own_arena else ''}"
-                                            f"{len(static) - len(imported.static)} shape(s), spawn, gate and "
-                                            "settings over the base",)}
-    fitness = data.get("fitness", "")
-    if not isinstance(fitness, str):
-        raise WorldError(f"{path}: fitness: expected the name of a fitness function, e.g. \"gate\"")
-    return WorldSpec(path.stem, path, hashlib.sha256(raw).hexdigest(), str(data.get("description", "")),
-                     step, (sx, sy), tuple(static), tuple(moving), spawn, gate, lidar, noise, motor,
-                     fitness=fitness, evolve=_evolve_table(data.get("evolve", {}), path), **extra)
+    check_spawn(spawn, static, moving, where, num_walls)
+    return spawn
 
 
 # what a world's [evolve] table may set: the settings of the search, the start poses, the evaluation
