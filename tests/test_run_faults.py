@@ -176,16 +176,26 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(small_
         # (-SIGINT: it came before Python set up its handler, and ended the process silently)
         assert proc.returncode in (0, 130, -signal.SIGINT), err
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    # stopped while its worlds start, before the first checkpoint (a few times: the moment varies)
+    # stopped while its worlds start, before the first checkpoint (a few times: the moment varies). The
+    # worlds are held in their start-up for as long as HOLD exists (a fitness plug-in that is the built-in
+    # gate fitness, waiting at import in a world process only), so that the signal comes before the first
+    # generation however slowly this test is scheduled (a loaded machine finished the small run first)
+    hold = tmp_path / "HOLD"
+    hold.write_text("")
+    plugin = tmp_path / "held.py"
+    plugin.write_text("import multiprocessing, os, time\nfrom dse_cli.fitness import Gate\n"
+                      "while multiprocessing.parent_process() is not None and os.path.exists(%r):\n"
+                      "    time.sleep(0.02)\n\n\nclass Held(Gate):\n    pass\n" % str(hold))
     for i in range(3):
         d = tmp_path / f"early{i}"
-        proc = start_cli(d, "--no-report", num_worlds=3)
+        proc = start_cli(d, "--no-report", num_worlds=3, file_fitness=str(plugin))
         assert wait_for(lambda d=d: any(e["event"] == "start" for e in events(d)))
         os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 130 and "Traceback" not in err, err
         assert err.strip() == f"interrupted before its first generation; continue with: dse evolve --resume {d}", err
-    # ... and it resumes
+    # ... and it resumes (its worlds let go: the same results as the built-in fitness's run)
+    hold.unlink()
     res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d)], capture_output=True,
                          text=True, timeout=180)
     assert res.returncode == 0, res.stderr

@@ -140,6 +140,25 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     if isinstance(objectives, dict) and objectives and hof:
         parts.append(_front_section(run_dir, out, objectives))
     parts += behaviour
+    parts.append(_hall_of_fame_section(hof, cfg, objectives))
+    parts.append(_failures_section(run_dir))
+    settings = [[k, v] for k, v in sorted(cfgmod.config_items(cfg))]
+    parts.append("<h2>Settings</h2>" + html_table(["key", "value"], settings))
+    versions = run_dir / "versions.json"
+    if versions.is_file():
+        parts.append("<h2>Versions</h2><pre>" + html.escape(reading.read_text(versions, "versions")) + "</pre>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
+             "text-align:right}th{background:#eee}img{max-width:100%;display:block;margin:1em 0}")
+    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>dse run {html.escape(run_dir.name)}"
+            f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
+    path = out / "index.html"
+    atomic_write_text(path, page)
+    return path
+
+def _hall_of_fame_section(hof: list[dict[str, Any]], cfg: Any, objectives: Any) -> str:
+    """The report's hall-of-fame table: in-run and fresh-seed fitness, the task columns, the objectives
+    of a multi-objective run, and each machine's size."""
     physics = [k for k in (hof[0].get("post_eval", {}) if hof else {}) if k != "seed"]
     post_head = [h for ph in physics for h in (f"fresh seeds ({ph})", "std", "n")]
 
@@ -160,33 +179,26 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     def objective_cells(e: dict[str, Any]) -> list[str]:
         return [f"{e.get('objectives', {}).get(n, float('nan')):.4f}" for n in names]
 
-    parts.append("<h2>Hall of fame</h2><p>in-run: the mean of the samples evolution saw; fresh seeds: the "
-                 "post-evaluation on seeds the run never used (post_eval.csv), with what the robot did per "
-                 "evaluation (the task columns; "
-                 f"{html.escape(representative.collision_note(cfg.dist_collision))})"
-                 f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>" + html_table(
-        ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, *task_head, "birth", "age",
-         "states", "transitions"],
-        [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
-          *post_cells(e), *task_cells(e), e["birth"], e["age"], len(e["genome"]["states"]),
-          len(e["genome"]["transitions"])]
-         for i, e in enumerate(hof)]))
+    intro = ("<h2>Hall of fame</h2><p>in-run: the mean of the samples evolution saw; fresh seeds: the "
+             "post-evaluation on seeds the run never used (post_eval.csv), with what the robot did per "
+             f"evaluation (the task columns; {html.escape(representative.collision_note(cfg.dist_collision))})"
+             f"{'; a multi-objective run keeps its Pareto front here' if names else ''}</p>")
+    head = ["rank", "uid", *names, "in-run fitness", "std", "evaluations", *post_head, *task_head, "birth", "age",
+            "states", "transitions"]
+    rows = [[i + 1, e["uid"], *objective_cells(e), f"{e['fitness']:.4f}", f"{e['std']:.4f}", e["num_evals"],
+             *post_cells(e), *task_cells(e), e["birth"], e["age"], len(e["genome"]["states"]),
+             len(e["genome"]["transitions"])] for i, e in enumerate(hof)]
+    return intro + html_table(head, rows)
+
+
+def _failures_section(run_dir: Path) -> str:
+    """The report's table of failed evaluations, crashes and restarts (events.jsonl)."""
     events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
-    parts.append(f"<h2>Failures and restarts ({len(events)})</h2>")
-    parts.append(html_table(["time", "event", "world", "uid", "detail"],
-                        [[e.get("time", ""), f"{e['event']} ({e.get('status', Status.FAIL)})"
-                          if e["event"] == Event.FAIL else e["event"], e.get("world", ""), e.get("uid", ""),
-                          e.get("reason", e.get("exitcode", ""))] for e in events]) if events else "<p>none</p>")
-    settings = [[k, v] for k, v in sorted(cfgmod.config_items(cfg))]
-    parts.append("<h2>Settings</h2>" + html_table(["key", "value"], settings))
-    versions = run_dir / "versions.json"
-    if versions.is_file():
-        parts.append("<h2>Versions</h2><pre>" + html.escape(reading.read_text(versions, "versions")) + "</pre>")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
-             "text-align:right}th{background:#eee}img{max-width:100%;display:block;margin:1em 0}")
-    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>dse run {html.escape(run_dir.name)}"
-            f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
-    path = out / "index.html"
-    atomic_write_text(path, page)
-    return path
+    if not events:
+        return "<h2>Failures and restarts (0)</h2><p>none</p>"
+    rows = [[e.get("time", ""), f"{e['event']} ({e.get('status', Status.FAIL)})" if e["event"] == Event.FAIL
+             else e["event"], e.get("world", ""), e.get("uid", ""), e.get("reason", e.get("exitcode", ""))]
+            for e in events]
+    return f"<h2>Failures and restarts ({len(events)})</h2>" + html_table(["time", "event", "world", "uid", "detail"],
+                                                                          rows)
+

@@ -200,19 +200,50 @@ def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | No
             guard(x)
 
 
+def _silence(link: Link, scan_age_s: float, odom_age_s: float) -> str:
+    """The watchdog's reason when the robot's scan, its odometry or both are older than watchdog_s ('' if
+    neither is)."""
+    t = link.target
+    if scan_age_s > t.watchdog_s and odom_age_s > t.watchdog_s:
+        return (f"{SILENT}: no scan on {link.scan.ros_topic} and no odometry on {link.odom.ros_topic} for "
+                f"{t.watchdog_s:g} s (it stopped, died or left the network)")
+    if scan_age_s > t.watchdog_s:
+        return f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s"
+    if odom_age_s > t.watchdog_s:
+        return f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s"
+    return ""
+
+
+def _start(setup: Setup, request: EvalRequest, world: Any) -> tuple[Any, Any, int]:
+    """The genome's controller, a reset fitness function (running) and every how many cycles it updates."""
+    cfg = setup.cfg
+    ctrl = setup.make_controller(request.genome)
+    ff = setup.new_fitness()
+    ff.world = world
+    fit_every = max(1, round(ff.params.get("time_cycle", cfg.time_cycle) / cfg.time_cycle))
+    ff.reset()
+    ff.running = True
+    return ctrl, ff, fit_every
+
+
+def _done(request: EvalRequest, ff: Any, time_s: float, wall0: float) -> EvalResult:
+    """The DONE result of an evaluation that ran to time_eval: the plug-in's fitness, components and
+    objectives, each checked to be a number."""
+    ff.running = False
+    comps = {name: number(v, f"components()[{name!r}]") for name, v in ff.components().items()}
+    objectives = {name: float(v) for name, v in ff.objectives().items()} if ff.OBJECTIVES else {}
+    return EvalResult(request.uid, request.index, DONE, number(ff.fitness, "self.fitness"), comps, time_s,
+                      time.perf_counter() - wall0, objectives=objectives,
+                      end_xy_m=tuple(float(v) for v in ff.pose[:2]))  # in the arena frame, from odometry
+
+
 # complexity over 10, over 60 statements: one real-time evaluation: its watchdogs, timeouts and the safety
 # stop in one loop
 def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: float) -> EvalResult:  # noqa: C901, PLR0915
     cfg, t = setup.cfg, link.target
     scan, odom = link.connect()  # the robot's own messages (Any: the plug-ins see them duck-typed)
     try:
-        ctrl = setup.make_controller(request.genome)
-        ff = setup.new_fitness()
-        ff.world = world
-        every = ff.params.get("time_cycle", cfg.time_cycle) / cfg.time_cycle
-        fit_every = max(1, round(every))
-        ff.reset()
-        ff.running = True
+        ctrl, ff, fit_every = _start(setup, request, world)
     except Exception as exc:
         return failure(request, exc, wall0)
     spawn = world.spawn[0] if world is not None else None
@@ -250,13 +281,8 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
                 scan.ranges = r
                 ff.scan_handler(scan)
                 last_scan, scan = now, None
-            if now - last_scan > t.watchdog_s and now - last_odom > t.watchdog_s:
-                return fail(f"{SILENT}: no scan on {link.scan.ros_topic} and no odometry on "
-                            f"{link.odom.ros_topic} for {t.watchdog_s:g} s (it stopped, died or left the network)")
-            if now - last_scan > t.watchdog_s:
-                return fail(f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s")
-            if now - last_odom > t.watchdog_s:
-                return fail(f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s")
+            if silent := _silence(link, now - last_scan, now - last_odom):
+                return fail(silent)
             x[TIME_STATE] = (k - k_enter) * dt
             if (dst := ctrl.step(state, x)) >= 0:
                 state, k_enter, x[TIME_STATE] = dst, k, 0.0
@@ -282,12 +308,7 @@ def _run(link: Link, setup: Setup, request: EvalRequest, world: Any, wall0: floa
             fresh = link.latest(link.odom)
             if fresh is not None:
                 odom, last_odom = fresh, time.monotonic()
-        ff.running = False
-        comps = {name: number(v, f"components()[{name!r}]") for name, v in ff.components().items()}
-        objectives = {name: float(v) for name, v in ff.objectives().items()} if ff.OBJECTIVES else {}
-        return EvalResult(request.uid, request.index, DONE, number(ff.fitness, "self.fitness"), comps, k * dt,
-                          time.perf_counter() - wall0, objectives=objectives,
-                          end_xy_m=tuple(float(v) for v in ff.pose[:2]))  # in the arena frame, from odometry
+        return _done(request, ff, k * dt, wall0)
     except DseError:
         raise
     except (Exception, SystemExit) as exc:  # a genome's or plug-in's failure is data, with its traceback

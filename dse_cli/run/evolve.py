@@ -343,9 +343,9 @@ class _FailWatch:
         self.events(event)
 
 
-# complexity over 10, over 60 statements: the run's sequence and its three ways out (failed generations,
-# Ctrl-C, a failing disk), each keeping the files
-def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901, PLR0915
+# complexity over 10: the run's sequence and its three ways out (failed generations, Ctrl-C, a failing
+# disk), each keeping the files
+def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None = None,  # noqa: C901
             on_start: Callable[[], None] | None = None,
             on_post_eval: Callable[[int, int], None] | None = None,
             on_end: Callable[[Callable[[list[EvalRequest]], list[EvalResult]]], None] | None = None) -> Evolution:
@@ -393,25 +393,10 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
                 writer.submit(output_files(p), evo.generation)
                 if on_generation:
                     on_generation(row, evo)
-                failed = failed_generations(evo.rows)
-                if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
-                    writer.wait()
-                    events({"event": Event.STOP, "generation": evo.generation, "reason": "failed generations"})
-                    raise EvaluationFailed(
-                        f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
-                        f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
-                        f"{shorten(watch.reason or 'unknown', 200)}; "
-                        f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
-                        f"tracebacks); fix the cause, then continue with {again}")
+                _stop_if_failing(p, evo, writer, watch, again)
             writer.wait()
             if p.cfg.num_post_eval > 0 and evo.hall_of_fame:
-                from . import posteval
-
-                events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
-                # fresh seeds in simulation (robots: post-eval --targets), on the run's worlds
-                p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None),
-                                                 p.cfg.num_post_eval, coordinator=coordinator.simulated(),
-                                                 on_event=events, on_progress=on_post_eval)
+                _post_evaluate(p, coordinator, events, on_post_eval)
             if on_end:  # the worlds still up: the CLI's report simulates the best on them
                 on_end(coordinator.simulated().evaluate)
         events({"event": Event.FINISH, "generation": evo.generation - 1})
@@ -434,6 +419,32 @@ def execute(p: Plan, on_generation: Callable[[StatsRow, Evolution], None] | None
             _try(events.close)
         lock.close()
     return evo
+
+
+def _stop_if_failing(p: Plan, evo: Evolution, writer: Writer, watch: _FailWatch, again: str) -> None:
+    """EvaluationFailed after max_failed_generations generations in a row in which every evaluation failed
+    (the last generation's files written first)."""
+    failed = failed_generations(evo.rows)
+    if p.cfg.max_failed_generations and failed >= p.cfg.max_failed_generations:
+        writer.wait()
+        watch.events({"event": Event.STOP, "generation": evo.generation, "reason": "failed generations"})
+        raise EvaluationFailed(
+            f"{p.run_dir}: every evaluation failed in {failed} generation(s) in a row "
+            f"(max_failed_generations = {p.cfg.max_failed_generations}); last reason: "
+            f"{shorten(watch.reason or 'unknown', 200)}; "
+            f"the files of generation {evo.generation - 1} are kept (events.jsonl has the "
+            f"tracebacks); fix the cause, then continue with {again}")
+
+
+def _post_evaluate(p: Plan, coordinator: Any, events: Events,
+                   on_post_eval: Callable[[int, int], None] | None) -> None:
+    """The hall of fame on fresh seeds (num_post_eval, post_eval_physics) in simulation, on the run's own
+    worlds (a further physics on worlds of its own; robots: post-eval --targets)."""
+    from . import posteval
+
+    events({"event": Event.POST_EVAL, "num_post_eval": p.cfg.num_post_eval})
+    p.post_eval = posteval.on_worlds(p.run_dir, p.cfg, posteval.physics_list(p.cfg, None), p.cfg.num_post_eval,
+                                     coordinator=coordinator.simulated(), on_event=events, on_progress=on_post_eval)
 
 
 def _generation(evo: Evolution, coordinator: Any, writer: Writer) -> StatsRow:

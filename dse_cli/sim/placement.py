@@ -212,18 +212,35 @@ def choose_spawns(path: Path, shapes: Iterable[Shape], meshes: Iterable[Any],
     fj, fi = np.nonzero(free)
     mx, my = x0 + (fi.mean() + 0.5) * GRID_M, y0 + (fj.mean() + 0.5) * GRID_M
     th = np.arange(HEADINGS) * (2 * math.pi / HEADINGS)
+    ahead = _free_ahead(px, py, th, clear, x0, y0)
+    around = np.minimum(clear[jj, ii], AROUND_CAP_M)
+    score = np.round(np.minimum(ahead, AHEAD_CAP_M) + around[:, None], 2)
+    centre = np.hypot(px - mx, py - my)
+    order = np.lexsort((np.tile(np.arange(HEADINGS), len(px)), np.repeat(centre, HEADINGS), -score.ravel()))
+    return _pick(path, order, px, py, th, shapes, ahead, clear[jj, ii])
+
+
+def _free_ahead(px: Any, py: Any, th: Any, clear: Any, x0: float, y0: float) -> Any:
+    """For each candidate position (px, py) and heading th: how far its bounding circle slides straight on
+    over the clearance raster `clear` (origin x0, y0) before it touches, up to AHEAD_CAP_M."""
+    import numpy as np
+
+    ny, nx = clear.shape
     t = np.arange(1, int(AHEAD_CAP_M / GRID_M) + 1) * GRID_M
-    ahead = np.full((len(px), HEADINGS), AHEAD_CAP_M)
+    ahead = np.full((len(px), len(th)), AHEAD_CAP_M)
     for h, a in enumerate(th):  # march each candidate's bounding circle along the heading
         qi = np.floor((px[:, None] + np.cos(a) * t[None, :] - x0) / GRID_M).astype(int).clip(0, nx - 1)
         qj = np.floor((py[:, None] + np.sin(a) * t[None, :] - y0) / GRID_M).astype(int).clip(0, ny - 1)
         hit = clear[qj, qi] < robot.BOUND_RADIUS_M
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), len(t))
         ahead[:, h] = np.where(first < len(t), t[np.minimum(first, len(t) - 1)] - GRID_M, AHEAD_CAP_M)
-    around = np.minimum(clear[jj, ii], AROUND_CAP_M)
-    score = np.round(np.minimum(ahead, AHEAD_CAP_M) + around[:, None], 2)
-    centre = np.hypot(px - mx, py - my)
-    order = np.lexsort((np.tile(np.arange(HEADINGS), len(px)), np.repeat(centre, HEADINGS), -score.ravel()))
+    return ahead
+
+
+def _pick(path: Path, order: Any, px: Any, py: Any, th: Any, shapes: list[Shape], ahead: Any,
+          around: Any) -> tuple[list[tuple[float, float, float]], list[str]]:
+    """NUM_CHOSEN poses in score `order` (flat candidate x heading), each SPREAD_M from those before and
+    clear of every shape, with the line saying why each was chosen."""
     chosen: list[tuple[float, float, float]] = []
     why: list[str] = []
     for flat in order:
@@ -237,7 +254,7 @@ def choose_spawns(path: Path, shapes: Iterable[Shape], meshes: Iterable[Any],
         chosen.append((round(x, 3), round(y, 3), round(yaw, 4)))
         why.append(f"{path}: gives no spawn pose: dse chose spawn {len(chosen) - 1} ({x:.3f}, {y:.3f}, {yaw:.3f}): "
                    f"{ahead[c, h]:.2f} m free ahead{' (or more)' if ahead[c, h] >= AHEAD_CAP_M else ''}, "
-                   f"{clear[jj[c], ii[c]]:.2f} m clear around (best of {len(px)} free positions x {HEADINGS} "
+                   f"{around[c]:.2f} m clear around (best of {len(px)} free positions x {HEADINGS} "
                    "headings)")
         if len(chosen) == NUM_CHOSEN:
             break

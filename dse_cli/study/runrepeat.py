@@ -370,6 +370,29 @@ def _read_summary(path: Path) -> dict[str, dict]:
         raise ConfigError(f"{path}: not a runrepeat summary ({exc}); delete it or pass force") from None
 
 
+def _already_done(runs: list[Run], summary_path: Path, force: bool) -> tuple[dict[str, dict], set[str]]:
+    """summary.json's entries (none when `force` and it cannot be read) and the runs in it that ended ok
+    with the same commands: those are skipped unless `force`."""
+    try:
+        old = _read_summary(summary_path)
+    except ConfigError:
+        if not force:
+            raise
+        old = {}
+    done = set() if force else {r.name for r in runs if old.get(r.name, {}).get("status") == "ok"
+                                and old[r.name].get("cmds") == r.cmds}
+    return old, done
+
+
+def _dry_run(runs: list[Run], done: set[str], echo: Callable[[str], None]) -> list[dict]:
+    """--dry-run: each run's commands, said, and whether it would run."""
+    for r in runs:
+        echo(f"{r.name}:" + (" (ok in summary.json: skipped)" if r.name in done else ""))
+        for cmd in r.cmds:
+            echo(f"  {shlex.join(cmd)}")
+    return [{"name": r.name, "cmds": r.cmds, "status": "skip" if r.name in done else "run"} for r in runs]
+
+
 # complexity over 10: runs, their kill and their summaries together: the order is the behaviour
 def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False, parallel: int = 1,  # noqa: C901
             dry_run: bool = False, echo: Callable[[str], None] = print, orphans: bool = False) -> list[dict]:
@@ -386,20 +409,9 @@ def run_all(spec: Spec, runs: list[Run], dir_logs: Path, *, force: bool = False,
         raise ConfigError(f"parallel: {parallel} must be >= 1")
     dir_logs = Path(dir_logs)
     summary_path = dir_logs / SUMMARY
-    try:
-        old = _read_summary(summary_path)
-    except ConfigError:
-        if not force:
-            raise
-        old = {}
-    done = set() if force else {r.name for r in runs if old.get(r.name, {}).get("status") == "ok"
-                                and old[r.name].get("cmds") == r.cmds}
+    old, done = _already_done(runs, summary_path, force)
     if dry_run:
-        for r in runs:
-            echo(f"{r.name}:" + (" (ok in summary.json: skipped)" if r.name in done else ""))
-            for cmd in r.cmds:
-                echo(f"  {shlex.join(cmd)}")
-        return [{"name": r.name, "cmds": r.cmds, "status": "skip" if r.name in done else "run"} for r in runs]
+        return _dry_run(runs, done, echo)
     dir_logs.mkdir(parents=True, exist_ok=True)
     merged = dict(old)
     for name in sorted(done):
