@@ -179,6 +179,25 @@ def evolve_in_process(run_dir: Path, **flags) -> Path:
     return run_dir
 
 
+UNENDING = 100_000  # num_generations of a run a test stops: it cannot end before the signal, however slowly
+# the test is scheduled (a 60-generation run of ~25 ms generations could, on a loaded machine)
+
+
+def resume_equals_reference(d: Path, reference: Path, ref_flags: dict, tmp_path: Path, *extra: str) -> None:
+    """Resume the stopped run `d` (started with num_generations=UNENDING and otherwise `ref_flags`) to the
+    reference's length, and check it ends with the reference's results; when it was stopped later than that
+    (a test starved for seconds), against a reference of its own length."""
+    import subprocess
+
+    n = max(ref_flags["num_generations"], generations_done(d) + 1)
+    if n != ref_flags["num_generations"]:
+        reference = evolve_in_process(tmp_path / "reference", **{**ref_flags, "num_generations": n})
+    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--num-generations", str(n),
+                          *extra], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert results_of(d) == results_of(reference)
+
+
 def results_of(run_dir: Path, ignore=TIMING) -> tuple[list[dict], str]:
     """stats.csv without the timing (and, when asked, fault-counter) columns, and the hall of fame's text
     (byte for byte: a resumed run's too)."""

@@ -11,6 +11,8 @@ import sys
 import pytest
 from conftest import (
     DSE,
+    LONGER,
+    UNENDING,
     alive,
     copy_run,
     events,
@@ -18,6 +20,7 @@ from conftest import (
     fault_a_world,
     generations_done,
     results_of,
+    resume_equals_reference,
     spawned_worlds,
     start_cli,
     wait_for,
@@ -110,23 +113,21 @@ def test_failing_fitness_plugin_fails_those_evaluations_and_the_run_goes_on(tmp_
 
 def test_coordinator_killed_then_resumed_equals_uninterrupted(longer_reference, tmp_path):
     d = tmp_path / "run"
-    proc = start_cli(d, num_generations=60, time_eval=10.0, num_worlds=2)
+    proc = start_cli(d, **{**LONGER, "num_generations": UNENDING}, num_worlds=2)
     assert wait_for(lambda: generations_done(d) >= 3)
     pids = spawned_worlds(proc.pid)
     proc.kill()
     proc.wait(10)
     assert len(pids) == 2, pids
     assert wait_for(lambda: not any(alive(p) for p in pids), timeout=5.0), "world processes outlived the coordinator"
-    assert 3 <= generations_done(d) < 61, "the run ended before it was killed"
-    res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
-    assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(longer_reference)
+    assert generations_done(d) >= 3
+    resume_equals_reference(d, longer_reference, LONGER, tmp_path)
     assert [e["event"] for e in events(d)].count("resume") == 1
 
 
 def test_sigterm_stops_cleanly_and_the_run_resumes(longer_reference, tmp_path):
     d = tmp_path / "run"
-    proc = start_cli(d, num_generations=60, time_eval=10.0, num_worlds=2)
+    proc = start_cli(d, **{**LONGER, "num_generations": UNENDING}, num_worlds=2)
     assert wait_for(lambda: generations_done(d) >= 2)
     pids = spawned_worlds(proc.pid)
     assert len(pids) == 2, pids
@@ -135,9 +136,7 @@ def test_sigterm_stops_cleanly_and_the_run_resumes(longer_reference, tmp_path):
     assert not any(alive(p) for p in pids)
     json.loads((d / "checkpoint.json").read_text())  # the last checkpoint is whole
     assert events(d)[-1]["event"] == "stop"
-    res = subprocess.run([DSE, "evolve", "--quiet", "--resume", str(d)], capture_output=True, text=True, timeout=180)
-    assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(longer_reference)
+    resume_equals_reference(d, longer_reference, LONGER, tmp_path)
 
 
 def test_resume_extends_a_finished_run(small_run, tmp_path):

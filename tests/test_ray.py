@@ -15,6 +15,7 @@ from conftest import (
     DSE,
     LONGER,
     SMALL,
+    UNENDING,
     alive,
     cluster_env,
     evolve_in_process,
@@ -22,6 +23,7 @@ from conftest import (
     generations_done,
     ray_processes,
     results_of,
+    resume_equals_reference,
     start_cli,
     stop_cluster,
     wait_for,
@@ -114,21 +116,14 @@ def test_interrupted_ray_run_leaves_nothing_and_resumes_on_the_local_backend(loc
     d = tmp_path / "run"
     # a run that cannot end before the signal, however slowly this test is scheduled (a generation takes
     # ~0.1 s: a 6-generation run could end between the check and the signal); resumed to the reference's length
-    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **{**LONG, "num_generations": 100_000})
+    proc = start_cli(d, "--backend", "ray", "--no-report", num_worlds=2, **{**LONG, "num_generations": UNENDING})
     assert wait_for(lambda: generations_done(d) >= 2, timeout=120)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(60) == 130
     assert wait_for(lambda: not ray_processes(tag), timeout=20), ray_processes(tag)
     pids = world_pids(d)
     assert not any(alive(p) for p in pids)
-    done = generations_done(d)  # more than the reference's 6 only when this test was starved for seconds
-    n = max(LONG["num_generations"], done + 1)
-    reference = local_reference if n == LONG["num_generations"] else \
-        evolve_in_process(tmp_path / "reference", **{**LONG, "num_generations": n})
-    res = subprocess.run([DSE, "evolve", "--quiet", "--no-report", "--resume", str(d), "--backend", "local",
-                          "--num-generations", str(n)], capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    assert results_of(d) == results_of(reference)
+    resume_equals_reference(d, local_reference, LONG, tmp_path, "--backend", "local")
 
 
 def test_local_run_resumes_on_ray(local_reference, tmp_path, tag):
