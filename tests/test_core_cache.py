@@ -145,8 +145,7 @@ def test_fresh_install_nowhere_to_cache_two_worlds_compile_once(tmp_path):
     --num-worlds 2 says where it caches (one line), compiles the core once (Numba's own cache log:
     one save of each compiled function, in all processes together) and finishes. The plain install
     ships its worlds and templates: test-eval runs from a folder that is not the checkout.
-    The cores are busy while it compiles: make test runs it beside two other pytest workers on two cores
-    (its own two spinning processes, until stop 37, added nothing a test can see but ~25 CPU s of waste)."""
+    The cores are busy while it compiles: make test runs it beside two other pytest workers on two cores."""
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     py = venv / "bin" / "python"

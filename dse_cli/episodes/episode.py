@@ -88,6 +88,8 @@ class Batch:
         self.p_start = np.zeros((nb, transitions + 1), dtype=np.int64)
         self.prog = np.zeros((nb, instructions, 3))
         self.stack = np.zeros(instructions + 1, dtype=np.int64)
+        self.slots = C.SlotArrays(self.ef, self.ei, self.vars, self.raw, self.ranges, self.blocked, self.act,
+                                  self.noise, self.beh_of, self.t_start, self.t_dst, self.p_start, self.prog)
 
     def load_genome(self, i: int, ctrl: Controller) -> None:
         """Slot i's rows of the genome tables (grown, keeping the other slots', when it needs more room)."""
@@ -114,9 +116,7 @@ class Batch:
         self.p_start[i, t:] = pos
 
     def advance(self, order: np.ndarray, cur: np.ndarray, max_steps: int) -> tuple[int, int]:
-        slots = C.SlotArrays(self.ef, self.ei, self.vars, self.raw, self.ranges, self.blocked, self.act, self.noise,
-                             self.beh_of, self.t_start, self.t_dst, self.p_start, self.prog)  # (genome tables grow)
-        return C.advance(order, cur, max_steps, self.c, self.world_arrays, slots, self.fixed, self.stack)
+        return C.advance(order, cur, max_steps, self.c, self.world_arrays, self.slots, self.fixed, self.stack)
 
 
 class Episode:

@@ -156,6 +156,7 @@ def write_report(run_dir: Path, time_eval: float | None = None,
     atomic_write_text(path, page)
     return path
 
+
 def _hall_of_fame_section(hof: list[dict[str, Any]], cfg: Any, objectives: Any) -> str:
     """The report's hall-of-fame table: in-run and fresh-seed fitness, the task columns, the objectives
     of a multi-objective run, and each machine's size."""
@@ -194,11 +195,8 @@ def _hall_of_fame_section(hof: list[dict[str, Any]], cfg: Any, objectives: Any) 
 def _failures_section(run_dir: Path) -> str:
     """The report's table of failed evaluations, crashes and restarts (events.jsonl)."""
     events = [e for e in _events(run_dir) if e.get("event") in (Event.CRASH, *COUNTED)]
-    if not events:
-        return "<h2>Failures and restarts (0)</h2><p>none</p>"
     rows = [[e.get("time", ""), f"{e['event']} ({e.get('status', Status.FAIL)})" if e["event"] == Event.FAIL
              else e["event"], e.get("world", ""), e.get("uid", ""), e.get("reason", e.get("exitcode", ""))]
             for e in events]
-    return f"<h2>Failures and restarts ({len(events)})</h2>" + html_table(["time", "event", "world", "uid", "detail"],
-                                                                          rows)
-
+    body = html_table(["time", "event", "world", "uid", "detail"], rows) if events else "<p>none</p>"
+    return f"<h2>Failures and restarts ({len(events)})</h2>" + body

@@ -213,11 +213,12 @@ def choose_spawns(path: Path, shapes: Iterable[Shape], meshes: Iterable[Any],
     mx, my = x0 + (fi.mean() + 0.5) * GRID_M, y0 + (fj.mean() + 0.5) * GRID_M
     th = np.arange(HEADINGS) * (2 * math.pi / HEADINGS)
     ahead = _free_ahead(px, py, th, clear, x0, y0)
-    around = np.minimum(clear[jj, ii], AROUND_CAP_M)
+    clear_at = clear[jj, ii]
+    around = np.minimum(clear_at, AROUND_CAP_M)
     score = np.round(np.minimum(ahead, AHEAD_CAP_M) + around[:, None], 2)
     centre = np.hypot(px - mx, py - my)
     order = np.lexsort((np.tile(np.arange(HEADINGS), len(px)), np.repeat(centre, HEADINGS), -score.ravel()))
-    return _pick(path, order, px, py, th, shapes, ahead, clear[jj, ii])
+    return _pick(path, order, px, py, th, shapes, ahead, clear_at)
 
 
 def _free_ahead(px: Any, py: Any, th: Any, clear: Any, x0: float, y0: float) -> Any:

@@ -289,8 +289,8 @@ def _spawns(data: dict[str, Any], top: _Table, path: Path, imported: WorldSpec |
     """The spawn poses ([[spawn]], a spawn_file, else the base's, else the origin), each inside the arena
     and clear of every shape."""
     sx, sy = size
-    spawn: tuple[tuple[float, float, float], ...] = tuple(_Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose")
-                  for i, s in enumerate(top.list_of_tables("spawn")))
+    spawn: tuple[tuple[float, float, float], ...] = tuple(
+        _Table(s, f"spawn[{i}]", path, {"pose"}).vec3("pose") for i, s in enumerate(top.list_of_tables("spawn")))
     where: Callable[[int], str] = lambda i: f"{path}: spawn[{i}].pose"  # noqa: E731
     if "spawn_file" in data:
         if spawn:
