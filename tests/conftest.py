@@ -479,16 +479,31 @@ def ray_processes(tag: str) -> list[int]:
     return found
 
 
+def _ray_program(pid: int) -> str:
+    try:
+        return os.path.basename(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode())
+    except OSError:
+        return ""
+
+
 def stop_cluster(tag: str) -> None:
-    """End the processes of the test's own cluster: SIGTERM, then SIGKILL what is left."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        for pid in ray_processes(tag):
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
-        if wait_for(lambda: not ray_processes(tag), timeout=15):
-            return
+    """End the processes of the test's own cluster in the order `ray stop` uses: the raylet, then the
+    rest, then the GCS server, each SIGTERM then SIGKILL for what is left. (All at once, the GCS server
+    outlives a SIGTERM by more than 15 s, waiting for the raylet it has just lost; in this order each
+    ends within a second.)"""
+    def stage(pid: int) -> int:
+        return {"raylet": 0, "gcs_server": 2}.get(_ray_program(pid), 1)
+
+    for current in (0, 1, 2):
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            pids = [pid for pid in ray_processes(tag) if stage(pid) <= current]
+            for pid in pids:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            if wait_for(lambda upto=current: not any(stage(pid) <= upto for pid in ray_processes(tag)), timeout=15):
+                break
 
 
 @pytest.fixture
