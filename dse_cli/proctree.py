@@ -17,6 +17,7 @@ import signal
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 PR_SET_CHILD_SUBREAPER = 36
 
@@ -50,6 +51,44 @@ def signals_held(signals: Iterable[int]) -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a signal that came meanwhile is handled here
     if held:
         raise held[0]
+
+
+class NotedInterrupt:
+    """Ctrl-C while it is installed: raised as KeyboardInterrupt by the handler it replaced, and noted,
+    so that `check()` raises again one that a library swallowed. Cython's utility code wraps its
+    `Sequence.register(...)` at import in a bare `except: pass`: a Ctrl-C handled there (numpy.random's
+    lazy import in a run's first ask()) vanished, and the run went on as if nothing had been pressed.
+    Installed only in the main thread and over a Python handler (never over an ignored SIGINT)."""
+
+    def __init__(self) -> None:
+        self.noted = False
+        self.previous: Any = None
+        try:
+            current = signal.getsignal(signal.SIGINT)
+            if callable(current):
+                signal.signal(signal.SIGINT, self._handler)
+                self.previous = current
+        except ValueError:  # not the main thread: its handlers are the main thread's to set
+            pass
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.noted = True
+        self.previous(signum, frame)
+
+    def check(self) -> None:
+        """Raise the noted Ctrl-C that nothing raised (it was swallowed on the way)."""
+        if self.noted:
+            self.noted = False
+            raise KeyboardInterrupt
+
+    def clear(self) -> None:
+        """A KeyboardInterrupt is on its way up: nothing to raise again."""
+        self.noted = False
+
+    def remove(self) -> None:
+        if self.previous is not None and signal.getsignal(signal.SIGINT) == self._handler:
+            signal.signal(signal.SIGINT, self.previous)
+        self.previous = None
 
 
 def become_subreaper() -> bool:

@@ -115,3 +115,24 @@ def test_a_world_that_waits_for_a_cpu_is_slow_not_hung(monkeypatch, what):
     assert busy.starts == {0: 2}
     assert [e["reason"] for e in events if e["event"] == "restart"] == \
         ["did not start" if what == "start" else "hung"]
+
+
+def test_a_ctrl_c_that_a_library_swallowed_still_stops_the_evaluation():
+    """Cython's import-time `Sequence.register(...)` sits in a bare `except: pass`: a Ctrl-C handled
+    there (numpy.random imported lazily in a run's first ask()) vanished and the run went on. Here an
+    event callback does the same: the coordinator still raises KeyboardInterrupt, before any result."""
+    import signal
+
+    def swallowing(event: dict) -> None:
+        if event["event"] == "world_start":
+            try:
+                signal.raise_signal(signal.SIGINT)  # its handler runs here, and raises ...
+            except BaseException:  # noqa: S110  (... into a library's bare except, as Cython's)
+                pass
+
+    backend = FakeBackend(on_eval=lambda k, n, slot, r: "slow")  # results only after SLOW_S
+    with pytest.raises(KeyboardInterrupt):
+        with co.Coordinator(cfg(num_worlds=1, num_bots=1), on_event=swallowing, backend=backend) as c:
+            c.evaluate(requests(2))
+    assert len(backend.log) <= 1  # it stopped at the first request, not after both
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # and left Ctrl-C as it found it

@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from ..config import Config
 from ..errors import DseError
+from ..proctree import NotedInterrupt
 from ..records import CRASH, DONE, TIMEOUT, EvalRequest, EvalResult, Event, Status
 from .local import LocalBackend
 from .worldproc import RECORDED_KEY
@@ -116,6 +117,7 @@ class Coordinator:
 
             ensure_compiled(say)
         self.failed_starts = [0] * (cfg.num_worlds + len(self.robots))
+        self.ctrl_c = NotedInterrupt()  # removed again by close()
         try:  # one at a time: an interrupt part-way leaves every started world in self.worlds to close
             for k in range(cfg.num_worlds + len(self.robots)):
                 self.worlds.append(self._spawn(k))
@@ -242,6 +244,9 @@ class Coordinator:
         self._use_robots = robots
         try:
             return self._evaluate(requests)
+        except KeyboardInterrupt:
+            self.ctrl_c.clear()  # on its way up: not to be raised again by a later evaluate
+            raise
         finally:
             self._use_robots = True
 
@@ -251,6 +256,7 @@ class Coordinator:
         results: dict[int, EvalResult] = {}
         deadline = self.cfg.time_timeout + GRACE_S
         while len(results) < len(requests):
+            self.ctrl_c.check()  # (at most a second after a Ctrl-C that something swallowed)
             self._dispatch(queue, results)
             if len(results) == len(requests):
                 break
@@ -361,6 +367,7 @@ class Coordinator:
             w.world.join(max(0.0, end - time.monotonic()))
             self._kill(w)
         self.backend.close()
+        self.ctrl_c.remove()
 
     def __enter__(self) -> "Coordinator":
         return self
