@@ -220,7 +220,7 @@ def test_evolve_and_post_eval_on_a_rclpy_turtlebot3(distro, tmp_path):
     file = targets_file(tmp_path / "t.json", namespace=f"/ev{U}", domain_id=d, reset="none")
     run_dir = tmp_path / "run"
     res = dse("evolve", "--quiet", "--no-report", "--run-dir", str(run_dir), "--world", "arena_empty",
-              "--num-population", "4", "--num-generations", "1", "--size-hall-of-fame", "2", "--time-eval", "1.5",
+              "--num-population", "4", "--num-generations", "1", "--size-hall-of-fame", "1", "--time-eval", "1",
               "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1", "--targets", file)
     assert res.returncode == 0, res.stderr
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
@@ -270,12 +270,15 @@ def test_evolve_goes_on_when_its_robot_dies(tmp_path):
     d = domain(194, "kilted")
     robot = Peer("kilted", d, "robot", f"/ed{U}", tmp_path / "robot.json")
     # a watchdog of 5 s, not 1: on a loaded machine the live robot's scans can stall for a second (a FAIL
-    # "lidar silent" before the kill, failed once beside two busy loops); the killed one is silent for good
-    file = targets_file(tmp_path / "t.json", namespace=f"/ed{U}", domain_id=d, reset="none", watchdog_s=5.0)
+    # "lidar silent" before the kill, failed once beside two busy loops); the killed one is silent for good.
+    # Evaluations of 3 s, under the watchdog: the one it dies in ends, and the next one's connection names
+    # the silent robot within discovery_timeout_s (5 s; the robot is there and idle from the start)
+    file = targets_file(tmp_path / "t.json", namespace=f"/ed{U}", domain_id=d, reset="none", watchdog_s=5.0,
+                        discovery_timeout_s=5.0)
     run_dir = tmp_path / "run"
     proc, out, err = kill_once_driven(robot, "evolve", "--quiet", "--no-report", "--run-dir", str(run_dir),
                                       "--world", "arena_empty", "--num-population", "6", "--num-generations", "2",
-                                      "--time-eval", "5", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1",
+                                      "--time-eval", "3", "--seed", "3", "--num-worlds", "1", "--num-post-eval", "1",
                                       "--targets", file)
     assert proc.returncode == 0 and "Traceback" not in err, out + err
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]

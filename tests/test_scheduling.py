@@ -84,7 +84,7 @@ def test_a_world_that_dies_at_every_start_ends_the_run_with_one_line():
 
 
 def test_a_world_that_never_says_ready_is_restarted_at_the_start_deadline(monkeypatch):
-    monkeypatch.setattr(co, "START_TIMEOUT_S", 2.0)  # far beyond a fake world's "ready", even on a busy machine
+    monkeypatch.setattr(co, "START_TIMEOUT_S", 1.0)  # far beyond a fake world's "ready" (a thread), even when busy
     events: list[dict] = []
     backend = FakeBackend(on_start=lambda k, n: "silent" if n == 1 else "ready")
     results = run(backend, 4, events, num_worlds=1)

@@ -69,8 +69,9 @@ class Link:
         self.node.wait_matched([self.scan, self.odom, self.cmd], t.discovery_timeout_s, t.name)
         self.scan.take()
         self.odom.take()
+        deadline = time.monotonic() + t.discovery_timeout_s  # one for both: a silent robot is named in that time
         scan = self.node.wait_sample(self.scan, t.discovery_timeout_s)
-        odom = self.node.wait_sample(self.odom, t.discovery_timeout_s)
+        odom = None if scan is None else self.node.wait_sample(self.odom, max(0.0, deadline - time.monotonic()))
         missing = self.scan if scan is None else self.odom if odom is None else None
         if missing is not None or odom is None:
             topic = missing.ros_topic if missing is not None else "odom"
