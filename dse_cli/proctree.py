@@ -62,12 +62,14 @@ class NotedInterrupt:
 
     def __init__(self) -> None:
         self.noted = False
-        self.previous: Any = None
+        self.installed = False
+        self.previous: Any = signal.default_int_handler
         try:
             current = signal.getsignal(signal.SIGINT)
             if callable(current):
+                self.previous = current  # (set before the handler can run)
                 signal.signal(signal.SIGINT, self._handler)
-                self.previous = current
+                self.installed = True
         except ValueError:  # not the main thread: its handlers are the main thread's to set
             pass
 
@@ -78,17 +80,22 @@ class NotedInterrupt:
     def check(self) -> None:
         """Raise the noted Ctrl-C that nothing raised (it was swallowed on the way)."""
         if self.noted:
-            self.noted = False
+            self.clear()
             raise KeyboardInterrupt
 
     def clear(self) -> None:
-        """A KeyboardInterrupt is on its way up: nothing to raise again."""
+        """A KeyboardInterrupt is on its way up: nothing to raise again (here or in an enclosing one)."""
         self.noted = False
+        outer = getattr(self.previous, "__self__", None)
+        if isinstance(outer, NotedInterrupt):
+            outer.clear()
 
     def remove(self) -> None:
-        if self.previous is not None and signal.getsignal(signal.SIGINT) == self._handler:
+        """The handler it replaced back, when its own is the current one. (Removed out of order, it stays
+        in the chain: it still notes and passes every Ctrl-C on.)"""
+        if self.installed and signal.getsignal(signal.SIGINT) == self._handler:
             signal.signal(signal.SIGINT, self.previous)
-        self.previous = None
+            self.installed = False
 
 
 def become_subreaper() -> bool:

@@ -130,9 +130,40 @@ def test_a_ctrl_c_that_a_library_swallowed_still_stops_the_evaluation():
             except BaseException:  # noqa: S110  (... into a library's bare except, as Cython's)
                 pass
 
+    before = signal.getsignal(signal.SIGINT)
     backend = FakeBackend(on_eval=lambda k, n, slot, r: "slow")  # results only after SLOW_S
     with pytest.raises(KeyboardInterrupt):
         with co.Coordinator(cfg(num_worlds=1, num_bots=1), on_event=swallowing, backend=backend) as c:
             c.evaluate(requests(2))
-    assert len(backend.log) <= 1  # it stopped at the first request, not after both
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # and left Ctrl-C as it found it
+    assert backend.log == []  # raised at the next turn of its loop, before it gave the world anything
+    assert signal.getsignal(signal.SIGINT) is before  # and Ctrl-C is handled as before
+
+
+def test_coordinators_closed_in_any_order_leave_ctrl_c_working_and_a_caught_one_is_not_raised_again():
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    b = co.Coordinator(cfg(num_worlds=1, num_bots=1), backend=FakeBackend())
+    c = co.Coordinator(cfg(num_worlds=1, num_bots=1), backend=FakeBackend())
+    b.close()  # the first opened closed first (c's handler on top): b's stays in the chain
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        finally:
+            c.close()  # puts b's handler back, which passes the Ctrl-C on
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)  # still a KeyboardInterrupt, not an error
+    signal.signal(signal.SIGINT, before)
+    # a Ctrl-C raised out of evaluate and caught by its caller is not raised again by the next evaluate
+    pressed: list[int] = []
+
+    def once(event: dict) -> None:
+        if event["event"] == "world_start" and not pressed:
+            pressed.append(1)
+            signal.raise_signal(signal.SIGINT)
+
+    with co.Coordinator(cfg(num_worlds=1, num_bots=1), on_event=once, backend=FakeBackend()) as d:
+        with pytest.raises(KeyboardInterrupt):
+            d.evaluate(requests(1))
+        assert [r.status for r in d.evaluate(requests(2))] == [DONE, DONE]
+    assert signal.getsignal(signal.SIGINT) is before

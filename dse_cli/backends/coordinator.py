@@ -360,14 +360,16 @@ class Coordinator:
         start is logged (a run ends the same way however quickly it ran)."""
         if drain:
             self.wait_ready()
-        for w in self.worlds:
-            w.world.stop()
-        end = time.monotonic() + 3.0
-        for w in self.worlds:
-            w.world.join(max(0.0, end - time.monotonic()))
-            self._kill(w)
-        self.backend.close()
-        self.ctrl_c.remove()
+        try:
+            for w in self.worlds:
+                w.world.stop()
+            end = time.monotonic() + 3.0
+            for w in self.worlds:
+                w.world.join(max(0.0, end - time.monotonic()))
+                self._kill(w)
+            self.backend.close()
+        finally:
+            self.ctrl_c.remove()
 
     def __enter__(self) -> "Coordinator":
         return self

@@ -220,5 +220,5 @@ def on_worlds(run_dir: Path, cfg: Config, physics: list[str], repeats: int | dic
     try:
         return post_evaluate(run_dir, cfg, physics, repeats, seed, evaluator_for, chunk, on_progress)
     finally:
-        for c in opened:
+        for c in reversed(opened):  # last opened first: each puts back the Ctrl-C handler it found
             c.close()
