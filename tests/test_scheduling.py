@@ -5,6 +5,7 @@ processes' faults (kill -9, SIGSTOP, a plug-in that ends its world) are in test_
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -121,8 +122,6 @@ def test_a_ctrl_c_that_a_library_swallowed_still_stops_the_evaluation():
     """Cython's import-time `Sequence.register(...)` sits in a bare `except: pass`: a Ctrl-C handled
     there (numpy.random imported lazily in a run's first ask()) vanished and the run went on. Here an
     event callback does the same: the coordinator still raises KeyboardInterrupt, before any result."""
-    import signal
-
     def swallowing(event: dict) -> None:
         if event["event"] == "world_start":
             try:
@@ -140,8 +139,6 @@ def test_a_ctrl_c_that_a_library_swallowed_still_stops_the_evaluation():
 
 
 def test_coordinators_closed_in_any_order_leave_ctrl_c_working_and_a_caught_one_is_not_raised_again():
-    import signal
-
     before = signal.getsignal(signal.SIGINT)
     b = co.Coordinator(cfg(num_worlds=1, num_bots=1), backend=FakeBackend())
     c = co.Coordinator(cfg(num_worlds=1, num_bots=1), backend=FakeBackend())
