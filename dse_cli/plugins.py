@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.machinery
 import importlib.util
 import inspect
 import json
@@ -71,6 +72,16 @@ def describe(cfg: Config, fitness_source: str, origins: dict[str, str]) -> list[
     return parts
 
 
+class _FromSource(importlib.machinery.SourceFileLoader):
+    """A plug-in is compiled from its source at every load, never from a cached .pyc, and no
+    __pycache__ is written beside it: what runs is the file whose sha256 the run records (a .pyc is
+    trusted by its source's size and mtime in whole seconds, and an edit within the same second that
+    keeps the size would run the old code), and the user's folder keeps only what they put there."""
+
+    def get_code(self, fullname: str) -> Any:
+        return self.source_to_code(self.get_data(self.path), self.path)
+
+
 def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
     """The plug-in file as a module whose `config` is `cfg` (imported once per file and configuration)."""
     path = Path(path)
@@ -81,7 +92,7 @@ def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
     name = f"dse_plugin_{kind}_{digest}"
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
+    spec = importlib.util.spec_from_file_location(name, path, loader=_FromSource(name, str(path)))
     if spec is None or spec.loader is None:
         raise PluginError(f"{path}: cannot be loaded as a Python module")
     module = importlib.util.module_from_spec(spec)
