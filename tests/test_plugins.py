@@ -519,8 +519,8 @@ def test_a_run_loads_its_fitness_plugin_once(in_tmp):
 
 @pytest.mark.sim
 def test_a_plugin_that_imports_scipy_loads_in_a_fresh_world_process(tmp_path):
-    """World processes skip Numba's BLAS probe (worldproc._numba_without_blas_probe); a plug-in's own
-    scipy imports must still work there."""
+    """Every process that loads the core skips Numba's BLAS probe (kinematic._numba_arrays_without_blas_probe);
+    a plug-in's own scipy imports must still work in a world process."""
     import subprocess
     import sys
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
-import sys
 import time
 from multiprocessing.connection import Connection
 from typing import Any
@@ -31,24 +30,6 @@ def _die_with_parent() -> None:
         pass
 
 
-def _numba_without_blas_probe() -> None:
-    """Numba, when it loads its first compiled function, imports numba.np.arraymath, which imports
-    scipy.linalg only to learn whether np.dot and the like may use BLAS (`_HAVE_BLAS`): 0.35 s of a
-    world's 1.2-s start-up (bench.py core), for functions the compiled core does not call. That one
-    import is made here with scipy.linalg.cython_blas blocked, so the probe fails at once; nothing
-    else is blocked: scipy (and trimesh's use of it) imports as usual afterwards, in dse and in a
-    plug-in. Only a plug-in's own Numba code calling np.dot would find no BLAS in a world process."""
-    name = "scipy.linalg.cython_blas"
-    if name in sys.modules or "numba.np.arraymath" in sys.modules:
-        return
-    sys.modules[name] = None  # type: ignore[assignment]
-    try:
-        import numba.np.arraymath  # noqa: F401  (its BLAS probe runs now, and fails fast)
-    finally:
-        if name in sys.modules and sys.modules[name] is None:
-            del sys.modules[name]
-
-
 RECORDED_KEY = "_recorded_files"  # beside the config keys a world starts from: the files it must find unchanged
 
 
@@ -59,7 +40,6 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     from .corecache import configure
 
     configure()  # NUMBA_CACHE_DIR, inherited from the coordinator; decided afresh on another Ray node
-    _numba_without_blas_probe()
     from .. import config as cfgmod
     from ..episodes.assembly import check_recorded, prepare
     from ..episodes.episode import Runner

@@ -20,6 +20,7 @@ NEED_Q2 with the pose to ask about, the World answers with PyBullet's ``getClose
 from __future__ import annotations
 
 import math
+import sys
 
 import numba
 import numpy as np
@@ -29,6 +30,29 @@ from numba.core.errors import TypingError
 from numba.extending import intrinsic, overload
 
 from .robot import BOUND_RADIUS_M, WHEEL_SEPARATION_M
+
+
+def _numba_arrays_without_blas_probe() -> None:
+    """Numba, when it loads its first compiled function, imports numba.np.arraymath, which imports
+    scipy.linalg only to learn whether np.dot and the like may use BLAS (`_HAVE_BLAS`): ~0.17 s of CPU
+    in every process that runs the core (a world's start-up is ~0.65 s), for functions the compiled
+    core does not call. That one import is made here, where dse first imports Numba, with
+    scipy.linalg.cython_blas blocked, so the probe fails at once; nothing else is blocked: scipy (and
+    trimesh's use of it) imports as usual afterwards, in dse and in a plug-in. The same in every
+    process (a world, test-eval's own, a ros2 target's): only a plug-in's own Numba code calling
+    np.dot finds no BLAS, wherever it runs (unless scipy.linalg was imported before dse's core)."""
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules or "numba.np.arraymath" in sys.modules:
+        return
+    sys.modules[name] = None  # type: ignore[assignment]
+    try:
+        import numba.np.arraymath  # noqa: F401  (its BLAS probe runs now, and fails fast)
+    finally:
+        if name in sys.modules and sys.modules[name] is None:
+            del sys.modules[name]
+
+
+_numba_arrays_without_blas_probe()
 
 CONTACT_TOL_M = 0.002  # a robot this close to an obstacle touches it
 # a step that ends closer than this and closer than before is not taken: PyBullet's box-box
