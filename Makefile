@@ -60,9 +60,13 @@ evolve: setup
 # three pytest-xdist workers on two cores: the real-time ROS 2 drives, the Ray clusters and the docs'
 # examples each run on one worker (their xdist groups, tests/conftest.py), mostly waiting on the wall
 # clock, while the other two keep the cores busy with worlds; measured in docs/development.md
+# Bytecode is cached for the run even where the environment turns it off (PYTHONDONTWRITEBYTECODE, set
+# on some CI machines): the suite starts ~450 Python processes, and without the cache every one compiles
+# dse's modules from source again (~0.06 s each) and every worker rewrites the test modules (collection
+# 4.3 s instead of 1.8); __pycache__ is ignored by git
 TEST_WORKERS ?= 3
 test: setup ros2-peers typecheck docs
-	$(BIN)/python -m pytest tests -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest tests -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
 
 # the documentation site (docs/, mkdocs.yml): --strict fails on a broken link, anchor or missing
 # picture; tests/test_docs.py runs every console example of README.md and docs/
