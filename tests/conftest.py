@@ -111,6 +111,25 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.get_closest_marker("xdist_group") is None)
 
 
+# the serial chains of real-time tests (ROS 2 drives, Ray clusters) run slightly ahead of the workers that
+# keep the cores busy with worlds: a worker lowers its nice value by CHAIN_NICE (DSE_TEST_CHAIN_NICE; 0:
+# off) while it runs a test of XDIST_GROUPS, and the processes it starts inherit that. Lowering needs root
+# (CAP_SYS_NICE); elsewhere nothing changes. Without it, the CPU-bound workers stretched the ROS 2 chain
+# from ~180 s alone to ~220 s (docs/development.md).
+CHAIN_NICE = int(os.environ.get("DSE_TEST_CHAIN_NICE", "5"))
+_BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def pytest_runtest_setup(item):
+    group = item.get_closest_marker("xdist_group")
+    want = _BASE_NICE - CHAIN_NICE if group and group.args[0] in XDIST_GROUPS else _BASE_NICE
+    if os.getpriority(os.PRIO_PROCESS, 0) != want:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, want)
+        except OSError:  # not permitted (not root): the chains run at the same priority as the rest
+            pass
+
+
 @dataclasses.dataclass
 class ColdCompile:
     """One world process that compiled the whole core into an empty cache, with Numba's bounds checks on."""
