@@ -166,7 +166,7 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(small_
     for i, delay in enumerate([0.0, 0.3, 0.6, 1.0]):
         d = tmp_path / f"run{i}"
         proc = subprocess.Popen([DSE, "evolve", "--quiet", "--no-report", "--run-dir", str(d), *flags(SMALL),
-                                 "--num-worlds", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 "--num-worlds", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)
         time.sleep(delay)
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: to every process of the group
@@ -188,7 +188,7 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(small_
                       "    time.sleep(0.02)\n\n\nclass Held(Gate):\n    pass\n" % str(hold))
     for i in range(3):
         d = tmp_path / f"early{i}"
-        proc = start_cli(d, "--no-report", num_worlds=3, file_fitness=str(plugin))
+        proc = start_cli(d, "--no-report", num_worlds=2, file_fitness=str(plugin))
         assert wait_for(lambda d=d: any(e["event"] == "start" for e in events(d)))
         os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
