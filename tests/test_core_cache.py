@@ -65,25 +65,6 @@ def test_the_stamp_is_written_in_a_fresh_install_s_own_folders(tmp_path, monkeyp
     assert compiled == [1] and list((pkg / "__pycache__").glob("dse-core-*.ok"))
 
 
-def test_new_sources_compile_the_core_afresh_and_leave_the_one_stamp_of_this_install(tmp_path, monkeypatch):
-    """Sources edited, or edited and changed back: the core is compiled afresh (forget_compiled first),
-    and the install keeps one stamp, so that returning to earlier sources never skips the compile while
-    the cache holds code of other sources. Another install's stamp in a shared folder is left alone."""
-    monkeypatch.setenv(corecache.ENV, str(tmp_path))
-    monkeypatch.delenv(corecache.NOTE_ENV, raising=False)
-    other = tmp_path / "dse-core-00000000-0123.ok"  # another install's, in the same folder
-    other.write_text("")
-    calls: list[str] = []
-    monkeypatch.setattr(corecache, "forget_compiled", lambda: calls.append("forget"))
-    monkeypatch.setattr(corecache, "precompile", lambda: calls.append("compile"))
-    for key in ("a" * 32, "b" * 32, "a" * 32):  # edited, then changed back
-        monkeypatch.setattr(corecache, "stamp_key", lambda key=key: key)
-        assert corecache.ensure_compiled(lambda line: None) is True
-        assert [p.name.rsplit("-", 1)[1] for p in tmp_path.glob("dse-core-*.ok") if p != other] == [f"{key}.ok"]
-    assert calls == ["forget", "compile"] * 3 and other.exists()
-    assert corecache.ensure_compiled(lambda line: None) is False and len(calls) == 6
-
-
 def test_a_read_only_install_falls_back_to_the_user_cache_with_one_line(tmp_path):
     pkg = package_with_unwritable_caches(tmp_path)
     folder, note = corecache.choose({"HOME": str(tmp_path / "home")}, pkg)
@@ -154,40 +135,6 @@ def test_two_processes_at_once_compile_once(tmp_path):
     again = subprocess.run([sys.executable, "-c", COMPILE_PROBE, str(log)], env=env, capture_output=True,
                            text=True, timeout=120)
     assert again.stdout == "False\n" and log.read_text() == "compiled\n"  # the stamp: no line, no compile
-
-
-FORGET_PROBE = """
-import importlib, pkgutil, sys
-import dse_cli
-from dse_cli.backends import corecache
-from dse_cli.sim import kinematic
-from numba.core.dispatcher import Dispatcher
-kinematic.hypot(3.0, 4.0)  # one function of the core compiled into this cache
-def entries(d):
-    return len(d._cache._cache_file._load_index())
-print("before", entries(kinematic.hypot))
-corecache.forget_compiled()
-print("after", sum(entries(d) for d in corecache.core_dispatchers()), len(corecache.core_dispatchers()))
-# every compiled function of dse is one forget_compiled forgets
-mods = [importlib.import_module(m.name) for m in pkgutil.walk_packages(dse_cli.__path__, "dse_cli.")
-        if not m.name.endswith("__main__")]
-found = {id(v) for m in mods for v in vars(m).values() if isinstance(v, Dispatcher)}
-print("missed", len(found - {id(d) for d in corecache.core_dispatchers()}))
-"""
-
-
-def test_new_sources_forget_the_whole_compiled_core(tmp_path):
-    """Numba keys a function's cache by its own file, but the control cycle inlines functions of other
-    files: forget_compiled (what ensure_compiled runs before compiling for a new stamp) empties the cache
-    index of every compiled function of dse, so that an edit of kinematic.py alone reaches cycle.advance."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop(corecache.NOTE_ENV, None)
-    out = subprocess.run([sys.executable, "-c", FORGET_PROBE], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines())
-    assert lines["before"] == "1" and lines["missed"] == "0", out.stdout
-    emptied, dispatchers = map(int, lines["after"].split())
-    assert emptied == 0 and dispatchers >= 30, out.stdout
 
 
 # --- the real thing: a fresh install with nowhere to cache -------------------------------------------

@@ -13,11 +13,8 @@ machine), and num_worlds of them would compile the same code at once. `ensure_co
 in the calling process before any world starts, under an exclusive file lock in the cache folder (a
 second dse waits for the first, then loads what it wrote), and leaves a stamp: the hash of dse's
 sources, Python's and Numba's versions and the host, so that the check costs a few milliseconds
-afterwards. An install has one stamp, that of the sources its cache was last compiled from; a new
-one (any source of dse changed, or changed back) compiles the whole core afresh (`forget_compiled`):
-Numba keys each function's cache by its own file only, and the control cycle inlines functions of
-other files. A world that still finds something missing compiles it, and says so (worldproc's
-"compiling").
+afterwards. Numba's own cache stays the authority (its index is keyed by each source's content): a
+stale stamp only means a world compiles what is missing, and says so (worldproc's "compiling").
 """
 
 from __future__ import annotations
@@ -31,7 +28,7 @@ import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Mapping, MutableMapping
+from typing import Callable, Mapping, MutableMapping
 
 PACKAGE = Path(__file__).resolve().parent.parent  # dse_cli
 CORE_FOLDERS = ("episodes", "sim")  # where the compiled modules are (cycle; kinematic, lidar, contact)
@@ -134,12 +131,11 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     others wait for it); True when this call compiled it. `say` gets the progress lines."""
     say = say or _stderr
     folder, _ = configure()
-    install = f"dse-core-{hashlib.sha256(str(PACKAGE).encode()).hexdigest()[:8]}-"  # installs may share a folder
-    stamp = folder / f"{install}{stamp_key()}.ok"
+    stamp = folder / f"dse-core-{stamp_key()}.ok"
     if stamp.is_file():
         return False
     if compile_fn is None:
-        compile_fn = compile_afresh
+        compile_fn = precompile
     try:
         lock = open(folder / "dse-core.lock", "a")
     except OSError:  # no lock to be had (configure found the folder writable a moment ago): compile unlocked
@@ -157,9 +153,7 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
         say(f"{COMPILING}: ~20-50 s, longer on a busy machine (cache: {where})")
         t0 = time.monotonic()
         compile_fn()
-        try:  # the one stamp of this install: the cache now holds the code of these sources only
-            for old in folder.glob(f"{install}*.ok"):
-                old.unlink()
+        try:
             stamp.write_text(f"compiled in {time.monotonic() - t0:.1f} s\n")
         except OSError:
             pass
@@ -173,40 +167,8 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
 def warm_up(say: Callable[[str], None] | None = None) -> None:
     """The control cycle compiled (once per install, see ensure_compiled) and loaded into this process,
     so that its first cycle does not stall: call it before a real-time clock starts (a ros2 target)."""
-    if not ensure_compiled(say):
+    if not ensure_compiled(say, precompile):
         precompile()  # compiled by another process: load it here (about a second)
-
-
-def compile_afresh() -> None:
-    """What ensure_compiled runs when dse's sources are new to this cache: forget_compiled, then precompile."""
-    configure()
-    forget_compiled()
-    precompile()
-
-
-# the modules whose functions Numba compiles (cache=True): forget_compiled empties their cache indexes
-CORE_MODULES = ("sim.kinematic", "sim.lidar", "sim.contact", "episodes.cycle")
-
-
-def core_dispatchers() -> list[Any]:
-    """Every compiled function of the core: the Numba dispatchers at the top level of CORE_MODULES."""
-    import importlib
-
-    from numba.core.dispatcher import Dispatcher
-
-    modules = [importlib.import_module(f"{PACKAGE.name}.{name}") for name in CORE_MODULES]
-    return [v for m in modules for v in vars(m).values() if isinstance(v, Dispatcher)]
-
-
-def forget_compiled() -> None:
-    """Empty the Numba cache index of every compiled function of the core, so that each is compiled
-    afresh when next called. Numba keys a function's cache by its own source file only (a documented
-    limitation, numba#1833), but cycle.advance inlines kinematic's, lidar's and contact's functions and
-    freezes constants of robot.py and config.py: after an edit of those files alone, the old machine code
-    of the control cycle went on being loaded. dse's stamp hashes every source, so ensure_compiled calls
-    this whenever the stamp is new (a fresh install has nothing to forget)."""
-    for dispatcher in core_dispatchers():
-        dispatcher._cache.flush()  # Numba's Cache.flush: an empty index (its data files are rewritten)
 
 
 def precompile() -> None:

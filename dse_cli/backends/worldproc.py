@@ -125,6 +125,6 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  
 
 
 if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
-    from .corecache import ensure_compiled
+    from .corecache import ensure_compiled, precompile
 
-    ensure_compiled()
+    ensure_compiled(compile_fn=precompile)
