@@ -74,7 +74,7 @@ docs: setup
 	$(BIN)/mkdocs build --strict -d build/site
 
 test-fast: setup
-	$(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
 
 bench: setup
 	$(BIN)/python tools/bench.py world

@@ -92,7 +92,7 @@ def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
     name = f"dse_plugin_{kind}_{digest}"
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path, loader=_FromSource(name, str(path)))
+    spec = importlib.util.spec_from_file_location(name, path, loader=_FromSource(name, str(path.absolute())))
     if spec is None or spec.loader is None:
         raise PluginError(f"{path}: cannot be loaded as a Python module")
     module = importlib.util.module_from_spec(spec)
