@@ -64,9 +64,10 @@ evolve: setup
 # on some CI machines): the suite starts ~450 Python processes, and without the cache every one compiles
 # dse's modules from source again (~0.06 s each) and every worker rewrites the test modules (collection
 # 4.3 s instead of 1.8); __pycache__ is ignored by git
+PYTEST = env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 TEST_WORKERS ?= 3
 test: setup ros2-peers typecheck docs
-	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest tests -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
+	$(PYTEST) tests -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
 
 # the documentation site (docs/, mkdocs.yml): --strict fails on a broken link, anchor or missing
 # picture; tests/test_docs.py runs every console example of README.md and docs/
@@ -74,7 +75,7 @@ docs: setup
 	$(BIN)/mkdocs build --strict -d build/site
 
 test-fast: setup
-	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest tests -m "not sim and not slow and not ros2"
+	$(PYTEST) tests -m "not sim and not slow and not ros2"
 
 bench: setup
 	$(BIN)/python tools/bench.py world
