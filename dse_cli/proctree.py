@@ -20,6 +20,16 @@ from pathlib import Path
 from typing import Any
 
 PR_SET_CHILD_SUBREAPER = 36
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: int = signal.SIGKILL) -> None:
+    """Ask the kernel for `sig` when this process's parent dies (Linux; elsewhere a no-op: the caller's
+    own parent-pid watch still ends it)."""
+    try:
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, sig)
+    except (OSError, AttributeError):
+        pass
 
 
 @contextlib.contextmanager

@@ -33,12 +33,102 @@ def package_with_unwritable_caches(tmp_path: Path) -> Path:
     return pkg
 
 
-def test_the_core_folders_are_where_the_compiled_modules_are():
-    """Every module with cached compiled code (@jit, numba.njit(cache=True)) is in corecache.CORE_FOLDERS,
-    the folders whose __pycache__ decides whether the install's own cache can be used."""
-    compiled = {p.parent.name for p in corecache.PACKAGE.rglob("*.py")
-                if "\n@jit" in p.read_text() or "cache=True" in p.read_text()} - {"backends"}
-    assert compiled == set(corecache.CORE_FOLDERS)
+def test_the_core_modules_are_the_modules_with_compiled_code():
+    """Every module with cached compiled code (@jit, @inline, numba.njit(cache=True)) is one of
+    corecache.CORE_MODULES (the functions compile_afresh forgets), in CORE_FOLDERS (the folders whose
+    __pycache__ decides whether the install's own cache can be used)."""
+    compiled = {".".join(p.relative_to(corecache.PACKAGE).with_suffix("").parts)
+                for p in corecache.PACKAGE.rglob("*.py")
+                if any(m in p.read_text() for m in ("\n@jit", "\n@inline", "cache=True"))} - {"backends.corecache"}
+    assert compiled == set(corecache.CORE_MODULES)
+    assert corecache.CORE_FOLDERS == ("episodes", "sim")
+
+
+def test_the_core_s_sources_are_what_its_modules_import_when_imported():
+    """What the compiled core can inline or freeze: the core modules and what they import at module level,
+    transitively (robot.py's and config.py's constants are frozen into cycle.advance), not what their
+    functions import when called, nor the rest of dse."""
+    sources = {str(p.relative_to(corecache.PACKAGE)) for p in corecache.core_sources()}
+    assert {"episodes/cycle.py", "sim/kinematic.py", "sim/lidar.py", "sim/contact.py", "sim/robot.py", "config.py",
+            "sim/worldspec.py", "__init__.py", "sim/__init__.py", "episodes/__init__.py"} <= sources, sources
+    assert not sources & {"episodes/episode.py", "sim/world.py", "backends/corecache.py", "cli/app.py"}, sources
+    assert len(sources) < 25, sources
+
+
+def package_copy(tmp_path: Path) -> Path:
+    """dse's sources copied (no caches), for tests that edit them."""
+    pkg = tmp_path / "copy" / "dse_cli"
+    for path in corecache.PACKAGE.rglob("*.py"):
+        target = pkg / path.relative_to(corecache.PACKAGE)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(path.read_bytes())
+    return pkg
+
+
+def test_an_edit_of_the_core_s_sources_compiles_afresh_and_so_does_returning(tmp_path, monkeypatch):
+    """Numba checks only each function's own file, so the stamp is of the core's sources: an edit of
+    robot.py (whose constants advance freezes) compiles again, an edit of the CLI does not, and returning
+    to earlier sources compiles again too (their stamp went when the cache was replaced): one stamp."""
+    pkg = package_copy(tmp_path)
+    monkeypatch.setattr(corecache, "PACKAGE", pkg)
+    monkeypatch.setenv(corecache.ENV, str(tmp_path / "cache"))
+    monkeypatch.delenv(corecache.NOTE_ENV, raising=False)
+    compiled: list[int] = []
+
+    def ensure() -> bool:
+        return corecache.ensure_compiled(lambda line: None, lambda: compiled.append(1))
+
+    robot = pkg / "sim" / "robot.py"
+    original = robot.read_text()
+    assert ensure() is True and ensure() is False
+    robot.write_text(original.replace("WHEEL_SEPARATION_M = 0.160", "WHEEL_SEPARATION_M = 0.170"))
+    assert robot.read_text() != original
+    assert ensure() is True and ensure() is False
+    (pkg / "cli" / "app.py").write_text((pkg / "cli" / "app.py").read_text() + "\n# an edit outside the core\n")
+    assert ensure() is False
+    robot.write_text(original)
+    assert ensure() is True and ensure() is False
+    assert compiled == [1, 1, 1]
+    assert len(list((tmp_path / "cache").glob("dse-core-*.ok"))) == 1
+
+
+FORGET_PROBE = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from dse_cli.sim import kinematic
+from dse_cli.backends import corecache
+if sys.argv[2] == "forget":
+    print(json.dumps(corecache.forget_compiled()))
+else:
+    assert kinematic.hypot(3.0, 4.0) == 5.0
+    print(json.dumps(kinematic.hypot.stats.cache_hits and "hit" or "miss"))
+    try:
+        corecache.forget_compiled()
+    except RuntimeError as exc:
+        assert "hypot" in str(exc), exc
+"""
+
+
+@pytest.mark.sim
+def test_forgetting_the_compiled_core_makes_each_function_compile_again(tmp_path):
+    """Numba's real cache in a copy of dse: a compiled function is loaded from it by the next process, and
+    compiles again after forget_compiled, which empties every core function's index (cycle.advance's, that
+    inlines the others, among them) and refuses in a process that has loaded compiled code."""
+    pkg = package_copy(tmp_path)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_"))}
+
+    def probe(what: str):
+        res = subprocess.run([sys.executable, "-c", FORGET_PROBE, str(pkg.parent), what], env=env, cwd=tmp_path,
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout)
+
+    assert probe("call") == "miss"  # compiled, and saved in the copy's own __pycache__
+    assert probe("call") == "hit"
+    forgotten = probe("forget")
+    assert {"advance", "hypot", "cast_dense", "clearance", "drive_run"} <= set(forgotten), forgotten
+    assert probe("call") == "miss"
+    assert list((pkg / "sim" / "__pycache__").glob("kinematic.hypot-*.nbi"))
 
 
 # --- where the cache lives -----------------------------------------------------------------------------
@@ -230,3 +320,24 @@ def test_warm_up_leaves_the_control_cycle_compiled_in_this_process():
     entry_points = [cycle.advance, kinematic.drive_begin, kinematic.drive_run, lidar.cast_dense, contact.clearance]
     assert all(f.signatures for f in entry_points), [f for f in entry_points if not f.signatures]
     assert all(corecache.COMPILING in ln for ln in lines)
+
+
+@pytest.mark.sim
+def test_an_evaluation_in_this_process_makes_sure_of_the_core_before_its_world(monkeypatch):
+    """test-eval, test-fit and plot-behaviour evaluate in their own process (run_requests): the core of the
+    sources there are now is made sure of (compiled afresh after an edit) before the world is built."""
+    from dse_cli import config as cfgmod
+    from dse_cli.episodes.assembly import prepare
+    from dse_cli.genome import load_genome
+    from dse_cli.resources import template
+    from dse_cli.run import evaluate
+    from dse_cli.sim import physics
+
+    order: list[str] = []
+    monkeypatch.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: order.append("core") or False)
+    build = physics.build_world
+    monkeypatch.setattr(physics, "build_world", lambda *a, **k: order.append("world") or build(*a, **k))
+    prep = prepare(cfgmod.load(None, {"time_eval": 0.5}, cwd=Path("/nonexistent")))
+    report = evaluate.evaluate_genome(prep, load_genome(template("example_genome.json"), prep.template.spec), 1)
+    assert report.status == "DONE", report.results
+    assert order == ["core", "world"]

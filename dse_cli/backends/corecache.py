@@ -10,28 +10,39 @@ that starts dse afresh (another node's Ray worker) decides the same way on its o
 
 Once. A world process that finds no cache compiles the core itself (20–50 s idle, minutes on a busy
 machine), and num_worlds of them would compile the same code at once. `ensure_compiled` compiles it
-in the calling process before any world starts, under an exclusive file lock in the cache folder (a
-second dse waits for the first, then loads what it wrote), and leaves a stamp: the hash of dse's
-sources, Python's and Numba's versions and the host, so that the check costs a few milliseconds
-afterwards. Numba's own cache stays the authority (its index is keyed by each source's content): a
-stale stamp only means a world compiles what is missing, and says so (worldproc's "compiling").
+before any world starts and before any evaluation in the calling process, under an exclusive file lock
+in the cache folder (a second dse waits for the first, then loads what it wrote), and leaves a stamp
+named by the install, Python, Numba and the host, and by the hash of the core's sources, so that the
+check costs a few milliseconds afterwards.
+
+Afresh. Numba's cache checks only the file a function is defined in (numba#1833), while cycle.advance
+inlines kinematic's, lidar's and contact's functions and freezes constants of robot.py and config.py: an
+edit of those alone would leave advance's old machine code in use. So the core's sources are the core
+modules and every dse module they import at module level (`core_sources`); when they differ from the
+stamp's, the core is compiled afresh in a new process (`compile_afresh`: every cached function of the
+core forgotten first, where no dispatcher has loaded any of it), and the install's other stamps are
+deleted first, so that returning to earlier sources compiles again too. Only a developer's checkout
+sees this; an install's sources do not change under its cache.
 """
 
 from __future__ import annotations
 
+import ast
 import fcntl
 import hashlib
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Callable, Mapping, MutableMapping
+from typing import Any, Callable, Mapping, MutableMapping
 
 PACKAGE = Path(__file__).resolve().parent.parent  # dse_cli
-CORE_FOLDERS = ("episodes", "sim")  # where the compiled modules are (cycle; kinematic, lidar, contact)
+CORE_MODULES = ("sim.kinematic", "sim.lidar", "sim.contact", "episodes.cycle")  # the modules with cached code
+CORE_FOLDERS = tuple(sorted({m.partition(".")[0] for m in CORE_MODULES}))  # where they are: episodes, sim
 # the install's own folders the cache needs: the stamp and its lock in the package's __pycache__, the
 # code in the core folders' (each __pycache__ made here when missing: nothing else makes the first)
 OWN_FOLDERS = (".", *CORE_FOLDERS)
@@ -110,32 +121,101 @@ def configure(environ: MutableMapping[str, str] = os.environ) -> tuple[Path, str
     return folder or PACKAGE / "__pycache__", note
 
 
-def stamp_key() -> str:
-    """What the compiled code depends on, hashed: every source file of dse, Python, Numba and the host."""
-    h = hashlib.sha256()
+def _module_file(package: Path, name: str) -> Path | None:
+    """The source of dse module `name` ('' is the package itself, 'sim.world' its sim/world.py)."""
+    base = package.joinpath(*name.split(".")) if name else package
+    for path in (base / "__init__.py", base.with_suffix(".py")):
+        if path.is_file():
+            return path
+    return None
+
+
+def _imported_at_import_time(package: Path, name: str, path: Path) -> set[str]:
+    """The dse modules that module `name` (at `path`) imports when it is imported: outside its functions."""
+    here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    found: set[str] = set()
+    stack: list[ast.AST] = list(ast.parse(path.read_bytes()).body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        stack.extend(ast.iter_child_nodes(node))
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[:len(here) - node.level + 1] + (node.module.split(".") if node.module else [])
+            elif (node.module or "").split(".")[0] == package.name:
+                base = node.module.split(".")[1:]  # type: ignore[union-attr]
+            else:
+                continue
+            found.add(".".join(base))
+            found.update(".".join([*base, a.name]) for a in node.names)  # `from . import cycle`: a module
+        elif isinstance(node, ast.Import):
+            found.update(".".join(a.name.split(".")[1:]) for a in node.names if a.name.split(".")[0] == package.name)
+    return {m for m in found if _module_file(package, m)}
+
+
+def core_sources(package: Path | None = None) -> list[Path]:
+    """The source files the compiled core can depend on: the core modules and every dse module they
+    import at module level, transitively, with the packages they are in (what their compiled functions
+    can inline or freeze; a function's own imports run no compiled code)."""
+    package = package or PACKAGE
+    seen: set[str] = set()
+    todo = list(CORE_MODULES)
+    while todo:
+        name = todo.pop()
+        path = _module_file(package, name)
+        if name in seen or path is None:
+            continue
+        seen.add(name)
+        parts = name.split(".")
+        todo += [".".join(parts[:k]) for k in range(len(parts))]  # '' (dse_cli), then 'sim', ...
+        todo += sorted(_imported_at_import_time(package, name, path))
+    return sorted(p for p in map(lambda m: _module_file(package, m), seen) if p is not None)
+
+
+def _install_key(package: Path) -> str:
+    """What the compiled code depends on besides dse's sources: the install, Python, Numba and the host."""
     try:
         numba_version = metadata.version("numba")
     except metadata.PackageNotFoundError:
         numba_version = "?"
-    h.update(f"{sys.version}|{numba_version}|{platform.machine()}|{platform.node()}".encode())
-    for path in sorted(PACKAGE.rglob("*.py")):
-        try:
-            h.update(str(path.relative_to(PACKAGE)).encode() + b"\0" + path.read_bytes())
-        except OSError:
-            continue
-    return h.hexdigest()[:32]
+    key = f"{package}|{sys.version}|{numba_version}|{platform.machine()}|{platform.node()}"
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _sources_hash(package: Path, relative: list[str]) -> str | None:
+    """The hash of these source files of `package` (None when one is missing)."""
+    h = hashlib.sha256()
+    try:
+        for rel in relative:
+            h.update(rel.encode() + b"\0" + (package / rel).read_bytes())
+    except OSError:
+        return None
+    return h.hexdigest()[:24]
+
+
+def _holds(stamp: Path, package: Path) -> bool:
+    """Whether `stamp` is of the sources there are now: it lists the core's sources it was compiled from;
+    when none of them changed, neither did what they import (core_sources, which takes 30 ms, not needed)."""
+    try:
+        listed = stamp.read_text().splitlines()[1:]
+    except OSError:
+        return False
+    digest = _sources_hash(package, listed)
+    return digest is not None and stamp.name.endswith(f"-{digest}.ok")
 
 
 def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callable[[], None] | None = None) -> bool:
-    """Make sure the core is in the cache, compiling it here when it is not (one process at a time, the
-    others wait for it); True when this call compiled it. `say` gets the progress lines."""
+    """Make sure the core of the sources there are now is in the cache, compiling it afresh when it is not
+    (one process at a time, the others wait for it); True when this call compiled it. `say` gets the
+    progress lines; `compile_fn` is compile_in_child's place (tests, a process that is fresh itself)."""
     say = say or _stderr
     folder, _ = configure()
-    stamp = folder / f"dse-core-{stamp_key()}.ok"
-    if stamp.is_file():
+    prefix = f"dse-core-{_install_key(PACKAGE)}-"  # this install's stamps: one, normally
+    if any(_holds(stamp, PACKAGE) for stamp in folder.glob(f"{prefix}*.ok")):
         return False
-    if compile_fn is None:
-        compile_fn = precompile
+    relative = [str(path.relative_to(PACKAGE)) for path in core_sources(PACKAGE)]
+    stamp = folder / f"{prefix}{_sources_hash(PACKAGE, relative)}.ok"
     try:
         lock = open(folder / "dse-core.lock", "a")
     except OSError:  # no lock to be had (configure found the folder writable a moment ago): compile unlocked
@@ -149,12 +229,17 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
                 fcntl.flock(lock, fcntl.LOCK_EX)
         if stamp.is_file():  # the other process compiled it
             return False
+        for old in folder.glob(f"{prefix}*.ok"):  # what this compile replaces is no longer in the cache
+            try:
+                old.unlink(missing_ok=True)
+            except OSError:
+                pass
         where = os.environ.get(ENV) or f"{PACKAGE}'s own __pycache__ folders"
         say(f"{COMPILING}: ~20-50 s, longer on a busy machine (cache: {where})")
         t0 = time.monotonic()
-        compile_fn()
+        (compile_fn or compile_in_child)()
         try:
-            stamp.write_text(f"compiled in {time.monotonic() - t0:.1f} s\n")
+            stamp.write_text("\n".join([f"compiled in {time.monotonic() - t0:.1f} s from", *relative]) + "\n")
         except OSError:
             pass
         say(f"{COMPILING}: done in {time.monotonic() - t0:.0f} s")
@@ -164,17 +249,68 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
             lock.close()
 
 
+# the child's whole program: this package (not another on its path), dying with its parent
+_CHILD = ("import os, sys; sys.path.insert(0, sys.argv[1]); from dse_cli.proctree import die_with_parent; "
+          "die_with_parent(); os.getppid() == int(sys.argv[2]) or sys.exit(1); "
+          "from dse_cli.backends.corecache import compile_afresh; compile_afresh()")
+
+
+def compile_in_child() -> None:
+    """compile_afresh in a new Python process (the environment configure set is inherited): this process
+    may have loaded the very code being replaced, and a dispatcher keeps what it loaded."""
+    done = subprocess.run([sys.executable, "-c", _CHILD, str(PACKAGE.parent), str(os.getpid())], check=False)
+    if done.returncode:
+        raise RuntimeError(f"compiling the simulation core in a new process failed (exit {done.returncode}; "
+                           "its error is above)")
+
+
+def core_dispatchers() -> list[Any]:
+    """Every cached compiled function of the core modules (those they import from each other once)."""
+    import importlib
+
+    from numba.core.caching import Cache
+    from numba.core.dispatcher import Dispatcher
+
+    found: dict[int, Any] = {}
+    for module in CORE_MODULES:
+        for value in vars(importlib.import_module(f"{__name__.split('.')[0]}.{module}")).values():
+            if isinstance(value, Dispatcher) and isinstance(getattr(value, "_cache", None), Cache):
+                found[id(value)] = value
+    return list(found.values())
+
+
+def forget_compiled() -> list[str]:
+    """Empty Numba's index of every cached compiled function of the core, so that each compiles again; only
+    in a process that has loaded none of it (a dispatcher keeps what it loaded), which it checks. Returns
+    their names."""
+    configure()
+    dispatchers = core_dispatchers()
+    loaded = [d.py_func.__qualname__ for d in dispatchers if d.signatures]
+    if loaded:
+        raise RuntimeError(f"the core's cache forgotten in a process that has loaded its code already: {loaded}")
+    for d in dispatchers:
+        d._cache.flush()  # an index that cannot be written would leave stale code in use: an error
+    return sorted(d.py_func.__qualname__ for d in dispatchers)
+
+
+def compile_afresh() -> None:
+    """The core compiled from the sources there are now, nothing of it loaded from the cache: what
+    compile_in_child's process runs."""
+    forget_compiled()
+    precompile()
+
+
 def warm_up(say: Callable[[str], None] | None = None) -> None:
     """The control cycle compiled (once per install, see ensure_compiled) and loaded into this process,
     so that its first cycle does not stall: call it before a real-time clock starts (a ros2 target)."""
-    if not ensure_compiled(say, precompile):
-        precompile()  # compiled by another process: load it here (about a second)
+    ensure_compiled(say)
+    precompile()  # compiled by a process of its own, or by another before: load it here (about a second)
 
 
 def precompile() -> None:
-    """Compile (or load from Numba's cache) the compiled core by running what a world
-    runs once, in this process: ensure_compiled calls it (under its lock) before any world
-    starts, and `make setup` through it, so that world processes find the core compiled."""
+    """Compile (or load from Numba's cache) the compiled core by running what a world runs once, in this
+    process: compile_afresh's last step, and warm_up's, so that the code is in the cache (world processes
+    find it compiled) and loaded here."""
     configure()
     import numpy as np
 

@@ -13,21 +13,15 @@ cache that is missing or stale), so that the coordinator's deadlines leave a com
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import time
 from multiprocessing.connection import Connection
 from typing import Any
 
+from ..proctree import die_with_parent
+
 PARENT_CHECK_S = 0.5
-
-
-def _die_with_parent() -> None:
-    try:
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the pid watch below still ends us
-        pass
 
 
 RECORDED_KEY = "_recorded_files"  # beside the config keys a world starts from: the files it must find unchanged
@@ -77,7 +71,7 @@ def _report_compiling(conn: Connection) -> None:
 # complexity over 10: a process entry point: start-up, the request loop and every way out in one place
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
     """Entry point of a spawned world process."""
-    _die_with_parent()
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
     if os.getppid() != parent_pid:
@@ -125,6 +119,6 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  
 
 
 if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
-    from .corecache import ensure_compiled, precompile
+    from .corecache import compile_afresh, ensure_compiled
 
-    ensure_compiled(compile_fn=precompile)
+    ensure_compiled(compile_fn=compile_afresh)  # a fresh process: nothing of the core is loaded here yet

@@ -235,8 +235,10 @@ def print_world_warnings(spec: Any) -> None:
     (the probe casts rays with the compiled caster: only where there is imported geometry to probe)."""
     lines = list(spec.warnings)
     if spec.parts:
+        from ..backends.corecache import ensure_compiled
         from ..sim.worldcheck import open_arena
 
+        ensure_compiled()
         lines.append(open_arena(spec))
     for w in lines:
         if w:

@@ -96,10 +96,12 @@ def check(world: WorldArg, config: ConfigOpt = None, worlds_dir: WorldsDirOpt = 
     """Report a world's problems: skipped elements and dropped plugins, spawn poses outside the
     arena or in obstacles, an arena that is not closed. Exit code 1 when it finds any. Notes (a
     <state> that moved models, simulator plugins not run) are printed too, and are no problem."""
+    from ..backends.corecache import ensure_compiled
     from ..sim.worldcheck import check_world
 
     spec = _spec(world, config, worlds_dir=worlds_dir, models_path=models_path,
                  map_wall_height_m=map_wall_height_m, map_unknown=map_unknown, strict=strict, spawn_file=spawn_file)
+    ensure_compiled()  # the check casts rays with the compiled caster
     problems = check_world(spec)
     for n in spec.notes:
         out.print(f"note: {n}", markup=False)

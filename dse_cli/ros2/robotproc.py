@@ -11,7 +11,6 @@ A manual reset waits for ``<ns>/dse_ready`` (a world process has no terminal).
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import sys
@@ -19,6 +18,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from ..backends.local import ProcessWorld
+from ..proctree import die_with_parent
 
 PARENT_CHECK_S = 0.5
 
@@ -53,10 +53,7 @@ class RobotProcess(ProcessWorld):
 # complexity over 10: a process entry point: start-up, the request loop and every way out (SIGTERM, EOF, errors) in one
 # place
 def main(conn: Connection, target: dict[str, Any], cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
-    try:
-        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: the coordinator's death stops the robot
-    except (OSError, AttributeError):
-        pass
+    die_with_parent(signal.SIGTERM)  # the coordinator's death stops the robot
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if os.getppid() != parent_pid:
         return

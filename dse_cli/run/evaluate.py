@@ -47,11 +47,13 @@ def load_genome_file(path: Path, tmpl: Template, rank: int = 1) -> Genome:
 
 
 def _world(prep: Prepared, gui: bool = False):
+    from ..backends.corecache import ensure_compiled
     from ..sim.physics import build_world
 
     if gui and not os.environ.get("DISPLAY"):
         raise ConfigError("--gui needs a display, and DISPLAY is not set (run without --gui, or under "
                           "X11 / xvfb-run)")
+    ensure_compiled()  # the core of these sources, not one cached from an earlier edit (corecache: Afresh)
     return build_world(prep.world, prep.cfg, gui)
 
 

@@ -468,8 +468,10 @@ def _try(fn: Callable[..., Any] | None, *args: Any) -> None:
 
 def dry_run(p: Plan) -> str:
     """Validate everything and build one world in this process; nothing is written."""
+    from ..backends.corecache import ensure_compiled
     from ..sim.physics import build_world
 
+    ensure_compiled()
     t0 = time.perf_counter()
     world = build_world(p.prep.world, p.cfg)
     world.close()
