@@ -155,6 +155,7 @@ def cold_compile(tmp_path_factory) -> ColdCompile:
     cfg = cfgmod.load(None, {"time_eval": 1.0, "num_worlds": 1}, cwd=Path("/nonexistent"))
     genome = genome_to_dict(load_genome(template("example_genome.json"), load_template().spec))
     events: list[dict] = []
+    stamp = corecache.ensure_compiled
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("NUMBA_CACHE_DIR", str(cache))
         mp.setenv("NUMBA_BOUNDSCHECK", "1")  # read by the world process's Numba (this one read it at import)
@@ -165,6 +166,7 @@ def cold_compile(tmp_path_factory) -> ColdCompile:
             t0 = time.monotonic()
             [result] = c.evaluate([EvalRequest(0, genome, 1, 0)])
             took = time.monotonic() - t0
+        stamp(lambda line: None, lambda: None)  # compiled there, from these sources: test_core's run finds it so
     return ColdCompile(cache, result, events, took, start_timeout)
 
 
@@ -537,6 +539,16 @@ def tag(monkeypatch, request) -> str:
 
 def cluster_env() -> dict[str, str]:
     return {**os.environ, **LOOPBACK}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _core_of_these_sources():
+    """The compiled core of the sources under test, in a pytest run outside make test too (whose set-up
+    step does it): the tests that simulate in this process build worlds without a command's check
+    (corecache.ensure_compiled: compiled afresh after an edit of the core's sources; a few ms when it is)."""
+    from dse_cli.backends import corecache
+
+    corecache.ensure_compiled()
 
 
 @pytest.fixture(autouse=True)

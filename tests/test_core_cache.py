@@ -50,8 +50,9 @@ def test_the_core_s_sources_are_what_its_modules_import_when_imported():
     functions import when called, nor the rest of dse."""
     sources = {str(p.relative_to(corecache.PACKAGE)) for p in corecache.core_sources()}
     assert {"episodes/cycle.py", "sim/kinematic.py", "sim/lidar.py", "sim/contact.py", "sim/robot.py", "config.py",
-            "sim/worldspec.py", "__init__.py", "sim/__init__.py", "episodes/__init__.py"} <= sources, sources
-    assert not sources & {"episodes/episode.py", "sim/world.py", "backends/corecache.py", "cli/app.py"}, sources
+            "sim/worldmodel.py", "__init__.py", "sim/__init__.py", "episodes/__init__.py"} <= sources, sources
+    assert not sources & {"episodes/episode.py", "sim/world.py", "sim/worldspec.py", "backends/corecache.py",
+                          "cli/app.py"}, sources
     assert len(sources) < 25, sources
 
 
@@ -72,7 +73,8 @@ def test_an_edit_of_the_core_s_sources_compiles_afresh_and_so_does_returning(tmp
     pkg = package_copy(tmp_path)
     monkeypatch.setattr(corecache, "PACKAGE", pkg)
     monkeypatch.setenv(corecache.ENV, str(tmp_path / "cache"))
-    monkeypatch.delenv(corecache.NOTE_ENV, raising=False)
+    monkeypatch.setenv(corecache.NOTE_ENV, "")  # (set, so that the test's end restores it)
+    monkeypatch.delenv(corecache.NOTE_ENV)
     compiled: list[int] = []
 
     def ensure() -> bool:
@@ -80,7 +82,11 @@ def test_an_edit_of_the_core_s_sources_compiles_afresh_and_so_does_returning(tmp
 
     robot = pkg / "sim" / "robot.py"
     original = robot.read_text()
+    (tmp_path / "cache").mkdir()
+    legacy = tmp_path / "cache" / f"dse-core-{'a' * 32}.ok"  # dse 0.9's stamp: of every source
+    legacy.write_text("compiled in 20.0 s\n")
     assert ensure() is True and ensure() is False
+    assert not legacy.exists()
     robot.write_text(original.replace("WHEEL_SEPARATION_M = 0.160", "WHEEL_SEPARATION_M = 0.170"))
     assert robot.read_text() != original
     assert ensure() is True and ensure() is False
@@ -94,41 +100,49 @@ def test_an_edit_of_the_core_s_sources_compiles_afresh_and_so_does_returning(tmp
 
 FORGET_PROBE = """
 import json, sys
-sys.path.insert(0, sys.argv[1])
+sys.path[0] = sys.argv[1]
 from dse_cli.sim import kinematic
 from dse_cli.backends import corecache
 if sys.argv[2] == "forget":
     print(json.dumps(corecache.forget_compiled()))
+    sys.exit()
+got = kinematic.wheel_speeds(0.1, 1.0)
+hit = sum(kinematic.wheel_speeds.stats.cache_hits.values()) > 0
+print(json.dumps([got, kinematic.wheel_speeds.py_func(0.1, 1.0), hit]))
+try:
+    corecache.forget_compiled()
+except RuntimeError as exc:
+    assert "wheel_speeds" in str(exc), exc
 else:
-    assert kinematic.hypot(3.0, 4.0) == 5.0
-    print(json.dumps(kinematic.hypot.stats.cache_hits and "hit" or "miss"))
-    try:
-        corecache.forget_compiled()
-    except RuntimeError as exc:
-        assert "hypot" in str(exc), exc
+    sys.exit("forget_compiled did not refuse in a process that has loaded compiled code")
 """
 
 
 @pytest.mark.sim
-def test_forgetting_the_compiled_core_makes_each_function_compile_again(tmp_path):
-    """Numba's real cache in a copy of dse: a compiled function is loaded from it by the next process, and
-    compiles again after forget_compiled, which empties every core function's index (cycle.advance's, that
-    inlines the others, among them) and refuses in a process that has loaded compiled code."""
+def test_an_edited_constant_the_core_froze_is_compiled_afresh_after_forgetting(tmp_path):
+    """numba#1833 with Numba's real cache, in a copy of dse: kinematic.wheel_speeds freezes robot.py's
+    WHEEL_SEPARATION_M, and Numba's check of kinematic.py alone would keep loading the old machine code after
+    an edit of robot.py. After forget_compiled (what compile_afresh runs first; it empties every core
+    function's index, cycle.advance's among them, and refuses in a process that has loaded any) the next
+    process compiles it again, with the new constant."""
     pkg = package_copy(tmp_path)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DSE_"))}
 
     def probe(what: str):
         res = subprocess.run([sys.executable, "-c", FORGET_PROBE, str(pkg.parent), what], env=env, cwd=tmp_path,
                              capture_output=True, text=True, timeout=300)
-        assert res.returncode == 0, res.stderr
+        assert res.returncode == 0, res.stdout + res.stderr
         return json.loads(res.stdout)
 
-    assert probe("call") == "miss"  # compiled, and saved in the copy's own __pycache__
-    assert probe("call") == "hit"
+    [(left, right), python, hit] = probe("call")  # compiled, and saved in the copy's own __pycache__
+    assert [left, right] == python and not hit
+    assert probe("call") == [[left, right], python, True]  # loaded from the cache
+    robot = pkg / "sim" / "robot.py"
+    robot.write_text(robot.read_text().replace("WHEEL_SEPARATION_M = 0.160", "WHEEL_SEPARATION_M = 0.170"))
     forgotten = probe("forget")
-    assert {"advance", "hypot", "cast_dense", "clearance", "drive_run"} <= set(forgotten), forgotten
-    assert probe("call") == "miss"
-    assert list((pkg / "sim" / "__pycache__").glob("kinematic.hypot-*.nbi"))
+    assert {"advance", "hypot", "wheel_speeds", "cast_dense", "clearance", "drive_run"} <= set(forgotten), forgotten
+    [edited, python, hit] = probe("call")
+    assert edited == python and edited != [left, right] and not hit, (edited, python, left, right)
 
 
 # --- where the cache lives -----------------------------------------------------------------------------

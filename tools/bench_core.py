@@ -312,7 +312,7 @@ def bench_core(quick: bool) -> None:
     t = time.perf_counter()
     precompile()  # what make setup does: the world processes below load the compiled core, not compile it
     print(f"# make setup's precompile step (python -m dse_cli.backends.worldproc): {time.perf_counter() - t:.1f} s "
-          "(compiles only when the sources changed since the last time)")
+          "(compiles only when the core's sources changed since the last time)")
     r = full_run(10 if quick else 100)
     print_full_run(r, "the full default run (make evolve: 2 worlds x 4 bots")
     c = coordinator_work(20 if quick else 100)

@@ -22,7 +22,9 @@ modules and every dse module they import at module level (`core_sources`); when 
 stamp's, the core is compiled afresh in a new process (`compile_afresh`: every cached function of the
 core forgotten first, where no dispatcher has loaded any of it), and the install's other stamps are
 deleted first, so that returning to earlier sources compiles again too. Only a developer's checkout
-sees this; an install's sources do not change under its cache.
+sees this; an install's sources do not change under its cache. (A process that was running before the
+edit keeps the code it loaded; a Ray node with a checkout of its own decides for itself when a world
+there compiles.)
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ OWN_FOLDERS = (".", *CORE_FOLDERS)
 ENV = "NUMBA_CACHE_DIR"
 NOTE_ENV = "DSE_CORE_CACHE_NOTE"  # the fallback's note, for the one process that prints it
 COMPILING = "compiling the simulation core, once per install"
+# the stamps of dse 0.9 and before (a hash of every source, with and without a prefix): never valid again
+LEGACY_STAMPS = ("dse-core-" + "[0-9a-f]" * 32 + ".ok", "dse-core-" + "[0-9a-f]" * 8 + "-" + "[0-9a-f]" * 32 + ".ok")
 
 
 def _writable(folder: Path) -> bool:
@@ -174,12 +178,14 @@ def core_sources(package: Path | None = None) -> list[Path]:
 
 
 def _install_key(package: Path) -> str:
-    """What the compiled code depends on besides dse's sources: the install, Python, Numba and the host."""
+    """Whose cache Numba's files are besides dse's sources: the install, Python, Numba and the machine
+    type. Not the host: hosts sharing an install (NFS) share its index files, so a compile afresh on one
+    must delete the others' stamps too (a host's own CPU's code missing is compiled by its worlds)."""
     try:
         numba_version = metadata.version("numba")
     except metadata.PackageNotFoundError:
         numba_version = "?"
-    key = f"{package}|{sys.version}|{numba_version}|{platform.machine()}|{platform.node()}"
+    key = f"{package}|{sys.version}|{numba_version}|{platform.machine()}"
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
@@ -229,7 +235,8 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
                 fcntl.flock(lock, fcntl.LOCK_EX)
         if stamp.is_file():  # the other process compiled it
             return False
-        for old in folder.glob(f"{prefix}*.ok"):  # what this compile replaces is no longer in the cache
+        # what this compile replaces is no longer in the cache
+        for old in [*folder.glob(f"{prefix}*.ok"), *(p for pattern in LEGACY_STAMPS for p in folder.glob(pattern))]:
             try:
                 old.unlink(missing_ok=True)
             except OSError:
@@ -240,8 +247,8 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
         (compile_fn or compile_in_child)()
         try:
             stamp.write_text("\n".join([f"compiled in {time.monotonic() - t0:.1f} s from", *relative]) + "\n")
-        except OSError:
-            pass
+        except OSError as exc:  # the cache is usable, the stamp not: the next command compiles afresh again
+            say(f"{COMPILING}: its stamp cannot be written ({exc}); every command will compile it again")
         say(f"{COMPILING}: done in {time.monotonic() - t0:.0f} s")
         return True
     finally:
@@ -249,9 +256,11 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
             lock.close()
 
 
-# the child's whole program: this package (not another on its path), dying with its parent
-_CHILD = ("import os, sys; sys.path.insert(0, sys.argv[1]); from dse_cli.proctree import die_with_parent; "
-          "die_with_parent(); os.getppid() == int(sys.argv[2]) or sys.exit(1); "
+# the child's whole program: this package first on its path (in place of -c's working folder, where a
+# numba.py would be imported), dying with its parent, leaving a Ctrl-C to its parent (which kills it)
+_CHILD = ("import os, signal, sys; sys.path[0] = sys.argv[1]; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+          "from dse_cli.proctree import die_with_parent; die_with_parent(); "
+          "os.getppid() == int(sys.argv[2]) or sys.exit(1); "
           "from dse_cli.backends.corecache import compile_afresh; compile_afresh()")
 
 
@@ -285,6 +294,8 @@ def forget_compiled() -> list[str]:
     their names."""
     configure()
     dispatchers = core_dispatchers()
+    if not dispatchers:  # NUMBA_DISABLE_JIT: nothing cached to forget, and nothing to compile
+        raise RuntimeError("the core's compiled functions are not compiled functions here (NUMBA_DISABLE_JIT?)")
     loaded = [d.py_func.__qualname__ for d in dispatchers if d.signatures]
     if loaded:
         raise RuntimeError(f"the core's cache forgotten in a process that has loaded its code already: {loaded}")

@@ -22,7 +22,7 @@ import numpy as np
 
 from .kinematic import jit
 from .robot import BODY_OFFSET_X_M, BOUND_RADIUS_M, HALF, HEIGHT_M
-from .worldspec import Shape
+from .worldmodel import Shape
 
 MARGIN_M = 0.1  # the distance a query looks; beyond it a robot is "clear by at least this"
 # shape rows: kind, centre x, y, cos yaw, sin yaw, half x, half y, radius, z0, z1

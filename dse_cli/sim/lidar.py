@@ -16,7 +16,7 @@ import numpy as np
 
 from .kinematic import jit
 from .meshes import slice_segments
-from .worldspec import Lidar, Mesh, Shape
+from .worldmodel import Lidar, Mesh, Shape
 
 Box = tuple[float, float, float, float, float]  # centre x, centre y, yaw, half x, half y
 Circle = tuple[float, float, float]  # centre x, centre y, radius
