@@ -337,21 +337,27 @@ def test_warm_up_leaves_the_control_cycle_compiled_in_this_process():
 
 
 @pytest.mark.sim
-def test_an_evaluation_in_this_process_makes_sure_of_the_core_before_its_world(monkeypatch):
-    """test-eval, test-fit and plot-behaviour evaluate in their own process (run_requests): the core of the
-    sources there are now is made sure of (compiled afresh after an edit) before the world is built."""
-    from dse_cli import config as cfgmod
-    from dse_cli.episodes.assembly import prepare
-    from dse_cli.genome import load_genome
+@pytest.mark.parametrize("args", [["test-eval", "EXAMPLE", "--time-eval", "0.5"], ["evolve", "--dry-run"],
+                                  ["world", "check", "arena_gate"]], ids=["test-eval", "dry-run", "world-check"])
+def test_what_simulates_in_this_process_makes_sure_of_the_core_before_its_world(args, monkeypatch):
+    """test-eval (a built-in fitness: run_requests, as test-fit and plot-behaviour), evolve's dry run and
+    world check build a world in their own process: the core of the sources there are now is made sure of
+    (compiled afresh after an edit) before it."""
+    from typer.testing import CliRunner
+
+    from dse_cli.cli.app import app
     from dse_cli.resources import template
-    from dse_cli.run import evaluate
-    from dse_cli.sim import physics
+    from dse_cli.sim.world import World
 
     order: list[str] = []
     monkeypatch.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: order.append("core") or False)
-    build = physics.build_world
-    monkeypatch.setattr(physics, "build_world", lambda *a, **k: order.append("world") or build(*a, **k))
-    prep = prepare(cfgmod.load(None, {"time_eval": 0.5}, cwd=Path("/nonexistent")))
-    report = evaluate.evaluate_genome(prep, load_genome(template("example_genome.json"), prep.template.spec), 1)
-    assert report.status == "DONE", report.results
-    assert order == ["core", "world"]
+    build = World.__init__
+
+    def recorded(self, *a, **k):
+        order.append("world")
+        build(self, *a, **k)
+
+    monkeypatch.setattr(World, "__init__", recorded)
+    res = CliRunner().invoke(app, [str(template("example_genome.json")) if a == "EXAMPLE" else a for a in args])
+    assert res.exit_code == 0, res.output
+    assert order[:2] == ["core", "world"], order
