@@ -96,3 +96,21 @@ def test_every_world_that_starts_is_logged_however_short_the_run(tmp_path):
     d = evolve_in_process(tmp_path / "run", num_worlds=4, num_generations=0, num_population=2, time_eval=0.1)
     starts = [e for e in events(d) if e["event"] == "world_start"]
     assert sorted(e["world"] for e in starts) == list(range(4))  # 2 evaluations: at least two never got one
+
+
+def test_a_world_process_ends_as_a_normal_exit_would(tmp_path, capfd):
+    """World processes end without the interpreter's teardown (worldproc.end_quickly, ~0.1 s of CPU each),
+    and otherwise as a normal exit would: a plug-in's atexit handler runs there, and what it printed
+    without a newline (still in the buffer of a stdout that is no terminal) is flushed."""
+    plugin = tmp_path / "fit.py"
+    plugin.write_text("import atexit, multiprocessing, os\nfrom dse_cli.fitness import Driver\n"
+                      "if multiprocessing.parent_process() is not None:  # in a world process\n"
+                      f"    atexit.register(lambda: open(os.path.join({str(tmp_path)!r}, f'ended-{{os.getpid()}}'), "
+                      "'w').close())\n"
+                      "    print('[printed by a world]', end='')\n\n\nclass Fit(Driver):\n    pass\n")
+    cfg = cfgmod.load(None, {"num_worlds": 2, "time_eval": 0.2, "file_fitness": str(plugin)}, cwd=Path("/nonexistent"))
+    with Coordinator(cfg) as c:
+        assert all(r.status == "DONE" for r in c.evaluate(requests(2)))
+    ended = {int(p.name.split("-")[1]) for p in tmp_path.glob("ended-*")}
+    assert len(ended) == 2 and os.getpid() not in ended, ended  # once in each world, none here
+    assert capfd.readouterr().out.count("[printed by a world]") == 2

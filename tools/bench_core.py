@@ -111,27 +111,41 @@ def eval_split(n: int = 80, rounds: int = 3) -> dict[str, float]:
 
 
 STARTUP = """
-import time, resource
+import sys, time, resource
 t = time.perf_counter()
 from dse_cli import config as cfgmod
 from dse_cli.backends.coordinator import config_data
-from dse_cli.backends.worldproc import open_world
+from dse_cli.backends.worldproc import end_quickly, open_world
 from pathlib import Path
 runner = open_world(config_data(cfgmod.load(None, {"num_bots": 4}, cwd=Path("/nonexistent"))), "bench")
 u = resource.getrusage(resource.RUSAGE_SELF)
-print(u.ru_utime + u.ru_stime, time.perf_counter() - t)
+print(u.ru_utime + u.ru_stime, time.perf_counter() - t, flush=True)
+runner.world.close()
+if sys.argv[1] == "quick":
+    end_quickly()
 """
 
 
-def startup_cost(rounds: int) -> tuple[float, float]:
+def startup_cost(rounds: int) -> tuple[float, float, float, float]:
     """(CPU s, wall s) of a world process's start: a fresh Python importing dse, Numba, PyBullet and
-    loading the compiled core, then building the default world of 4 bots (best of rounds)."""
+    loading the compiled core, then building the default world of 4 bots; and the CPU s of its end, as
+    an interpreter's exit and as worldproc.end_quickly's (best of rounds, each)."""
     import subprocess
     import sys
 
-    got = [tuple(float(v) for v in subprocess.run([sys.executable, "-c", STARTUP], capture_output=True, text=True,
-                                                  check=True).stdout.split()) for _ in range(rounds)]
-    return min(g[0] for g in got), min(g[1] for g in got)
+    def once(how: str) -> tuple[float, float, float]:
+        proc = subprocess.Popen([sys.executable, "-c", STARTUP, how], stdout=subprocess.PIPE, text=True)
+        out = proc.stdout.read() if proc.stdout else ""
+        _, status, usage = os.wait4(proc.pid, 0)  # the whole process's CPU, its end included
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        assert proc.returncode == 0, out
+        cpu, wall = (float(v) for v in out.split())
+        return cpu, wall, usage.ru_utime + usage.ru_stime - cpu
+
+    slow = [once("exit") for _ in range(rounds)]
+    quick = [once("quick") for _ in range(rounds)]
+    both = slow + quick
+    return (min(g[0] for g in both), min(g[1] for g in both), min(g[2] for g in slow), min(g[2] for g in quick))
 
 
 def dynamic_rtf(num_bots: int, rounds: int, time_eval: float = 20.0) -> tuple[float, float]:
@@ -330,9 +344,10 @@ def bench_core(quick: bool) -> None:
                 Path(path).write_text(PLUGIN)
             cpu, wall = cpu_per_eval(genomes, rounds, fitness_file=path)
         print(f"{label:<30} {cpu:>11.2f} {wall:>12.2f} {60_000 / cpu:>18.0f}")
-    cpu, wall = startup_cost(rounds)
+    cpu, wall, end_exit, end_quick = startup_cost(rounds)
     print(f"# a world process's start-up (imports, the compiled core loaded, default world built): {cpu:.2f} s CPU, "
-          f"{wall:.2f} s wall")
+          f"{wall:.2f} s wall; its end: {end_exit:.3f} s CPU as an interpreter's exit, {end_quick:.3f} s as "
+          "worldproc.end_quickly's (what a world process does)")
     sp = eval_split(rounds=rounds)
     print(f"# its split (EA genomes): {sp['total']:.2f} ms = compiled cycles {sp['cycles']:.2f} ms + lidar noise "
           f"draws {sp['noise']:.2f} ms + Python (set-up, result, runner) {sp['rest']:.2f} ms")

@@ -68,9 +68,33 @@ def _report_compiling(conn: Connection) -> None:
     event.register("numba:compile", Reporter())
 
 
+def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
+    """Entry point of a spawned world process: it serves, then ends without the interpreter's teardown."""
+    serve(conn, cfg_data, parent_pid)
+    end_quickly()
+
+
+def end_quickly() -> None:
+    """End this process as a normal exit would, without the interpreter's teardown of every module, which
+    with Numba, LLVM and PyBullet loaded costs ~0.1 s of CPU (a sixth of a world's start-up, in every world
+    process of every run; measured by `tools/bench.py core`): atexit handlers (a plug-in's too, and
+    weakref finalizers) run and the standard streams are flushed; everything the world sent went through
+    its pipe already. (An exception that escapes serve is a bug of ours and keeps its normal exit.)"""
+    import atexit
+    import sys
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or its reader gone
+            pass
+    os._exit(0)
+
+
 # complexity over 10: a process entry point: start-up, the request loop and every way out in one place
-def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
-    """Entry point of a spawned world process."""
+def serve(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
+    """A world process's life until it is told to stop or its coordinator is gone."""
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
