@@ -103,12 +103,10 @@ import json, sys
 sys.path[0] = sys.argv[1]
 from dse_cli.sim import kinematic
 from dse_cli.backends import corecache
-if sys.argv[2] == "forget":
-    print(json.dumps(corecache.forget_compiled()))
-    sys.exit()
+forgotten = corecache.forget_compiled() if sys.argv[2] == "forget" else []
 got = kinematic.wheel_speeds(0.1, 1.0)
 hit = sum(kinematic.wheel_speeds.stats.cache_hits.values()) > 0
-print(json.dumps([got, kinematic.wheel_speeds.py_func(0.1, 1.0), hit]))
+print(json.dumps([got, kinematic.wheel_speeds.py_func(0.1, 1.0), hit, forgotten]))
 try:
     corecache.forget_compiled()
 except RuntimeError as exc:
@@ -134,14 +132,13 @@ def test_an_edited_constant_the_core_froze_is_compiled_afresh_after_forgetting(t
         assert res.returncode == 0, res.stdout + res.stderr
         return json.loads(res.stdout)
 
-    [(left, right), python, hit] = probe("call")  # compiled, and saved in the copy's own __pycache__
+    [(left, right), python, hit, _] = probe("call")  # compiled, and saved in the copy's own __pycache__
     assert [left, right] == python and not hit
-    assert probe("call") == [[left, right], python, True]  # loaded from the cache
+    assert probe("call") == [[left, right], python, True, []]  # loaded from the cache
     robot = pkg / "sim" / "robot.py"
     robot.write_text(robot.read_text().replace("WHEEL_SEPARATION_M = 0.160", "WHEEL_SEPARATION_M = 0.170"))
-    forgotten = probe("forget")
+    [edited, python, hit, forgotten] = probe("forget")  # forgotten first, then called
     assert {"advance", "hypot", "wheel_speeds", "cast_dense", "clearance", "drive_run"} <= set(forgotten), forgotten
-    [edited, python, hit] = probe("call")
     assert edited == python and edited != [left, right] and not hit, (edited, python, left, right)
 
 
