@@ -12,7 +12,7 @@ Once. A world process that finds no cache compiles the core itself (20–50 s id
 machine), and num_worlds of them would compile the same code at once. `ensure_compiled` compiles it
 before any world starts and before any evaluation in the calling process, under an exclusive file lock
 in the cache folder (a second dse waits for the first, then loads what it wrote), and leaves a stamp
-named by the install, Python, Numba and the host, and by the hash of the core's sources, so that the
+named by the install, Python, Numba and the machine type, and by the hash of the core's sources, so that the
 check costs a few milliseconds afterwards.
 
 Afresh. Numba's cache checks only the file a function is defined in (numba#1833), while cycle.advance
