@@ -98,19 +98,47 @@ def test_every_world_that_starts_is_logged_however_short_the_run(tmp_path):
     assert sorted(e["world"] for e in starts) == list(range(4))  # 2 evaluations: at least two never got one
 
 
-def test_a_world_process_ends_as_a_normal_exit_would(tmp_path, capfd):
-    """World processes end without the interpreter's teardown (worldproc.end_quickly, ~0.1 s of CPU each),
-    and otherwise as a normal exit would: a plug-in's atexit handler runs there, and what it printed
-    without a newline (still in the buffer of a stdout that is no terminal) is flushed."""
+END_PROBE = """
+import atexit, ctypes, sys, threading
+from pathlib import Path
+from dse_cli.backends.worldproc import end_quickly
+here = Path(sys.argv[1])
+def after_main():
+    threading.main_thread().join()  # until the main thread ends: a normal exit waits for this thread
+    (here / "thread").write_text("ran")
+threading.Thread(target=after_main).start()
+atexit.register(lambda: (here / "atexit").write_text("ran"))
+print("[python]", end="")  # in the buffer of a stdout that is a pipe
+ctypes.CDLL(None).printf(b"[c]")  # in C's
+end_quickly()
+"""
+
+
+def test_end_quickly_ends_as_a_normal_exit_would(tmp_path):
+    """What a world process without a plug-in ends with (worldproc.end_quickly: the interpreter's teardown
+    skipped, ~0.1 s of CPU each): its threads are waited for, atexit handlers run, and what Python and C
+    buffered for stdout is written (buffered: PYTHONUNBUFFERED, set on some machines, unset); exit code 0."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    res = subprocess.run([sys.executable, "-c", END_PROBE, str(tmp_path)], capture_output=True, text=True,
+                         timeout=60, env=env)
+    assert res.returncode == 0, res.stderr
+    assert sorted(res.stdout.replace("]", "] ").split()) == ["[c]", "[python]"], res.stdout
+    assert (tmp_path / "thread").read_text() == "ran" and (tmp_path / "atexit").read_text() == "ran"
+
+
+def test_a_world_with_a_plugin_ends_as_any_python_program_does(tmp_path):
+    """A world process that runs a user's fitness plug-in ends with the interpreter's whole teardown:
+    a file the plug-in opened and never closed gets its buffered tail written (end_quickly would lose it)."""
     plugin = tmp_path / "fit.py"
-    plugin.write_text("import atexit, multiprocessing, os\nfrom dse_cli.fitness import Driver\n"
+    plugin.write_text("import multiprocessing, os\nfrom dse_cli.fitness import Driver\n"
                       "if multiprocessing.parent_process() is not None:  # in a world process\n"
-                      f"    atexit.register(lambda: open(os.path.join({str(tmp_path)!r}, f'ended-{{os.getpid()}}'), "
-                      "'w').close())\n"
-                      "    print('[printed by a world]', end='')\n\n\nclass Fit(Driver):\n    pass\n")
+                      f"    LOG = open(os.path.join({str(tmp_path)!r}, f'log-{{os.getpid()}}'), 'w')\n"
+                      "    LOG.write('never closed')\n\n\nclass Fit(Driver):\n    pass\n")
     cfg = cfgmod.load(None, {"num_worlds": 2, "time_eval": 0.2, "file_fitness": str(plugin)}, cwd=Path("/nonexistent"))
     with Coordinator(cfg) as c:
         assert all(r.status == "DONE" for r in c.evaluate(requests(2)))
-    ended = {int(p.name.split("-")[1]) for p in tmp_path.glob("ended-*")}
-    assert len(ended) == 2 and os.getpid() not in ended, ended  # once in each world, none here
-    assert capfd.readouterr().out.count("[printed by a world]") == 2
+    logs = sorted(tmp_path.glob("log-*"))
+    assert len(logs) == 2 and all(p.read_text() == "never closed" for p in logs), logs

@@ -135,7 +135,8 @@ def startup_cost(rounds: int) -> tuple[float, float, float, float]:
 
     def once(how: str) -> tuple[float, float, float]:
         proc = subprocess.Popen([sys.executable, "-c", STARTUP, how], stdout=subprocess.PIPE, text=True)
-        out = proc.stdout.read() if proc.stdout else ""
+        with proc.stdout or open(os.devnull) as stdout:
+            out = stdout.read()
         _, status, usage = os.wait4(proc.pid, 0)  # the whole process's CPU, its end included
         proc.returncode = os.waitstatus_to_exitcode(status)
         assert proc.returncode == 0, out

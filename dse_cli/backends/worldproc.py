@@ -31,11 +31,16 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     """The configuration loaded in this process, and a Runner over a new world built from it: what a
     world process and a Ray world actor both start with. When `cfg_data` carries the run's recorded
     files (RECORDED_KEY), a world, template, behaviour set or fitness plug-in edited since is refused."""
+    return _open(cfg_data, source)[0]
+
+
+def _open(cfg_data: dict[str, Any], source: str) -> tuple[Any, bool]:
+    """open_world's Runner, and whether the world runs a user's code (a fitness plug-in)."""
     from .corecache import configure
 
     configure()  # NUMBA_CACHE_DIR, inherited from the coordinator; decided afresh on another Ray node
     from .. import config as cfgmod
-    from ..episodes.assembly import check_recorded, prepare
+    from ..episodes.assembly import check_recorded, prepare, uses_plugin
     from ..episodes.episode import Runner
     from ..sim.physics import build_world
 
@@ -45,7 +50,7 @@ def open_world(cfg_data: dict[str, Any], source: str) -> Any:
     prep = prepare(cfg)
     if recorded:
         check_recorded(prep, recorded)
-    return Runner(build_world(prep.world, cfg), prep.setup)
+    return Runner(build_world(prep.world, cfg), prep.setup), uses_plugin(prep)
 
 
 def _report_compiling(conn: Connection) -> None:
@@ -69,37 +74,54 @@ def _report_compiling(conn: Connection) -> None:
 
 
 def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
-    """Entry point of a spawned world process: it serves, then ends without the interpreter's teardown."""
-    serve(conn, cfg_data, parent_pid)
-    end_quickly()
+    """Entry point of a spawned world process. A world that runs only dse's code ends without the
+    interpreter's teardown (end_quickly); one with a user's plug-in ends as any Python program does, for
+    whatever the plug-in left to its end (a file it never closed, a thread)."""
+    started = start(conn, cfg_data, parent_pid)
+    if started is None:
+        return
+    runner, user_code = started
+    try:
+        serve(conn, runner, parent_pid)
+    finally:
+        runner.world.close()
+    if not user_code:
+        end_quickly()
 
 
 def end_quickly() -> None:
     """End this process as a normal exit would, without the interpreter's teardown of every module, which
-    with Numba, LLVM and PyBullet loaded costs ~0.1 s of CPU (a sixth of a world's start-up, in every world
-    process of every run; measured by `tools/bench.py core`): atexit handlers (a plug-in's too, and
-    weakref finalizers) run and the standard streams are flushed; everything the world sent went through
-    its pipe already. (An exception that escapes serve is a bug of ours and keeps its normal exit.)"""
+    with Numba, LLVM and PyBullet loaded costs ~0.1 s of CPU (a fifth of a world's start-up, in every world
+    process of a run without a fitness plug-in; measured by `tools/bench.py core`): threads are waited for
+    and atexit handlers (weakref finalizers, multiprocessing's) run, in the interpreter's order, and the
+    standard streams (Python's and C's) are flushed; everything a world sends goes through its pipe at once.
+    What is skipped: objects' finalizers at the teardown (an unclosed file's buffer: dse leaves none)."""
     import atexit
     import sys
+    import threading
 
+    threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize calls first (no public way)
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
-        except (OSError, ValueError):  # closed, or its reader gone
+        except (AttributeError, OSError, ValueError):  # none, closed, or its reader gone
             pass
+    from ..sim import _LIBC
+
+    if _LIBC is not None:
+        _LIBC.fflush(None)
     os._exit(0)
 
 
-# complexity over 10: a process entry point: start-up, the request loop and every way out in one place
-def serve(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:  # noqa: C901
-    """A world process's life until it is told to stop or its coordinator is gone."""
+def start(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> tuple[Any, bool] | None:
+    """A world process's start: its Runner and whether it runs a user's code, or None when it cannot
+    start (it said why: ("error", ...)) or its coordinator is gone already."""
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the coordinator while spawning
     if os.getppid() != parent_pid:
-        return
+        return None
     from ..errors import DseError
 
     try:
@@ -107,14 +129,21 @@ def serve(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None: 
 
         configure()
         _report_compiling(conn)
-        runner = open_world(cfg_data, "world process")
-        world = runner.world
+        started = _open(cfg_data, "world process")
     except Exception as exc:  # it cannot start: say why, rather than die and be restarted for ever
         import traceback
 
         conn.send(("error", str(exc) if isinstance(exc, DseError) else traceback.format_exc().strip()))
-        return
+        return None
     conn.send(("ready", os.getpid()))
+    return started
+
+
+# complexity over 10: the request loop and every way out of it in one place
+def serve(conn: Connection, runner: Any, parent_pid: int) -> None:  # noqa: C901
+    """A world process's life until it is told to stop or its coordinator is gone."""
+    from ..errors import DseError
+
     last_check = time.monotonic()
     try:
         while True:
@@ -138,8 +167,6 @@ def serve(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None: 
         return
     except DseError as exc:
         conn.send(("error", str(exc)))
-    finally:
-        world.close()
 
 
 if __name__ == "__main__":  # make setup: compiled (and the stamp written) once, before any run
