@@ -13,6 +13,7 @@ cache that is missing or stale), so that the coordinator's deadlines leave a com
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import time
@@ -107,10 +108,10 @@ def end_quickly() -> None:
             stream.flush()
         except (AttributeError, OSError, ValueError):  # none, closed, or its reader gone
             pass
-    from ..sim import _LIBC
-
-    if _LIBC is not None:
-        _LIBC.fflush(None)
+    try:
+        ctypes.CDLL(None).fflush(None)  # C's stdio (PyBullet's, a plug-in's C library)
+    except (OSError, AttributeError):  # no C library to flush
+        pass
     os._exit(0)
 
 
