@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_for
 
 from dse_cli.backends import corecache
 
@@ -214,28 +215,40 @@ COMPILE_PROBE = """
 import sys, time
 from pathlib import Path
 from dse_cli.backends import corecache
-log = Path(sys.argv[1])
-def fake_compile():
-    with log.open("a") as fh:
+here = Path(sys.argv[1])
+def say(line):
+    with (here / "said").open("a") as fh:
+        fh.write(line + "\\n")
+def fake_compile():  # until the test lets it end: once the other process waits for it
+    with (here / "log").open("a") as fh:
         fh.write("compiled\\n")
-    time.sleep(1.0)
-print(corecache.ensure_compiled(lambda line: print(line, flush=True), fake_compile))
+    while not (here / "go").exists():
+        time.sleep(0.01)
+print(corecache.ensure_compiled(say, fake_compile))
 """
 
 
 def test_two_processes_at_once_compile_once(tmp_path):
+    """Two dse processes that find no stamp at the same time: one compiles, the other says it waits, waits
+    on the lock and then loads what the first compiled (the compile is held until the other says so)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     env.pop(corecache.NOTE_ENV, None)
-    log = tmp_path / "log"
-    procs = [subprocess.Popen([sys.executable, "-c", COMPILE_PROBE, str(log)], env=env, stdout=subprocess.PIPE,
+    said = tmp_path / "said"
+    procs = [subprocess.Popen([sys.executable, "-c", COMPILE_PROBE, str(tmp_path)], env=env, stdout=subprocess.PIPE,
                               text=True) for _ in range(2)]
+    try:
+        assert wait_for(lambda: said.exists() and "waiting for another dse process" in said.read_text(), 120)
+    finally:
+        (tmp_path / "go").touch()
     outs = [p.communicate(timeout=120)[0] for p in procs]
-    assert log.read_text() == "compiled\n", outs
-    assert sorted(o.splitlines()[-1] for o in outs) == ["False", "True"], outs
-    assert all(corecache.COMPILING in o for o in outs)  # the one that waited said so
-    again = subprocess.run([sys.executable, "-c", COMPILE_PROBE, str(log)], env=env, capture_output=True,
+    assert (tmp_path / "log").read_text() == "compiled\n", outs
+    assert sorted(o.strip() for o in outs) == ["False", "True"], outs
+    lines = said.read_text().splitlines()
+    for what in ("waiting for another dse process", "~20-50 s", "done in"):  # one of each, of the two
+        assert sum(f"{corecache.COMPILING}: {what}" in ln for ln in lines) == 1, lines
+    again = subprocess.run([sys.executable, "-c", COMPILE_PROBE, str(tmp_path)], env=env, capture_output=True,
                            text=True, timeout=120)
-    assert again.stdout == "False\n" and log.read_text() == "compiled\n"  # the stamp: no line, no compile
+    assert again.stdout == "False\n" and (tmp_path / "log").read_text() == "compiled\n"  # the stamp: no compile
 
 
 # --- the real thing: a fresh install with nowhere to cache -------------------------------------------
