@@ -261,7 +261,8 @@ def test_fresh_install_nowhere_to_cache_two_worlds_compile_once(tmp_path):
     ships its worlds and templates: test-eval runs from a folder that is not the checkout.
     The cores are busy while it compiles: make test runs it beside two other pytest workers on two cores."""
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    # a venv without pip of its own, installed into by this pip (`pip --python`): ensurepip's ~3 s of CPU saved
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
     py = venv / "bin" / "python"
     site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                                check=True, capture_output=True, text=True).stdout.strip())
@@ -271,8 +272,8 @@ def test_fresh_install_nowhere_to_cache_two_worlds_compile_once(tmp_path):
     for d in ("dse_cli", "worlds", "templates", "pyproject.toml", "README.md"):
         subprocess.run(["cp", "-r", str(ROOT / d), str(src)], check=True)
     subprocess.run(["find", str(src), "-name", "__pycache__", "-prune", "-exec", "rm", "-rf", "{}", ";"], check=True)
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-compile", str(src)], check=True,
-                   cwd=tmp_path)
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-compile",
+                    str(src)], check=True, cwd=tmp_path)
     for sub in corecache.OWN_FOLDERS:  # a read-only install (for root too): no __pycache__ can be made
         (site / "dse_cli" / sub / "__pycache__").write_text("")
     tmp = tmp_path / "tmp"
