@@ -133,15 +133,15 @@ def startup_cost(rounds: int) -> tuple[float, float, float, float]:
     import subprocess
     import sys
 
+    def children_cpu() -> float:
+        u = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return u.ru_utime + u.ru_stime
+
     def once(how: str) -> tuple[float, float, float]:
-        proc = subprocess.Popen([sys.executable, "-c", STARTUP, how], stdout=subprocess.PIPE, text=True)
-        with proc.stdout or open(os.devnull) as stdout:
-            out = stdout.read()
-        _, status, usage = os.wait4(proc.pid, 0)  # the whole process's CPU, its end included
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        assert proc.returncode == 0, out
+        before = children_cpu()
+        out = subprocess.run([sys.executable, "-c", STARTUP, how], capture_output=True, text=True, check=True).stdout
         cpu, wall = (float(v) for v in out.split())
-        return cpu, wall, usage.ru_utime + usage.ru_stime - cpu
+        return cpu, wall, children_cpu() - before - cpu  # the whole process's CPU, its end included
 
     slow = [once("exit") for _ in range(rounds)]
     quick = [once("quick") for _ in range(rounds)]
@@ -348,7 +348,7 @@ def bench_core(quick: bool) -> None:
     cpu, wall, end_exit, end_quick = startup_cost(rounds)
     print(f"# a world process's start-up (imports, the compiled core loaded, default world built): {cpu:.2f} s CPU, "
           f"{wall:.2f} s wall; its end: {end_exit:.3f} s CPU as an interpreter's exit, {end_quick:.3f} s as "
-          "worldproc.end_quickly's (what a world process does)")
+          "worldproc.end_quickly's (what a world process without a fitness plug-in does)")
     sp = eval_split(rounds=rounds)
     print(f"# its split (EA genomes): {sp['total']:.2f} ms = compiled cycles {sp['cycles']:.2f} ms + lidar noise "
           f"draws {sp['noise']:.2f} ms + Python (set-up, result, runner) {sp['rest']:.2f} ms")
