@@ -157,3 +157,23 @@ def test_an_interrupted_post_eval_says_how_to_continue(tmp_path: Path) -> None:
     assert proc.returncode == 130
     assert err.strip().splitlines()[-1] == ("post-eval interrupted; continue with: dse post-eval r --repeats 5000 "
                                             "--seed 11")
+
+
+@pytest.mark.parametrize(("scan_age", "odom_age", "said"), [
+    (0.9, 0.1, ""), (1.05, 0.05, "lidar silent"), (0.1, 1.05, "odometry silent"),
+    (1.05, 0.95, "robot silent"), (0.95, 1.05, "robot silent"), (1.05, 1.05, "robot silent"),
+    (1.05, 0.55, "robot silent"), (1.05, 0.45, "lidar silent")])
+def test_a_robot_that_stopped_is_robot_silent_whichever_message_came_last(scan_age, odom_age, said) -> None:
+    """The ros2 target's watchdog (watchdog_s 1 s): a robot killed between its last scan and its last odometry
+    is `robot silent` whichever crossed 1 s first (the other is past half of it: a live stream comes at 5 Hz
+    or more); before, it was `lidar silent` or `robot silent` by which message came last before the kill."""
+    from types import SimpleNamespace
+
+    from dse_cli.ros2 import target
+
+    link = SimpleNamespace(target=SimpleNamespace(watchdog_s=1.0), scan=SimpleNamespace(ros_topic="/b/scan"),
+                           odom=SimpleNamespace(ros_topic="/b/odom"))
+    reason = target._silence(link, scan_age, odom_age)
+    assert (reason.split(":")[0] if reason else "") == said, reason
+    if said == "robot silent":
+        assert f"no scan on /b/scan for {scan_age:.1f} s and no odometry on /b/odom for {odom_age:.1f} s" in reason

@@ -186,6 +186,16 @@ def silent(result: EvalResult) -> bool:
     return result.status == FAIL and result.message.startswith(SILENT)
 
 
+def load_compiled() -> None:
+    """Load the compiled functions a control cycle calls (the guard variables' scan sectors, the
+    behaviours' commands) into this process from Numba's cache: their first call loads them (~0.3 s of
+    CPU, Numba's set-up), which inside the real-time loop stalled the first cycle. Only these two: the
+    rest of the core (a world's steps, its lidar) is never run here."""
+    r = np.full(360, 1.0)
+    guard_variables(r, 0.12, 3.5)
+    behaviour_command(np.array([[0.2, 1.0, -1.0, 0.3, 2.0]]), 0, False, r, 0.12, 3.5)
+
+
 def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | None = None) -> None:
     """Run once what a control cycle runs (the compiled scan sectors, the obstacle stops, the behaviours'
     commands, every guard), before the real-time clock starts: in a new process the compiled code loads
@@ -203,16 +213,19 @@ def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | No
 
 def _silence(link: Link, scan_age_s: float, odom_age_s: float) -> str:
     """The watchdog's reason when the robot's scan, its odometry or both are older than watchdog_s ('' if
-    neither is)."""
+    neither is). A robot that stopped sending anything is `robot silent` whichever of its two last
+    messages came later: once one is older than watchdog_s, the other counts as stopped too when it is
+    older than half of it (a live stream comes far more often: a TurtleBot3's lidar at 5 Hz, its
+    odometry at 30 Hz), so the report does not hang on which message came last before the end."""
     t = link.target
-    if scan_age_s > t.watchdog_s and odom_age_s > t.watchdog_s:
-        return (f"{SILENT}: no scan on {link.scan.ros_topic} and no odometry on {link.odom.ros_topic} for "
-                f"{t.watchdog_s:g} s (it stopped, died or left the network)")
+    if scan_age_s <= t.watchdog_s and odom_age_s <= t.watchdog_s:
+        return ""
+    if min(scan_age_s, odom_age_s) > t.watchdog_s / 2:
+        return (f"{SILENT}: no scan on {link.scan.ros_topic} for {scan_age_s:.1f} s and no odometry on "
+                f"{link.odom.ros_topic} for {odom_age_s:.1f} s (it stopped, died or left the network)")
     if scan_age_s > t.watchdog_s:
         return f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s"
-    if odom_age_s > t.watchdog_s:
-        return f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s"
-    return ""
+    return f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s"
 
 
 def _start(setup: Setup, request: EvalRequest, world: Any) -> tuple[Any, Any, int]:
@@ -327,9 +340,10 @@ class RobotEvaluator:
         from ..sim.worldspec import ImportOptions, load_world
 
         self.prep, self.target, self.notify = prep, target, notify
-        from ..backends.corecache import warm_up as compile_core
+        from ..backends.corecache import ensure_compiled
 
-        compile_core(notify)  # once per install; loaded here, so no evaluation's clock counts it
+        ensure_compiled(notify)  # the core compiled once per install, in a process of its own
+        load_compiled()  # what the cycle runs of it loaded here, so no evaluation's clock counts it
         self.world = load_world(target.world, prep.cfg.worlds_dir or None, ImportOptions.of(prep.cfg)) \
             if target.world else None
         self.link = Link(target, record)
