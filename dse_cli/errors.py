@@ -41,6 +41,13 @@ class EvaluationFailed(DseError):
         self.exit_code = exit_code
 
 
+class CompileError(DseError):
+    """The simulation core could not be compiled in the process of its own that compiles it; that process
+    printed why (its traceback: a bug of ours, or the machine's memory or disk)."""
+
+    exit_code = 1
+
+
 class Interrupted(DseError):
     """Ctrl-C or SIGTERM stopped a run; the message says how to continue it."""
 

@@ -372,3 +372,59 @@ def test_what_simulates_in_this_process_makes_sure_of_the_core_before_its_world(
     res = CliRunner().invoke(app, [str(template("example_genome.json")) if a == "EXAMPLE" else a for a in args])
     assert res.exit_code == 0, res.output
     assert order[:2] == ["core", "world"], order
+
+
+def test_a_ros2_target_loads_only_what_its_cycle_runs():
+    """A ros2 target (RobotEvaluator) loads the two compiled functions its control cycle calls before any
+    clock starts, and not the rest of the core (a world's steps: ~0.1 s of CPU more in every robot process)."""
+    code = ("from dse_cli.ros2.target import load_compiled; load_compiled()\n"
+            "from dse_cli.episodes import cycle\n"
+            "print(bool(cycle.sector_minima.signatures), bool(cycle.behaviour_command.signatures), "
+            "bool(cycle.advance.signatures))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "True", "False"], out
+
+
+@pytest.mark.parametrize(("child", "said"), [("import sys; print('Traceback: boom', file=sys.stderr); sys.exit(3)",
+                                              "failed in its own process (exit 3); its error is above"),
+                                             ("import os, signal; os.kill(os.getpid(), signal.SIGKILL)",
+                                              "its process was killed by signal 9 (out of memory?)")],
+                         ids=["error", "killed"])
+def test_a_compile_that_fails_is_its_process_s_error_and_one_line(child, said, tmp_path, monkeypatch):
+    """The compile's process printed its error (a traceback: a bug, memory, disk); test-eval then says one line,
+    exits 1 and leaves no stamp (the next command compiles again), not a second traceback of its own."""
+    from typer.testing import CliRunner
+
+    from dse_cli.cli.app import app
+    from dse_cli.resources import template
+
+    monkeypatch.setenv(corecache.ENV, str(tmp_path / "cache"))
+    monkeypatch.setattr(corecache, "_CHILD", child)
+    res = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--time-eval", "0.5"])
+    assert res.exit_code == 1, res.output
+    assert res.output.splitlines()[-1] == f"error: {corecache.COMPILING}: {said}", res.output
+    assert "Traceback (most recent call last)" not in res.output
+    assert not list((tmp_path / "cache").glob("dse-core-*.ok"))
+
+
+def test_with_numba_s_jit_off_nothing_is_compiled(monkeypatch):
+    """NUMBA_DISABLE_JIT=1 (a developer stepping through the core as Python): nothing to compile or stamp."""
+    monkeypatch.setenv("NUMBA_DISABLE_JIT", "1")
+    assert corecache.ensure_compiled(compile_fn=lambda: pytest.fail("compiled with Numba's JIT off")) is False
+
+
+def test_a_ray_world_actor_makes_sure_of_its_node_s_core_before_its_world(monkeypatch):
+    """A Ray node with a checkout of its own: the world actor checks the stamp of its node's sources (and
+    compiles them afresh there after an edit) before it builds its world."""
+    from dse_cli.backends import ray as raybackend
+    from dse_cli.backends import worldproc
+
+    order: list[str] = []
+    monkeypatch.setattr(corecache, "ensure_compiled", lambda say=None, compile_fn=None: order.append("core") or False)
+
+    class Idle:
+        active = False
+
+    monkeypatch.setattr(worldproc, "open_world", lambda cfg_data, source: order.append("world") or Idle())
+    raybackend.WorldActor({})
+    assert order == ["core", "world"]

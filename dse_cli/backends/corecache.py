@@ -23,8 +23,8 @@ stamp's, the core is compiled afresh in a new process (`compile_afresh`: every c
 core forgotten first, where no dispatcher has loaded any of it), and the install's other stamps are
 deleted first, so that returning to earlier sources compiles again too. Only a developer's checkout
 sees this; an install's sources do not change under its cache. (A process that was running before the
-edit keeps the code it loaded; a Ray node with a checkout of its own decides for itself when a world
-there compiles.)
+edit keeps the code it loaded.) A Ray world actor makes sure of it on its own node before its world,
+so a node with a checkout of its own compiles its edit there.
 """
 
 from __future__ import annotations
@@ -41,6 +41,8 @@ import time
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Mapping, MutableMapping
+
+from ..errors import CompileError
 
 PACKAGE = Path(__file__).resolve().parent.parent  # dse_cli
 CORE_MODULES = ("sim.kinematic", "sim.lidar", "sim.contact", "episodes.cycle")  # the modules with cached code
@@ -215,6 +217,8 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     """Make sure the core of the sources there are now is in the cache, compiling it afresh when it is not
     (one process at a time, the others wait for it); True when this call compiled it. `say` gets the
     progress lines; `compile_fn` is compile_in_child's place (tests, a process that is fresh itself)."""
+    if os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"):  # as Numba reads it: no machine code
+        return False  # the core runs as Python, nothing is compiled or loaded from the cache
     say = say or _stderr
     folder, _ = configure()
     prefix = f"dse-core-{_install_key(PACKAGE)}-"  # this install's stamps: one, normally
@@ -235,12 +239,7 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
                 fcntl.flock(lock, fcntl.LOCK_EX)
         if stamp.is_file():  # the other process compiled it
             return False
-        # what this compile replaces is no longer in the cache
-        for old in [*folder.glob(f"{prefix}*.ok"), *(p for pattern in LEGACY_STAMPS for p in folder.glob(pattern))]:
-            try:
-                old.unlink(missing_ok=True)
-            except OSError:
-                pass
+        _delete_stamps(folder, prefix)  # what this compile replaces is no longer in the cache
         where = os.environ.get(ENV) or f"{PACKAGE}'s own __pycache__ folders"
         say(f"{COMPILING}: ~20-50 s, longer on a busy machine (cache: {where})")
         t0 = time.monotonic()
@@ -256,6 +255,15 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
             lock.close()
 
 
+def _delete_stamps(folder: Path, prefix: str) -> None:
+    """This install's stamps, and dse 0.9's, deleted (those that can be)."""
+    for old in [*folder.glob(f"{prefix}*.ok"), *(p for pattern in LEGACY_STAMPS for p in folder.glob(pattern))]:
+        try:
+            old.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
 # the child's whole program: this package first on its path (in place of -c's working folder, where a
 # numba.py would be imported), dying with its parent, leaving a Ctrl-C to its parent (which kills it)
 _CHILD = ("import os, signal, sys; sys.path[0] = sys.argv[1]; signal.signal(signal.SIGINT, signal.SIG_IGN); "
@@ -268,9 +276,10 @@ def compile_in_child() -> None:
     """compile_afresh in a new Python process (the environment configure set is inherited): this process
     may have loaded the very code being replaced, and a dispatcher keeps what it loaded."""
     done = subprocess.run([sys.executable, "-c", _CHILD, str(PACKAGE.parent), str(os.getpid())], check=False)
-    if done.returncode:
-        raise RuntimeError(f"compiling the simulation core in a new process failed (exit {done.returncode}; "
-                           "its error is above)")
+    if done.returncode < 0:
+        raise CompileError(f"{COMPILING}: its process was killed by signal {-done.returncode} (out of memory?)")
+    if done.returncode:  # the child printed its error (a traceback): one line here, not a second traceback
+        raise CompileError(f"{COMPILING}: failed in its own process (exit {done.returncode}); its error is above")
 
 
 def core_dispatchers() -> list[Any]:

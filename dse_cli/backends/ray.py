@@ -30,8 +30,10 @@ class WorldActor:
     ``collect`` returns what ended."""
 
     def __init__(self, cfg_data: dict[str, Any]):
+        from .corecache import ensure_compiled
         from .worldproc import open_world
 
+        ensure_compiled()  # this node's sources: another node's checkout may differ (its stamp check, ~1 ms)
         self.runner = open_world(cfg_data, "world actor")
         self.inbox: queue.Queue[list[tuple[int, EvalRequest]]] = queue.Queue()
         self.outbox: queue.Queue[tuple[int, Any]] = queue.Queue()
