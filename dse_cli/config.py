@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import ConfigError, DseError, closest, shorten
+from .limits import MOVE_SAMPLES_MAX
 
 
 def key(default: Any, help: str, unit: str = "", lo: float | None = None, hi: float | None = None,
@@ -260,9 +261,6 @@ def distance_every(time_distance_sample: float, time_cycle: float, source: str =
         raise ConfigError(f"{source}: time_distance_sample: {time_distance_sample:g} s is not a whole multiple of "
                           f"time_cycle {time_cycle:g} s; choose a multiple, or 0 for every cycle")
     return round(every)
-
-
-MOVE_SAMPLES_MAX = 32  # the compiled core keeps the last this-many-plus-one distance samples of a robot
 
 
 def move_samples(dist_min_move: float, time_move_max: float, time_distance_sample: float, time_cycle: float,

@@ -47,13 +47,14 @@ def test_the_core_modules_are_the_modules_with_compiled_code():
 
 def test_the_core_s_sources_are_what_its_modules_import_when_imported():
     """What the compiled core can inline or freeze: the core modules and what they import at module level,
-    transitively (robot.py's and config.py's constants are frozen into cycle.advance), not what their
-    functions import when called, nor the rest of dse."""
+    transitively (robot.py's and limits.py's constants are frozen into cycle.advance), not what their
+    functions import when called, nor the rest of dse: not config.py, whose edits are many (its limits
+    are limits.py's)."""
     sources = {str(p.relative_to(corecache.PACKAGE)) for p in corecache.core_sources()}
-    assert {"episodes/cycle.py", "sim/kinematic.py", "sim/lidar.py", "sim/contact.py", "sim/robot.py", "config.py",
+    assert {"episodes/cycle.py", "sim/kinematic.py", "sim/lidar.py", "sim/contact.py", "sim/robot.py", "limits.py",
             "sim/worldmodel.py", "__init__.py", "sim/__init__.py", "episodes/__init__.py"} <= sources, sources
     assert not sources & {"episodes/episode.py", "sim/world.py", "sim/worldspec.py", "backends/corecache.py",
-                          "cli/app.py"}, sources
+                          "cli/app.py", "config.py"}, sources
     assert len(sources) < 25, sources
 
 

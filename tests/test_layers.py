@@ -18,7 +18,7 @@ PACKAGE = ROOT / "dse_cli"
 # below the coordinator that schedules over it; the targets' loader is ros2/'s
 LAYERS: list[tuple[str, set[str]]] = [
     ("base", {"errors", "records", "resources", "storage", "reading", "proctree", "evolution.ranking", "seeds",
-              "version", "ros2", "ros2.messages", "evolution", "episodes", "backends", "run", "pictures"}),
+              "version", "limits", "ros2", "ros2.messages", "evolution", "episodes", "backends", "run", "pictures"}),
     ("configuration", {"config"}),
     ("models", {"genome", "genome.expr", "genome.fsm", "genome.canonical", "genome.operators", "behaviours",
                 "fitness", "swarmfitness", "evolution.pareto", "plugins", "episodes.controller", "template",

@@ -16,7 +16,7 @@ named by the install, Python, Numba and the machine type, and by the hash of the
 check costs a few milliseconds afterwards.
 
 Afresh. Numba's cache checks only the file a function is defined in (numba#1833), while cycle.advance
-inlines kinematic's, lidar's and contact's functions and freezes constants of robot.py and config.py: an
+inlines kinematic's, lidar's and contact's functions and freezes constants of robot.py and limits.py: an
 edit of those alone would leave advance's old machine code in use. So the core's sources are the core
 modules and every dse module they import at module level (`core_sources`); when they differ from the
 stamp's, the core is compiled afresh in a new process (`compile_afresh`: every cached function of the

@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..config import MOVE_SAMPLES_MAX
+from ..limits import MOVE_SAMPLES_MAX
 from ..sim import kinematic as K
 from ..sim.contact import MARGIN_M, clearance
 from ..sim.kinematic import bare, inline, jit
