@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 
 # the plug-in keys and the working-directory file each falls back to
 WORKING_DIR = {"file_evolver": "evolver.py", "file_fitness": "fitness.py"}
+MODULE_PREFIX = "dse_plugin_"  # the start of every loaded plug-in's name in sys.modules
 
 
 def discover(cfg: Config, builtin_fitnesses: Iterable[str] = tuple(BUILTINS),
@@ -89,7 +90,7 @@ def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
         raise PluginError(f"{kind} plug-in {path} not found")
     made_for = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
     digest = hashlib.sha256(f"{path.resolve()}\0{made_for}".encode()).hexdigest()[:12]
-    name = f"dse_plugin_{kind}_{digest}"
+    name = f"{MODULE_PREFIX}{kind}_{digest}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path, loader=_FromSource(name, str(path.absolute())))

@@ -220,3 +220,28 @@ def stop_resource_tracker(timeout_s: float = 5.0) -> None:
         if done:
             return
         time.sleep(0.01)
+
+
+def end_quickly(status: int = 0) -> None:
+    """End this process with `status` as a normal exit would, without the interpreter's teardown of every
+    module, which with Numba, LLVM and PyBullet loaded costs ~0.1-0.2 s of CPU (a world process's, a
+    `dse test-eval`'s; measured by `tools/bench.py core`): threads are waited for and atexit handlers
+    (weakref finalizers, multiprocessing's) run, in the interpreter's order, and the standard streams
+    (Python's and C's) are flushed. What is skipped: objects' finalizers at the teardown (an unclosed
+    file's buffer: dse leaves none, a user's plug-in might, so a process that ran one ends normally)."""
+    import atexit
+    import sys
+    import threading
+
+    threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize calls first (no public way)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+        try:
+            stream.flush()  # type: ignore[union-attr]
+        except (AttributeError, OSError, ValueError):  # none, closed, or its reader gone
+            pass
+    try:
+        ctypes.CDLL(None).fflush(None)  # C's stdio (PyBullet's, a plug-in's C library)
+    except (OSError, AttributeError):  # no C library to flush
+        pass
+    os._exit(status)

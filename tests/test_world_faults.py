@@ -101,7 +101,7 @@ def test_every_world_that_starts_is_logged_however_short_the_run(tmp_path):
 END_PROBE = """
 import atexit, ctypes, sys, threading
 from pathlib import Path
-from dse_cli.backends.worldproc import end_quickly
+from dse_cli.proctree import end_quickly
 here = Path(sys.argv[1])
 def after_main():
     threading.main_thread().join()  # until the main thread ends: a normal exit waits for this thread
@@ -110,21 +110,22 @@ threading.Thread(target=after_main).start()
 atexit.register(lambda: (here / "atexit").write_text("ran"))
 print("[python]", end="")  # in the buffer of a stdout that is a pipe
 ctypes.CDLL(None).printf(b"[c]")  # in C's
-end_quickly()
+end_quickly(int(sys.argv[2]))
 """
 
 
 def test_end_quickly_ends_as_a_normal_exit_would(tmp_path):
-    """What a world process without a plug-in ends with (worldproc.end_quickly: the interpreter's teardown
-    skipped, ~0.1 s of CPU each): its threads are waited for, atexit handlers run, and what Python and C
-    buffered for stdout is written (buffered: PYTHONUNBUFFERED, set on some machines, unset); exit code 0."""
+    """What a world process without a plug-in and a `dse` command end with (proctree.end_quickly: the
+    interpreter's teardown skipped, ~0.1-0.2 s of CPU each): its threads are waited for, atexit handlers
+    run, and what Python and C buffered for stdout is written (buffered: PYTHONUNBUFFERED, set on some
+    machines, unset); the exit code is the one it is given."""
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
-    res = subprocess.run([sys.executable, "-c", END_PROBE, str(tmp_path)], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", END_PROBE, str(tmp_path), "3"], capture_output=True, text=True,
                          timeout=60, env=env)
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 3, res.stderr
     assert sorted(res.stdout.replace("]", "] ").split()) == ["[c]", "[python]"], res.stdout
     assert (tmp_path / "thread").read_text() == "ran" and (tmp_path / "atexit").read_text() == "ran"
 
@@ -142,3 +143,52 @@ def test_a_world_with_a_plugin_ends_as_any_python_program_does(tmp_path):
         assert all(r.status == "DONE" for r in c.evaluate(requests(2)))
     logs = sorted(tmp_path.glob("log-*"))
     assert len(logs) == 2 and all(p.read_text() == "never closed" for p in logs), logs
+
+
+SITE_PROBE = """
+import atexit, os
+from pathlib import Path
+HERE = Path(os.environ["DSE_TEST_PROBE"])
+atexit.register(lambda: (HERE / f"atexit-{os.getpid()}").write_text("ran"))
+
+
+class AtTeardown:  # collected at the interpreter's teardown of this module, which end_quickly skips
+    def __del__(self):
+        (HERE / f"teardown-{os.getpid()}").write_text("ran")
+
+
+PROBE = AtTeardown()
+"""
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("plugin", [False, True], ids=["dse-only", "fitness-plugin"])
+def test_a_command_ends_without_the_teardown_unless_a_plugin_ran_in_it(plugin, tmp_path):
+    """`dse test-eval` (Numba and PyBullet loaded: ~0.1-0.4 s of teardown) ends through proctree.end_quickly,
+    its atexit handlers run and its output whole; one that ran a user's fitness plug-in in its process ends
+    through the interpreter's teardown, which writes the buffered tail of a file the plug-in never closed."""
+    import subprocess
+    import sys
+
+    from dse_cli.resources import template
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(SITE_PROBE)
+    work = tmp_path / "work"
+    work.mkdir()
+    if plugin:
+        (work / "fitness.py").write_text("from dse_cli.fitness import Driver\nLOG = open('log', 'w')\n"
+                                         "LOG.write('never closed')\n\n\nclass Fit(Driver):\n    pass\n")
+    env = {**os.environ, "PYTHONPATH": str(site), "DSE_TEST_PROBE": str(tmp_path)}
+    dse = str(Path(sys.executable).parent / "dse")
+    args = ["test-eval", str(template("example_genome.json")), "--time-eval", "0.2", "--seed", "1"]
+    proc = subprocess.Popen([dse, *args, *(["--in-process"] if plugin else [])], cwd=work, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert out.splitlines()[-1].startswith("fitness mean ± std: "), out  # the last line of its output is there
+    assert (tmp_path / f"atexit-{proc.pid}").read_text() == "ran"
+    assert (tmp_path / f"teardown-{proc.pid}").exists() == plugin
+    if plugin:
+        assert (work / "log").read_text() == "never closed"

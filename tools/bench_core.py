@@ -115,7 +115,8 @@ import sys, time, resource
 t = time.perf_counter()
 from dse_cli import config as cfgmod
 from dse_cli.backends.coordinator import config_data
-from dse_cli.backends.worldproc import end_quickly, open_world
+from dse_cli.backends.worldproc import open_world
+from dse_cli.proctree import end_quickly
 from pathlib import Path
 runner = open_world(config_data(cfgmod.load(None, {"num_bots": 4}, cwd=Path("/nonexistent"))), "bench")
 u = resource.getrusage(resource.RUSAGE_SELF)
@@ -129,7 +130,7 @@ if sys.argv[1] == "quick":
 def startup_cost(rounds: int) -> tuple[float, float, float, float]:
     """(CPU s, wall s) of a world process's start: a fresh Python importing dse, Numba, PyBullet and
     loading the compiled core, then building the default world of 4 bots; and the CPU s of its end, as
-    an interpreter's exit and as worldproc.end_quickly's (best of rounds, each)."""
+    an interpreter's exit and as proctree.end_quickly's (best of rounds, each)."""
     import subprocess
     import sys
 
@@ -348,7 +349,7 @@ def bench_core(quick: bool) -> None:
     cpu, wall, end_exit, end_quick = startup_cost(rounds)
     print(f"# a world process's start-up (imports, the compiled core loaded, default world built): {cpu:.2f} s CPU, "
           f"{wall:.2f} s wall; its end: {end_exit:.3f} s CPU as an interpreter's exit, {end_quick:.3f} s as "
-          "worldproc.end_quickly's (what a world process without a fitness plug-in does)")
+          "proctree.end_quickly's (what a world process without a fitness plug-in does)")
     sp = eval_split(rounds=rounds)
     print(f"# its split (EA genomes): {sp['total']:.2f} ms = compiled cycles {sp['cycles']:.2f} ms + lidar noise "
           f"draws {sp['noise']:.2f} ms + Python (set-up, result, runner) {sp['rest']:.2f} ms")

@@ -13,14 +13,13 @@ cache that is missing or stale), so that the coordinator's deadlines leave a com
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import time
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ..proctree import die_with_parent
+from ..proctree import die_with_parent, end_quickly
 
 PARENT_CHECK_S = 0.5
 
@@ -88,31 +87,6 @@ def main(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> None:
         runner.world.close()
     if not user_code:
         end_quickly()
-
-
-def end_quickly() -> None:
-    """End this process as a normal exit would, without the interpreter's teardown of every module, which
-    with Numba, LLVM and PyBullet loaded costs ~0.1 s of CPU (a fifth of a world's start-up, in every world
-    process of a run without a fitness plug-in; measured by `tools/bench.py core`): threads are waited for
-    and atexit handlers (weakref finalizers, multiprocessing's) run, in the interpreter's order, and the
-    standard streams (Python's and C's) are flushed; everything a world sends goes through its pipe at once.
-    What is skipped: objects' finalizers at the teardown (an unclosed file's buffer: dse leaves none)."""
-    import atexit
-    import sys
-    import threading
-
-    threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize calls first (no public way)
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (AttributeError, OSError, ValueError):  # none, closed, or its reader gone
-            pass
-    try:
-        ctypes.CDLL(None).fflush(None)  # C's stdio (PyBullet's, a plug-in's C library)
-    except (OSError, AttributeError):  # no C library to flush
-        pass
-    os._exit(0)
 
 
 def start(conn: Connection, cfg_data: dict[str, Any], parent_pid: int) -> tuple[Any, bool] | None:

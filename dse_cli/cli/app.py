@@ -250,10 +250,27 @@ def fitness_text(x: float) -> str:
 
 
 
-def main() -> None:
-    from ..proctree import stop_resource_tracker
+# a command that imported one of these ends through the interpreter's teardown: their C side cleans up
+# at its end (Ray's core worker, Cyclone DDS's domain)
+TEARDOWN_PACKAGES = ("ray", "cyclonedds", "rclpy")
 
+
+def main() -> None:
+    """The `dse` command. One that ran only dse's code (no user's plug-in, no Ray or DDS) ends without the
+    interpreter's teardown of every module (proctree.end_quickly: ~0.1-0.4 s of CPU with Numba and
+    PyBullet loaded, in every test-eval); its threads, atexit handlers and output are seen to as ever."""
+    from ..plugins import MODULE_PREFIX
+    from ..proctree import end_quickly, stop_resource_tracker
+
+    status: object = 0
     try:
         app(prog_name="dse")
+    except SystemExit as done:
+        status = done.code
     finally:  # every world is closed by now: end multiprocessing's helper too, or it outlives us as a zombie
         stop_resource_tracker()
+    teardown = any(name.startswith(MODULE_PREFIX) or name.partition(".")[0] in TEARDOWN_PACKAGES
+                   for name in list(sys.modules))  # a plug-in may have left a file unclosed: its buffer
+    if not teardown and (status is None or isinstance(status, int)):
+        end_quickly(status or 0)
+    raise SystemExit(status)
