@@ -171,8 +171,9 @@ def test_ctrl_c_at_any_moment_of_start_up_is_one_line_and_the_run_resumes(small_
         time.sleep(delay)
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: to every process of the group
         _, err = proc.communicate(timeout=60)
-        if proc.returncode == 1 and err.startswith("Fatal Python error: init_import_site"):
-            continue  # it came while the interpreter itself started (its site import), before any of dse ran
+        if proc.returncode == 1 and err.startswith(("Fatal Python error: init_", "Fatal Python error: pyinit_")):
+            continue  # it came while the interpreter itself started (its standard streams, its site import:
+            # CPython ends with "Fatal Python error: init_sys_streams" and the like), before any of dse ran
         # (-SIGINT: it came before Python set up its handler, and ended the process silently)
         assert proc.returncode in (0, 130, -signal.SIGINT), err
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
