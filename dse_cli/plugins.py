@@ -102,7 +102,10 @@ def load_module(path: Path, kind: str, cfg: Config) -> ModuleType:
         spec.loader.exec_module(module)
     except SyntaxError as exc:
         raise PluginError(f"{path}:{exc.lineno}: syntax error: {exc.msg}") from None
-    except Exception as exc:
+    except BaseException as exc:  # its code ran: what it opened is its own, so the command ends as any
+        sys.modules[f"{name}_failed"] = module  # Python program does (cli.app.main); a next load runs it anew
+        if not isinstance(exc, Exception):  # SystemExit, KeyboardInterrupt: as they are
+            raise
         raise PluginError(f"{path}:{_plugin_line(exc, path)}: {type(exc).__name__} while loading the "
                           f"{kind} plug-in: {exc}") from None
     sys.modules[name] = module

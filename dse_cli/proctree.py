@@ -235,13 +235,18 @@ def end_quickly(status: int = 0) -> None:
 
     threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize calls first (no public way)
     atexit._run_exitfuncs()
+    lost = False
     for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
         try:
             stream.flush()  # type: ignore[union-attr]
-        except (AttributeError, OSError, ValueError):  # none, closed, or its reader gone
+        except BrokenPipeError:  # its reader is gone (`dse runs | head`)
+            pass
+        except OSError:  # a full disk: what was printed is not all there, as the interpreter's exit says
+            lost = True
+        except (AttributeError, ValueError):  # none, or closed
             pass
     try:
         ctypes.CDLL(None).fflush(None)  # C's stdio (PyBullet's, a plug-in's C library)
     except (OSError, AttributeError):  # no C library to flush
         pass
-    os._exit(status)
+    os._exit(120 if lost and status == 0 else status)  # 120: CPython's own exit status for that

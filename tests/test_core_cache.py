@@ -378,6 +378,7 @@ def test_what_simulates_in_this_process_makes_sure_of_the_core_before_its_world(
 def test_a_ros2_target_loads_only_what_its_cycle_runs():
     """A ros2 target (RobotEvaluator) loads the two compiled functions its control cycle calls before any
     clock starts, and not the rest of the core (a world's steps: ~0.1 s of CPU more in every robot process)."""
+    pytest.importorskip("cyclonedds")
     code = ("from dse_cli.ros2.target import load_compiled; load_compiled()\n"
             "from dse_cli.episodes import cycle\n"
             "print(bool(cycle.sector_minima.signatures), bool(cycle.behaviour_command.signatures), "
@@ -399,6 +400,7 @@ def test_a_compile_that_fails_is_its_process_s_error_and_one_line(child, said, t
     from dse_cli.cli.app import app
     from dse_cli.resources import template
 
+    (tmp_path / "cache").mkdir()  # a cache folder without a stamp: the locked compile is what fails
     monkeypatch.setenv(corecache.ENV, str(tmp_path / "cache"))
     monkeypatch.setattr(corecache, "_CHILD", child)
     res = CliRunner().invoke(app, ["test-eval", str(template("example_genome.json")), "--time-eval", "0.5"])
@@ -408,10 +410,15 @@ def test_a_compile_that_fails_is_its_process_s_error_and_one_line(child, said, t
     assert not list((tmp_path / "cache").glob("dse-core-*.ok"))
 
 
-def test_with_numba_s_jit_off_nothing_is_compiled(monkeypatch):
-    """NUMBA_DISABLE_JIT=1 (a developer stepping through the core as Python): nothing to compile or stamp."""
-    monkeypatch.setenv("NUMBA_DISABLE_JIT", "1")
-    assert corecache.ensure_compiled(compile_fn=lambda: pytest.fail("compiled with Numba's JIT off")) is False
+@pytest.mark.parametrize(("value", "off"), [("1", True), ("0", False), ("false", False)])
+def test_with_numba_s_jit_off_nothing_is_compiled(value, off, tmp_path, monkeypatch):
+    """NUMBA_DISABLE_JIT=1 (a developer stepping through the core as Python): nothing to compile or stamp, in a
+    cache whose stamp does not hold; a value Numba reads as 0 (not an int) compiles as ever."""
+    monkeypatch.setenv(corecache.ENV, str(tmp_path))
+    monkeypatch.setenv("NUMBA_DISABLE_JIT", value)
+    compiled: list[bool] = []
+    assert corecache.ensure_compiled(lambda line: None, lambda: compiled.append(True)) is not off
+    assert compiled == ([] if off else [True])
 
 
 def test_a_ray_world_actor_makes_sure_of_its_node_s_core_before_its_world(monkeypatch):

@@ -159,21 +159,39 @@ def test_an_interrupted_post_eval_says_how_to_continue(tmp_path: Path) -> None:
                                             "--seed 11")
 
 
-@pytest.mark.parametrize(("scan_age", "odom_age", "said"), [
-    (0.9, 0.1, ""), (1.05, 0.05, "lidar silent"), (0.1, 1.05, "odometry silent"),
-    (1.05, 0.95, "robot silent"), (0.95, 1.05, "robot silent"), (1.05, 1.05, "robot silent"),
-    (1.05, 0.55, "robot silent"), (1.05, 0.45, "lidar silent")])
-def test_a_robot_that_stopped_is_robot_silent_whichever_message_came_last(scan_age, odom_age, said) -> None:
-    """The ros2 target's watchdog (watchdog_s 1 s): a robot killed between its last scan and its last odometry
-    is `robot silent` whichever crossed 1 s first (the other is past half of it: a live stream comes at 5 Hz
-    or more); before, it was `lidar silent` or `robot silent` by which message came last before the kill."""
+def _first_verdict(watchdog_s: float, periods: tuple[float, float], ends: tuple[float, float],
+                   cycle_s: float = 0.1) -> tuple[str, float]:
+    """The ros2 target's watchdog run on a robot whose scan and odometry come every periods[i] s until ends[i]
+    (the first messages at 0, checks every cycle_s from cycle_s/3 on): its first verdict and when."""
     from types import SimpleNamespace
 
     from dse_cli.ros2 import target
 
-    link = SimpleNamespace(target=SimpleNamespace(watchdog_s=1.0), scan=SimpleNamespace(ros_topic="/b/scan"),
+    link = SimpleNamespace(target=SimpleNamespace(watchdog_s=watchdog_s), scan=SimpleNamespace(ros_topic="/b/scan"),
                            odom=SimpleNamespace(ros_topic="/b/odom"))
-    reason = target._silence(link, scan_age, odom_age)
-    assert (reason.split(":")[0] if reason else "") == said, reason
-    if said == "robot silent":
-        assert f"no scan on /b/scan for {scan_age:.1f} s and no odometry on /b/odom for {odom_age:.1f} s" in reason
+    now = cycle_s / 3
+    while now < 30:
+        last = [min(now, end) // period * period for period, end in zip(periods, ends)]
+        if said := target._silence(link, now - last[0], now - last[1]):
+            return said.split(":")[0], now
+        now += cycle_s
+    return "", now
+
+
+@pytest.mark.parametrize("odom_end", [4.7, 4.75, 4.9, 4.95, 5.0, 5.05, 5.1, 5.18])
+def test_a_robot_that_stopped_is_robot_silent_whichever_message_came_last(odom_end) -> None:
+    """A robot killed at ~5 s, its last scan (5 Hz) and its last odometry (30 Hz) in either order: `robot silent`
+    however they fall (before, `lidar silent` when the scan crossed watchdog_s a check before the odometry)."""
+    pytest.importorskip("cyclonedds")
+    said, when = _first_verdict(1.0, (0.2, 1 / 30), (5.0, odom_end))
+    assert said == "robot silent" and when < 5.0 + 1.0 + 0.5 + 0.1, (said, when)
+
+
+@pytest.mark.parametrize("watchdog_s", [0.3, 0.5, 1.0])
+def test_a_robot_with_one_stream_stopped_is_named_by_that_stream(watchdog_s) -> None:
+    """Only its lidar stops (or only its odometry): `lidar silent` (`odometry silent`), also with a watchdog
+    not far above the other stream's period (a 5 Hz scan under a 0.3 s watchdog)."""
+    pytest.importorskip("cyclonedds")
+    assert _first_verdict(watchdog_s, (0.2, 1 / 30), (5.0, 99.0))[0] == "lidar silent"
+    assert _first_verdict(watchdog_s, (0.2, 1 / 30), (99.0, 5.0))[0] == "odometry silent"
+    assert _first_verdict(watchdog_s, (0.2, 1 / 30), (99.0, 99.0))[0] == ""

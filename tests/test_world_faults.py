@@ -162,7 +162,7 @@ PROBE = AtTeardown()
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("plugin", [False, True], ids=["dse-only", "fitness-plugin"])
+@pytest.mark.parametrize("plugin", ["", "ends", "raises"], ids=["dse-only", "fitness-plugin", "plugin-raises-at-load"])
 def test_a_command_ends_without_the_teardown_unless_a_plugin_ran_in_it(plugin, tmp_path):
     """`dse test-eval` (Numba and PyBullet loaded: ~0.1-0.4 s of teardown) ends through proctree.end_quickly,
     its atexit handlers run and its output whole; one that ran a user's fitness plug-in in its process ends
@@ -179,16 +179,20 @@ def test_a_command_ends_without_the_teardown_unless_a_plugin_ran_in_it(plugin, t
     work.mkdir()
     if plugin:
         (work / "fitness.py").write_text("from dse_cli.fitness import Driver\nLOG = open('log', 'w')\n"
-                                         "LOG.write('never closed')\n\n\nclass Fit(Driver):\n    pass\n")
+                                         "LOG.write('never closed')\n" + ("1 / 0\n" if plugin == "raises" else "")
+                                         + "\n\nclass Fit(Driver):\n    pass\n")
     env = {**os.environ, "PYTHONPATH": str(site), "DSE_TEST_PROBE": str(tmp_path)}
     dse = str(Path(sys.executable).parent / "dse")
     args = ["test-eval", str(template("example_genome.json")), "--time-eval", "0.2", "--seed", "1"]
     proc = subprocess.Popen([dse, *args, *(["--in-process"] if plugin else [])], cwd=work, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
-    assert out.splitlines()[-1].startswith("fitness mean ± std: "), out  # the last line of its output is there
+    if plugin == "raises":  # one line, exit 2
+        assert proc.returncode == 2 and "ZeroDivisionError while loading the fitness plug-in" in err, err
+    else:
+        assert proc.returncode == 0, err
+        assert out.splitlines()[-1].startswith("fitness mean ± std: "), out  # the last line of its output is there
     assert (tmp_path / f"atexit-{proc.pid}").read_text() == "ran"
-    assert (tmp_path / f"teardown-{proc.pid}").exists() == plugin
+    assert (tmp_path / f"teardown-{proc.pid}").exists() == bool(plugin)
     if plugin:
         assert (work / "log").read_text() == "never closed"

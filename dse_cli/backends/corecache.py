@@ -217,7 +217,7 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     """Make sure the core of the sources there are now is in the cache, compiling it afresh when it is not
     (one process at a time, the others wait for it); True when this call compiled it. `say` gets the
     progress lines; `compile_fn` is compile_in_child's place (tests, a process that is fresh itself)."""
-    if os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"):  # as Numba reads it: no machine code
+    if _jit_disabled():
         return False  # the core runs as Python, nothing is compiled or loaded from the cache
     say = say or _stderr
     folder, _ = configure()
@@ -253,6 +253,14 @@ def ensure_compiled(say: Callable[[str], None] | None = None, compile_fn: Callab
     finally:
         if lock is not None:
             lock.close()
+
+
+def _jit_disabled() -> bool:
+    """NUMBA_DISABLE_JIT as Numba reads it (an int; what is none is 0)."""
+    try:
+        return int(os.environ.get("NUMBA_DISABLE_JIT", "0")) != 0
+    except ValueError:
+        return False
 
 
 def _delete_stamps(folder: Path, prefix: str) -> None:

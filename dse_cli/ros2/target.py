@@ -213,16 +213,17 @@ def warm_up(ctrl: Any, behaviours: Any, n_rays: int = 360, cmds: np.ndarray | No
 
 def _silence(link: Link, scan_age_s: float, odom_age_s: float) -> str:
     """The watchdog's reason when the robot's scan, its odometry or both are older than watchdog_s ('' if
-    neither is). A robot that stopped sending anything is `robot silent` whichever of its two last
-    messages came later: once one is older than watchdog_s, the other counts as stopped too when it is
-    older than half of it (a live stream comes far more often: a TurtleBot3's lidar at 5 Hz, its
-    odometry at 30 Hz), so the report does not hang on which message came last before the end."""
+    neither is, or while the verdict waits). A robot that stopped sending anything is `robot silent`
+    whichever of its two last messages came later: when one stream is past watchdog_s and the other past
+    half of it, the verdict waits (at most watchdog_s / 2) until the other is past watchdog_s too or
+    fresh again (a live stream comes far more often: a TurtleBot3's lidar at 5 Hz, its odometry at 30 Hz),
+    so it does not hang on which message came last before the end."""
     t = link.target
-    if scan_age_s <= t.watchdog_s and odom_age_s <= t.watchdog_s:
+    if scan_age_s > t.watchdog_s and odom_age_s > t.watchdog_s:
+        return (f"{SILENT}: no scan on {link.scan.ros_topic} and no odometry on {link.odom.ros_topic} for "
+                f"{t.watchdog_s:g} s (it stopped, died or left the network)")
+    if max(scan_age_s, odom_age_s) <= t.watchdog_s or min(scan_age_s, odom_age_s) > t.watchdog_s / 2:
         return ""
-    if min(scan_age_s, odom_age_s) > t.watchdog_s / 2:
-        return (f"{SILENT}: no scan on {link.scan.ros_topic} for {scan_age_s:.1f} s and no odometry on "
-                f"{link.odom.ros_topic} for {odom_age_s:.1f} s (it stopped, died or left the network)")
     if scan_age_s > t.watchdog_s:
         return f"lidar silent: no scan on {link.scan.ros_topic} for {t.watchdog_s:g} s"
     return f"odometry silent: nothing on {link.odom.ros_topic} for {t.watchdog_s:g} s"
