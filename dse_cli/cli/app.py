@@ -252,7 +252,7 @@ def fitness_text(x: float) -> str:
 
 # a command that imported one of these ends through the interpreter's teardown: their C side cleans up
 # at its end (Ray's core worker, Cyclone DDS's domain)
-TEARDOWN_PACKAGES = ("ray", "cyclonedds", "rclpy")
+TEARDOWN_PACKAGES = ("ray", "cyclonedds")  # (rclpy is never dse's: a plug-in that imports it counts as a plug-in)
 
 
 def main() -> None:
